@@ -1,0 +1,280 @@
+//! The `drlisa` command line (SPEC §9). The command set and flags are a stable contract: scripts depend on it.
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "drlisa",
+    version,
+    about = "Dr-LiSA: direct radar-lidar scan alignment for SE(3) localization",
+    long_about = "Dr-LiSA localizes 2-D spinning-radar scans in full SE(3) against 3-D lidar submap meshes, by \
+                  predicting each azimuth's radar waveform from a ray-traced lidar range patch and minimizing the \
+                  photometric error with implicit filtering.\n\nWith no command, drlisa opens the viewer on the \
+                  built-in demo data. Data is read and written in the Boreas dataset layout."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Open the interactive debugging viewer.
+    View(ViewArgs),
+    /// Generate a procedural world and Boreas-layout teach/repeat sequences.
+    Simulate(SimulateArgs),
+    /// Build teach submaps (OBJ meshes + map.json) from a sequence's lidar scans.
+    Map(MapArgs),
+    /// Train the lidar-to-radar forward model.
+    Train(TrainArgs),
+    /// Localize every radar frame of a repeat sequence against a teach map.
+    Localize(LocalizeArgs),
+    /// Print the localization error table (as pyboreas eval_local computes it).
+    Eval(EvalArgs),
+    /// Benchmark a frame's localization: timings, ratios against baselines measured in the same run.
+    Bench(BenchArgs),
+    /// Summarize a sequence: frames per sensor, time span, distance travelled, radar width and resolution.
+    Info(InfoArgs),
+    /// Export a figure from core data, headless.
+    Export(ExportArgs),
+}
+
+#[derive(Args, Debug)]
+struct ViewArgs {
+    /// Boreas dataset root (or one sequence folder) to open [default: the built-in demo data].
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Submap folder (with map.json) [default: the demo map].
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// Forward-model file (.safetensors with its .json sidecar) [default: the shipped model].
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Radar frame to show first.
+    #[arg(long, default_value_t = 0)]
+    frame: usize,
+    /// Open the window, load the frame with every panel filled, save a PNG of the window to this file and exit.
+    #[arg(long, value_name = "FILE.png")]
+    screenshot: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum Route {
+    Suburbs,
+    Industrial,
+    Regional,
+    Farm,
+}
+
+#[derive(Args, Debug)]
+struct SimulateArgs {
+    /// World type to generate.
+    #[arg(long, value_enum)]
+    route: Route,
+    /// Seed of the world, trajectories and sensor noise (the output is a deterministic function of it).
+    #[arg(long)]
+    seed: u64,
+    /// Radar frames per sequence.
+    #[arg(long, default_value_t = 40)]
+    frames: usize,
+    /// Follow this Boreas applanix pose CSV instead of a generated trajectory.
+    #[arg(long, value_name = "POSES.csv")]
+    trajectory: Option<PathBuf>,
+    /// Output root; writes sim-<route>-s<seed>-{teach,repeat1,...,world}/ under it.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum PoseSource {
+    /// Ground-truth applanix poses.
+    Gt,
+    /// Odometry poses.
+    Odometry,
+}
+
+#[derive(Args, Debug)]
+struct MapArgs {
+    /// Teach sequence folder.
+    #[arg(long)]
+    seq: PathBuf,
+    /// Output map folder (map.json + <id>.obj).
+    #[arg(long)]
+    out: PathBuf,
+    /// Poses to place the lidar scans with.
+    #[arg(long, value_enum, default_value_t = PoseSource::Gt)]
+    poses: PoseSource,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum Preset {
+    /// The paper's model (≈4.05 M parameters).
+    Paper,
+    /// A CPU-sized model (≈0.63 M parameters).
+    Fast,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum Loss {
+    /// The paper's co-visibility loss.
+    Covis,
+    /// Plain MSE over all bins (ablation).
+    Mse,
+}
+
+#[derive(Args, Debug)]
+struct TrainArgs {
+    /// Training sequences (ground-truth poses needed).
+    #[arg(long, num_args = 1.., required = true)]
+    seq: Vec<PathBuf>,
+    /// Maps built from those sequences, one per sequence.
+    #[arg(long, num_args = 1.., required = true)]
+    map: Vec<PathBuf>,
+    /// Output weights (.safetensors; a .json sidecar is written beside it).
+    #[arg(long)]
+    out: PathBuf,
+    /// Model size.
+    #[arg(long, value_enum, default_value_t = Preset::Fast)]
+    preset: Preset,
+    /// Training epochs (the paper uses 50).
+    #[arg(long, default_value_t = 50)]
+    epochs: usize,
+    /// Training loss.
+    #[arg(long, value_enum, default_value_t = Loss::Covis)]
+    loss: Loss,
+    /// Ablation: drop the geometry skip branch.
+    #[arg(long)]
+    no_skip: bool,
+    /// Ablation: train on unfiltered radar waveforms.
+    #[arg(long)]
+    no_filter: bool,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum Method {
+    /// Direct radar-lidar alignment (this paper).
+    Drlisa,
+    /// RLT&R-style baseline: CFAR points + ICP in SE(2).
+    Rltr,
+}
+
+#[derive(Args, Debug)]
+struct LocalizeArgs {
+    /// Teach map folder.
+    #[arg(long)]
+    map: PathBuf,
+    /// Repeat sequence folder.
+    #[arg(long)]
+    seq: PathBuf,
+    /// Forward-model file.
+    #[arg(long)]
+    model: PathBuf,
+    /// Output folder for the pyboreas result file and the per-frame CSV.
+    #[arg(long)]
+    out: PathBuf,
+    /// Radar frames to localize, as A..B (half-open) [default: all].
+    #[arg(long, value_name = "A..B")]
+    frames: Option<String>,
+    /// Localization method.
+    #[arg(long, value_enum, default_value_t = Method::Drlisa)]
+    method: Method,
+}
+
+#[derive(Args, Debug)]
+struct EvalArgs {
+    /// Folder with result files (<sequence>.txt).
+    #[arg(long)]
+    pred: PathBuf,
+    /// Dataset root holding the repeat sequences with ground truth.
+    #[arg(long)]
+    gt: PathBuf,
+    /// Teach (reference) sequence name under --gt.
+    #[arg(long = "ref")]
+    reference: String,
+}
+
+#[derive(Args, Debug)]
+struct BenchArgs {
+    /// Also write the measurements as JSON to this file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+struct InfoArgs {
+    /// Sequence folder (Boreas layout).
+    #[arg(long)]
+    seq: PathBuf,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum Figure {
+    Polar,
+    Patch,
+    Cost,
+    Trajectory,
+    Waveform,
+}
+
+#[derive(Args, Debug)]
+struct ExportArgs {
+    /// Sequence folder.
+    #[arg(long)]
+    seq: PathBuf,
+    /// Radar frame index.
+    #[arg(long, default_value_t = 0)]
+    frame: usize,
+    /// Which figure.
+    #[arg(long, value_enum)]
+    figure: Figure,
+    /// Output file; the extension picks PNG or SVG.
+    #[arg(long, value_name = "FILE.png|.svg")]
+    out: PathBuf,
+}
+
+fn main() {
+    use clap::{CommandFactory, FromArgMatches};
+    // The long version says which compute device libtorch sees (and proves the binary finds libtorch).
+    let matches = Cli::command().long_version(drlisa::runtime::describe()).get_matches();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    if let Err(e) = run(cli) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        None => not_yet("drlisa (the viewer on the demo data)", 8),
+        Some(Command::View(_)) => not_yet("drlisa view", 8),
+        Some(Command::Simulate(_)) => not_yet("drlisa simulate", 3),
+        Some(Command::Map(_)) => not_yet("drlisa map", 4),
+        Some(Command::Train(_)) => not_yet("drlisa train", 6),
+        Some(Command::Localize(_)) => not_yet("drlisa localize", 7),
+        Some(Command::Eval(_)) => not_yet("drlisa eval", 7),
+        Some(Command::Bench(_)) => not_yet("drlisa bench", 9),
+        Some(Command::Export(_)) => not_yet("drlisa export", 8),
+        Some(Command::Info(args)) => info(&args),
+    }
+}
+
+/// Commands of the contract that this build does not have yet say so plainly instead of pretending.
+fn not_yet(what: &str, issue: u32) -> Result<()> {
+    bail!("`{what}` is not available in this build yet (it lands with issue #{issue})")
+}
+
+fn info(args: &InfoArgs) -> Result<()> {
+    let seq = drlisa::Sequence::open(&args.seq).with_context(|| format!("opening sequence {}", args.seq.display()))?;
+    let summary = seq.summary()?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        println!("{summary}");
+    }
+    Ok(())
+}

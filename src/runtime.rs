@@ -1,0 +1,23 @@
+//! What the process runs on: libtorch's compute device and thread count.
+
+/// The device the forward model runs on: the first CUDA GPU when libtorch sees one, else the CPU.
+pub fn device() -> tch::Device {
+    tch::Device::cuda_if_available()
+}
+
+/// One line for `--version` and benchmark headers, e.g. `libtorch 2.13.0, device cpu (2 threads)`.
+pub fn describe() -> String {
+    let device = match device() {
+        tch::Device::Cuda(i) => format!("cuda:{i} of {}", tch::Cuda::device_count()),
+        _ => "cpu".to_string(),
+    };
+    format!(
+        "{} (built for libtorch {}, device {device}, {} intra-op threads)",
+        env!("CARGO_PKG_VERSION"),
+        LIBTORCH_VERSION,
+        tch::get_num_threads()
+    )
+}
+
+/// The libtorch version tch 0.26 is built against (torch-sys refuses any other).
+pub const LIBTORCH_VERSION: &str = "2.13.0";

@@ -1,0 +1,155 @@
+//! Every kind of bad input gets a typed error that names the file and the problem — never a panic.
+
+mod common;
+
+use common::{T0_US, radar_scan, write_sequence};
+use drlisa::dataset::{DatasetError, LidarScan, PoseTable, RadarPng, Sequence};
+use std::path::Path;
+
+/// Asserts that `err` names `path` and contains every one of `words`.
+fn names(err: &DatasetError, path: &Path, words: &[&str]) {
+    let msg = err.to_string();
+    assert!(msg.contains(&path.display().to_string()), "error does not name {}: {msg}", path.display());
+    for w in words {
+        assert!(msg.contains(w), "error lacks {w:?}: {msg}");
+    }
+}
+
+fn png_path(dir: &Path) -> std::path::PathBuf {
+    dir.join(format!("{T0_US}.png"))
+}
+
+#[test]
+fn truncated_png() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = radar_scan(T0_US, 500, 1).encode().unwrap();
+    let path = png_path(dir.path());
+    for cut in [good.len() / 2, 40, 8, 3] {
+        std::fs::write(&path, &good[..cut]).unwrap();
+        let err = RadarPng::read(&path).unwrap_err();
+        names(&err, &path, &["PNG"]);
+    }
+}
+
+#[test]
+fn corrupt_png() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = png_path(dir.path());
+    let mut bytes = radar_scan(T0_US, 500, 2).encode().unwrap();
+    let n = bytes.len();
+    for b in &mut bytes[n / 2..n / 2 + 64] {
+        *b ^= 0x5A;
+    }
+    std::fs::write(&path, &bytes).unwrap();
+    names(&RadarPng::read(&path).unwrap_err(), &path, &["PNG"]);
+    std::fs::write(&path, b"this is not an image at all").unwrap();
+    names(&RadarPng::read(&path).unwrap_err(), &path, &["not a readable PNG"]);
+    // A colour PNG is not a Boreas scan.
+    let rgb = image::RgbImage::new(20, 400);
+    rgb.save(&path).unwrap();
+    names(&RadarPng::read(&path).unwrap_err(), &path, &["8-bit grayscale", "Rgb8"]);
+}
+
+#[test]
+fn wrong_row_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = png_path(dir.path());
+    image::GrayImage::new(100, 399).save(&path).unwrap();
+    names(&RadarPng::read(&path).unwrap_err(), &path, &["399 azimuth rows", "expected 400"]);
+    image::GrayImage::new(11, 400).save(&path).unwrap();
+    names(&RadarPng::read(&path).unwrap_err(), &path, &["no power bins"]);
+}
+
+#[test]
+fn non_monotonic_timestamps() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = png_path(dir.path());
+    // Write a valid scan, then swap two rows' timestamp bytes in the raw image.
+    let scan = radar_scan(T0_US, 64, 3);
+    let width = 64 + 11;
+    let mut img = image::GrayImage::new(width as u32, 400);
+    for i in 0..400 {
+        let mut row = scan.timestamps_us[i].to_le_bytes().to_vec();
+        row.extend_from_slice(&scan.encoders[i].to_le_bytes());
+        row.push(scan.chirp[i]);
+        row.extend_from_slice(scan.power_row(i));
+        for (x, b) in row.iter().enumerate() {
+            img.put_pixel(x as u32, i as u32, image::Luma([*b]));
+        }
+    }
+    let t100 = scan.timestamps_us[100].to_le_bytes();
+    let t50 = scan.timestamps_us[50].to_le_bytes();
+    for x in 0..8 {
+        img.put_pixel(x, 50, image::Luma([t100[x as usize]]));
+        img.put_pixel(x, 100, image::Luma([t50[x as usize]]));
+    }
+    img.save(&path).unwrap();
+    names(&RadarPng::read(&path).unwrap_err(), &path, &["non-monotonic timestamps", "row 51"]);
+}
+
+#[test]
+fn truncated_lidar_bin() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join(format!("{T0_US}.bin"));
+    std::fs::write(&path, vec![0u8; 24 * 10 + 7]).unwrap();
+    names(&LidarScan::read(&path).unwrap_err(), &path, &["truncated", "7 left over"]);
+    let bad_name = dir.path().join("scan.bin");
+    std::fs::write(&bad_name, vec![0u8; 24]).unwrap();
+    names(&LidarScan::read(&bad_name).unwrap_err(), &bad_name, &["not a timestamp"]);
+}
+
+#[test]
+fn malformed_csv_row_and_nan_pose() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = write_sequence(dir.path(), "seq", 3, 32);
+    let path = seq.join("applanix/radar_poses.csv");
+    let good = std::fs::read_to_string(&path).unwrap();
+    let mut lines: Vec<String> = good.lines().map(String::from).collect();
+
+    lines[2] = lines[2].replacen(',', ",,", 1);
+    std::fs::write(&path, lines.join("\n")).unwrap();
+    names(&PoseTable::read(&path).unwrap_err(), &path, &["line 3", "14 columns"]);
+
+    let mut lines: Vec<String> = good.lines().map(String::from).collect();
+    let mut f: Vec<String> = lines[1].split(',').map(String::from).collect();
+    f[8] = "NaN".into();
+    lines[1] = f.join(",");
+    std::fs::write(&path, lines.join("\n")).unwrap();
+    names(&PoseTable::read(&path).unwrap_err(), &path, &["line 2", "pitch is NaN"]);
+
+    let mut lines: Vec<String> = good.lines().map(String::from).collect();
+    let mut f: Vec<String> = lines[1].split(',').map(String::from).collect();
+    f[0] = "12.5e3".into();
+    lines[1] = f.join(",");
+    std::fs::write(&path, lines.join("\n")).unwrap();
+    names(&PoseTable::read(&path).unwrap_err(), &path, &["line 2", "not an integer"]);
+
+    // The same failures surface through Sequence::open, naming the CSV.
+    names(&Sequence::open(&seq).unwrap_err(), &path, &["line 2"]);
+}
+
+#[test]
+fn missing_calibration_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = write_sequence(dir.path(), "seq", 2, 32);
+    let calib = seq.join("calib/T_radar_lidar.txt");
+    std::fs::remove_file(&calib).unwrap();
+    names(&Sequence::open(&seq).unwrap_err(), &calib, &["missing", "calibration matrix"]);
+    std::fs::write(&calib, "1 0 0\n0 1 0\n").unwrap();
+    names(&Sequence::open(&seq).unwrap_err(), &calib, &["expected 4"]);
+    let yaml = seq.join("calib/misc_calibrations.yaml");
+    std::fs::write(&calib, "1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n").unwrap();
+    std::fs::write(&yaml, "radar_doppler_beta: fast\n").unwrap();
+    names(&Sequence::open(&seq).unwrap_err(), &yaml, &["radar_doppler_beta", "not a number"]);
+}
+
+#[test]
+fn missing_sequence_and_bad_frame_names() {
+    let dir = tempfile::tempdir().unwrap();
+    let nowhere = dir.path().join("no-such-seq");
+    names(&Sequence::open(&nowhere).unwrap_err(), &nowhere, &["missing", "sequence folder"]);
+    let seq = write_sequence(dir.path(), "seq", 2, 32);
+    let odd = seq.join("radar/latest.png");
+    std::fs::write(&odd, b"").unwrap();
+    names(&Sequence::open(&seq).unwrap_err(), &odd, &["not a timestamp"]);
+}

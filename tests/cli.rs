@@ -1,0 +1,100 @@
+//! The `drlisa` binary: `info` on a real Boreas-layout folder, errors and help texts, libtorch found by rpath.
+
+mod common;
+
+use common::{real_boreas, write_sequence};
+use std::process::Command;
+
+fn drlisa() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_drlisa"))
+}
+
+#[test]
+fn info_summarizes_a_sequence() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = write_sequence(dir.path(), "boreas-2024-12-04-12-00", 8, 1200);
+    let out = drlisa().args(["info", "--json", "--seq"]).arg(&seq).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["name"], "boreas-2024-12-04-12-00");
+    let radar = v["sensors"].as_array().unwrap().iter().find(|s| s["sensor"] == "radar").unwrap();
+    assert_eq!(radar["frames"], 8);
+    assert_eq!(radar["frames_without_pose"], 0);
+    let lidar = v["sensors"].as_array().unwrap().iter().find(|s| s["sensor"] == "lidar").unwrap();
+    assert_eq!(lidar["frames"], 20);
+    assert_eq!(v["radar"]["bins"], 1200);
+    assert_eq!(v["radar"]["azimuths"], 400);
+    assert_eq!(v["radar"]["resolution_m"], 0.04381);
+    assert_eq!(v["radar"]["alternating_chirps"], true);
+    // The lidar trajectory spans 1.9 s of x = 10 t, y = 0.25 t², z = 0.1 t from t = −0.02 s.
+    let d = v["distance_m"].as_f64().unwrap();
+    let (t0, t1) = (-0.02f64, 1.88f64);
+    let expect: f64 = (0..10_000)
+        .map(|i| {
+            let t = t0 + (t1 - t0) * (i as f64 + 0.5) / 10_000.0;
+            (100.0 + t * t * 0.25 + 0.01f64).sqrt() * (t1 - t0) / 10_000.0
+        })
+        .sum();
+    assert!((d - expect).abs() < 0.01, "distance {d} vs {expect}");
+
+    let table = drlisa().args(["info", "--seq"]).arg(&seq).output().unwrap();
+    let text = String::from_utf8(table.stdout).unwrap();
+    assert!(text.contains("400 azimuths × 1200 bins at 0.04381 m/bin"), "{text}");
+}
+
+#[test]
+fn info_on_real_boreas_ground_truth() {
+    let out = drlisa().args(["info", "--json", "--seq"]).arg(real_boreas()).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let radar = v["sensors"].as_array().unwrap().iter().find(|s| s["sensor"] == "radar").unwrap();
+    assert_eq!(radar["pose_rows"], 4477);
+    let lidar = v["sensors"].as_array().unwrap().iter().find(|s| s["sensor"] == "lidar").unwrap();
+    assert_eq!(lidar["pose_rows"], 10790);
+    let minutes = v["duration_s"].as_f64().unwrap() / 60.0;
+    assert!((18.0..19.5).contains(&minutes), "{minutes} min");
+    assert!(v["distance_m"].as_f64().unwrap() > 1000.0);
+}
+
+#[test]
+fn bad_input_exits_nonzero_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = write_sequence(dir.path(), "seq", 2, 32);
+    let png = std::fs::read_dir(seq.join("radar")).unwrap().next().unwrap().unwrap().path();
+    std::fs::write(&png, b"\x89PNG\r\n\x1a\n garbage").unwrap();
+    let out = drlisa().args(["info", "--seq"]).arg(&seq).output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains(&png.display().to_string()) && err.contains("PNG"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn every_command_has_help_with_defaults() {
+    for (cmd, must) in [
+        ("view", vec!["--data", "--screenshot", "--frame"]),
+        ("simulate", vec!["--route", "suburbs", "farm", "--seed", "--frames", "default: 40", "--trajectory"]),
+        ("map", vec!["--seq", "--out", "--poses", "default: gt"]),
+        ("train", vec!["--preset", "default: fast", "--epochs", "default: 50", "--loss", "--no-skip", "--no-filter"]),
+        ("localize", vec!["--map", "--model", "--frames", "--method", "rltr"]),
+        ("eval", vec!["--pred", "--gt", "--ref"]),
+        ("bench", vec!["--json"]),
+        ("info", vec!["--seq"]),
+        ("export", vec!["--figure", "polar", "waveform", "--out"]),
+    ] {
+        let out = drlisa().args([cmd, "--help"]).output().unwrap();
+        assert!(out.status.success());
+        let text = String::from_utf8(out.stdout).unwrap();
+        for m in must {
+            assert!(text.contains(m), "`drlisa {cmd} --help` lacks {m:?}:\n{text}");
+        }
+    }
+}
+
+#[test]
+fn binary_finds_libtorch_without_ld_library_path() {
+    let out = drlisa().arg("--version").env_remove("LD_LIBRARY_PATH").output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("libtorch 2.13.0") && text.contains("device"), "{text}");
+}
