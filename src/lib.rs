@@ -4,9 +4,13 @@
 //!
 //! - [`se3`]: SO(3)/SE(3) on glam f64 types (Barfoot conventions, pyboreas roll/pitch/yaw).
 //! - [`dataset`]: the Boreas layout — radar PNG, lidar `.bin`, pose CSVs, calibration, sequences, result files.
+//! - [`mesh`]: triangle meshes (OBJ) and the BVH ray tracer shared by patches and the simulator.
+//! - [`patch`]: 61×61 lidar range patches per radar azimuth.
 //! - [`runtime`]: the compute device libtorch sees.
 
 pub mod dataset;
+pub mod mesh;
+pub mod patch;
 pub mod runtime;
 pub mod se3;
 

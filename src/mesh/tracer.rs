@@ -1,0 +1,136 @@
+//! Closest-hit ray casting on an obvhs compressed-wide BVH. One tracer per mesh, built once, shared (it is
+//! plain data) by the patch renderer and the simulator, and traced in parallel with rayon.
+
+use super::TriangleMesh;
+use glam::Vec3A;
+use obvhs::{BvhBuildParams, cwbvh::CwBvh, cwbvh::builder::build_cwbvh_from_tris, ray::Ray, ray::RayHit};
+use std::time::Duration;
+
+/// The closest surface along a ray.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    /// Distance along the (unit) direction, m.
+    pub t: f32,
+    /// Index of the triangle in the input mesh.
+    pub triangle: u32,
+}
+
+/// A BVH over one mesh.
+pub struct Tracer {
+    bvh: CwBvh,
+    /// Triangles in BVH leaf order, so a leaf's primitive id indexes them directly.
+    tris: Vec<obvhs::triangle::Triangle>,
+    triangle_count: usize,
+    /// Time the BVH build took.
+    pub build_time: Duration,
+}
+
+impl Tracer {
+    /// Builds the BVH (obvhs' medium-quality PLOC build, parallel).
+    pub fn new(mesh: &TriangleMesh) -> Tracer {
+        let start = std::time::Instant::now();
+        let input: Vec<obvhs::triangle::Triangle> = (0..mesh.triangles.len())
+            .map(|k| {
+                let [a, b, c] = mesh.triangle(k);
+                obvhs::triangle::Triangle { v0: a.into(), v1: b.into(), v2: c.into() }
+            })
+            .collect();
+        let mut core = Duration::default();
+        let bvh = build_cwbvh_from_tris(&input, BvhBuildParams::medium_build(), &mut core);
+        let tris = bvh.primitive_indices.iter().map(|&i| input[i as usize]).collect();
+        Tracer { bvh, tris, triangle_count: input.len(), build_time: start.elapsed() }
+    }
+
+    pub fn triangle_count(&self) -> usize {
+        self.triangle_count
+    }
+
+    /// Bytes held by the BVH and its triangles.
+    pub fn memory_bytes(&self) -> usize {
+        self.bvh.nodes.len() * std::mem::size_of::<obvhs::cwbvh::node::CwBvhNode>()
+            + self.bvh.primitive_indices.len() * 4
+            + self.tris.len() * std::mem::size_of::<obvhs::triangle::Triangle>()
+    }
+
+    /// The closest hit with `tmin ≤ t ≤ tmax` along `origin + t·dir` (`dir` unit length, so `t` is metres).
+    /// Surfaces nearer than `tmin` are passed through, as the patch renderer's minimum-range rule wants.
+    #[inline]
+    pub fn closest_hit(&self, origin: Vec3A, dir: Vec3A, tmin: f32, tmax: f32) -> Option<Hit> {
+        let ray = Ray::new(origin, dir, tmin, tmax);
+        let mut hit = RayHit::none();
+        if self.bvh.ray_traverse(ray, &mut hit, |r, id| intersect(&self.tris[id], r)) {
+            Some(Hit { t: hit.t, triangle: self.bvh.primitive_indices[hit.primitive_id as usize] })
+        } else {
+            None
+        }
+    }
+
+    /// Whether anything lies between `tmin` and `tmax` along the ray (shadow/visibility rays).
+    pub fn occluded(&self, origin: Vec3A, dir: Vec3A, tmin: f32, tmax: f32) -> bool {
+        self.closest_hit(origin, dir, tmin, tmax).is_some()
+    }
+}
+
+/// Barycentric slack that closes the cracks between triangles sharing an edge: obvhs' own Möller–Trumbore test
+/// can let a ray that runs exactly along a shared edge miss both triangles, which axis-aligned synthetic scenes
+/// hit systematically. Overlapping by a hair is harmless for closest-hit queries.
+const EDGE_SLACK: f32 = 1e-6;
+
+/// Möller–Trumbore ray/triangle intersection, two-sided, with [`EDGE_SLACK`]; `f32::INFINITY` on a miss.
+#[inline(always)]
+fn intersect(tri: &obvhs::triangle::Triangle, ray: &Ray) -> f32 {
+    let e1 = tri.v1 - tri.v0;
+    let e2 = tri.v2 - tri.v0;
+    let p = ray.direction.cross(e2);
+    let det = e1.dot(p);
+    if det.abs() < 1e-14 {
+        return f32::INFINITY;
+    }
+    let inv = 1.0 / det;
+    let s = ray.origin - tri.v0;
+    let u = s.dot(p) * inv;
+    if !(-EDGE_SLACK..=1.0 + EDGE_SLACK).contains(&u) {
+        return f32::INFINITY;
+    }
+    let q = s.cross(e1);
+    let v = ray.direction.dot(q) * inv;
+    if v < -EDGE_SLACK || u + v > 1.0 + EDGE_SLACK {
+        return f32::INFINITY;
+    }
+    let t = e2.dot(q) * inv;
+    if t >= ray.tmin && t <= ray.tmax { t } else { f32::INFINITY }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::Vec3;
+
+    #[test]
+    fn hits_the_nearest_of_two_planes_and_honours_tmin() {
+        // Two squares facing −x at x = 5 and x = 20.
+        let mut v = Vec::new();
+        let mut t = Vec::new();
+        for (k, x) in [5.0f32, 20.0].into_iter().enumerate() {
+            let b = 4 * k as u32;
+            v.extend([
+                Vec3::new(x, -10.0, -10.0),
+                Vec3::new(x, 10.0, -10.0),
+                Vec3::new(x, 10.0, 10.0),
+                Vec3::new(x, -10.0, 10.0),
+            ]);
+            t.extend([[b, b + 1, b + 2], [b, b + 2, b + 3]]);
+        }
+        let (mesh, _) = TriangleMesh::validated(v, t, "test").unwrap();
+        let tracer = Tracer::new(&mesh);
+        let o = Vec3A::ZERO;
+        let d = Vec3A::X;
+        let near = tracer.closest_hit(o, d, 0.0, 100.0).unwrap();
+        assert!((near.t - 5.0).abs() < 1e-5 && near.triangle < 2);
+        let far = tracer.closest_hit(o, d, 7.0, 100.0).unwrap();
+        assert!((far.t - 20.0).abs() < 1e-5 && far.triangle >= 2);
+        assert!(tracer.closest_hit(o, d, 7.0, 15.0).is_none());
+        assert!(tracer.closest_hit(o, -d, 0.0, 100.0).is_none());
+        assert!(tracer.memory_bytes() > 0);
+    }
+}

@@ -1,0 +1,203 @@
+//! Lidar range patches (SPEC §5): what the forward model sees of the map for one radar azimuth.
+//!
+//! A patch is a `size × size` spherical grid (default 61 × 61, ±3° at 0.1°) centred on the azimuth's beam.
+//! Pixel (row r, column c) looks along
+//!
+//! ```text
+//! θ = −half + res·c          (column 0 at −3°; θ grows with the azimuth angle)
+//! φ = +half − res·r          (row 0 looks physically up)
+//! d = Rz(a) · (cos φ cos θ, cos φ sin θ, s · sin φ)      in the radar frame
+//! ```
+//! where `a` is the azimuth and `s = −1` when the radar frame's z axis points down (Boreas: x forward, y right,
+//! z down), `+1` when it points up. So a target above the horizon lands in the top rows whatever the frame, and a
+//! target at a larger azimuth angle lands right of the centre column: with Boreas' z-down frame, azimuth angles
+//! grow clockwise seen from above, so "right" in the patch is right as seen from the radar looking out along its
+//! beam — the convention of the paper's figures.
+//!
+//! A pixel holds the Euclidean distance to the closest mesh hit. Hits nearer than `min_range_m` are passed through
+//! (the ray continues to farther surfaces); hits beyond `max_range_m` and misses give 0.
+
+use crate::mesh::Tracer;
+use glam::{DMat3, DMat4, DVec3, Mat3A, Vec3A};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Patch geometry. Defaults are the paper's.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PatchConfig {
+    /// Pixels per side (odd, so one column and one row sit on the beam axis). Default 61.
+    pub size: usize,
+    /// Angular spacing of pixels, degrees. Default 0.1 (so 61 pixels span ±3°).
+    pub resolution_deg: f64,
+    /// Hits nearer than this are skipped and the ray continues, m. Default 7.
+    pub min_range_m: f32,
+    /// Hits beyond this give 0, m. Default 120.
+    pub max_range_m: f32,
+    /// Whether the radar frame's z axis points down (Boreas). Default true.
+    pub radar_z_down: bool,
+}
+
+impl Default for PatchConfig {
+    fn default() -> Self {
+        PatchConfig { size: 61, resolution_deg: 0.1, min_range_m: 7.0, max_range_m: 120.0, radar_z_down: true }
+    }
+}
+
+impl PatchConfig {
+    pub fn pixels(&self) -> usize {
+        self.size * self.size
+    }
+
+    /// Half the field of view, degrees.
+    pub fn half_fov_deg(&self) -> f64 {
+        self.resolution_deg * (self.size as f64 - 1.0) / 2.0
+    }
+
+    /// Azimuth offset θ of column `c`, radians.
+    pub fn column_angle(&self, c: usize) -> f64 {
+        (-self.half_fov_deg() + self.resolution_deg * c as f64).to_radians()
+    }
+
+    /// Elevation φ of row `r` (positive is physically up), radians.
+    pub fn row_angle(&self, r: usize) -> f64 {
+        (self.half_fov_deg() - self.resolution_deg * r as f64).to_radians()
+    }
+
+    /// Checks the geometry makes sense.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.size == 0 || self.size.is_multiple_of(2) {
+            return Err(format!("patch size must be odd and positive, got {}", self.size));
+        }
+        if !(self.resolution_deg > 0.0 && self.half_fov_deg() < 45.0) {
+            return Err(format!("patch resolution {}° gives a field of view beyond ±45°", self.resolution_deg));
+        }
+        if !(self.min_range_m >= 0.0 && self.max_range_m > self.min_range_m) {
+            return Err(format!("range limits {}..{} m are not increasing", self.min_range_m, self.max_range_m));
+        }
+        Ok(())
+    }
+
+    /// Unit directions of every pixel in the frame of azimuth 0 (row-major).
+    fn local_directions(&self) -> Vec<Vec3A> {
+        let s = if self.radar_z_down { -1.0 } else { 1.0 };
+        let mut dirs = Vec::with_capacity(self.pixels());
+        for r in 0..self.size {
+            let (sp, cp) = self.row_angle(r).sin_cos();
+            for c in 0..self.size {
+                let (st, ct) = self.column_angle(c).sin_cos();
+                dirs.push(DVec3::new(cp * ct, cp * st, s * sp).as_vec3().into());
+            }
+        }
+        dirs
+    }
+}
+
+/// Whether the radar frame's z axis points down, given `T_radar_lidar` and a lidar frame with z up.
+pub fn radar_z_down(t_radar_lidar: &DMat4) -> bool {
+    // The radar z axis expressed in the lidar frame is the third row of C_radar_lidar.
+    crate::se3::rotation(t_radar_lidar).row(2).z < 0.0
+}
+
+/// Patches of many azimuths, `[n][row][col]` flat, ready for the model's `[B,1,size,size]` input.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PatchStack {
+    pub size: usize,
+    pub ranges: Vec<f32>,
+}
+
+impl PatchStack {
+    pub fn len(&self) -> usize {
+        self.ranges.len() / (self.size * self.size).max(1)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.ranges.is_empty()
+    }
+
+    /// Patch `i`, row-major.
+    pub fn patch(&self, i: usize) -> &[f32] {
+        let n = self.size * self.size;
+        &self.ranges[i * n..(i + 1) * n]
+    }
+
+    /// Range at (row, col) of patch `i`.
+    pub fn at(&self, i: usize, row: usize, col: usize) -> f32 {
+        self.patch(i)[row * self.size + col]
+    }
+}
+
+/// Renders range patches from one submap's tracer.
+pub struct PatchRenderer<'a> {
+    tracer: &'a Tracer,
+    config: PatchConfig,
+    local: Vec<Vec3A>,
+}
+
+impl<'a> PatchRenderer<'a> {
+    pub fn new(tracer: &'a Tracer, config: PatchConfig) -> PatchRenderer<'a> {
+        PatchRenderer { tracer, local: config.local_directions(), config }
+    }
+
+    pub fn config(&self) -> &PatchConfig {
+        &self.config
+    }
+
+    /// Renders the patch of the beam at `azimuth_rad` for the radar pose `t_rm` (map → radar) into `out`.
+    pub fn render_into(&self, t_rm: &DMat4, azimuth_rad: f64, out: &mut [f32]) {
+        let t_mr = crate::se3::inverse(t_rm);
+        let origin: Vec3A = t_mr.col(3).truncate().as_vec3().into();
+        let rz = DMat3::from_rotation_z(azimuth_rad);
+        let m = Mat3A::from((crate::se3::rotation(&t_mr) * rz).as_mat3());
+        let (tmin, tmax) = (self.config.min_range_m, self.config.max_range_m);
+        for (px, d) in out.iter_mut().zip(&self.local) {
+            *px = self.tracer.closest_hit(origin, m * *d, tmin, tmax).map_or(0.0, |h| h.t);
+        }
+    }
+
+    /// One patch.
+    pub fn render(&self, t_rm: &DMat4, azimuth_rad: f64) -> Vec<f32> {
+        let mut out = vec![0.0; self.config.pixels()];
+        self.render_into(t_rm, azimuth_rad, &mut out);
+        out
+    }
+
+    /// The patches of a whole scan: azimuth `i` at pose `t_rm[i]`, in parallel over azimuths.
+    pub fn render_scan(&self, t_rm: &[DMat4], azimuths_rad: &[f64]) -> PatchStack {
+        assert_eq!(t_rm.len(), azimuths_rad.len(), "one pose per azimuth");
+        let n = self.config.pixels();
+        let mut ranges = vec![0.0f32; n * azimuths_rad.len()];
+        ranges
+            .par_chunks_mut(n)
+            .zip(t_rm.par_iter().zip(azimuths_rad.par_iter()))
+            .for_each(|(out, (t, &a))| self.render_into(t, a, out));
+        PatchStack { size: self.config.size, ranges }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grid_angles() {
+        let c = PatchConfig::default();
+        assert!(c.validate().is_ok());
+        assert!((c.column_angle(0).to_degrees() + 3.0).abs() < 1e-12);
+        assert!((c.column_angle(60).to_degrees() - 3.0).abs() < 1e-12);
+        assert!(c.column_angle(30).abs() < 1e-15);
+        assert!((c.row_angle(0).to_degrees() - 3.0).abs() < 1e-12);
+        assert!(PatchConfig { size: 60, ..c }.validate().is_err());
+        assert!(PatchConfig { min_range_m: 130.0, ..c }.validate().is_err());
+    }
+
+    #[test]
+    fn boreas_radar_frame_is_z_down() {
+        let t = crate::dataset::calib::parse_matrix4(
+            "9.992278543886063957e-01 3.928988437170594095e-02 0 0\n3.928988437170594095e-02 -9.992278543886063957e-01 0 0\n0 0 -1 0.21\n0 0 0 1\n",
+        )
+        .unwrap();
+        assert!(radar_z_down(&t));
+        assert!(!radar_z_down(&DMat4::IDENTITY));
+    }
+}
