@@ -153,3 +153,36 @@ fn missing_sequence_and_bad_frame_names() {
     std::fs::write(&odd, b"").unwrap();
     names(&Sequence::open(&seq).unwrap_err(), &odd, &["not a timestamp"]);
 }
+
+#[test]
+fn png_header_claiming_a_huge_row_is_refused_before_allocating() {
+    // Found by the fuzzer: a header with an absurd width made the decoder ask for 6.7 GB.
+    let dir = tempfile::tempdir().unwrap();
+    let path = png_path(dir.path());
+    let mut bytes = Vec::new();
+    image::ImageEncoder::write_image(
+        image::codecs::png::PngEncoder::new(&mut bytes),
+        &vec![0u8; 400],
+        1,
+        400,
+        image::ExtendedColorType::L8,
+    )
+    .unwrap();
+    // Patch the IHDR width (bytes 16..20) and its CRC, so only the claimed size is absurd.
+    bytes[16..20].copy_from_slice(&16_777_216u32.to_be_bytes());
+    let crc = crc32(&bytes[12..29]);
+    bytes[29..33].copy_from_slice(&crc.to_be_bytes());
+    std::fs::write(&path, &bytes).unwrap();
+    names(&RadarPng::read(&path).unwrap_err(), &path, &["range bins per row"]);
+}
+
+fn crc32(data: &[u8]) -> u32 {
+    let mut crc = !0u32;
+    for &b in data {
+        crc ^= b as u32;
+        for _ in 0..8 {
+            crc = if crc & 1 != 0 { (crc >> 1) ^ 0xEDB8_8320 } else { crc >> 1 };
+        }
+    }
+    !crc
+}

@@ -19,6 +19,9 @@ pub const META_BYTES: usize = 11;
 pub const RESOLUTION_OLD: f64 = 0.0596;
 /// Range resolution after the upgrade, and of Boreas-RT (m/bin).
 pub const RESOLUTION: f64 = 0.04381;
+/// Widest row accepted (bins). Boreas rows have at most 6848 bins; the bound keeps a corrupt header from
+/// asking for gigabytes.
+pub const MAX_BINS: usize = 1 << 16;
 /// Unix time (s) of the resolution upgrade, as pyboreas `radar_resolution_upgrade_time`.
 pub const RESOLUTION_UPGRADE_S: i64 = 1_632_182_400;
 
@@ -83,6 +86,9 @@ impl RadarPng {
         if self.encoders.len() != rows || self.chirp.len() != rows {
             return Err(FormatError::invalid("metadata columns of unequal length"));
         }
+        if self.bins > MAX_BINS {
+            return Err(FormatError::invalid(format!("{} range bins per row, more than {MAX_BINS}", self.bins)));
+        }
         if self.bins == 0 || self.power.len() != rows * self.bins {
             return Err(FormatError::invalid(format!(
                 "{} power bytes for {rows} rows of {} bins",
@@ -129,6 +135,12 @@ impl RadarPng {
         }
         if height != AZIMUTHS_PER_SCAN {
             return Err(FormatError::invalid(format!("{height} azimuth rows, expected {AZIMUTHS_PER_SCAN}")));
+        }
+        if width - META_BYTES > MAX_BINS {
+            return Err(FormatError::invalid(format!(
+                "{} range bins per row, more than the {MAX_BINS} any radar scan has",
+                width - META_BYTES
+            )));
         }
         let mut pixels = vec![0u8; width * height];
         decoder.read_image(&mut pixels).map_err(|e| FormatError::invalid(format!("corrupt PNG data: {e}")))?;
