@@ -6,12 +6,16 @@
 //! - [`dataset`]: the Boreas layout — radar PNG, lidar `.bin`, pose CSVs, calibration, sequences, result files.
 //! - [`mesh`]: triangle meshes (OBJ) and the BVH ray tracer shared by patches and the simulator.
 //! - [`patch`]: 61×61 lidar range patches per radar azimuth.
+//! - [`sim`]: the simulator of procedural worlds and Boreas-layout sequences.
 //! - [`runtime`]: the compute device libtorch sees.
 
 pub mod dataset;
+pub mod figures;
 pub mod mesh;
 pub mod patch;
+pub mod progress;
 pub mod runtime;
 pub mod se3;
+pub mod sim;
 
 pub use dataset::{DatasetError, Sequence};

@@ -85,6 +85,21 @@ struct SimulateArgs {
     /// Output root; writes sim-<route>-s<seed>-{teach,repeat1,...,world}/ under it.
     #[arg(long)]
     out: PathBuf,
+    /// Repeat sequences to generate.
+    #[arg(long, default_value_t = 1)]
+    repeats: usize,
+    /// Range bins per radar azimuth (0.04381 m each; Boreas-RT rows have up to 6848).
+    #[arg(long, default_value_t = 3000)]
+    radar_bins: usize,
+    /// Lidar firings per revolution (128 beams each).
+    #[arg(long, default_value_t = 1024)]
+    lidar_columns: usize,
+    /// Lidar scans per second.
+    #[arg(long, default_value_t = 10.0)]
+    lidar_hz: f64,
+    /// Also write lidar scans for the repeat sequences (teach always has them).
+    #[arg(long)]
+    repeat_lidar: bool,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -214,11 +229,14 @@ struct InfoArgs {
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
 enum Figure {
+    /// The radar scan in polar and Cartesian form, side by side.
     Polar,
     Patch,
     Cost,
     Trajectory,
     Waveform,
+    /// Bird's-eye view of the lidar scan nearest the radar frame.
+    Lidar,
 }
 
 #[derive(Args, Debug)]
@@ -252,13 +270,13 @@ fn run(cli: Cli) -> Result<()> {
     match cli.command {
         None => not_yet("drlisa (the viewer on the demo data)", 8),
         Some(Command::View(_)) => not_yet("drlisa view", 8),
-        Some(Command::Simulate(_)) => not_yet("drlisa simulate", 3),
+        Some(Command::Simulate(args)) => simulate(&args),
         Some(Command::Map(_)) => not_yet("drlisa map", 4),
         Some(Command::Train(_)) => not_yet("drlisa train", 6),
         Some(Command::Localize(_)) => not_yet("drlisa localize", 7),
         Some(Command::Eval(_)) => not_yet("drlisa eval", 7),
         Some(Command::Bench(_)) => not_yet("drlisa bench", 9),
-        Some(Command::Export(_)) => not_yet("drlisa export", 8),
+        Some(Command::Export(args)) => export(&args),
         Some(Command::Info(args)) => info(&args),
     }
 }
@@ -266,6 +284,96 @@ fn run(cli: Cli) -> Result<()> {
 /// Commands of the contract that this build does not have yet say so plainly instead of pretending.
 fn not_yet(what: &str, issue: u32) -> Result<()> {
     bail!("`{what}` is not available in this build yet (it lands with issue #{issue})")
+}
+
+/// An indicatif bar behind the core's progress trait.
+struct Bar(indicatif::ProgressBar);
+
+impl Bar {
+    fn new() -> Bar {
+        let bar = indicatif::ProgressBar::new(1);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{spinner} {msg:28} [{bar:40}] {pos}/{len} ({elapsed}, eta {eta})")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        Bar(bar)
+    }
+}
+
+impl drlisa::progress::Progress for Bar {
+    fn update(&self, stage: &str, done: u64, total: u64) {
+        self.0.set_length(total);
+        self.0.set_position(done);
+        self.0.set_message(stage.to_string());
+    }
+}
+
+fn simulate(args: &SimulateArgs) -> Result<()> {
+    use drlisa::sim::{Route as R, SimConfig};
+    if args.trajectory.is_some() {
+        bail!("--trajectory (following a recorded Boreas trajectory) is not available in this build yet (issue #3)");
+    }
+    let mut cfg = SimConfig {
+        route: match args.route {
+            Route::Suburbs => R::Suburbs,
+            Route::Industrial => R::Industrial,
+            Route::Regional => R::Regional,
+            Route::Farm => R::Farm,
+        },
+        seed: args.seed,
+        frames: args.frames,
+        repeats: args.repeats,
+        repeat_lidar: args.repeat_lidar,
+        ..SimConfig::default()
+    };
+    cfg.radar.bins = args.radar_bins;
+    cfg.lidar.columns = args.lidar_columns;
+    cfg.lidar.rate_hz = args.lidar_hz;
+    let bar = Bar::new();
+    let start = std::time::Instant::now();
+    let out = drlisa::sim::simulate(&cfg, &args.out, &bar)?;
+    bar.0.finish_and_clear();
+    println!("world   {}", out.world_dir.display());
+    println!("teach   {}", out.teach.display());
+    for r in &out.repeats {
+        println!("repeat  {}", r.display());
+    }
+    println!("simulated {} radar frames per sequence in {:.1} s", cfg.frames, start.elapsed().as_secs_f64());
+    Ok(())
+}
+
+fn export(args: &ExportArgs) -> Result<()> {
+    let seq = drlisa::Sequence::open(&args.seq)?;
+    if args.out.extension().and_then(|e| e.to_str()) != Some("png") {
+        bail!("{}: only PNG export is available in this build (SVG lands with issue #8)", args.out.display());
+    }
+    let frame = seq.radar.get(args.frame).with_context(|| {
+        format!("{}: no radar frame {} (the sequence has {})", seq.root.display(), args.frame, seq.radar.len())
+    })?;
+    let img: image::DynamicImage = match args.figure {
+        Figure::Polar => {
+            let scan = drlisa::dataset::RadarPng::read(&frame.path)?;
+            let res = drlisa::dataset::radar_png::resolution_for_stamp(frame.timestamp_us);
+            drlisa::figures::radar_polar_and_cartesian(&scan, res, seq.calib.misc.radar_offset, 80.0).into()
+        }
+        Figure::Lidar => {
+            let nearest = seq
+                .lidar
+                .iter()
+                .min_by_key(|l| (l.timestamp_us - frame.timestamp_us).abs())
+                .with_context(|| format!("{}: the sequence has no lidar scans", seq.root.display()))?;
+            let scan = drlisa::dataset::LidarScan::read(&nearest.path)?;
+            drlisa::figures::lidar_bev(&scan, 80.0, 800).into()
+        }
+        Figure::Patch => return not_yet("drlisa export --figure patch", 8),
+        Figure::Cost => return not_yet("drlisa export --figure cost", 8),
+        Figure::Trajectory => return not_yet("drlisa export --figure trajectory", 8),
+        Figure::Waveform => return not_yet("drlisa export --figure waveform", 8),
+    };
+    img.save(&args.out).with_context(|| format!("writing {}", args.out.display()))?;
+    println!("wrote {}", args.out.display());
+    Ok(())
 }
 
 fn info(args: &InfoArgs) -> Result<()> {

@@ -122,7 +122,7 @@ fn malformed_csv_row_and_nan_pose() {
     f[0] = "12.5e3".into();
     lines[1] = f.join(",");
     std::fs::write(&path, lines.join("\n")).unwrap();
-    names(&PoseTable::read(&path).unwrap_err(), &path, &["line 2", "not an integer"]);
+    names(&PoseTable::read(&path).unwrap_err(), &path, &["line 2", "not a timestamp"]);
 
     // The same failures surface through Sequence::open, naming the CSV.
     names(&Sequence::open(&seq).unwrap_err(), &path, &["line 2"]);

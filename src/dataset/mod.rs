@@ -11,6 +11,7 @@
 
 pub mod calib;
 pub mod lidar_bin;
+pub mod odometry;
 pub mod poses;
 pub mod radar_png;
 pub mod results;
@@ -18,6 +19,7 @@ pub mod sequence;
 
 pub use calib::{Calibration, MiscCalibration};
 pub use lidar_bin::{LidarPoint, LidarScan};
+pub use odometry::{Odometry, OdometryRecord};
 pub use poses::{PoseRecord, PoseTable};
 pub use radar_png::RadarPng;
 pub use results::{LocalizationResults, ResultRow};
@@ -86,21 +88,23 @@ pub(crate) fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), DatasetError>
     std::fs::write(path, bytes).map_err(|e| DatasetError::io(path, e))
 }
 
-/// The timestamp a Boreas file name encodes, converted to integer microseconds. Like pyboreas
-/// `get_time_from_filename`, a 16-digit stem is µs and a longer one (e.g. 19 digits, ns) is scaled by its digit
-/// count; shorter stems (≤ 10 digits) are seconds.
+/// The timestamp a Boreas file name (or pose row) encodes, converted to integer microseconds. Like pyboreas
+/// `get_time_from_filename`, a 16-digit stamp is µs and a longer one (e.g. 19 digits, ns) is scaled by its digit
+/// count; shorter ones (≤ 10 digits) are seconds. Stamps with leading zeros, or that convert to a time outside
+/// 2001–2286 (where µs stamps have exactly 16 digits, so that writing and reading them round-trips), are refused.
 pub fn stamp_to_micros(stem: &str) -> Option<i64> {
-    if stem.is_empty() || stem.len() > 19 || !stem.bytes().all(|b| b.is_ascii_digit()) {
+    if stem.is_empty() || stem.len() > 19 || stem.starts_with('0') || !stem.bytes().all(|b| b.is_ascii_digit()) {
         return None;
     }
     let value: i64 = stem.parse().ok()?;
     let digits = stem.len();
-    Some(match digits {
+    let micros = match digits {
         16 => value,
         17.. => value / 10i64.pow(digits as u32 - 16),
         11..=15 => value.checked_mul(10i64.pow(16 - digits as u32))?,
         _ => value.checked_mul(1_000_000)?,
-    })
+    };
+    (1_000_000_000_000_000..10_000_000_000_000_000).contains(&micros).then_some(micros)
 }
 
 /// The µs timestamp of a file named `<stamp>.<ext>`.
@@ -121,5 +125,9 @@ mod tests {
         assert_eq!(stamp_to_micros("12a4"), None);
         assert_eq!(stamp_to_micros(""), None);
         assert_eq!(stamp_to_micros("-1"), None);
+        // Found by the fuzzer: leading zeros and pre-2001 times would not survive a write and re-read.
+        assert_eq!(stamp_to_micros("0001628184886801550"), None);
+        assert_eq!(stamp_to_micros("999999999999999"), Some(9_999_999_999_999_990));
+        assert_eq!(stamp_to_micros("99"), None);
     }
 }

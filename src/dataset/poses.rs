@@ -58,7 +58,9 @@ impl PoseRecord {
         if fields.len() != COLUMNS {
             return Err(format!("{} columns, expected {COLUMNS}", fields.len()));
         }
-        let time_us = stamp_to_micros(fields[0]).ok_or_else(|| format!("GPSTime {:?} is not an integer", fields[0]))?;
+        let time_us = stamp_to_micros(fields[0]).ok_or_else(|| {
+            format!("GPSTime {:?} is not a timestamp (integer µs or ns since 1970, years 2001–2286)", fields[0])
+        })?;
         let mut v = [0.0; COLUMNS];
         for (i, f) in fields.iter().enumerate().skip(1) {
             let name = HEADER.split(',').nth(i).unwrap_or("?");
