@@ -66,7 +66,7 @@ pub fn simulate(
             let nyaw = dyaw
                 + (cfg.yaw_bias_deg_per_10m * len / 10.0).to_radians()
                 + (cfg.yaw_noise_deg_per_10m * len / 10.0).to_radians() * rng.normal();
-            pose = pose * se3::from_rt(DMat3::from_rotation_z(nyaw), DVec3::new(ndx, ndy, 0.0));
+            pose *= se3::from_rt(DMat3::from_rotation_z(nyaw), DVec3::new(ndx, ndy, 0.0));
         }
         let (x, y, yaw) = planar(&pose);
         let (v, w) = velocities[k];

@@ -236,7 +236,7 @@ impl Terrain {
             Route::Industrial => (0.25, 400.0, 2),
             Route::Regional => (1.2, 420.0, 3),
             // Rolling fields: slopes of several degrees, so the vehicle really rolls and pitches.
-            Route::Farm => (3.2, 170.0, 4),
+            Route::Farm => (1.7, 190.0, 4),
         };
         let waves = (0..n)
             .map(|k| {
@@ -518,25 +518,10 @@ impl World {
         }
     }
 
-    fn add_object(
-        &mut self,
-        kind: &str,
-        permanence: Permanence,
-        p: DVec3,
-        yaw: f64,
-        s: f64,
-        lat: f64,
-        mesh: MaterialMesh,
-    ) {
-        self.objects.push(Object {
-            kind: kind.into(),
-            permanence,
-            position: p.to_array(),
-            heading: yaw,
-            s,
-            lateral: lat,
-        });
-        if permanence == Permanence::Changeable {
+    fn add_object(&mut self, object: Object, mesh: MaterialMesh) {
+        let changeable = object.permanence == Permanence::Changeable;
+        self.objects.push(object);
+        if changeable {
             self.changeable.push((self.objects.len() - 1, mesh));
         } else {
             self.static_mesh.append(&mesh);
@@ -557,7 +542,15 @@ impl World {
             }
             let mut m = MaterialMesh::default();
             build(&mut m, p, yaw);
-            w.add_object(kind, perm, p, yaw, s, side * lat, m);
+            let object = Object {
+                kind: kind.into(),
+                permanence: perm,
+                position: p.to_array(),
+                heading: yaw,
+                s,
+                lateral: side * lat,
+            };
+            w.add_object(object, m);
         };
         match self.route {
             Route::Suburbs => {

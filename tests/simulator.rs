@@ -1,0 +1,301 @@
+//! The simulator: determinism, Boreas-layout output that pyboreas reads, and the physics the paper relies on
+//! (ground returns that move with pitch, Doppler shifts between chirps, real roll and pitch on `farm`).
+
+mod common;
+
+use drlisa::dataset::{PoseTable, RadarPng, Sequence};
+use drlisa::progress::Silent;
+use drlisa::se3;
+use drlisa::sim::radar::{RadarConfig, RadarMotion, simulate_scan};
+use drlisa::sim::scene::Scene;
+use drlisa::sim::world::{GRASS, MaterialMesh, WALL, World, WorldConfig};
+use drlisa::sim::{Route, SimConfig, drive, simulate};
+use glam::{DMat3, DMat4, DVec3};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+fn small(route: Route, seed: u64) -> SimConfig {
+    let mut cfg = SimConfig { route, seed, frames: 3, traffic: 3, ..SimConfig::default() };
+    cfg.radar.bins = 1200;
+    cfg.lidar.columns = 96;
+    cfg.lidar.beams = 32;
+    cfg.world.terrain_margin_m = 60.0;
+    cfg.world.terrain_step_m = 5.0;
+    cfg
+}
+
+fn files(root: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.insert(p.strip_prefix(root).unwrap().display().to_string(), std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn same_seed_same_bytes_different_seed_different_world() {
+    let (a, b, c) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    simulate(&small(Route::Suburbs, 5), a.path(), &Silent).unwrap();
+    simulate(&small(Route::Suburbs, 5), b.path(), &Silent).unwrap();
+    simulate(&small(Route::Suburbs, 6), c.path(), &Silent).unwrap();
+    let (fa, fb) = (files(a.path()), files(b.path()));
+    assert!(fa.len() > 20, "{} files", fa.len());
+    assert_eq!(fa.keys().collect::<Vec<_>>(), fb.keys().collect::<Vec<_>>());
+    for (k, v) in &fa {
+        assert!(v == &fb[k], "{k} differs between two runs with the same seed");
+    }
+    let obj = |d: &Path, s: u64| std::fs::read(d.join(format!("sim-suburbs-s{s}-world/static.obj"))).unwrap();
+    assert_ne!(obj(a.path(), 5), obj(c.path(), 6));
+}
+
+#[test]
+fn generated_sequences_read_in_drlisa_and_pyboreas() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = small(Route::Industrial, 2);
+    cfg.frames = 4;
+    let out = simulate(&cfg, dir.path(), &Silent).unwrap();
+    for seq_dir in std::iter::once(&out.teach).chain(&out.repeats) {
+        let seq = Sequence::open(seq_dir).unwrap();
+        assert_eq!(seq.radar.len(), 4);
+        let summary = seq.summary().unwrap();
+        assert!(summary.sensors.iter().all(|s| s.frames_without_pose.unwrap_or(0) == 0));
+        assert!(summary.radar.as_ref().unwrap().alternating_chirps);
+        let odo = drlisa::dataset::Odometry::read(&seq_dir.join("odometry/radar_odometry.csv")).unwrap();
+        assert_eq!(
+            odo.rows.iter().map(|r| r.time_us).collect::<Vec<_>>(),
+            seq.radar.iter().map(|f| f.timestamp_us).collect::<Vec<_>>()
+        );
+    }
+    assert!(Sequence::open(&out.teach).unwrap().lidar.len() >= 9);
+    assert!(Sequence::open(&out.repeats[0]).unwrap().lidar.is_empty());
+    // pyboreas: every radar PNG through load_radar, every pose CSV through read_traj_file_gt2.
+    let script = r#"
+import sys, glob, os, json, numpy as np
+from pyboreas.utils.radar import load_radar
+from pyboreas.utils.odometry import read_traj_file_gt2
+out = {}
+for seq in sys.argv[1:]:
+    scans = []
+    for f in sorted(glob.glob(os.path.join(seq, "radar", "*.png"))):
+        ts, az, chirp, fft, res = load_radar(f)
+        scans.append({"t": int(ts[199, 0]), "res": res, "up": int(chirp.sum()), "shape": list(fft.shape),
+                      "sum": int(np.round(fft * 255.0).astype(np.int64).sum())})
+    poses = {}
+    for s in ["radar", "lidar"]:
+        p = os.path.join(seq, "applanix", s + "_poses.csv")
+        if os.path.exists(p):
+            T, t = read_traj_file_gt2(p, dim=3)
+            poses[s] = [x.tolist() for x in T]
+    out[seq] = {"scans": scans, "poses": poses}
+print(json.dumps(out))
+"#;
+    let args: Vec<String> = std::iter::once(&out.teach).chain(&out.repeats).map(|p| p.display().to_string()).collect();
+    let v: serde_json::Value =
+        serde_json::from_str(&common::run_python(script, &args.iter().map(String::as_str).collect::<Vec<_>>()))
+            .unwrap();
+    for seq_dir in std::iter::once(&out.teach).chain(&out.repeats) {
+        let seq = Sequence::open(seq_dir).unwrap();
+        let entry = &v[seq_dir.display().to_string()];
+        let scans = entry["scans"].as_array().unwrap();
+        assert_eq!(scans.len(), seq.radar.len());
+        for (k, s) in scans.iter().enumerate() {
+            let ours = seq.radar_scan(k).unwrap();
+            assert_eq!(s["t"].as_i64().unwrap(), seq.radar[k].timestamp_us, "scan stamp is azimuth 199's time");
+            assert_eq!(s["res"].as_f64().unwrap(), 0.04381);
+            assert_eq!(s["up"].as_u64().unwrap(), 200);
+            assert_eq!(s["shape"], serde_json::json!([400, 1200]));
+            let zeroed = (2.5f64 / 0.04381).round() as usize;
+            let sum: u64 = (0..400).map(|i| ours.power_row(i)[zeroed..].iter().map(|&b| b as u64).sum::<u64>()).sum();
+            assert_eq!(s["sum"].as_u64().unwrap(), sum);
+        }
+        for (sensor, table) in [("radar", &seq.radar_poses), ("lidar", &seq.lidar_poses)] {
+            let Some(table) = table else { continue };
+            let theirs = entry["poses"][sensor].as_array().unwrap();
+            assert_eq!(theirs.len(), table.rows.len());
+            for (row, m) in table.rows.iter().zip(theirs) {
+                let m: Vec<Vec<f64>> = serde_json::from_value(m.clone()).unwrap();
+                let ours = se3::to_rows4(&row.pose());
+                for r in 0..4 {
+                    for c in 0..4 {
+                        assert!((ours[r][c] - m[r][c]).abs() < 1e-9);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// A radar at a fixed pose with a fixed velocity.
+struct Fixed {
+    pose: DMat4,
+    velocity: DVec3,
+}
+
+impl RadarMotion for Fixed {
+    fn pose(&self, _: i64) -> DMat4 {
+        self.pose
+    }
+    fn velocity(&self, _: i64) -> DVec3 {
+        self.velocity
+    }
+}
+
+/// Boreas-like radar orientation (x forward, y right, z down) in a z-up world, pitched nose-up by `pitch_deg`.
+fn radar_pose(height: f64, pitch_deg: f64) -> DMat4 {
+    let boreas = se3::rows3([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]);
+    se3::from_rt(DMat3::from_rotation_y(-pitch_deg.to_radians()) * boreas, DVec3::new(0.0, 0.0, height))
+}
+
+/// Range-compensated, power-weighted mean depression angle (degrees) of the ground returns beyond `min_range` of rows within
+/// ±`half` rows of `centre`, for a radar `h` m above flat ground: the band's position as an angle.
+fn band_depression(clean: &[f32], cfg: &RadarConfig, centre: i64, half: i64, h: f64, min_range: f64) -> f64 {
+    let (mut s, mut w) = (0.0, 0.0);
+    for di in -half..=half {
+        let i = (centre + di).rem_euclid(400) as usize;
+        for j in 0..cfg.bins {
+            let r = j as f64 * cfg.resolution_m + cfg.range_offset_m;
+            if r < min_range {
+                continue;
+            }
+            // Undo the R⁻² spreading so that each depression counts by its beam gain alone.
+            let p = clean[i * cfg.bins + j] as f64 * r * r;
+            s += p * (h / r).asin().to_degrees();
+            w += p;
+        }
+    }
+    s / w
+}
+
+#[test]
+fn ground_band_moves_with_pitch_as_h_over_sin_depression() {
+    // Flat ground, nothing else; the beam axis tilted 3° down, the radar 3 m up.
+    let mut ground = MaterialMesh::default();
+    ground.mesh.vertices = vec![
+        [-300.0, -300.0, 0.0].into(),
+        [300.0, -300.0, 0.0].into(),
+        [300.0, 300.0, 0.0].into(),
+        [-300.0, 300.0, 0.0].into(),
+    ];
+    ground.mesh.triangles = vec![[0, 1, 2], [0, 2, 3]];
+    ground.material = vec![GRASS, GRASS];
+    let scene = Scene::default().with(&ground, Vec::new());
+    // Full Boreas-RT width (300 m) so the band is not cut by the maximum range, and the fan beam's main lobe
+    // alone (sidelobes are tested by eye in the exported scans).
+    let cfg = RadarConfig {
+        bins: 6848,
+        beam_tilt_deg: -3.0,
+        elevation_sidelobe_db: -60.0,
+        multipath: false,
+        speckle: false,
+        ..RadarConfig::default()
+    };
+    let h = 3.0;
+    let band = |pitch: f64, centre: i64| {
+        let motion = Fixed { pose: radar_pose(h, pitch), velocity: DVec3::ZERO };
+        let scan = simulate_scan(&cfg, &[&scene], &motion, 1_733_300_000_000_000, 0, 1);
+        band_depression(&scan.clean, &cfg, centre, 25, h, 12.0)
+    };
+    // The band sits where the beam meets the ground, at depression δ₀ with the radar level, i.e. at range
+    // h/sin δ₀. Pitching nose-up by p moves it to depression δ₀ − p ahead (range h/sin(δ₀ − p)) and δ₀ + p behind.
+    let d0 = band(0.0, 0);
+    let mut report = vec![format!("level: band depression {d0:.2}° (h/sin δ = {:.1} m)", h / d0.to_radians().sin())];
+    for pitch in [1.0, -1.0] {
+        for (centre, sign) in [(0i64, -1.0), (200, 1.0)] {
+            let expected = d0 + sign * pitch;
+            let got = band(pitch, centre);
+            report.push(format!(
+                "pitch {pitch:+}° {}: depression {got:.2}° (range {:.1} m), predicted {expected:.2}° (range {:.1} m)",
+                if centre == 0 { "ahead " } else { "behind" },
+                h / got.to_radians().sin(),
+                h / expected.to_radians().sin()
+            ));
+            // Stated tolerance: 0.2° of depression (≈ 6 % of range at these angles).
+            assert!((got - expected).abs() < 0.2, "{}", report.join("\n"));
+        }
+    }
+    println!("{}", report.join("\n"));
+}
+
+#[test]
+fn doppler_shifts_up_and_down_chirps_by_two_beta_v_over_res() {
+    // A wall 40 m ahead, the radar moving forward at 15 m/s.
+    let mut wall = MaterialMesh::default();
+    wall.add_box(DVec3::new(40.0, 0.0, -20.0), 0.0, DVec3::new(0.5, 60.0, 40.0), WALL);
+    let scene = Scene::default().with(&wall, Vec::new());
+    let cfg = RadarConfig { multipath: false, speckle: false, ..RadarConfig::default() };
+    let v = 15.0;
+    let scan = simulate_scan(
+        &cfg,
+        &[&scene],
+        &Fixed { pose: radar_pose(0.0, 0.0), velocity: DVec3::new(v, 0.0, 0.0) },
+        1_733_300_000_000_000,
+        0,
+        1,
+    );
+    // Power-weighted centroid of the wall return per row, up- minus down-chirp rows near azimuth 0.
+    let centroid = |i: usize| {
+        let row = &scan.clean[i * cfg.bins..(i + 1) * cfg.bins];
+        let (mut s, mut w) = (0.0, 0.0);
+        for (j, p) in row.iter().enumerate().skip(800).take(400) {
+            s += j as f64 * *p as f64;
+            w += *p as f64;
+        }
+        s / w
+    };
+    let (mut up, mut down) = (Vec::new(), Vec::new());
+    for i in (0..6).chain(394..400) {
+        let c = centroid(i);
+        if scan.png.is_up_chirp(i) { up.push(c) } else { down.push(c) }
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let shift = mean(&down) - mean(&up);
+    let expected = 2.0 * cfg.doppler_beta * v / cfg.resolution_m;
+    println!("down − up chirp shift {shift:.2} bins, 2βv/res = {expected:.2} bins");
+    // Rows near azimuth 0 see v·û ≈ v·cos(a) with |a| ≤ 5°: within 0.5 bin of the boresight value.
+    assert!((shift - expected).abs() < 0.5, "{shift} vs {expected}");
+}
+
+#[test]
+fn farm_drives_have_several_degrees_of_roll_and_pitch() {
+    let world = World::generate(Route::Farm, 3, 800.0, &WorldConfig { terrain_margin_m: 30.0, terrain_step_m: 10.0 });
+    let d = drive::Drive::plan(&world, drive::DriveConfig::default(), 1_733_300_000_000_000, 45.0, 3);
+    let (mut roll, mut pitch) = (Vec::new(), Vec::new());
+    for k in 0..90 {
+        let t = d.vehicle_pose(&world, 1_733_300_000_000_000 + k * 500_000);
+        let c = se3::rotation(&t);
+        pitch.push(c.col(0).z.asin().to_degrees());
+        roll.push(c.col(1).z.asin().to_degrees());
+    }
+    let span = |v: &[f64]| v.iter().cloned().fold(f64::MIN, f64::max) - v.iter().cloned().fold(f64::MAX, f64::min);
+    println!("farm: pitch span {:.1}°, roll span {:.1}°", span(&pitch), span(&roll));
+    assert!(span(&pitch) > 3.0 && span(&roll) > 2.0);
+}
+
+#[test]
+fn repeat_poses_differ_from_teach_by_a_lateral_offset() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = small(Route::Suburbs, 9);
+    cfg.frames = 6;
+    let out = simulate(&cfg, dir.path(), &Silent).unwrap();
+    let teach = PoseTable::read(&out.teach.join("applanix/radar_poses.csv")).unwrap();
+    let repeat = PoseTable::read(&out.repeats[0].join("applanix/radar_poses.csv")).unwrap();
+    let first = RadarPng::read(&Sequence::open(&out.repeats[0]).unwrap().radar[0].path).unwrap();
+    assert_eq!(first.bins, 1200);
+    // Both drives follow the same road: each repeat position is within a lane width of the teach path.
+    for r in &repeat.rows {
+        let d = teach
+            .rows
+            .iter()
+            .map(|t| ((r.easting - t.easting).powi(2) + (r.northing - t.northing).powi(2)).sqrt())
+            .fold(f64::MAX, f64::min);
+        assert!(d < 6.0, "repeat strays {d} m from the teach path");
+    }
+}
