@@ -4,5 +4,6 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/env.sh
 cargo build --release
-# Until the viewer lands (issue #8) the main job is the sequence summary of the shipped real Boreas ground truth.
-exec target/release/drlisa info --seq tests/fixtures/real-boreas/boreas-2021-08-05-13-34 "$@"
+# Until the viewer lands (issue #8) the main job is the demo data: generated on first use into the cache
+# (≈1 min, ≈450 MB), then summarized.
+exec target/release/drlisa demo "$@"

@@ -39,6 +39,8 @@ enum Command {
     Info(InfoArgs),
     /// Export a figure from core data, headless.
     Export(ExportArgs),
+    /// Generate the built-in demo data on first use (cached) and summarize it.
+    Demo,
 }
 
 #[derive(Args, Debug)]
@@ -278,6 +280,7 @@ fn run(cli: Cli) -> Result<()> {
         Some(Command::Bench(_)) => not_yet("drlisa bench", 9),
         Some(Command::Export(args)) => export(&args),
         Some(Command::Info(args)) => info(&args),
+        Some(Command::Demo) => demo(),
     }
 }
 
@@ -374,6 +377,37 @@ fn export(args: &ExportArgs) -> Result<()> {
     img.save(&args.out).with_context(|| format!("writing {}", args.out.display()))?;
     println!("wrote {}", args.out.display());
     Ok(())
+}
+
+fn demo() -> Result<()> {
+    let dir = drlisa::sim::demo::demo_dir();
+    let cached = dir.join("COMPLETE").exists();
+    let bar = Bar::new();
+    let start = std::time::Instant::now();
+    let out = drlisa::sim::demo::ensure(&bar)?;
+    bar.0.finish_and_clear();
+    if cached {
+        println!("demo data (cached): {}", dir.display());
+    } else {
+        println!("generated the demo data in {:.1} s: {}", start.elapsed().as_secs_f64(), dir.display());
+    }
+    println!("size on disk: {:.1} MB\n", dir_size(&dir) as f64 / 1e6);
+    for seq in std::iter::once(&out.teach).chain(&out.repeats) {
+        println!("{}\n", drlisa::Sequence::open(seq)?.summary()?);
+    }
+    Ok(())
+}
+
+fn dir_size(dir: &std::path::Path) -> u64 {
+    std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| {
+            let p = e.path();
+            if p.is_dir() { dir_size(&p) } else { e.metadata().map(|m| m.len()).unwrap_or(0) }
+        })
+        .sum()
 }
 
 fn info(args: &InfoArgs) -> Result<()> {

@@ -8,6 +8,7 @@
 //! ```
 //! The output is a deterministic function of the configuration: the same seed gives byte-identical files.
 
+pub mod demo;
 pub mod drive;
 pub mod lidar;
 pub mod odometry;
@@ -29,6 +30,10 @@ use scene::Scene;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use world::{MaterialMesh, World, WorldConfig};
+
+/// Version of the sensor and world models: bump it when generated data changes for the same configuration, so
+/// that cached demo data is regenerated.
+pub const GENERATOR_VERSION: u32 = 2;
 
 /// Everything that determines a simulation. Serialized to `sim.json` next to the data.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -342,7 +347,7 @@ fn write_drive(
 
 fn sim_json(cfg: &SimConfig, world: &World, setups: &[DriveSetup]) -> serde_json::Value {
     serde_json::json!({
-        "generator": format!("drlisa {}", env!("CARGO_PKG_VERSION")),
+        "generator": format!("drlisa {} (models v{GENERATOR_VERSION})", env!("CARGO_PKG_VERSION")),
         "config": cfg,
         "materials": world::MATERIALS,
         "terrain": world.terrain,

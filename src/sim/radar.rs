@@ -218,7 +218,8 @@ pub fn simulate_scan(
                 let power = weight * hit.material.radar_backscatter(cos_i) / (hit.t * hit.t);
                 // Doppler: the radial velocity of the radar relative to the surface.
                 let radial = (v_local - hit.velocity).dot(d);
-                let r_meas = hit.t - c_sign * cfg.doppler_beta * radial;
+                let depth = hit.material.volume_depth_m * rng.exp1();
+                let r_meas = hit.t + depth - c_sign * cfg.doppler_beta * radial;
                 deposit(row, r_meas, power);
                 if cfg.multipath && hit.material.is_ground && weight > 1e-9 {
                     // Radar → ground → object → radar: the ghost sits at half the total path.

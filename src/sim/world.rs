@@ -53,6 +53,9 @@ pub struct Material {
     pub lidar_reflectivity: f64,
     /// Whether this is terrain (the multipath mirror and ground returns).
     pub is_ground: bool,
+    /// Mean depth below the surface that radar echoes come from, m: rough surfaces and vegetation return from
+    /// a volume, which thickens and speckles their returns.
+    pub volume_depth_m: f64,
 }
 
 impl Material {
@@ -63,8 +66,9 @@ impl Material {
     }
 }
 
-const fn mat(name: &'static str, d: f64, de: f64, s: f64, se: f64, lidar: f64, ground: bool) -> Material {
+const fn mat(name: &'static str, d: f64, de: f64, s: f64, se: f64, lidar: f64, ground: bool, depth: f64) -> Material {
     Material {
+        volume_depth_m: depth,
         name,
         radar_diffuse: d,
         diffuse_exp: de,
@@ -77,17 +81,17 @@ const fn mat(name: &'static str, d: f64, de: f64, s: f64, se: f64, lidar: f64, g
 
 /// The material table; objects refer to it by index.
 pub const MATERIALS: [Material; 11] = [
-    mat("grass", 0.15, 0.0, 0.0, 1.0, 0.35, true),
-    mat("asphalt", 0.012, 0.0, 0.0, 1.0, 0.12, true),
-    mat("wall", 0.3, 1.0, 1.2, 20.0, 0.55, false),
-    mat("roof", 0.2, 1.0, 0.6, 20.0, 0.3, false),
-    mat("car", 0.5, 1.0, 3.0, 8.0, 0.6, false),
-    mat("metal", 0.5, 1.0, 2.5, 6.0, 0.7, false),
-    mat("wood", 0.2, 1.0, 0.3, 10.0, 0.45, false),
-    mat("foliage", 0.12, 0.5, 0.0, 1.0, 0.4, false),
-    mat("curb", 0.25, 1.0, 0.5, 10.0, 0.5, false),
-    mat("hedge", 0.15, 0.5, 0.0, 1.0, 0.35, false),
-    mat("guardrail", 0.4, 1.0, 3.0, 30.0, 0.8, false),
+    mat("grass", 0.15, 0.0, 0.0, 1.0, 0.35, true, 0.05),
+    mat("asphalt", 0.012, 0.0, 0.0, 1.0, 0.12, true, 0.02),
+    mat("wall", 0.3, 1.0, 1.2, 20.0, 0.55, false, 0.12),
+    mat("roof", 0.2, 1.0, 0.6, 20.0, 0.3, false, 0.1),
+    mat("car", 0.5, 1.0, 3.0, 8.0, 0.6, false, 0.25),
+    mat("metal", 0.5, 1.0, 2.5, 6.0, 0.7, false, 0.05),
+    mat("wood", 0.2, 1.0, 0.3, 10.0, 0.45, false, 0.08),
+    mat("foliage", 0.45, 0.3, 0.0, 1.0, 0.4, false, 0.8),
+    mat("curb", 0.25, 1.0, 0.5, 10.0, 0.5, false, 0.05),
+    mat("hedge", 0.4, 0.3, 0.0, 1.0, 0.35, false, 0.5),
+    mat("guardrail", 0.4, 1.0, 3.0, 30.0, 0.8, false, 0.05),
 ];
 
 pub const GRASS: u16 = 0;
