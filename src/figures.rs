@@ -83,3 +83,28 @@ pub fn radar_polar_and_cartesian(
     image::imageops::replace(&mut out, &cart, (polar.width() + gap) as i64, 0);
     out
 }
+
+/// A `[rows][bins]` float image as grey levels, `max` mapping to white.
+pub fn polar_f32(values: &[f32], bins: usize, max: f32) -> GrayImage {
+    let rows = values.len() / bins.max(1);
+    GrayImage::from_fn(bins as u32, rows as u32, |x, y| {
+        Luma([(255.0 * (values[y as usize * bins + x as usize] / max).clamp(0.0, 1.0)).round() as u8])
+    })
+}
+
+/// Raw, range-corrected and filtered polar images stacked top to bottom (each resized to `width`×`height`).
+pub fn preprocessing_stages(
+    raw: &GrayImage,
+    corrected: &GrayImage,
+    filtered: &GrayImage,
+    width: u32,
+    height: u32,
+) -> GrayImage {
+    let gap = 12;
+    let mut out = GrayImage::from_pixel(width, 3 * height + 2 * gap, Luma([255]));
+    for (k, img) in [raw, corrected, filtered].into_iter().enumerate() {
+        let r = image::imageops::resize(img, width, height, image::imageops::FilterType::Triangle);
+        image::imageops::replace(&mut out, &r, 0, (k as u32 * (height + gap)) as i64);
+    }
+    out
+}

@@ -6,6 +6,7 @@
 //! - [`dataset`]: the Boreas layout — radar PNG, lidar `.bin`, pose CSVs, calibration, sequences, result files.
 //! - [`mesh`]: triangle meshes (OBJ) and the BVH ray tracer shared by patches and the simulator.
 //! - [`patch`]: 61×61 lidar range patches per radar azimuth.
+//! - [`radar`]: polar scans, range/Doppler correction, the per-azimuth filter, CFAR points.
 //! - [`sim`]: the simulator of procedural worlds and Boreas-layout sequences.
 //! - [`runtime`]: the compute device libtorch sees.
 
@@ -14,6 +15,7 @@ pub mod figures;
 pub mod mesh;
 pub mod patch;
 pub mod progress;
+pub mod radar;
 pub mod runtime;
 pub mod se3;
 pub mod sim;

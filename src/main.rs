@@ -239,6 +239,8 @@ enum Figure {
     Waveform,
     /// Bird's-eye view of the lidar scan nearest the radar frame.
     Lidar,
+    /// The radar scan raw, range/Doppler-corrected and filtered, stacked (0–120 m).
+    Filtered,
 }
 
 #[derive(Args, Debug)]
@@ -368,6 +370,44 @@ fn export(args: &ExportArgs) -> Result<()> {
                 .with_context(|| format!("{}: the sequence has no lidar scans", seq.root.display()))?;
             let scan = drlisa::dataset::LidarScan::read(&nearest.path)?;
             drlisa::figures::lidar_bev(&scan, 80.0, 800).into()
+        }
+        Figure::Filtered => {
+            use drlisa::radar::{FilterConfig, PolarScan, correct_ranges, preprocess};
+            let png = drlisa::dataset::RadarPng::read(&frame.path)?;
+            let res = drlisa::dataset::radar_png::resolution_for_stamp(frame.timestamp_us);
+            let scan = PolarScan::from_png(&png, res);
+            // Doppler from the sequence's radar odometry when it has one.
+            let odo_path = seq.root.join(drlisa::dataset::odometry::RELATIVE_PATH);
+            let velocity = if odo_path.exists() {
+                let odo = drlisa::dataset::Odometry::read(&odo_path)?;
+                odo.find(frame.timestamp_us).map(|r| glam::DVec3::new(r.vx, r.vy, 0.0))
+            } else {
+                None
+            };
+            let v = |_: usize| velocity.unwrap_or_default();
+            let misc = seq.calib.misc;
+            let corrected = correct_ranges(
+                &scan,
+                misc.radar_offset,
+                misc.radar_doppler_beta,
+                velocity.map(|_| &v as &dyn Fn(usize) -> glam::DVec3),
+            );
+            let cfg = FilterConfig::default();
+            let filtered = preprocess(&corrected, &cfg);
+            let n = cfg.output_bins.min(scan.bins);
+            let crop = |s: &PolarScan| -> Vec<f32> { (0..s.azimuths()).flat_map(|i| s.row(i)[..n].to_vec()).collect() };
+            let fmax = filtered.iter().cloned().fold(0.0f32, f32::max).max(1e-6);
+            let f: Vec<f32> = (0..scan.azimuths())
+                .flat_map(|i| filtered[i * cfg.output_bins..i * cfg.output_bins + n].to_vec())
+                .collect();
+            drlisa::figures::preprocessing_stages(
+                &drlisa::figures::polar_f32(&crop(&scan), n, 1.0),
+                &drlisa::figures::polar_f32(&crop(&corrected), n, 1.0),
+                &drlisa::figures::polar_f32(&f, n, fmax),
+                1600,
+                400,
+            )
+            .into()
         }
         Figure::Patch => return not_yet("drlisa export --figure patch", 8),
         Figure::Cost => return not_yet("drlisa export --figure cost", 8),

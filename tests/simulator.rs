@@ -6,7 +6,7 @@ mod common;
 use drlisa::dataset::{PoseTable, RadarPng, Sequence};
 use drlisa::progress::Silent;
 use drlisa::se3;
-use drlisa::sim::radar::{RadarConfig, RadarMotion, simulate_scan};
+use drlisa::sim::radar::{FixedMotion, RadarConfig, simulate_scan};
 use drlisa::sim::scene::Scene;
 use drlisa::sim::world::{GRASS, MaterialMesh, WALL, World, WorldConfig};
 use drlisa::sim::{Route, SimConfig, drive, simulate};
@@ -133,27 +133,6 @@ print(json.dumps(out))
     }
 }
 
-/// A radar at a fixed pose with a fixed velocity.
-struct Fixed {
-    pose: DMat4,
-    velocity: DVec3,
-}
-
-impl RadarMotion for Fixed {
-    fn pose(&self, _: i64) -> DMat4 {
-        self.pose
-    }
-    fn velocity(&self, _: i64) -> DVec3 {
-        self.velocity
-    }
-}
-
-/// Boreas-like radar orientation (x forward, y right, z down) in a z-up world, pitched nose-up by `pitch_deg`.
-fn radar_pose(height: f64, pitch_deg: f64) -> DMat4 {
-    let boreas = se3::rows3([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]);
-    se3::from_rt(DMat3::from_rotation_y(-pitch_deg.to_radians()) * boreas, DVec3::new(0.0, 0.0, height))
-}
-
 /// Range-compensated, power-weighted mean depression angle (degrees) of the ground returns beyond `min_range` of rows within
 /// ±`half` rows of `centre`, for a radar `h` m above flat ground: the band's position as an angle.
 fn band_depression(clean: &[f32], cfg: &RadarConfig, centre: i64, half: i64, h: f64, min_range: f64) -> f64 {
@@ -199,7 +178,7 @@ fn ground_band_moves_with_pitch_as_h_over_sin_depression() {
     };
     let h = 3.0;
     let band = |pitch: f64, centre: i64| {
-        let motion = Fixed { pose: radar_pose(h, pitch), velocity: DVec3::ZERO };
+        let motion = FixedMotion { pose: common::radar_pose(h, pitch), velocity: DVec3::ZERO };
         let scan = simulate_scan(&cfg, &[&scene], &motion, 1_733_300_000_000_000, 0, 1);
         band_depression(&scan.clean, &cfg, centre, 25, h, 12.0)
     };
@@ -235,7 +214,7 @@ fn doppler_shifts_up_and_down_chirps_by_two_beta_v_over_res() {
     let scan = simulate_scan(
         &cfg,
         &[&scene],
-        &Fixed { pose: radar_pose(0.0, 0.0), velocity: DVec3::new(v, 0.0, 0.0) },
+        &FixedMotion { pose: common::radar_pose(0.0, 0.0), velocity: DVec3::new(v, 0.0, 0.0) },
         1_733_300_000_000_000,
         0,
         1,

@@ -161,6 +161,25 @@ pub trait RadarMotion: Sync {
     fn velocity(&self, t_us: i64) -> DVec3;
 }
 
+/// A radar at one pose with a constant velocity (velocity only enters the Doppler shift): for tests and
+/// controlled experiments.
+#[derive(Clone, Copy, Debug)]
+pub struct FixedMotion {
+    /// `T_local_radar`.
+    pub pose: DMat4,
+    /// Radar velocity in the radar frame, m/s.
+    pub velocity: DVec3,
+}
+
+impl RadarMotion for FixedMotion {
+    fn pose(&self, _: i64) -> DMat4 {
+        self.pose
+    }
+    fn velocity(&self, _: i64) -> DVec3 {
+        self.velocity
+    }
+}
+
 /// Simulates one revolution starting at `t_start_us`. `scan_index` and `seed` pick the random streams.
 pub fn simulate_scan(
     cfg: &RadarConfig,

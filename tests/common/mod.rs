@@ -135,3 +135,9 @@ pub fn run_python(script: &str, args: &[&str]) -> String {
     assert!(out.status.success(), "python failed:\n{}", String::from_utf8_lossy(&out.stderr));
     String::from_utf8(out.stdout).unwrap()
 }
+
+/// Boreas-like radar orientation (x forward, y right, z down) in a z-up world, pitched nose-up by `pitch_deg`.
+pub fn radar_pose(height: f64, pitch_deg: f64) -> glam::DMat4 {
+    let boreas = se3::rows3([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]);
+    se3::from_rt(glam::DMat3::from_rotation_y(-pitch_deg.to_radians()) * boreas, DVec3::new(0.0, 0.0, height))
+}
