@@ -66,7 +66,9 @@ impl Material {
     }
 }
 
-const fn mat(name: &'static str, d: f64, de: f64, s: f64, se: f64, lidar: f64, ground: bool, depth: f64) -> Material {
+/// `radar` is (diffuse, diffuse exponent, specular, specular exponent).
+const fn mat(name: &'static str, radar: [f64; 4], lidar: f64, ground: bool, depth: f64) -> Material {
+    let [d, de, s, se] = radar;
     Material {
         volume_depth_m: depth,
         name,
@@ -81,17 +83,17 @@ const fn mat(name: &'static str, d: f64, de: f64, s: f64, se: f64, lidar: f64, g
 
 /// The material table; objects refer to it by index.
 pub const MATERIALS: [Material; 11] = [
-    mat("grass", 0.15, 0.0, 0.0, 1.0, 0.35, true, 0.05),
-    mat("asphalt", 0.012, 0.0, 0.0, 1.0, 0.12, true, 0.02),
-    mat("wall", 0.3, 1.0, 1.2, 20.0, 0.55, false, 0.12),
-    mat("roof", 0.2, 1.0, 0.6, 20.0, 0.3, false, 0.1),
-    mat("car", 0.5, 1.0, 3.0, 8.0, 0.6, false, 0.25),
-    mat("metal", 0.5, 1.0, 2.5, 6.0, 0.7, false, 0.05),
-    mat("wood", 0.2, 1.0, 0.3, 10.0, 0.45, false, 0.08),
-    mat("foliage", 0.45, 0.3, 0.0, 1.0, 0.4, false, 0.8),
-    mat("curb", 0.25, 1.0, 0.5, 10.0, 0.5, false, 0.05),
-    mat("hedge", 0.4, 0.3, 0.0, 1.0, 0.35, false, 0.5),
-    mat("guardrail", 0.4, 1.0, 3.0, 30.0, 0.8, false, 0.05),
+    mat("grass", [0.15, 0.0, 0.0, 1.0], 0.35, true, 0.05),
+    mat("asphalt", [0.012, 0.0, 0.0, 1.0], 0.12, true, 0.02),
+    mat("wall", [0.3, 1.0, 1.2, 20.0], 0.55, false, 0.12),
+    mat("roof", [0.2, 1.0, 0.6, 20.0], 0.3, false, 0.1),
+    mat("car", [0.5, 1.0, 3.0, 8.0], 0.6, false, 0.25),
+    mat("metal", [0.5, 1.0, 2.5, 6.0], 0.7, false, 0.05),
+    mat("wood", [0.2, 1.0, 0.3, 10.0], 0.45, false, 0.08),
+    mat("foliage", [0.45, 0.3, 0.0, 1.0], 0.4, false, 0.8),
+    mat("curb", [0.25, 1.0, 0.5, 10.0], 0.5, false, 0.05),
+    mat("hedge", [0.4, 0.3, 0.0, 1.0], 0.35, false, 0.5),
+    mat("guardrail", [0.4, 1.0, 3.0, 30.0], 0.8, false, 0.05),
 ];
 
 pub const GRASS: u16 = 0;
