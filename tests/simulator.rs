@@ -10,7 +10,7 @@ use drlisa::sim::radar::{FixedMotion, RadarConfig, simulate_scan};
 use drlisa::sim::scene::Scene;
 use drlisa::sim::world::{GRASS, MaterialMesh, WALL, World, WorldConfig};
 use drlisa::sim::{Route, SimConfig, drive, simulate};
-use glam::{DMat3, DMat4, DVec3};
+use glam::DVec3;
 use std::collections::BTreeMap;
 use std::path::Path;
 
