@@ -5,6 +5,7 @@
 //! - [`se3`]: SO(3)/SE(3) on glam f64 types (Barfoot conventions, pyboreas roll/pitch/yaw).
 //! - [`dataset`]: the Boreas layout — radar PNG, lidar `.bin`, pose CSVs, calibration, sequences, result files.
 //! - [`mesh`]: triangle meshes (OBJ) and the BVH ray tracer shared by patches and the simulator.
+//! - [`map`]: teach submaps (vertices, reconstruction, map.json, submap selection).
 //! - [`patch`]: 61×61 lidar range patches per radar azimuth.
 //! - [`radar`]: polar scans, range/Doppler correction, the per-azimuth filter, CFAR points.
 //! - [`sim`]: the simulator of procedural worlds and Boreas-layout sequences.
@@ -12,6 +13,7 @@
 
 pub mod dataset;
 pub mod figures;
+pub mod map;
 pub mod mesh;
 pub mod patch;
 pub mod progress;

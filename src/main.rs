@@ -275,7 +275,7 @@ fn run(cli: Cli) -> Result<()> {
         None => not_yet("drlisa (the viewer on the demo data)", 8),
         Some(Command::View(_)) => not_yet("drlisa view", 8),
         Some(Command::Simulate(args)) => simulate(&args),
-        Some(Command::Map(_)) => not_yet("drlisa map", 4),
+        Some(Command::Map(args)) => map(&args),
         Some(Command::Train(_)) => not_yet("drlisa train", 6),
         Some(Command::Localize(_)) => not_yet("drlisa localize", 7),
         Some(Command::Eval(_)) => not_yet("drlisa eval", 7),
@@ -416,6 +416,32 @@ fn export(args: &ExportArgs) -> Result<()> {
     };
     img.save(&args.out).with_context(|| format!("writing {}", args.out.display()))?;
     println!("wrote {}", args.out.display());
+    Ok(())
+}
+
+fn map(args: &MapArgs) -> Result<()> {
+    let seq = drlisa::Sequence::open(&args.seq)?;
+    let source = match args.poses {
+        PoseSource::Gt => drlisa::map::PoseSource::Gt,
+        PoseSource::Odometry => drlisa::map::PoseSource::Odometry,
+    };
+    let bar = Bar::new();
+    let start = std::time::Instant::now();
+    let map = drlisa::map::build_map(&seq, source, &drlisa::map::MapConfig::default(), &args.out, &bar)?;
+    bar.0.finish_and_clear();
+    let triangles: usize = (0..map.vertices.len())
+        .map(|k| map.load_mesh(&args.out, k).map(|m| m.triangles.len()))
+        .collect::<Result<Vec<_>, _>>()?
+        .iter()
+        .sum();
+    println!(
+        "{} submaps ({} triangles) from {} lidar scans in {:.1} s: {}",
+        map.vertices.len(),
+        triangles,
+        seq.lidar.len(),
+        start.elapsed().as_secs_f64(),
+        args.out.join("map.json").display()
+    );
     Ok(())
 }
 

@@ -1,0 +1,571 @@
+//! Teach submaps: a chain of vertices along the teach drive (a new one every 10 m or 30°), each with a surface mesh
+//! in its lidar frame, reconstructed from the motion-compensated lidar scans around it; `map.json` lists them.
+//!
+//! Reconstruction (robust and fast rather than NKSR-grade):
+//! - **ground**: a 2.5-D height grid in the vertex frame (lowest return per cell), grown outwards from under
+//!   the vehicle with a step limit so roofs and canopies never become ground, small holes filled;
+//! - **everything else**: the returns above the ground merged into one spherical range image seen from the
+//!   vertex (closest surface per cell, mean position of its returns), short gaps bridged, neighbouring cells
+//!   triangulated unless they straddle a depth discontinuity.
+//!
+//! Externally made meshes (NKSR or any OBJ in the vertex frame) drop in by pointing `mesh` in `map.json` at them.
+
+use crate::dataset::{DatasetError, LidarScan, PoseTable, Sequence};
+use crate::mesh::{MeshError, TriangleMesh};
+use crate::progress::{Cancelled, Progress};
+use crate::se3;
+use glam::{DMat4, DVec3, Vec3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+pub const MAP_VERSION: u32 = 1;
+
+/// Which poses place the lidar scans.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PoseSource {
+    /// Ground-truth applanix lidar poses.
+    Gt,
+    /// The sequence's radar odometry (`odometry/radar_odometry.csv`), anchored at the first ground-truth pose.
+    Odometry,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct MapConfig {
+    /// A new vertex after this much travel, m. Default 10.
+    pub vertex_spacing_m: f64,
+    /// … or this much rotation, degrees. Default 30.
+    pub vertex_angle_deg: f64,
+    /// Scans whose origin lies within this distance of a vertex go into its submap, m. Default 30.
+    pub accumulate_radius_m: f64,
+    /// Returns farther than this from the vertex are dropped, m. Default 120.
+    pub max_range_m: f64,
+    /// Ground grid cell, m. Default 1.
+    pub ground_cell_m: f64,
+    /// Largest height step between neighbouring ground cells, m. Default 0.35.
+    pub ground_step_m: f64,
+    /// Returns this close above the ground surface belong to it, m. Default 0.25.
+    pub ground_band_m: f64,
+    /// Angular cell of the object range image, degrees. Default 0.2.
+    pub angle_cell_deg: f64,
+    /// Cells whose ranges differ by more than `depth_jump_rel · range + 0.3 m` are not connected. Default 0.05.
+    pub depth_jump_rel: f64,
+}
+
+impl Default for MapConfig {
+    fn default() -> Self {
+        MapConfig {
+            vertex_spacing_m: 10.0,
+            vertex_angle_deg: 30.0,
+            accumulate_radius_m: 30.0,
+            max_range_m: 120.0,
+            ground_cell_m: 1.0,
+            ground_step_m: 0.35,
+            ground_band_m: 0.25,
+            angle_cell_deg: 0.2,
+            depth_jump_rel: 0.05,
+        }
+    }
+}
+
+/// One submap vertex of `map.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MapVertex {
+    pub id: usize,
+    /// Stamp of the teach lidar frame that defines the vertex, µs.
+    pub lidar_us: i64,
+    /// `T_world_vertex` (world = ENU of the pose source), rows.
+    pub t_world_vertex: [[f64; 4]; 4],
+    /// Mesh file, relative to the map folder (or absolute).
+    pub mesh: String,
+}
+
+impl MapVertex {
+    pub fn pose(&self) -> DMat4 {
+        se3::rows4(self.t_world_vertex)
+    }
+}
+
+/// `map.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SubmapMap {
+    pub version: u32,
+    pub teach_sequence: String,
+    pub poses: PoseSource,
+    pub config: MapConfig,
+    pub vertices: Vec<MapVertex>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum MapError {
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error(transparent)]
+    Mesh(#[from] MeshError),
+    #[error("{}: {problem}", path.display())]
+    Invalid { path: PathBuf, problem: String },
+    #[error("map building cancelled")]
+    Cancelled(#[from] Cancelled),
+}
+
+impl SubmapMap {
+    pub fn read(dir: &Path) -> Result<SubmapMap, MapError> {
+        let path = dir.join("map.json");
+        if !path.exists() {
+            return Err(DatasetError::Missing { path, what: "map.json of a submap folder" }.into());
+        }
+        let text = std::fs::read_to_string(&path).map_err(|e| DatasetError::io(&path, e))?;
+        let map: SubmapMap = serde_json::from_str(&text)
+            .map_err(|e| MapError::Invalid { path: path.clone(), problem: format!("not a drlisa map.json: {e}") })?;
+        if map.version != MAP_VERSION {
+            return Err(MapError::Invalid {
+                path,
+                problem: format!("map version {} (this build reads {MAP_VERSION})", map.version),
+            });
+        }
+        if let Some(v) = map.vertices.iter().find(|v| !se3::is_rigid(&v.pose(), 1e-6)) {
+            return Err(MapError::Invalid {
+                path,
+                problem: format!("vertex {}: T_world_vertex is not a rigid transform", v.id),
+            });
+        }
+        Ok(map)
+    }
+
+    pub fn write(&self, dir: &Path) -> Result<(), MapError> {
+        let path = dir.join("map.json");
+        std::fs::create_dir_all(dir).map_err(|e| DatasetError::io(dir, e))?;
+        std::fs::write(&path, serde_json::to_string_pretty(self).expect("plain data"))
+            .map_err(|e| DatasetError::io(&path, e))?;
+        Ok(())
+    }
+
+    /// Path of vertex `k`'s mesh.
+    pub fn mesh_path(&self, dir: &Path, k: usize) -> PathBuf {
+        let m = Path::new(&self.vertices[k].mesh);
+        if m.is_absolute() { m.to_path_buf() } else { dir.join(m) }
+    }
+
+    /// Loads vertex `k`'s mesh.
+    pub fn load_mesh(&self, dir: &Path, k: usize) -> Result<TriangleMesh, MapError> {
+        Ok(TriangleMesh::load_obj(&self.mesh_path(dir, k))?.0)
+    }
+
+    /// `T_vertex(i)_vertex(j)`, the transform between two submap frames.
+    pub fn relative(&self, i: usize, j: usize) -> DMat4 {
+        se3::inverse(&self.vertices[i].pose()) * self.vertices[j].pose()
+    }
+
+    /// The vertex to localize a lidar-frame pose `t_world_lidar` against: searching forward from `from`, the vertex
+    /// minimizing ‖ρ‖ + 7‖φ‖ of `log(T_world_vertex⁻¹ · T_world_lidar)` (the reference's rule), stopping once the
+    /// distance grows again for a few vertices.
+    pub fn nearest_vertex(&self, t_world_lidar: &DMat4, from: usize) -> usize {
+        let score = |k: usize| {
+            let xi = se3::se3_log(&(se3::inverse(&self.vertices[k].pose()) * *t_world_lidar));
+            let (rho, phi) = se3::split(&xi);
+            rho.length() + 7.0 * phi.length()
+        };
+        let mut best = from.min(self.vertices.len().saturating_sub(1));
+        let mut best_score = score(best);
+        let mut worse = 0;
+        for k in best + 1..self.vertices.len() {
+            let s = score(k);
+            if s < best_score {
+                best = k;
+                best_score = s;
+                worse = 0;
+            } else {
+                worse += 1;
+                if worse >= 3 {
+                    break;
+                }
+            }
+        }
+        best
+    }
+}
+
+/// Lidar poses of the sequence from the chosen source, as a table of `T_world_lidar`.
+fn lidar_poses(seq: &Sequence, source: PoseSource) -> Result<PoseTable, MapError> {
+    let gt = seq.lidar_poses.as_ref().ok_or_else(|| DatasetError::Missing {
+        path: seq.root.join("applanix/lidar_poses.csv"),
+        what: "lidar ground-truth poses",
+    })?;
+    match source {
+        PoseSource::Gt => Ok(gt.clone()),
+        PoseSource::Odometry => {
+            let path = seq.root.join(crate::dataset::odometry::RELATIVE_PATH);
+            let odo = crate::dataset::Odometry::read(&path)?;
+            let first =
+                odo.rows.first().ok_or_else(|| MapError::Invalid { path: path.clone(), problem: "no rows".into() })?;
+            let radar_gt = seq.radar_poses.as_ref().ok_or_else(|| DatasetError::Missing {
+                path: seq.root.join("applanix/radar_poses.csv"),
+                what: "radar ground-truth pose to anchor the odometry",
+            })?;
+            let anchor = radar_gt.pose_at(first.time_us).ok_or_else(|| MapError::Invalid {
+                path: path.clone(),
+                problem: "the first odometry row is outside the ground-truth time span".into(),
+            })?;
+            // Odometry poses of the radar, re-expressed for the lidar and placed in the world by the anchor.
+            let radar_table = PoseTable {
+                rows: odo
+                    .rows
+                    .iter()
+                    .map(|r| {
+                        crate::dataset::PoseRecord::from_pose(r.time_us, &(anchor * r.pose()), DVec3::ZERO, DVec3::ZERO)
+                    })
+                    .collect(),
+            };
+            let rows = gt
+                .rows
+                .iter()
+                .filter_map(|g| {
+                    let t = radar_table.pose_at(g.time_us)? * seq.calib.t_radar_lidar;
+                    Some(crate::dataset::PoseRecord::from_pose(g.time_us, &t, g.vel_enu, g.angvel))
+                })
+                .collect();
+            Ok(PoseTable { rows })
+        }
+    }
+}
+
+/// Builds the submaps of a teach sequence into `out` (`map.json` + `<id>.obj`).
+pub fn build_map(
+    seq: &Sequence,
+    source: PoseSource,
+    cfg: &MapConfig,
+    out: &Path,
+    progress: &dyn Progress,
+) -> Result<SubmapMap, MapError> {
+    let poses = lidar_poses(seq, source)?;
+    let frames: Vec<_> = seq.lidar.iter().filter_map(|f| poses.pose_at(f.timestamp_us).map(|p| (f, p))).collect();
+    if frames.is_empty() {
+        return Err(MapError::Invalid {
+            path: seq.root.join("lidar"),
+            problem: "no lidar scan has a pose: a teach sequence needs lidar scans inside its pose table".into(),
+        });
+    }
+    // Vertices every 10 m or 30° along the drive.
+    let mut vertex_frames = vec![0usize];
+    for (k, (_, p)) in frames.iter().enumerate().skip(1) {
+        let last = &frames[*vertex_frames.last().expect("one vertex")].1;
+        let rel = se3::inverse(last) * *p;
+        let (rho, phi) = se3::split(&se3::se3_log(&rel));
+        if rho.length() >= cfg.vertex_spacing_m || phi.length().to_degrees() >= cfg.vertex_angle_deg {
+            vertex_frames.push(k);
+        }
+    }
+    std::fs::create_dir_all(out).map_err(|e| DatasetError::io(out, e))?;
+    let total = vertex_frames.len() as u64;
+    let done = std::sync::atomic::AtomicU64::new(0);
+    let vertices: Result<Vec<MapVertex>, MapError> = vertex_frames
+        .par_iter()
+        .enumerate()
+        .map(|(id, &k)| {
+            if progress.cancelled() {
+                return Err(Cancelled.into());
+            }
+            let (frame, t_world_vertex) = &frames[k];
+            let centre = se3::translation(t_world_vertex);
+            let t_vertex_world = se3::inverse(t_world_vertex);
+            let mut points = Vec::new();
+            for (f, p) in &frames {
+                if (se3::translation(p) - centre).length() > cfg.accumulate_radius_m {
+                    continue;
+                }
+                let scan = LidarScan::read(&f.path)?;
+                accumulate(&scan, &poses, &t_vertex_world, cfg.max_range_m, &mut points);
+            }
+            let mesh = reconstruct(&points, cfg);
+            let name = format!("{id:04}.obj");
+            if mesh.triangles.is_empty() {
+                return Err(MapError::Invalid {
+                    path: frame.path.clone(),
+                    problem: "no surface could be reconstructed around this scan".into(),
+                });
+            }
+            mesh.save_obj(&out.join(&name))?;
+            let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            progress.update("reconstructing submaps", n, total);
+            Ok(MapVertex {
+                id,
+                lidar_us: frame.timestamp_us,
+                t_world_vertex: se3::to_rows4(t_world_vertex),
+                mesh: name,
+            })
+        })
+        .collect();
+    let map = SubmapMap {
+        version: MAP_VERSION,
+        teach_sequence: seq.name.clone(),
+        poses: source,
+        config: *cfg,
+        vertices: vertices?,
+    };
+    map.write(out)?;
+    Ok(map)
+}
+
+/// Adds the returns of `scan`, each placed with the pose at its own time, to `out` in the vertex frame.
+pub fn accumulate(scan: &LidarScan, poses: &PoseTable, t_vertex_world: &DMat4, max_range: f64, out: &mut Vec<DVec3>) {
+    // Poses at a few instants across the sweep, interpolated per point (the sweep lasts ~0.1 s).
+    let stamp = scan.timestamp_us;
+    let Some(mid) = poses.pose_at(stamp) else { return };
+    let (t_min, t_max) =
+        scan.points.iter().fold((0f32, 0f32), |(a, b), p| (a.min(p.time_offset_s), b.max(p.time_offset_s)));
+    let t_a = stamp + (t_min as f64 * 1e6) as i64;
+    let t_b = stamp + (t_max as f64 * 1e6) as i64;
+    let pa = poses.pose_at(t_a).unwrap_or(mid);
+    let pb = poses.pose_at(t_b).unwrap_or(mid);
+    let origin = (*t_vertex_world * mid).col(3).truncate();
+    for p in &scan.points {
+        let t = stamp + (p.time_offset_s as f64 * 1e6) as i64;
+        let pose = if t_b > t_a { se3::pose_at_time(t_a, &pa, t_b, &pb, t) } else { mid };
+        let q = (*t_vertex_world * pose).transform_point3(DVec3::new(p.x as f64, p.y as f64, p.z as f64));
+        if (q - origin).length() < 1.0 {
+            continue;
+        }
+        if q.length() <= max_range {
+            out.push(q);
+        }
+    }
+}
+
+/// The ground-plus-objects reconstruction of points given in the vertex frame.
+pub fn reconstruct(points: &[DVec3], cfg: &MapConfig) -> TriangleMesh {
+    let mut mesh = TriangleMesh::default();
+    let ground = GroundGrid::build(points, cfg);
+    ground.triangulate(&mut mesh);
+    let objects: Vec<DVec3> = points
+        .iter()
+        .copied()
+        .filter(|p| ground.height(p.x, p.y).is_none_or(|z| p.z > z + cfg.ground_band_m))
+        .collect();
+    triangulate_range_image(&objects, cfg, &mut mesh);
+    mesh
+}
+
+struct GroundGrid {
+    cell: f64,
+    half: usize,
+    n: usize,
+    z: Vec<f32>,
+}
+
+impl GroundGrid {
+    fn build(points: &[DVec3], cfg: &MapConfig) -> GroundGrid {
+        let cell = cfg.ground_cell_m;
+        let half = (cfg.max_range_m / cell).ceil() as usize;
+        let n = 2 * half + 1;
+        let index = |p: &DVec3| {
+            let (i, j) = ((p.x / cell).round() as i64 + half as i64, (p.y / cell).round() as i64 + half as i64);
+            (i >= 0 && j >= 0 && (i as usize) < n && (j as usize) < n).then(|| i as usize * n + j as usize)
+        };
+        let mut lowest = vec![f32::INFINITY; n * n];
+        for p in points {
+            if let Some(k) = index(p) {
+                lowest[k] = lowest[k].min(p.z as f32);
+            }
+        }
+        // The mean height of the returns near the lowest one: the minimum alone is biased low by the range noise,
+        // which grazing rays magnify ~20× into range errors. The mean is taken at the cell centre, removing the
+        // in-cell slope to first order (points spread over the cell).
+        let (mut sum, mut count) = (vec![0f64; n * n], vec![0u32; n * n]);
+        for p in points {
+            if let Some(k) = index(p)
+                && (p.z as f32) <= lowest[k] + 0.15
+            {
+                sum[k] += p.z;
+                count[k] += 1;
+            }
+        }
+        let mut zmin: Vec<f32> =
+            (0..n * n).map(|k| if count[k] > 0 { (sum[k] / count[k] as f64) as f32 } else { f32::INFINITY }).collect();
+        // Fill holes from observed neighbours: far ground is sparsely sampled (a cell every few metres of range
+        // between beams), and terrain is smooth enough to interpolate across a few cells.
+        for pass in 0..6 {
+            let prev = zmin.clone();
+            for i in 1..n - 1 {
+                for j in 1..n - 1 {
+                    if prev[i * n + j].is_finite() {
+                        continue;
+                    }
+                    let nb: Vec<f32> = [(i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)]
+                        .iter()
+                        .map(|&(a, b)| prev[a * n + b])
+                        .filter(|v| v.is_finite())
+                        .collect();
+                    if nb.len() >= if pass < 2 { 3 } else { 2 } {
+                        zmin[i * n + j] = nb.iter().sum::<f32>() / nb.len() as f32;
+                    }
+                }
+            }
+        }
+        // Grow from the lowest cell near the vehicle, accepting neighbours within the step limit.
+        let mut z = vec![f32::NAN; n * n];
+        let mut seed = None;
+        let mut best = f32::INFINITY;
+        for di in -3i64..=3 {
+            for dj in -3i64..=3 {
+                let k = (half as i64 + di) as usize * n + (half as i64 + dj) as usize;
+                if zmin[k] < best {
+                    best = zmin[k];
+                    seed = Some(k);
+                }
+            }
+        }
+        if let Some(s) = seed {
+            let mut queue = std::collections::VecDeque::from([s]);
+            z[s] = zmin[s];
+            while let Some(k) = queue.pop_front() {
+                let (i, j) = (k / n, k % n);
+                for (a, b) in [(i.wrapping_sub(1), j), (i + 1, j), (i, j.wrapping_sub(1)), (i, j + 1)] {
+                    if a >= n || b >= n {
+                        continue;
+                    }
+                    let m = a * n + b;
+                    if z[m].is_nan() && zmin[m].is_finite() && (zmin[m] - z[k]).abs() <= cfg.ground_step_m as f32 {
+                        z[m] = zmin[m];
+                        queue.push_back(m);
+                    }
+                }
+            }
+        }
+        GroundGrid { cell, half, n, z }
+    }
+
+    fn height(&self, x: f64, y: f64) -> Option<f64> {
+        let (i, j) =
+            ((x / self.cell).round() as i64 + self.half as i64, (y / self.cell).round() as i64 + self.half as i64);
+        if i < 0 || j < 0 || i as usize >= self.n || j as usize >= self.n {
+            return None;
+        }
+        let v = self.z[i as usize * self.n + j as usize];
+        (!v.is_nan()).then_some(v as f64)
+    }
+
+    fn triangulate(&self, mesh: &mut TriangleMesh) {
+        let n = self.n;
+        let mut index = vec![u32::MAX; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                let v = self.z[i * n + j];
+                if !v.is_nan() {
+                    index[i * n + j] = mesh.vertices.len() as u32;
+                    let x = (i as f64 - self.half as f64) * self.cell;
+                    let y = (j as f64 - self.half as f64) * self.cell;
+                    mesh.vertices.push(Vec3::new(x as f32, y as f32, v));
+                }
+            }
+        }
+        for i in 0..n - 1 {
+            for j in 0..n - 1 {
+                let q = [index[i * n + j], index[(i + 1) * n + j], index[(i + 1) * n + j + 1], index[i * n + j + 1]];
+                if q[0] != u32::MAX && q[1] != u32::MAX && q[2] != u32::MAX {
+                    mesh.triangles.push([q[0], q[1], q[2]]);
+                }
+                if q[0] != u32::MAX && q[2] != u32::MAX && q[3] != u32::MAX {
+                    mesh.triangles.push([q[0], q[2], q[3]]);
+                }
+            }
+        }
+    }
+}
+
+/// Merges `points` (vertex frame) into a spherical range image from the origin and triangulates it.
+fn triangulate_range_image(points: &[DVec3], cfg: &MapConfig, mesh: &mut TriangleMesh) {
+    let res = cfg.angle_cell_deg.to_radians();
+    let (el_min, el_max) = (-40f64.to_radians(), 50f64.to_radians());
+    let cols = (std::f64::consts::TAU / res).ceil() as usize;
+    let rows = ((el_max - el_min) / res).ceil() as usize;
+    let cell = |p: &DVec3| -> Option<(usize, f64)> {
+        let r = p.length();
+        let el = (p.z / r).asin();
+        if !(el_min..el_max).contains(&el) {
+            return None;
+        }
+        let az = p.y.atan2(p.x).rem_euclid(std::f64::consts::TAU);
+        let (row, col) = (((el - el_min) / res) as usize, ((az / res) as usize) % cols);
+        Some((row * cols + col, r))
+    };
+    // Closest surface per cell, then the mean position of the returns within 0.3 m of it.
+    let mut rmin = vec![f64::INFINITY; rows * cols];
+    for p in points {
+        if let Some((k, r)) = cell(p) {
+            rmin[k] = rmin[k].min(r);
+        }
+    }
+    let mut sum = vec![DVec3::ZERO; rows * cols];
+    let mut count = vec![0u32; rows * cols];
+    for p in points {
+        if let Some((k, r)) = cell(p)
+            && r <= rmin[k] + 0.3
+        {
+            sum[k] += *p;
+            count[k] += 1;
+        }
+    }
+    let mut pos: Vec<Option<DVec3>> =
+        (0..rows * cols).map(|k| (count[k] > 0).then(|| sum[k] / count[k] as f64)).collect();
+    let consistent = |a: DVec3, b: DVec3| {
+        let (ra, rb) = (a.length(), b.length());
+        (ra - rb).abs() <= cfg.depth_jump_rel * ra.min(rb) + 0.3
+    };
+    // Bridge vertical gaps of up to 3 cells between lidar beams, and single horizontal gaps.
+    for c in 0..cols {
+        let mut last: Option<(usize, DVec3)> = None;
+        for r in 0..rows {
+            let Some(p) = pos[r * cols + c] else { continue };
+            if let Some((lr, lp)) = last
+                && r - lr > 1
+                && r - lr <= 4
+                && consistent(lp, p)
+            {
+                for g in lr + 1..r {
+                    let t = (g - lr) as f64 / (r - lr) as f64;
+                    pos[g * cols + c] = Some(lp + (p - lp) * t);
+                }
+            }
+            last = Some((r, p));
+        }
+    }
+    for r in 0..rows {
+        for c in 0..cols {
+            let k = r * cols + c;
+            if pos[k].is_some() {
+                continue;
+            }
+            let (a, b) = (pos[r * cols + (c + cols - 1) % cols], pos[r * cols + (c + 1) % cols]);
+            if let (Some(a), Some(b)) = (a, b)
+                && consistent(a, b)
+            {
+                pos[k] = Some((a + b) * 0.5);
+            }
+        }
+    }
+    let mut index = vec![u32::MAX; rows * cols];
+    for k in 0..rows * cols {
+        if let Some(p) = pos[k] {
+            index[k] = mesh.vertices.len() as u32;
+            mesh.vertices.push(p.as_vec3());
+        }
+    }
+    let ok = |a: usize, b: usize, c: usize| {
+        let (Some(pa), Some(pb), Some(pc)) = (pos[a], pos[b], pos[c]) else { return false };
+        consistent(pa, pb) && consistent(pb, pc) && consistent(pa, pc)
+    };
+    for r in 0..rows - 1 {
+        for c in 0..cols {
+            let c1 = (c + 1) % cols;
+            let (a, b, cc, d) = (r * cols + c, (r + 1) * cols + c, (r + 1) * cols + c1, r * cols + c1);
+            if ok(a, b, cc) {
+                mesh.triangles.push([index[a], index[b], index[cc]]);
+            }
+            if ok(a, cc, d) {
+                mesh.triangles.push([index[a], index[cc], index[d]]);
+            }
+        }
+    }
+}
