@@ -9,8 +9,10 @@
 //! - [`patch`]: 61×61 lidar range patches per radar azimuth.
 //! - [`radar`]: polar scans, range/Doppler correction, the per-azimuth filter, CFAR points.
 //! - [`sim`]: the simulator of procedural worlds and Boreas-layout sequences.
+//! - [`bench`]: the measurements behind `drlisa bench`.
 //! - [`runtime`]: the compute device libtorch sees.
 
+pub mod bench;
 pub mod dataset;
 pub mod figures;
 pub mod map;

@@ -279,7 +279,7 @@ fn run(cli: Cli) -> Result<()> {
         Some(Command::Train(_)) => not_yet("drlisa train", 6),
         Some(Command::Localize(_)) => not_yet("drlisa localize", 7),
         Some(Command::Eval(_)) => not_yet("drlisa eval", 7),
-        Some(Command::Bench(_)) => not_yet("drlisa bench", 9),
+        Some(Command::Bench(args)) => bench(&args),
         Some(Command::Export(args)) => export(&args),
         Some(Command::Info(args)) => info(&args),
         Some(Command::Demo) => demo(),
@@ -390,7 +390,7 @@ fn export(args: &ExportArgs) -> Result<()> {
                 &scan,
                 misc.radar_offset,
                 misc.radar_doppler_beta,
-                velocity.map(|_| &v as &dyn Fn(usize) -> glam::DVec3),
+                velocity.map(|_| &v as &(dyn Fn(usize) -> glam::DVec3 + Sync)),
             );
             let cfg = FilterConfig::default();
             let filtered = preprocess(&corrected, &cfg);
@@ -442,6 +442,20 @@ fn map(args: &MapArgs) -> Result<()> {
         start.elapsed().as_secs_f64(),
         args.out.join("map.json").display()
     );
+    Ok(())
+}
+
+fn bench(args: &BenchArgs) -> Result<()> {
+    let bar = Bar::new();
+    let report = drlisa::bench::run(&bar).map_err(|e| anyhow::anyhow!("{e}"))?;
+    bar.0.finish_and_clear();
+    println!("{report}");
+    println!("(localization frame timings land with issues #7 and #9)");
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
     Ok(())
 }
 

@@ -78,11 +78,42 @@ pub fn convolve_reflect(x: &[f32], kernel: &[f32], out: &mut [f32]) {
     padded.extend_from_slice(x);
     padded.extend((0..r).map(|i| reflect((n + i) as isize)));
     out[..n].fill(0.0);
-    for (t, &w) in kernel.iter().enumerate() {
-        for (o, &v) in out[..n].iter_mut().zip(&padded[t..t + n]) {
-            *o += w * v;
-        }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has the features the function is compiled for (checked just above).
+        unsafe { taps_avx2(&padded, kernel, &mut out[..n]) };
+        return;
     }
+    taps(&padded, kernel, &mut out[..n]);
+}
+
+/// The convolution proper: blocks of 32 outputs held in registers while every tap is applied, so the work is
+/// multiply-adds rather than loads and stores; the tail is done tap by tap.
+#[inline(always)]
+fn taps(padded: &[f32], kernel: &[f32], out: &mut [f32]) {
+    const B: usize = 32;
+    let n = out.len();
+    let blocks = n / B;
+    for b in 0..blocks {
+        let mut acc = [0f32; B];
+        for (t, &w) in kernel.iter().enumerate() {
+            let src: &[f32; B] = padded[b * B + t..b * B + t + B].try_into().expect("block");
+            for l in 0..B {
+                acc[l] += w * src[l];
+            }
+        }
+        out[b * B..(b + 1) * B].copy_from_slice(&acc);
+    }
+    for j in blocks * B..n {
+        out[j] = kernel.iter().enumerate().map(|(t, &w)| w * padded[j + t]).sum();
+    }
+}
+
+/// [`taps`] compiled for AVX2 + FMA (8 lanes), chosen at run time.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn taps_avx2(padded: &[f32], kernel: &[f32], out: &mut [f32]) {
+    taps(padded, kernel, out)
 }
 
 /// Filters one row (power in [0, 1]) into `out` (`cfg.output_bins` long). `kernel` from [`gaussian_kernel`].
@@ -97,15 +128,7 @@ pub fn cen_filter_row(row: &[f32], cfg: &FilterConfig, kernel: &[f32], resolutio
         }
         return;
     }
-    let mean = (row.iter().map(|&v| v as f64).sum::<f64>() / row.len() as f64) as f32;
-    let (mut neg2, mut nneg) = (0.0f64, 0usize);
-    for &s in row {
-        let q = (s - mean) as f64;
-        if q < 0.0 {
-            neg2 += q * q;
-            nneg += 1;
-        }
-    }
+    let (mean, neg2, nneg) = row_stats(row);
     let sigma = if nneg > 0 { cfg.noise_scale * (2.0 * neg2 / nneg as f64).sqrt() } else { FALLBACK_SIGMA };
     let w = (n_out + kernel.len() / 2).min(row.len());
     let q: Vec<f32> = row[..w].iter().map(|&s| s - mean).collect();
@@ -113,13 +136,95 @@ pub fn cen_filter_row(row: &[f32], cfg: &FilterConfig, kernel: &[f32], resolutio
     convolve_reflect(&q, kernel, &mut p);
     let inv = (1.0 / (sigma + 1e-8)) as f32;
     let threshold = (cfg.z_q * sigma) as f32;
-    let n = |x: f32| (-0.5 * (x * inv) * (x * inv)).exp();
-    for j in first..n_out.min(w) {
-        let (qj, pj) = (q[j], p[j]);
+    let end = n_out.min(w);
+    if first < end {
+        reweight(&q[first..end], &p[first..end], inv, threshold, scale, &mut out[first..end]);
+    }
+}
+
+/// Row mean and the sum of squares and count of the negative residuals, in f64, branch-free with independent
+/// accumulators (a branch on the sign of noise mispredicts half the time).
+fn row_stats(row: &[f32]) -> (f32, f64, usize) {
+    const L: usize = 8;
+    let chunks = row.chunks_exact(L);
+    let rest = chunks.remainder();
+    let mut acc = [0f64; L];
+    for c in chunks.clone() {
+        for l in 0..L {
+            acc[l] += c[l] as f64;
+        }
+    }
+    let sum: f64 = acc.iter().sum::<f64>() + rest.iter().map(|&v| v as f64).sum::<f64>();
+    let mean = (sum / row.len() as f64) as f32;
+    let (mut sq, mut cnt) = ([0f64; L], [0usize; L]);
+    for c in chunks {
+        for l in 0..L {
+            let q = (c[l] - mean) as f64;
+            let neg = q.min(0.0);
+            sq[l] += neg * neg;
+            cnt[l] += (q < 0.0) as usize;
+        }
+    }
+    let (mut neg2, mut nneg) = (sq.iter().sum::<f64>(), cnt.iter().sum::<usize>());
+    for &v in rest {
+        let q = (v - mean) as f64;
+        if q < 0.0 {
+            neg2 += q * q;
+            nneg += 1;
+        }
+    }
+    (mean, neg2, nneg)
+}
+
+/// Steps 4–5 over a slice: `y = q(1 − N(q − p)) + p(N(q − p) − N(p))`, thresholded and scaled.
+fn reweight(q: &[f32], p: &[f32], inv: f32, threshold: f32, scale: f32, out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has the features the function is compiled for (checked just above).
+        unsafe { reweight_avx2(q, p, inv, threshold, scale, out) };
+        return;
+    }
+    reweight_body(q, p, inv, threshold, scale, out);
+}
+
+#[inline(always)]
+fn reweight_body(q: &[f32], p: &[f32], inv: f32, threshold: f32, scale: f32, out: &mut [f32]) {
+    let n = |x: f32| exp_neg(-0.5 * (x * inv) * (x * inv));
+    for ((o, &qj), &pj) in out.iter_mut().zip(q).zip(p) {
         let nqp = n(qj - pj);
         let y = qj * (1.0 - nqp) + pj * (nqp - n(pj));
-        out[j] = if y > threshold { y * scale } else { 0.0 };
+        *o = if y > threshold { y * scale } else { 0.0 };
     }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn reweight_avx2(q: &[f32], p: &[f32], inv: f32, threshold: f32, scale: f32, out: &mut [f32]) {
+    reweight_body(q, p, inv, threshold, scale, out)
+}
+
+/// `exp(x)` for `x ≤ 0`, to ~3e-7 relative error, in plain arithmetic the compiler can vectorize (libm's `expf`
+/// is a call per element and dominated the filter's time).
+#[inline(always)]
+pub fn exp_neg(x: f32) -> f32 {
+    let x = x.max(-87.0);
+    // 2^(x·log2 e) = 2^i · 2^f with i the nearest integer, so f ∈ [−½, ½] and a degree-6 Taylor polynomial
+    // of e^(f·ln 2) is good to ~1.2e-7.
+    let y = x * std::f32::consts::LOG2_E;
+    // Round to nearest with the 1.5·2²³ trick: plain adds, which vectorize on any x86-64 (`round` is a libm call
+    // without SSE4.1).
+    const MAGIC: f32 = 12_582_912.0;
+    let shifted = y + MAGIC;
+    let i = shifted - MAGIC;
+    let f = y - i;
+    // The integer i sits in the low mantissa bits of `shifted`; build 2^i's exponent from it without a
+    // (saturating, non-vectorizing) float-to-int cast.
+    let two_i = f32::from_bits((shifted.to_bits().wrapping_sub(0x4B40_0000).wrapping_add(127)) << 23);
+    // Taylor coefficients (ln 2)ᵏ/k!.
+    const C: [f32; 6] =
+        [std::f32::consts::LN_2, 0.240_226_5, 0.055_504_11, 0.009_618_129, 0.001_333_355_8, 0.000_154_035_3];
+    let p = 1.0 + f * (C[0] + f * (C[1] + f * (C[2] + f * (C[3] + f * (C[4] + f * C[5])))));
+    two_i * p
 }
 
 /// Filters every row of a (range-corrected) scan: `[azimuth][output_bins]`.
@@ -135,6 +240,23 @@ pub fn preprocess(scan: &PolarScan, cfg: &FilterConfig) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fast_exp_is_accurate() {
+        // Relative error on [−20, 0] (where the filter's weights matter), absolute error everywhere: f32 argument
+        // reduction limits the relative accuracy of tiny results, which the filter multiplies by O(1) values.
+        let (mut rel_worst, mut abs_worst) = (0f64, 0f64);
+        for k in 0..400_000 {
+            let x = -(k as f32) * 0.0002;
+            let (ours, exact) = (exp_neg(x) as f64, (x as f64).exp());
+            abs_worst = abs_worst.max((ours - exact).abs());
+            if x >= -20.0 {
+                rel_worst = rel_worst.max((ours - exact).abs() / exact);
+            }
+        }
+        assert!(rel_worst < 2e-6 && abs_worst < 2e-7, "relative {rel_worst}, absolute {abs_worst}");
+        assert!(exp_neg(-1000.0) < 1e-37);
+    }
 
     #[test]
     fn reflect_padding_by_hand() {

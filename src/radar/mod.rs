@@ -70,28 +70,41 @@ pub fn correct_ranges(
     scan: &PolarScan,
     range_offset_m: f64,
     beta: f64,
-    velocity: Option<&dyn Fn(usize) -> DVec3>,
+    velocity: Option<&(dyn Fn(usize) -> DVec3 + Sync)>,
 ) -> PolarScan {
-    let mut out = scan.clone();
+    use rayon::prelude::*;
     let bins = scan.bins;
-    for i in 0..scan.azimuths() {
+    // Every output bin is written below: allocate, don't copy the input's power.
+    let mut out = PolarScan {
+        timestamps_us: scan.timestamps_us.clone(),
+        azimuths_rad: scan.azimuths_rad.clone(),
+        up_chirp: scan.up_chirp.clone(),
+        power: vec![0.0; scan.power.len()],
+        bins,
+        resolution_m: scan.resolution_m,
+    };
+    out.power.par_chunks_mut(bins).enumerate().for_each(|(i, dst)| {
         let doppler = velocity.map_or(0.0, |v| doppler_shift_m(scan.up_chirp[i], beta, v(i), scan.azimuths_rad[i]));
         // Measured bin b holds r_meas = b·res + offset and r_true = r_meas + doppler; so true bin j came from
-        // b = j − (offset + doppler)/res.
+        // b = j − (offset + doppler)/res: one fractional shift per row.
         let shift = (range_offset_m + doppler) / scan.resolution_m;
         let src = scan.row(i);
-        let dst = &mut out.power[i * bins..(i + 1) * bins];
+        let whole = shift.floor();
+        let t = (shift - whole) as f32;
+        // b = j − shift = (j − whole − 1) + (1 − t): interpolate between src[k] and src[k + 1], k = j − whole − 1.
+        let offset = -(whole as i64) - 1;
         for (j, d) in dst.iter_mut().enumerate() {
-            let b = j as f64 - shift;
-            *d = if b < 0.0 || b > (bins - 1) as f64 {
-                0.0
+            let k = j as i64 + offset;
+            *d = if t == 0.0 {
+                // Whole-bin shift: b = k + 1 exactly.
+                if k + 1 >= 0 && k + 1 < bins as i64 { src[(k + 1) as usize] } else { 0.0 }
+            } else if k >= 0 && k + 1 < bins as i64 {
+                src[k as usize] * t + src[(k + 1) as usize] * (1.0 - t)
             } else {
-                let k = b.floor() as usize;
-                let t = (b - k as f64) as f32;
-                if k + 1 < bins { src[k] * (1.0 - t) + src[k + 1] * t } else { src[k] }
+                0.0
             };
         }
-    }
+    });
     out
 }
 

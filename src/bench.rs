@@ -1,0 +1,231 @@
+//! `drlisa bench`: timings of the pipeline's stages on a fixed simulated sequence. Every figure comes with a
+//! baseline measured in the same run (these machines are noisy) and the ratio between them.
+
+use crate::dataset::Sequence;
+use crate::map::{MapConfig, PoseSource, build_map};
+use crate::mesh::Tracer;
+use crate::patch::{PatchConfig, PatchRenderer};
+use crate::progress::{Progress, Silent};
+use crate::radar::{FilterConfig, PolarScan, correct_ranges, filter, preprocess};
+use crate::se3;
+use crate::sim::{Route, SimConfig, simulate};
+use serde::Serialize;
+use std::time::Instant;
+
+/// One measured quantity against its baseline.
+#[derive(Clone, Debug, Serialize)]
+pub struct Comparison {
+    pub what: String,
+    pub unit: String,
+    pub value: f64,
+    pub baseline_name: String,
+    pub baseline: f64,
+    /// `baseline / value` for times (higher is better), `value / baseline` for rates.
+    pub speedup: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchReport {
+    pub device: String,
+    pub threads: usize,
+    pub comparisons: Vec<Comparison>,
+    pub bvh_build_s_median: f64,
+    pub bvh_memory_mb_median: f64,
+    pub submap_triangles_median: usize,
+    pub rays_per_s: f64,
+    pub peak_memory_mb: f64,
+}
+
+impl std::fmt::Display for BenchReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(f, "drlisa bench on {} ({} threads)", self.device, self.threads)?;
+        writeln!(
+            f,
+            "{:<44} {:>12} {:>30} {:>12} {:>9}",
+            "measurement", "value", "baseline (same run)", "baseline", "ratio"
+        )?;
+        for c in &self.comparisons {
+            writeln!(
+                f,
+                "{:<44} {:>9.3} {:<2} {:>30} {:>9.3} {:<2} {:>8.2}×",
+                c.what, c.value, c.unit, c.baseline_name, c.baseline, c.unit, c.speedup
+            )?;
+        }
+        writeln!(
+            f,
+            "submaps: median {} triangles, BVH build {:.3} s, BVH memory {:.1} MB",
+            self.submap_triangles_median, self.bvh_build_s_median, self.bvh_memory_mb_median
+        )?;
+        write!(f, "patch tracing {:.2} Mrays/s; peak memory {:.0} MB", self.rays_per_s / 1e6, self.peak_memory_mb)
+    }
+}
+
+/// Median wall time of `runs` calls.
+fn time_median(runs: usize, mut f: impl FnMut()) -> f64 {
+    let mut t: Vec<f64> = (0..runs.max(1))
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed().as_secs_f64()
+        })
+        .collect();
+    t.sort_by(|a, b| a.total_cmp(b));
+    t[t.len() / 2]
+}
+
+fn median<T: Copy + PartialOrd>(mut v: Vec<T>) -> T {
+    v.sort_by(|a, b| a.partial_cmp(b).expect("comparable"));
+    v[v.len() / 2]
+}
+
+/// Peak resident memory of this process, MB (Linux `VmHWM`; 0 elsewhere).
+pub fn peak_memory_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
+        .map_or(0.0, |kb| kb / 1024.0)
+}
+
+/// Runs every benchmark in a temporary folder.
+pub fn run(progress: &dyn Progress) -> Result<BenchReport, Box<dyn std::error::Error + Send + Sync>> {
+    let dir = std::env::temp_dir().join(format!("drlisa-bench-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut cfg = SimConfig { route: Route::Suburbs, seed: 7, frames: 12, repeats: 0, ..SimConfig::default() };
+    cfg.lidar.columns = 512;
+    cfg.lidar.rate_hz = 5.0;
+    let mut comparisons = Vec::new();
+
+    // Simulation throughput, all threads against one.
+    progress.update("simulation", 0, 5);
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    let t_par = time_median(1, || {
+        simulate(&cfg, &dir.join("par"), &Silent).expect("simulation");
+    });
+    let t_one = one.install(|| {
+        time_median(1, || {
+            simulate(&cfg, &dir.join("one"), &Silent).expect("simulation");
+        })
+    });
+    let frames = cfg.frames as f64 + (cfg.frames as f64 * 0.25 * cfg.lidar.rate_hz).floor();
+    comparisons.push(Comparison {
+        what: "simulation: radar + lidar scans per second".into(),
+        unit: "/s".into(),
+        value: frames / t_par,
+        baseline_name: "same, 1 thread".into(),
+        baseline: frames / t_one,
+        speedup: t_one / t_par,
+    });
+
+    // Submaps: BVH build and memory.
+    progress.update("submaps", 1, 5);
+    let teach = dir.join("par").join(format!("{}-teach", cfg.prefix()));
+    let seq = Sequence::open(&teach)?;
+    let map = build_map(&seq, PoseSource::Gt, &MapConfig::default(), &dir.join("map"), &Silent)?;
+    let meshes: Vec<_> =
+        (0..map.vertices.len()).map(|k| map.load_mesh(&dir.join("map"), k)).collect::<Result<_, _>>()?;
+    let tracers: Vec<Tracer> = meshes.iter().map(Tracer::new).collect();
+    let bvh_build_s_median = median(tracers.iter().map(|t| t.build_time.as_secs_f64()).collect());
+    let bvh_memory_mb_median = median(tracers.iter().map(|t| t.memory_bytes() as f64 / 1e6).collect());
+    let submap_triangles_median = median(meshes.iter().map(|m| m.triangles.len()).collect());
+
+    // One full scan of patches (400 × 61 × 61 rays) on a real submap, parallel vs one ray at a time on one thread.
+    progress.update("patch rendering", 2, 5);
+    let k = map.vertices.len() / 2;
+    let radar_row = seq.radar_poses.as_ref().ok_or("bench sequence has no radar poses")?.rows[cfg.frames / 2];
+    let t_rm = se3::inverse(&radar_row.pose()) * map.vertices[k].pose();
+    let poses = vec![t_rm; 400];
+    let azimuths: Vec<f64> = (0..400).map(|i| i as f64 / 400.0 * std::f64::consts::TAU).collect();
+    let renderer = PatchRenderer::new(&tracers[k], PatchConfig::default());
+    let t_scan = time_median(5, || {
+        std::hint::black_box(renderer.render_scan(&poses, &azimuths));
+    });
+    let t_serial = one.install(|| {
+        time_median(2, || {
+            for (p, a) in poses.iter().zip(&azimuths) {
+                std::hint::black_box(renderer.render(p, *a));
+            }
+        })
+    });
+    let rays = 400.0 * PatchConfig::default().pixels() as f64;
+    comparisons.push(Comparison {
+        what: "patches: one scan (400 × 61 × 61 rays)".into(),
+        unit: "s".into(),
+        value: t_scan,
+        baseline_name: "one ray at a time, 1 thread".into(),
+        baseline: t_serial,
+        speedup: t_serial / t_scan,
+    });
+
+    // Preprocessing a full-width scan (400 × 6848): corrections + filter, against a direct textbook convolution.
+    progress.update("preprocessing", 3, 5);
+    let mut rng = crate::sim::rng::Rng::new(3);
+    let wide = PolarScan {
+        timestamps_us: (0..400).collect(),
+        azimuths_rad: azimuths.clone(),
+        up_chirp: (0..400).map(|i| i % 2 == 0).collect(),
+        power: (0..400 * 6848).map(|_| (0.2 + 0.05 * rng.normal()).clamp(0.0, 1.0) as f32).collect(),
+        bins: 6848,
+        resolution_m: 0.04381,
+    };
+    let fcfg = FilterConfig::default();
+    let v = |_: usize| glam::DVec3::new(10.0, 0.0, 0.0);
+    let t_pre = time_median(9, || {
+        let c = correct_ranges(&wide, -0.31, 0.05024, Some(&v));
+        std::hint::black_box(preprocess(&c, &fcfg));
+    });
+    let kernel = filter::gaussian_kernel(fcfg.sigma_bins, 4.0);
+    let t_naive = one.install(|| {
+        time_median(3, || {
+            let c = correct_ranges(&wide, -0.31, 0.05024, Some(&v));
+            for i in 0..400 {
+                std::hint::black_box(naive_smooth(c.row(i), &kernel, fcfg.output_bins + kernel.len() / 2));
+            }
+        })
+    });
+    comparisons.push(Comparison {
+        what: "preprocessing: one 400 × 6848 scan".into(),
+        unit: "s".into(),
+        value: t_pre,
+        baseline_name: "direct convolution, 1 thread".into(),
+        baseline: t_naive,
+        speedup: t_naive / t_pre,
+    });
+    progress.update("done", 5, 5);
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(BenchReport {
+        device: crate::runtime::describe(),
+        threads: rayon::current_num_threads(),
+        comparisons,
+        bvh_build_s_median,
+        bvh_memory_mb_median,
+        submap_triangles_median,
+        rays_per_s: rays / t_scan,
+        peak_memory_mb: peak_memory_mb(),
+    })
+}
+
+/// The baseline smoothing: a direct per-output-bin convolution with per-tap reflection (no padding, no
+/// vectorization-friendly loop order), as a first implementation would write it.
+fn naive_smooth(row: &[f32], kernel: &[f32], width: usize) -> Vec<f32> {
+    let n = width.min(row.len()) as isize;
+    let r = (kernel.len() / 2) as isize;
+    let mean = row.iter().sum::<f32>() / row.len() as f32;
+    (0..n)
+        .map(|j| {
+            let mut acc = 0.0f32;
+            for t in -r..=r {
+                let mut k = j + t;
+                if k < 0 {
+                    k = -k - 1;
+                }
+                if k >= n {
+                    k = 2 * n - k - 1;
+                }
+                acc += kernel[(t + r) as usize] * (row[k as usize] - mean);
+            }
+            acc
+        })
+        .collect()
+}
