@@ -6,6 +6,7 @@
 //! - [`dataset`]: the Boreas layout — radar PNG, lidar `.bin`, pose CSVs, calibration, sequences, result files.
 //! - [`mesh`]: triangle meshes (OBJ) and the BVH ray tracer shared by patches and the simulator.
 //! - [`map`]: teach submaps (vertices, reconstruction, map.json, submap selection).
+//! - [`model`]: the forward model in tch, its losses, model files and training.
 //! - [`patch`]: 61×61 lidar range patches per radar azimuth.
 //! - [`radar`]: polar scans, range/Doppler correction, the per-azimuth filter, CFAR points.
 //! - [`sim`]: the simulator of procedural worlds and Boreas-layout sequences.
@@ -17,6 +18,7 @@ pub mod dataset;
 pub mod figures;
 pub mod map;
 pub mod mesh;
+pub mod model;
 pub mod patch;
 pub mod progress;
 pub mod radar;

@@ -167,6 +167,24 @@ struct TrainArgs {
     /// Ablation: train on unfiltered radar waveforms.
     #[arg(long)]
     no_filter: bool,
+    /// Skip branch variant: the paper's binary occupancy or the reference code's Gaussian prior.
+    #[arg(long, value_enum, default_value_t = SkipKind::Binary)]
+    skip: SkipKind,
+    /// Use every n-th azimuth of each scan (1 = all 400).
+    #[arg(long, default_value_t = 1)]
+    azimuth_stride: usize,
+    /// Batch size.
+    #[arg(long, default_value_t = 64)]
+    batch: usize,
+    /// Random seed (weights, shuffling, negative sampling).
+    #[arg(long, default_value_t = 0)]
+    seed: i64,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum SkipKind {
+    Binary,
+    Gaussian,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -276,7 +294,7 @@ fn run(cli: Cli) -> Result<()> {
         Some(Command::View(_)) => not_yet("drlisa view", 8),
         Some(Command::Simulate(args)) => simulate(&args),
         Some(Command::Map(args)) => map(&args),
-        Some(Command::Train(_)) => not_yet("drlisa train", 6),
+        Some(Command::Train(args)) => train(&args),
         Some(Command::Localize(_)) => not_yet("drlisa localize", 7),
         Some(Command::Eval(_)) => not_yet("drlisa eval", 7),
         Some(Command::Bench(args)) => bench(&args),
@@ -442,6 +460,47 @@ fn map(args: &MapArgs) -> Result<()> {
         start.elapsed().as_secs_f64(),
         args.out.join("map.json").display()
     );
+    Ok(())
+}
+
+fn train(args: &TrainArgs) -> Result<()> {
+    use drlisa::model::train::{LossKind, TrainConfig};
+    if args.seq.len() != args.map.len() {
+        bail!("--seq and --map must pair up: {} sequences, {} maps", args.seq.len(), args.map.len());
+    }
+    let cfg = TrainConfig {
+        preset: match args.preset {
+            Preset::Paper => "paper".into(),
+            Preset::Fast => "fast".into(),
+        },
+        epochs: args.epochs,
+        batch: args.batch,
+        loss: match args.loss {
+            Loss::Covis => LossKind::Covis,
+            Loss::Mse => LossKind::Mse,
+        },
+        skip: match (args.no_skip, args.skip) {
+            (true, _) => drlisa::model::SkipBranch::None,
+            (false, SkipKind::Binary) => drlisa::model::SkipBranch::Binary,
+            (false, SkipKind::Gaussian) => drlisa::model::SkipBranch::Gaussian,
+        },
+        filter: !args.no_filter,
+        seed: args.seed,
+        azimuth_stride: args.azimuth_stride,
+        ..TrainConfig::default()
+    };
+    let pairs: Vec<_> = args.seq.iter().cloned().zip(args.map.iter().cloned()).collect();
+    let bar = Bar::new();
+    let log = drlisa::model::train::train(&pairs, &args.out, &cfg, &bar)?;
+    bar.0.finish_and_clear();
+    println!(
+        "{} parameters, {} training / {} validation examples, normalization scale {:.4}, on {}",
+        log.parameters, log.train_examples, log.val_examples, log.normalization_scale, log.device
+    );
+    for e in &log.epochs {
+        println!("epoch {:3}: train {:.6}  val {:.6}  ({:.1} s)", e.epoch, e.train_loss, e.val_loss, e.seconds);
+    }
+    println!("best weights: {} (sidecar {})", args.out.display(), drlisa::model::sidecar_path(&args.out).display());
     Ok(())
 }
 

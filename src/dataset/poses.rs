@@ -174,6 +174,24 @@ impl PoseTable {
         Some(se3::pose_at_time(a.time_us, &a.pose(), b.time_us, &b.pose(), time_us))
     }
 
+    /// Like [`PoseTable::pose_at`], but extrapolates along the first or last two rows outside the span (the
+    /// first azimuths of a scan precede the scan's stamp).
+    pub fn pose_at_or_extrapolate(&self, time_us: i64) -> Option<DMat4> {
+        if let Some(p) = self.pose_at(time_us) {
+            return Some(p);
+        }
+        let n = self.rows.len();
+        if n < 2 {
+            return self.rows.first().map(|r| r.pose());
+        }
+        let (a, b) = if time_us < self.rows[0].time_us {
+            (&self.rows[0], &self.rows[1])
+        } else {
+            (&self.rows[n - 2], &self.rows[n - 1])
+        };
+        Some(se3::pose_at_time(a.time_us, &a.pose(), b.time_us, &b.pose(), time_us))
+    }
+
     /// Path length of the positions, m.
     pub fn distance_m(&self) -> f64 {
         self.rows

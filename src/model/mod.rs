@@ -1,0 +1,459 @@
+//! The learned lidar-to-radar forward model (SPEC §6, paper §III-B): a range patch `[B,1,61,61]` (metres, 0 = no
+//! hit) → logits `[B,N_r]` of the azimuth's radar waveform (sigmoid gives intensity).
+//!
+//! CNN backbone (3 × conv-BN-ReLU-maxpool) → 49 tokens + learned positional embedding → Transformer encoder
+//! (post-norm, GELU) → 1-D transposed-convolution translator and decoder up to N_r bins → fused with the geometry
+//! skip branch (each lidar range mapped to its radar bin) → logits.
+
+pub mod train;
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use tch::{Kind, Tensor, nn};
+
+/// The geometry skip branch.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SkipBranch {
+    /// The paper's binary occupancy: bin round(r/res) is 1 when any lidar range maps to it.
+    Binary,
+    /// The reference code's soft variant: a histogram of ranges smoothed by a 25-tap Gaussian (σ = 3 bins),
+    /// saturated as 1 − e^(−x) and scaled by a learned scalar (init 0.4).
+    Gaussian,
+    /// No skip branch (the `--no-skip` ablation).
+    None,
+}
+
+/// Model size and geometry. Serialized into the model's JSON sidecar.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    pub preset: String,
+    /// CNN channels of the three blocks.
+    pub channels: [i64; 3],
+    /// Token dimension (= last CNN channel count).
+    pub dim: i64,
+    pub layers: i64,
+    pub heads: i64,
+    pub feedforward: i64,
+    /// Output bins and their size.
+    pub n_r: i64,
+    pub resolution_m: f64,
+    /// Input patch side.
+    pub patch_size: i64,
+    pub skip: SkipBranch,
+}
+
+impl ModelConfig {
+    /// The paper's model (≈4.05 M parameters).
+    pub fn paper() -> ModelConfig {
+        ModelConfig {
+            preset: "paper".into(),
+            channels: [64, 128, 256],
+            dim: 256,
+            layers: 4,
+            heads: 8,
+            feedforward: 1024,
+            n_r: 2736,
+            resolution_m: 0.04381,
+            patch_size: 61,
+            skip: SkipBranch::Binary,
+        }
+    }
+
+    /// The CPU-sized model (≈0.63 M parameters).
+    pub fn fast() -> ModelConfig {
+        ModelConfig {
+            preset: "fast".into(),
+            channels: [32, 64, 128],
+            dim: 128,
+            layers: 2,
+            heads: 8,
+            feedforward: 256,
+            ..Self::paper()
+        }
+    }
+
+    pub fn preset(name: &str) -> Option<ModelConfig> {
+        match name {
+            "paper" => Some(Self::paper()),
+            "fast" => Some(Self::fast()),
+            _ => None,
+        }
+    }
+
+    /// Tokens after the backbone (61 → 30 → 15 → 7: 49).
+    pub fn tokens(&self) -> i64 {
+        let side = self.patch_size / 2 / 2 / 2;
+        side * side
+    }
+
+    /// Checks the geometry adds up to N_r bins.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let bad = |m: String| Err(ModelError::Config(m));
+        if self.dim != self.channels[2] {
+            return bad(format!(
+                "token dimension {} must equal the last CNN channel count {}",
+                self.dim, self.channels[2]
+            ));
+        }
+        if self.dim % self.heads != 0 {
+            return bad(format!("{} heads do not divide the token dimension {}", self.heads, self.dim));
+        }
+        let translated = (self.tokens() - 1) * 3 - 2 + 29;
+        if translated * 16 != self.n_r {
+            return bad(format!("{} tokens decode to {} bins, not N_r = {}", self.tokens(), translated * 16, self.n_r));
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("model configuration: {0}")]
+    Config(String),
+    #[error("{}: {problem}", path.display())]
+    File { path: PathBuf, problem: String },
+    #[error(transparent)]
+    Torch(#[from] tch::TchError),
+}
+
+fn bn1(p: nn::Path, c: i64) -> nn::BatchNorm {
+    // tch initializes BN weights Uniform(0, 1); PyTorch uses ones.
+    nn::batch_norm1d(p, c, nn::BatchNormConfig { ws_init: nn::Init::Const(1.0), ..Default::default() })
+}
+
+fn bn2(p: nn::Path, c: i64) -> nn::BatchNorm {
+    nn::batch_norm2d(p, c, nn::BatchNormConfig { ws_init: nn::Init::Const(1.0), ..Default::default() })
+}
+
+/// One post-norm Transformer encoder layer (as `nn.TransformerEncoderLayer(norm_first=False, activation="gelu")`).
+#[derive(Debug)]
+struct EncoderLayer {
+    qkv: nn::Linear,
+    out: nn::Linear,
+    ff1: nn::Linear,
+    ff2: nn::Linear,
+    norm1: nn::LayerNorm,
+    norm2: nn::LayerNorm,
+    heads: i64,
+}
+
+impl EncoderLayer {
+    fn new(p: &nn::Path, dim: i64, heads: i64, ff: i64) -> EncoderLayer {
+        EncoderLayer {
+            qkv: nn::linear(p / "self_attn" / "in_proj", dim, 3 * dim, Default::default()),
+            out: nn::linear(p / "self_attn" / "out_proj", dim, dim, Default::default()),
+            ff1: nn::linear(p / "linear1", dim, ff, Default::default()),
+            ff2: nn::linear(p / "linear2", ff, dim, Default::default()),
+            norm1: nn::layer_norm(p / "norm1", vec![dim], Default::default()),
+            norm2: nn::layer_norm(p / "norm2", vec![dim], Default::default()),
+            heads,
+        }
+    }
+
+    fn forward(&self, x: &Tensor) -> Tensor {
+        let (b, t, d) = x.size3().expect("[B,T,D]");
+        let hd = d / self.heads;
+        let qkv = x.apply(&self.qkv).view([b, t, 3, self.heads, hd]).permute([2, 0, 3, 1, 4]);
+        let (q, k, v) = (qkv.get(0), qkv.get(1), qkv.get(2));
+        let a = Tensor::scaled_dot_product_attention(&q, &k, &v, None::<Tensor>, 0.0, false, None, false);
+        let a = a.transpose(1, 2).contiguous().view([b, t, d]).apply(&self.out);
+        let x = (x + a).apply(&self.norm1);
+        let f = x.apply(&self.ff1).gelu("none").apply(&self.ff2);
+        (x + f).apply(&self.norm2)
+    }
+}
+
+/// The forward model.
+#[derive(Debug)]
+pub struct ForwardModel {
+    pub config: ModelConfig,
+    convs: Vec<(nn::Conv2D, nn::BatchNorm)>,
+    pos: Tensor,
+    layers: Vec<EncoderLayer>,
+    translator: (nn::ConvTranspose1D, nn::BatchNorm),
+    decoder: Vec<(nn::ConvTranspose1D, nn::BatchNorm)>,
+    fuse1: (nn::Conv1D, nn::BatchNorm),
+    fuse2: nn::Conv1D,
+    skip_scale: Option<Tensor>,
+}
+
+impl ForwardModel {
+    /// Creates the variables under `p` (PyTorch-style names, so weights map one to one).
+    pub fn new(p: &nn::Path, config: ModelConfig) -> Result<ForwardModel, ModelError> {
+        config.validate()?;
+        let c = config.channels;
+        let conv = |i: usize, cin: i64, cout: i64| {
+            let cfg = nn::ConvConfig { padding: 1, ..Default::default() };
+            (
+                nn::conv2d(p / "backbone" / (3 * i).to_string(), cin, cout, 3, cfg),
+                bn2(p / "backbone" / (3 * i + 1).to_string(), cout),
+            )
+        };
+        let convs = vec![conv(0, 1, c[0]), conv(1, c[0], c[1]), conv(2, c[1], c[2])];
+        let pos = p.var("pos_embedding", &[1, config.tokens(), config.dim], nn::Init::Randn { mean: 0.0, stdev: 0.02 });
+        let layers = (0..config.layers)
+            .map(|i| {
+                EncoderLayer::new(
+                    &(p / "encoder" / "layers" / i.to_string()),
+                    config.dim,
+                    config.heads,
+                    config.feedforward,
+                )
+            })
+            .collect();
+        let ct = |path: nn::Path, cin: i64, cout: i64, k: i64, s: i64| {
+            nn::conv_transpose1d(
+                path,
+                cin,
+                cout,
+                k,
+                nn::ConvTransposeConfig { stride: s, padding: 1, ..Default::default() },
+            )
+        };
+        let translator = (ct(p / "translator" / "0", config.dim, 64, 29, 3), bn1(p / "translator" / "1", 64));
+        let chans = [64, 64, 32, 16, 8];
+        let decoder = (0..4)
+            .map(|i| {
+                (
+                    ct(p / "decoder" / (3 * i).to_string(), chans[i], chans[i + 1], 4, 2),
+                    bn1(p / "decoder" / (3 * i + 1).to_string(), chans[i + 1]),
+                )
+            })
+            .collect();
+        let fuse_in = if config.skip == SkipBranch::None { 8 } else { 9 };
+        let c1 = nn::ConvConfig { padding: 2, ..Default::default() };
+        let fuse1 = (nn::conv1d(p / "fusion" / "0", fuse_in, 8, 5, c1), bn1(p / "fusion" / "1", 8));
+        let fuse2 = nn::conv1d(p / "fusion" / "3", 8, 1, 5, c1);
+        let skip_scale =
+            (config.skip == SkipBranch::Gaussian).then(|| p.var("depth_skip_scale", &[1], nn::Init::Const(0.4)));
+        Ok(ForwardModel { config, convs, pos, layers, translator, decoder, fuse1, fuse2, skip_scale })
+    }
+
+    /// The skip branch's waveform `[B, N_r]` for patches `[B,1,S,S]` (also the lidar occupancy of the loss).
+    pub fn occupancy(&self, patches: &Tensor) -> Tensor {
+        occupancy(patches, self.config.n_r, self.config.resolution_m)
+    }
+
+    /// Logits `[B, N_r]`.
+    pub fn forward_t(&self, patches: &Tensor, train: bool) -> Tensor {
+        let b = patches.size()[0];
+        let mut x = patches.shallow_clone();
+        for (conv, bn) in &self.convs {
+            x = x.apply(conv).apply_t(bn, train).relu().max_pool2d([2, 2], [2, 2], [0, 0], [1, 1], false);
+        }
+        // [B, C, 7, 7] → tokens [B, 49, C].
+        let mut t = x.flatten(2, 3).transpose(1, 2) + &self.pos;
+        for layer in &self.layers {
+            t = layer.forward(&t);
+        }
+        let mut y = t.transpose(1, 2).apply(&self.translator.0).apply_t(&self.translator.1, train).relu();
+        for (ct, bn) in &self.decoder {
+            y = y.apply(ct).apply_t(bn, train).relu();
+        }
+        let fused = match self.config.skip {
+            SkipBranch::None => y,
+            SkipBranch::Binary => Tensor::cat(&[y, self.occupancy(patches).unsqueeze(1)], 1),
+            SkipBranch::Gaussian => {
+                let prior = soft_prior(patches, self.config.n_r, self.config.resolution_m);
+                let scale = self.skip_scale.as_ref().expect("Gaussian skip has a scale");
+                Tensor::cat(&[y, (prior * scale).unsqueeze(1)], 1)
+            }
+        };
+        fused.apply(&self.fuse1.0).apply_t(&self.fuse1.1, train).relu().apply(&self.fuse2).view([b, self.config.n_r])
+    }
+}
+
+/// Bin index of every pixel (`n_r` for no hit or out of range) as `[B, S·S]` longs.
+fn bin_index(patches: &Tensor, n_r: i64, res: f64) -> Tensor {
+    let b = patches.size()[0];
+    let r = patches.view([b, -1]);
+    let idx = (&r / res).round().to_kind(Kind::Int64);
+    let valid = r.gt(0.0).logical_and(&idx.lt(n_r));
+    idx.where_self(&valid, &Tensor::from(n_r).to_device(r.device()))
+}
+
+/// The paper's binary occupancy waveform `[B, n_r]`.
+pub fn occupancy(patches: &Tensor, n_r: i64, res: f64) -> Tensor {
+    let b = patches.size()[0];
+    let idx = bin_index(patches, n_r, res);
+    let ones = Tensor::ones_like(&idx).to_kind(Kind::Float);
+    let hist = Tensor::zeros([b, n_r + 1], (Kind::Float, patches.device())).scatter_add(1, &idx, &ones);
+    hist.narrow(1, 0, n_r).gt(0.0).to_kind(Kind::Float)
+}
+
+/// The reference's soft prior: counts smoothed by a peak-normalized Gaussian (σ = 3 bins, 25 taps), 1 − e^(−x).
+fn soft_prior(patches: &Tensor, n_r: i64, res: f64) -> Tensor {
+    let b = patches.size()[0];
+    let idx = bin_index(patches, n_r, res);
+    let ones = Tensor::ones_like(&idx).to_kind(Kind::Float);
+    let hist =
+        Tensor::zeros([b, n_r + 1], (Kind::Float, patches.device())).scatter_add(1, &idx, &ones).narrow(1, 0, n_r);
+    let taps: Vec<f32> = (-12..=12).map(|k: i32| (-0.5 * (k as f32 / 3.0).powi(2)).exp()).collect();
+    let kernel = Tensor::from_slice(&taps).to_device(patches.device()).view([1, 1, 25]);
+    let smoothed = hist.unsqueeze(1).conv1d(&kernel, None::<Tensor>, [1], [12], [1], 1).squeeze_dim(1);
+    1.0 - (-smoothed).exp()
+}
+
+/// The paper's co-visibility loss, eq. (1)–(3), for predicted intensities `pred = σ(logits)` `[B,N]`, filtered
+/// radar targets `[B,N]` and lidar occupancy `[B,N]`:
+/// C = {l = 1 ∧ r > τ}; R = C widened by ±`window` bins; B = {k ∉ R, l = 0, r < τ}; N ⊂ B with |N| = 10|C|
+/// sampled at random; MSE over M = R ∪ N with targets r on R and 0 on N. With no co-visible bin at all the mask
+/// is empty and the loss is 0 (no gradient), rather than NaN.
+pub fn covisibility_loss(
+    pred: &Tensor,
+    target: &Tensor,
+    occupancy: &Tensor,
+    tau: f64,
+    window: i64,
+    negatives: f64,
+) -> Tensor {
+    let c = occupancy.gt(0.5).logical_and(&target.gt(tau)).to_kind(Kind::Float);
+    let r = c.unsqueeze(1).max_pool1d([2 * window + 1], [1], [window], [1], false).squeeze_dim(1).gt(0.5);
+    let background = r.logical_not().logical_and(&occupancy.le(0.5)).logical_and(&target.lt(tau));
+    // Sample |N| = ratio·|C| background bins per batch: keep each with probability ratio·|C| / |B|.
+    let n_c = c.sum(Kind::Float);
+    let n_b = background.to_kind(Kind::Float).sum(Kind::Float).clamp_min(1.0);
+    let p_keep = (n_c * negatives / n_b).clamp_max(1.0);
+    let sampled = background.logical_and(&Tensor::rand_like(pred).lt_tensor(&p_keep));
+    let mask = r.logical_or(&sampled).to_kind(Kind::Float);
+    let y = target * r.to_kind(Kind::Float);
+    let err = (pred - y).square() * &mask;
+    err.sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0)
+}
+
+/// Plain MSE over all bins (the `--loss mse` ablation).
+pub fn mse_loss(pred: &Tensor, target: &Tensor) -> Tensor {
+    (pred - target).square().mean(Kind::Float)
+}
+
+/// Everything a model file's JSON sidecar records.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelSidecar {
+    pub format: String,
+    pub config: ModelConfig,
+    /// Filtered radar waveforms are divided by this before training and inference.
+    pub normalization_scale: f64,
+    pub patch: crate::patch::PatchConfig,
+    pub filter: crate::radar::FilterConfig,
+    pub loss: String,
+    pub training_sequences: Vec<String>,
+    pub epochs: usize,
+    pub best_epoch: usize,
+    pub final_train_loss: f64,
+    pub best_val_loss: f64,
+    pub parameters: i64,
+}
+
+pub const SIDECAR_FORMAT: &str = "drlisa-forward-model-1";
+
+/// The sidecar path of a weights file: `model.safetensors` → `model.json`.
+pub fn sidecar_path(weights: &Path) -> PathBuf {
+    weights.with_extension("json")
+}
+
+/// A loaded model with its sidecar.
+pub struct LoadedModel {
+    pub vs: nn::VarStore,
+    pub model: ForwardModel,
+    pub sidecar: ModelSidecar,
+}
+
+/// Number of trainable parameters.
+pub fn parameter_count(vs: &nn::VarStore) -> i64 {
+    vs.trainable_variables().iter().map(|t| t.numel() as i64).sum()
+}
+
+/// Saves weights (safetensors) and the sidecar.
+pub fn save(vs: &nn::VarStore, weights: &Path, sidecar: &ModelSidecar) -> Result<(), ModelError> {
+    if weights.extension().and_then(|e| e.to_str()) != Some("safetensors") {
+        return Err(ModelError::File {
+            path: weights.into(),
+            problem: "model weights must be a .safetensors file".into(),
+        });
+    }
+    if let Some(d) = weights.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(d).map_err(|e| ModelError::File { path: d.into(), problem: e.to_string() })?;
+    }
+    vs.save(weights).map_err(|e| ModelError::File { path: weights.into(), problem: format!("cannot write: {e}") })?;
+    let side = sidecar_path(weights);
+    std::fs::write(&side, serde_json::to_string_pretty(sidecar).expect("plain data"))
+        .map_err(|e| ModelError::File { path: side, problem: e.to_string() })
+}
+
+/// Loads a model file, checking the sidecar and every variable's shape against the architecture it describes.
+pub fn load(weights: &Path, device: tch::Device) -> Result<LoadedModel, ModelError> {
+    let err = |path: &Path, problem: String| ModelError::File { path: path.into(), problem };
+    if !weights.exists() {
+        return Err(err(weights, "missing (model weights)".into()));
+    }
+    let side = sidecar_path(weights);
+    let text =
+        std::fs::read_to_string(&side).map_err(|e| err(&side, format!("cannot read the model's JSON sidecar: {e}")))?;
+    let sidecar: ModelSidecar =
+        serde_json::from_str(&text).map_err(|e| err(&side, format!("not a drlisa model sidecar: {e}")))?;
+    if sidecar.format != SIDECAR_FORMAT {
+        return Err(err(&side, format!("format {:?}, expected {SIDECAR_FORMAT:?}", sidecar.format)));
+    }
+    if !(sidecar.normalization_scale.is_finite() && sidecar.normalization_scale > 0.0) {
+        return Err(err(&side, format!("normalization scale {} is not positive", sidecar.normalization_scale)));
+    }
+    let mut vs = nn::VarStore::new(device);
+    let model = ForwardModel::new(&vs.root(), sidecar.config.clone())?;
+    // Compare names and shapes before loading, so a mismatch says what differs.
+    let file = tch::Tensor::read_safetensors(weights)
+        .map_err(|e| err(weights, format!("not a readable safetensors file: {e}")))?;
+    let expected = vs.variables();
+    let mut found = std::collections::HashMap::new();
+    for (name, t) in &file {
+        found.insert(name.clone(), t.size());
+    }
+    for (name, t) in &expected {
+        match found.get(name) {
+            None => {
+                return Err(err(
+                    weights,
+                    format!("weights lack {name} (the sidecar describes a {} model)", sidecar.config.preset),
+                ));
+            }
+            Some(shape) if *shape != t.size() => {
+                return Err(err(
+                    weights,
+                    format!(
+                        "{name} has shape {shape:?}, the {} architecture needs {:?}",
+                        sidecar.config.preset,
+                        t.size()
+                    ),
+                ));
+            }
+            _ => {}
+        }
+    }
+    if let Some(extra) = found.keys().find(|k| !expected.contains_key(*k)) {
+        return Err(err(weights, format!("unexpected variable {extra} (weights from another architecture?)")));
+    }
+    vs.load(weights).map_err(|e| err(weights, format!("cannot load: {e}")))?;
+    vs.freeze();
+    Ok(LoadedModel { vs, model, sidecar })
+}
+
+/// Predicted intensities `[n, N_r]` for a stack of patches, in batches, without gradients.
+pub fn predict(
+    model: &ForwardModel,
+    patches: &crate::patch::PatchStack,
+    device: tch::Device,
+    batch: usize,
+) -> Vec<f32> {
+    let _guard = tch::no_grad_guard();
+    let s = patches.size as i64;
+    let n = patches.len();
+    let mut out = Vec::with_capacity(n * model.config.n_r as usize);
+    for start in (0..n).step_by(batch.max(1)) {
+        let m = batch.min(n - start);
+        let slice = &patches.ranges[start * (s * s) as usize..(start + m) * (s * s) as usize];
+        let x = Tensor::from_slice(slice).view([m as i64, 1, s, s]).to_device(device);
+        let y = model.forward_t(&x, false).sigmoid().to_device(tch::Device::Cpu);
+        out.extend(Vec::<f32>::try_from(y.flatten(0, 1)).expect("float tensor"));
+    }
+    out
+}

@@ -1,0 +1,358 @@
+//! Training data and the training loop.
+//!
+//! Inputs are range patches rendered at ground-truth per-azimuth poses from submaps built with ground-truth poses;
+//! targets are the preprocessed radar rows (range- and Doppler-corrected with ground-truth velocity, filtered,
+//! cropped, normalized). Patches are kept in memory as u16 centimetres and targets as sparse rows, so epochs never
+//! re-trace.
+
+use super::{
+    ForwardModel, ModelConfig, ModelError, ModelSidecar, SIDECAR_FORMAT, SkipBranch, covisibility_loss, mse_loss,
+};
+use crate::dataset::{DatasetError, RadarPng, Sequence, radar_png::resolution_for_stamp};
+use crate::map::{MapError, SubmapMap};
+use crate::mesh::Tracer;
+use crate::patch::{PatchConfig, PatchRenderer};
+use crate::progress::{Cancelled, Progress};
+use crate::radar::{FilterConfig, PolarScan, correct_ranges, preprocess};
+use crate::se3;
+use glam::{DMat4, DVec3};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use tch::{Tensor, nn, nn::OptimizerConfig};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LossKind {
+    /// The paper's co-visibility loss.
+    Covis,
+    /// Plain MSE over all bins.
+    Mse,
+}
+
+/// Training settings (defaults are the paper's).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TrainConfig {
+    pub preset: String,
+    pub epochs: usize,
+    pub batch: usize,
+    pub learning_rate: f64,
+    pub loss: LossKind,
+    pub skip: SkipBranch,
+    /// Train on filtered waveforms (off: the `--no-filter` ablation).
+    pub filter: bool,
+    /// Fraction of each sequence's last frames held out for validation.
+    pub val_fraction: f64,
+    /// Co-visibility threshold τ, window (bins) and negative ratio.
+    pub tau: f64,
+    pub window: i64,
+    pub negatives: f64,
+    pub seed: i64,
+    /// Use every n-th azimuth of each scan (1 = all 400).
+    pub azimuth_stride: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            preset: "fast".into(),
+            epochs: 50,
+            batch: 64,
+            learning_rate: 5e-4,
+            loss: LossKind::Covis,
+            skip: SkipBranch::Binary,
+            filter: true,
+            val_fraction: 0.2,
+            tau: 1e-2,
+            window: 4,
+            negatives: 10.0,
+            seed: 0,
+            azimuth_stride: 1,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error(transparent)]
+    Map(#[from] MapError),
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error("training data: {0}")]
+    Data(String),
+    #[error("training cancelled")]
+    Cancelled(#[from] Cancelled),
+}
+
+/// One training example: a patch (cm) and its sparse target row (bin, filtered value before normalization).
+struct Example {
+    patch: Vec<u16>,
+    target: Vec<(u16, f32)>,
+}
+
+/// The examples of one sequence, in frame order.
+struct SequenceData {
+    name: String,
+    frames: Vec<Vec<Example>>,
+}
+
+/// Renders the patches and preprocesses the targets of every radar frame of `seq` against `map`.
+fn build_sequence(
+    seq: &Sequence,
+    map: &SubmapMap,
+    map_dir: &Path,
+    patch: &PatchConfig,
+    filter: &FilterConfig,
+    cfg: &TrainConfig,
+    progress: &dyn Progress,
+) -> Result<SequenceData, TrainError> {
+    let radar_poses = seq.radar_poses.as_ref().ok_or_else(|| DatasetError::Missing {
+        path: seq.root.join("applanix/radar_poses.csv"),
+        what: "radar ground-truth poses (training needs them)",
+    })?;
+    let mut tracers: Vec<Option<Tracer>> = (0..map.vertices.len()).map(|_| None).collect();
+    let mut frames = Vec::new();
+    let mut vertex = 0;
+    for (k, frame) in seq.radar.iter().enumerate() {
+        if progress.cancelled() {
+            return Err(Cancelled.into());
+        }
+        progress.update(&format!("{}: patches", seq.name), k as u64, seq.radar.len() as u64);
+        let Some(stamp_pose) = radar_poses.pose_at_or_extrapolate(frame.timestamp_us) else { continue };
+        vertex = map.nearest_vertex(&(stamp_pose * seq.calib.t_radar_lidar), vertex);
+        if tracers[vertex].is_none() {
+            tracers[vertex] = Some(Tracer::new(&map.load_mesh(map_dir, vertex)?));
+        }
+        let tracer = tracers[vertex].as_ref().expect("just built");
+        let png = RadarPng::read(&frame.path)?;
+        let azimuths: Vec<usize> = (0..png.azimuths()).step_by(cfg.azimuth_stride.max(1)).collect();
+        let t_wv = map.vertices[vertex].pose();
+        let poses: Vec<DMat4> = azimuths
+            .iter()
+            .map(|&i| {
+                se3::inverse(&radar_poses.pose_at_or_extrapolate(png.timestamps_us[i]).unwrap_or(stamp_pose)) * t_wv
+            })
+            .collect();
+        let az_rad: Vec<f64> = azimuths.iter().map(|&i| png.azimuth_rad(i)).collect();
+        let stack = PatchRenderer::new(tracer, *patch).render_scan(&poses, &az_rad);
+        // Targets: ground-truth radar velocity (sensor frame) for the Doppler correction.
+        let v = radar_poses.find(frame.timestamp_us).map(|r| r.body_velocity()).unwrap_or([0.0; 6]);
+        let velocity = DVec3::new(v[0], v[1], v[2]);
+        let polar = PolarScan::from_png(&png, resolution_for_stamp(frame.timestamp_us));
+        let vel = |_: usize| velocity;
+        let corrected =
+            correct_ranges(&polar, seq.calib.misc.radar_offset, seq.calib.misc.radar_doppler_beta, Some(&vel));
+        let fcfg = FilterConfig { enabled: cfg.filter, normalization: 1.0, ..*filter };
+        let filtered = preprocess(&corrected, &fcfg);
+        let n_r = fcfg.output_bins;
+        let examples = azimuths
+            .iter()
+            .enumerate()
+            .map(|(a, &i)| Example {
+                patch: stack.patch(a).iter().map(|r| (r * 100.0).round().clamp(0.0, 65535.0) as u16).collect(),
+                target: filtered[i * n_r..(i + 1) * n_r]
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, v)| **v > 0.0)
+                    .map(|(j, v)| (j as u16, *v))
+                    .collect(),
+            })
+            .collect();
+        frames.push(examples);
+    }
+    if frames.is_empty() {
+        return Err(TrainError::Data(format!("{}: no radar frame has a ground-truth pose", seq.root.display())));
+    }
+    Ok(SequenceData { name: seq.name.clone(), frames })
+}
+
+/// One epoch's losses.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct EpochLog {
+    pub epoch: usize,
+    pub train_loss: f64,
+    pub val_loss: f64,
+    pub seconds: f64,
+}
+
+/// What `train` returns and writes as `<out>.log.json`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrainLog {
+    pub config: TrainConfig,
+    pub train_examples: usize,
+    pub val_examples: usize,
+    pub normalization_scale: f64,
+    pub parameters: i64,
+    pub device: String,
+    pub epochs: Vec<EpochLog>,
+}
+
+pub fn log_path(weights: &Path) -> PathBuf {
+    weights.with_extension("log.json")
+}
+
+/// Trains a model on `(sequence, map folder)` pairs and writes the best-validation weights to `out`.
+pub fn train(
+    pairs: &[(PathBuf, PathBuf)],
+    out: &Path,
+    cfg: &TrainConfig,
+    progress: &dyn Progress,
+) -> Result<TrainLog, TrainError> {
+    let mut model_cfg = ModelConfig::preset(&cfg.preset)
+        .ok_or_else(|| ModelError::Config(format!("unknown preset {:?}", cfg.preset)))?;
+    model_cfg.skip = cfg.skip;
+    let patch = PatchConfig::default();
+    let filter = FilterConfig { output_bins: model_cfg.n_r as usize, ..FilterConfig::default() };
+    let mut data = Vec::new();
+    for (seq_dir, map_dir) in pairs {
+        let seq = Sequence::open(seq_dir)?;
+        let map = SubmapMap::read(map_dir)?;
+        if let Some(s) = seq.radar_poses.as_ref().and_then(|t| t.span_us())
+            && let Some(v) = map.vertices.first()
+            && (v.lidar_us < s.0 - 600_000_000 || v.lidar_us > s.1 + 600_000_000)
+        {
+            return Err(TrainError::Data(format!(
+                "{} was built from {}, not from {} (training needs each sequence's own ground-truth map)",
+                map_dir.display(),
+                map.teach_sequence,
+                seq.name
+            )));
+        }
+        data.push(build_sequence(&seq, &map, map_dir, &patch, &filter, cfg, progress)?);
+    }
+    // Temporal split per sequence: first (1 − val) of the frames train, the rest validate.
+    let mut train_set: Vec<&Example> = Vec::new();
+    let mut val_set: Vec<&Example> = Vec::new();
+    for d in &data {
+        let n_train = ((d.frames.len() as f64) * (1.0 - cfg.val_fraction)).round() as usize;
+        let n_train = n_train.clamp(1, d.frames.len());
+        for (k, f) in d.frames.iter().enumerate() {
+            if k < n_train { train_set.extend(f.iter()) } else { val_set.extend(f.iter()) }
+        }
+    }
+    if val_set.is_empty() {
+        val_set = train_set.clone();
+    }
+    // Normalization: the 99.9th percentile of the positive filtered values, so targets fill [0, 1].
+    let mut values: Vec<f32> = train_set.iter().flat_map(|e| e.target.iter().map(|t| t.1)).collect();
+    if values.is_empty() {
+        return Err(TrainError::Data("the filtered radar targets are all zero".into()));
+    }
+    values.sort_by(|a, b| a.total_cmp(b));
+    let scale = values[((values.len() - 1) as f64 * 0.999) as usize].max(1e-6) as f64;
+
+    tch::manual_seed(cfg.seed);
+    let device = crate::runtime::device();
+    let vs = nn::VarStore::new(device);
+    let model = ForwardModel::new(&vs.root(), model_cfg.clone())?;
+    let mut opt = nn::AdamW::default().build(&vs, cfg.learning_rate).map_err(ModelError::from)?;
+    let parameters = super::parameter_count(&vs);
+    let mut log = TrainLog {
+        config: cfg.clone(),
+        train_examples: train_set.len(),
+        val_examples: val_set.len(),
+        normalization_scale: scale,
+        parameters,
+        device: crate::runtime::describe(),
+        epochs: Vec::new(),
+    };
+    let n_r = model_cfg.n_r;
+    let s = model_cfg.patch_size;
+    let batch_tensors = |examples: &[&Example]| -> (Tensor, Tensor) {
+        let m = examples.len() as i64;
+        let patches: Vec<f32> = examples.iter().flat_map(|e| e.patch.iter().map(|&c| c as f32 * 0.01)).collect();
+        let mut target = vec![0f32; examples.len() * n_r as usize];
+        for (k, e) in examples.iter().enumerate() {
+            for &(j, v) in &e.target {
+                target[k * n_r as usize + j as usize] = (v as f64 / scale).min(1.0) as f32;
+            }
+        }
+        (
+            Tensor::from_slice(&patches).view([m, 1, s, s]).to_device(device),
+            Tensor::from_slice(&target).view([m, n_r]).to_device(device),
+        )
+    };
+    let loss_of = |pred: &Tensor, target: &Tensor, patches: &Tensor| match cfg.loss {
+        LossKind::Covis => {
+            covisibility_loss(pred, target, &model.occupancy(patches), cfg.tau, cfg.window, cfg.negatives)
+        }
+        LossKind::Mse => mse_loss(pred, target),
+    };
+    let mut rng = crate::sim::rng::Rng::new(cfg.seed as u64);
+    let mut best = f64::INFINITY;
+    let total_batches = (cfg.epochs * train_set.len().div_ceil(cfg.batch)) as u64;
+    let mut done_batches = 0u64;
+    for epoch in 1..=cfg.epochs {
+        let start = std::time::Instant::now();
+        // Shuffle (Fisher–Yates, seeded).
+        let mut order: Vec<usize> = (0..train_set.len()).collect();
+        for i in (1..order.len()).rev() {
+            let j = (rng.uniform() * (i + 1) as f64) as usize;
+            order.swap(i, j.min(i));
+        }
+        let (mut sum, mut count) = (0.0, 0usize);
+        for chunk in order.chunks(cfg.batch) {
+            if progress.cancelled() {
+                return Err(Cancelled.into());
+            }
+            let examples: Vec<&Example> = chunk.iter().map(|&i| train_set[i]).collect();
+            let (x, y) = batch_tensors(&examples);
+            let pred = model.forward_t(&x, true).sigmoid();
+            let loss = loss_of(&pred, &y, &x);
+            opt.backward_step(&loss);
+            sum += loss.double_value(&[]) * examples.len() as f64;
+            count += examples.len();
+            done_batches += 1;
+            progress.update(
+                &format!("epoch {epoch}/{} loss {:.5}", cfg.epochs, sum / count as f64),
+                done_batches,
+                total_batches,
+            );
+        }
+        let train_loss = sum / count.max(1) as f64;
+        // Validation with fixed negative samples, so epochs compare.
+        tch::manual_seed(cfg.seed + 1);
+        let val_loss = tch::no_grad(|| {
+            let (mut s2, mut c2) = (0.0, 0usize);
+            for chunk in val_set.chunks(cfg.batch.max(1) * 4) {
+                let (x, y) = batch_tensors(chunk);
+                let pred = model.forward_t(&x, false).sigmoid();
+                s2 += loss_of(&pred, &y, &x).double_value(&[]) * chunk.len() as f64;
+                c2 += chunk.len();
+            }
+            s2 / c2.max(1) as f64
+        });
+        log.epochs.push(EpochLog { epoch, train_loss, val_loss, seconds: start.elapsed().as_secs_f64() });
+        if val_loss < best {
+            best = val_loss;
+            let sidecar = ModelSidecar {
+                format: SIDECAR_FORMAT.into(),
+                config: model_cfg.clone(),
+                normalization_scale: scale,
+                patch,
+                filter: FilterConfig { enabled: cfg.filter, normalization: scale, ..filter },
+                loss: format!("{:?}", cfg.loss).to_lowercase(),
+                training_sequences: data.iter().map(|d| d.name.clone()).collect(),
+                epochs: cfg.epochs,
+                best_epoch: epoch,
+                final_train_loss: train_loss,
+                best_val_loss: best,
+                parameters,
+            };
+            super::save(&vs, out, &sidecar)?;
+        }
+        std::fs::write(log_path(out), serde_json::to_string_pretty(&log).expect("plain data"))
+            .map_err(|e| DatasetError::io(&log_path(out), e))?;
+    }
+    // The sidecar of the best checkpoint records the training's end too.
+    let side = super::sidecar_path(out);
+    if let Ok(text) = std::fs::read_to_string(&side)
+        && let Ok(mut sc) = serde_json::from_str::<ModelSidecar>(&text)
+    {
+        sc.final_train_loss = log.epochs.last().map_or(f64::NAN, |e| e.train_loss);
+        let _ = std::fs::write(&side, serde_json::to_string_pretty(&sc).expect("plain data"));
+    }
+    Ok(log)
+}

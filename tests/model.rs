@@ -1,0 +1,150 @@
+//! The forward model: architecture sizes, the skip branch, the co-visibility loss, model files and a short real
+//! training run on simulated data.
+
+use drlisa::model::{self, ForwardModel, ModelConfig, SkipBranch, covisibility_loss, occupancy};
+use tch::{Device, Kind, Tensor, nn};
+
+fn count(cfg: ModelConfig) -> i64 {
+    let vs = nn::VarStore::new(Device::Cpu);
+    let _m = ForwardModel::new(&vs.root(), cfg).unwrap();
+    model::parameter_count(&vs)
+}
+
+#[test]
+fn presets_have_the_reference_parameter_counts() {
+    let paper = count(ModelConfig::paper());
+    let fast = count(ModelConfig::fast());
+    let gaussian = count(ModelConfig { skip: SkipBranch::Gaussian, ..ModelConfig::paper() });
+    let no_skip = count(ModelConfig { skip: SkipBranch::None, ..ModelConfig::paper() });
+    println!("parameters: paper {paper}, fast {fast}, paper+gaussian skip {gaussian}, paper without skip {no_skip}");
+    // Reference (research notes): 4,045,394 for the soft-prior model = ours with the Gaussian skip; the binary
+    // branch has no learned scale; dropping the branch removes 8·5 fusion weights.
+    assert_eq!(gaussian, 4_045_394);
+    assert_eq!(paper, 4_045_393);
+    assert_eq!(no_skip, paper - 40);
+    // The reference's smaller-encoder model has 630,643 with its 609-weight confidence CNN and skip scale.
+    assert_eq!(fast, 630_643 - 610);
+}
+
+#[test]
+fn forward_shapes_and_occupancy() {
+    let vs = nn::VarStore::new(Device::Cpu);
+    let m = ForwardModel::new(&vs.root(), ModelConfig::fast()).unwrap();
+    let mut patches = vec![0f32; 3 * 61 * 61];
+    patches[..61 * 61].fill(10.0); // all at 10 m
+    patches[61 * 61 + 5] = 150.0; // beyond N_r
+    patches[2 * 61 * 61 + 7] = 20.0;
+    patches[2 * 61 * 61 + 8] = 20.1;
+    let x = Tensor::from_slice(&patches).view([3, 1, 61, 61]);
+    let y = tch::no_grad(|| m.forward_t(&x, false));
+    assert_eq!(y.size(), vec![3, 2736]);
+    let occ = occupancy(&x, 2736, 0.04381);
+    let occ: Vec<f32> = Vec::try_from(occ.flatten(0, 1)).unwrap();
+    let ones = |r: usize| (0..2736).filter(|&j| occ[r * 2736 + j] == 1.0).collect::<Vec<_>>();
+    assert_eq!(ones(0), vec![(10.0f64 / 0.04381).round() as usize]);
+    assert!(ones(1).is_empty());
+    assert_eq!(ones(2), vec![(20.0f64 / 0.04381).round() as usize, (20.1f64 / 0.04381).round() as usize]);
+}
+
+#[test]
+fn covisibility_loss_by_hand() {
+    let n = 100;
+    let mut target = vec![0f32; n];
+    let mut occ = vec![0f32; n];
+    target[50] = 0.8; // co-visible
+    occ[50] = 1.0;
+    target[51] = 0.5; // radar only, inside the ±4 window: supervised with its value
+    target[80] = 0.6; // radar only, outside any window: neither R nor background
+    occ[20] = 1.0; // lidar only: not background
+    let t = Tensor::from_slice(&target).view([1, n as i64]);
+    let o = Tensor::from_slice(&occ).view([1, n as i64]);
+    // Predicting the target exactly on R and 0 elsewhere: zero loss, whatever negatives are drawn.
+    let pred = &t
+        * Tensor::from_slice(&(0..n).map(|k| if (46..=54).contains(&k) { 1f32 } else { 0.0 }).collect::<Vec<_>>())
+            .view([1, n as i64]);
+    let l = covisibility_loss(&pred, &t, &o, 1e-2, 4, 10.0).double_value(&[]);
+    assert!(l.abs() < 1e-12, "{l}");
+    // Predicting 1 everywhere: R (9 bins) has errors (1−r)², every sampled negative error 1.
+    let ones = Tensor::ones([1, n as i64], (Kind::Float, Device::Cpu));
+    tch::manual_seed(1);
+    let l = covisibility_loss(&ones, &t, &o, 1e-2, 4, 10.0).double_value(&[]);
+    let r_err: f64 = (46..=54).map(|k| (1.0 - target[k] as f64).powi(2)).sum();
+    // |N| = 10·|C| = 10 negatives in expectation out of 89 background bins: loss ≈ (r_err + 10) / (9 + 10).
+    assert!((l - (r_err + 10.0) / 19.0).abs() < 0.25, "{l}");
+    // No co-visible bin: no supervision, loss exactly 0, not NaN.
+    let empty = covisibility_loss(&ones, &t, &Tensor::zeros_like(&o), 1e-2, 4, 10.0).double_value(&[]);
+    assert_eq!(empty, 0.0);
+}
+
+#[test]
+fn model_files_round_trip_and_refuse_mismatches() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("m.safetensors");
+    let vs = nn::VarStore::new(Device::Cpu);
+    let m = ForwardModel::new(&vs.root(), ModelConfig::fast()).unwrap();
+    let sidecar = model::ModelSidecar {
+        format: model::SIDECAR_FORMAT.into(),
+        config: ModelConfig::fast(),
+        normalization_scale: 0.5,
+        patch: Default::default(),
+        filter: Default::default(),
+        loss: "covis".into(),
+        training_sequences: vec!["x".into()],
+        epochs: 0,
+        best_epoch: 0,
+        final_train_loss: 0.0,
+        best_val_loss: 0.0,
+        parameters: model::parameter_count(&vs),
+    };
+    model::save(&vs, &path, &sidecar).unwrap();
+    let x = Tensor::rand([2, 1, 61, 61], (Kind::Float, Device::Cpu)) * 50.0;
+    let a = tch::no_grad(|| m.forward_t(&x, false));
+    let loaded = model::load(&path, Device::Cpu).unwrap();
+    let b = tch::no_grad(|| loaded.model.forward_t(&x, false));
+    assert_eq!(f64::try_from((a - b).abs().max()).unwrap(), 0.0);
+    assert_eq!(loaded.sidecar, sidecar);
+
+    // A sidecar describing the paper model over fast weights.
+    let side = model::sidecar_path(&path);
+    let wrong = model::ModelSidecar { config: ModelConfig::paper(), ..sidecar.clone() };
+    std::fs::write(&side, serde_json::to_string(&wrong).unwrap()).unwrap();
+    let e = model::load(&path, Device::Cpu).err().unwrap().to_string();
+    assert!(e.contains("m.safetensors") && e.contains("shape"), "{e}");
+    std::fs::remove_file(&side).unwrap();
+    let e = model::load(&path, Device::Cpu).err().unwrap().to_string();
+    assert!(e.contains("m.json") && e.contains("sidecar"), "{e}");
+    std::fs::write(&side, serde_json::to_string(&sidecar).unwrap()).unwrap();
+    std::fs::write(&path, b"not safetensors").unwrap();
+    let e = model::load(&path, Device::Cpu).err().unwrap().to_string();
+    assert!(e.contains("m.safetensors") && e.contains("safetensors"), "{e}");
+    let e = model::load(&dir.path().join("none.safetensors"), Device::Cpu).err().unwrap().to_string();
+    assert!(e.contains("missing"), "{e}");
+}
+
+#[test]
+fn short_training_run_learns_on_simulated_data() {
+    use drlisa::map::{MapConfig, PoseSource, build_map};
+    use drlisa::model::train::{TrainConfig, train};
+    use drlisa::progress::Silent;
+    use drlisa::sim::{Route, SimConfig, simulate};
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = SimConfig { route: Route::Suburbs, seed: 21, frames: 6, repeats: 0, ..SimConfig::default() };
+    sim.lidar.columns = 512;
+    sim.lidar.rate_hz = 5.0;
+    sim.radar.bins = 2900;
+    let out = simulate(&sim, dir.path(), &Silent).unwrap();
+    let seq = drlisa::Sequence::open(&out.teach).unwrap();
+    let map_dir = dir.path().join("map");
+    build_map(&seq, PoseSource::Gt, &MapConfig::default(), &map_dir, &Silent).unwrap();
+    let weights = dir.path().join("m.safetensors");
+    let cfg = TrainConfig { epochs: 4, azimuth_stride: 8, batch: 32, ..TrainConfig::default() };
+    let log = train(&[(out.teach.clone(), map_dir)], &weights, &cfg, &Silent).unwrap();
+    let losses: Vec<f64> = log.epochs.iter().map(|e| e.train_loss).collect();
+    println!("training losses {losses:?}, val {:?}", log.epochs.iter().map(|e| e.val_loss).collect::<Vec<_>>());
+    assert_eq!(log.epochs.len(), 4);
+    assert!(losses.iter().all(|l| l.is_finite()));
+    assert!(losses[3] < losses[0], "training loss did not fall: {losses:?}");
+    let loaded = model::load(&weights, Device::Cpu).unwrap();
+    assert_eq!(loaded.sidecar.training_sequences, vec![seq.name.clone()]);
+    assert!(drlisa::model::train::log_path(&weights).exists());
+}
