@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Reproduces assets/models/fast-sim4.safetensors: a `fast` forward model trained on simulated teach drives of all
+# four routes, with seeds different from the demo world's (2026).
+#   WORK   scratch folder for the simulated data and maps (default: $DRLISA_CACHE/shipped-model-data)
+#   EPOCHS training epochs (default 12)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/env.sh
+cargo build --release
+bin=target/release/drlisa
+work="${WORK:-$DRLISA_CACHE/shipped-model-data}"
+mkdir -p "$work" assets/models
+seqs=() maps=()
+for pair in suburbs:101 industrial:102 regional:103 farm:104; do
+    route=${pair%%:*} seed=${pair##*:}
+    seq="$work/sim-$route-s$seed-teach"
+    if [ ! -d "$seq" ]; then
+        "$bin" simulate --route "$route" --seed "$seed" --frames 48 --repeats 0 \
+            --radar-bins 2900 --lidar-columns 512 --lidar-hz 5 --out "$work"
+    fi
+    if [ ! -f "$work/map-$route-s$seed/map.json" ]; then
+        "$bin" map --seq "$seq" --out "$work/map-$route-s$seed"
+    fi
+    seqs+=("$seq") maps+=("$work/map-$route-s$seed")
+done
+"$bin" train --seq "${seqs[@]}" --map "${maps[@]}" --out assets/models/fast-sim4.safetensors \
+    --preset fast --epochs "${EPOCHS:-12}" --azimuth-stride 4 --seed 0
