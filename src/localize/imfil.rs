@@ -7,6 +7,9 @@
 //! with a backtracking line search run until the projected gradient is below `termtol·h`. Unlike the Python port,
 //! every evaluation goes through a cache, so revisited points (≈11 % of a 6-D solve there) cost nothing.
 
+// Dense n×n linear algebra reads best with index loops.
+#![allow(clippy::needless_range_loop)]
+
 use std::collections::HashMap;
 
 /// IMFIL options. Defaults are SQImFil's.
@@ -95,7 +98,8 @@ pub fn minimize(
     if lo.len() != n || hi.len() != n || n == 0 {
         return Err(format!("x0 has {n} variables, bounds {} and {}", lo.len(), hi.len()));
     }
-    if let Some(i) = (0..n).find(|&i| !(hi[i] > lo[i]) || !(lo[i]..=hi[i]).contains(&x0[i]) || !x0[i].is_finite()) {
+    let bad = |i: usize| hi[i] <= lo[i] || hi[i].is_nan() || lo[i].is_nan() || !(lo[i]..=hi[i]).contains(&x0[i]);
+    if let Some(i) = (0..n).find(|&i| bad(i)) {
         return Err(format!("variable {i}: x0 = {} is not inside ({}, {})", x0[i], lo[i], hi[i]));
     }
     let to_x = |z: &[f64]| -> Vec<f64> { (0..n).map(|i| lo[i] + (hi[i] - lo[i]) * z[i]).collect() };
