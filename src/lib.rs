@@ -4,6 +4,7 @@
 //!
 //! - [`se3`]: SO(3)/SE(3) on glam f64 types (Barfoot conventions, pyboreas roll/pitch/yaw).
 //! - [`dataset`]: the Boreas layout — radar PNG, lidar `.bin`, pose CSVs, calibration, sequences, result files.
+//! - [`eval`]: localization errors and RMSE as pyboreas computes them.
 //! - [`mesh`]: triangle meshes (OBJ) and the BVH ray tracer shared by patches and the simulator.
 //! - [`localize`]: IMFIL (the cost, prior and tracker follow).
 //! - [`map`]: teach submaps (vertices, reconstruction, map.json, submap selection).
@@ -16,6 +17,7 @@
 
 pub mod bench;
 pub mod dataset;
+pub mod eval;
 pub mod figures;
 pub mod localize;
 pub mod map;

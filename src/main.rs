@@ -296,7 +296,11 @@ fn run(cli: Cli) -> Result<()> {
         Some(Command::Map(args)) => map(&args),
         Some(Command::Train(args)) => train(&args),
         Some(Command::Localize(_)) => not_yet("drlisa localize", 7),
-        Some(Command::Eval(_)) => not_yet("drlisa eval", 7),
+        Some(Command::Eval(args)) => {
+            let report = drlisa::eval::evaluate(&args.pred, &args.gt, &args.reference)?;
+            println!("{report}");
+            Ok(())
+        }
         Some(Command::Bench(args)) => bench(&args),
         Some(Command::Export(args)) => export(&args),
         Some(Command::Info(args)) => info(&args),
