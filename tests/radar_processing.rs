@@ -13,15 +13,7 @@ const T0: i64 = 1_733_300_000_000_000;
 
 /// Flat ground with walls, boxes and poles around the radar (2 m up, level).
 fn street() -> (MaterialMesh, Vec<(DVec3, f64)>) {
-    let mut m = MaterialMesh::default();
-    m.mesh.vertices = vec![
-        [-200.0, -200.0, 0.0].into(),
-        [200.0, -200.0, 0.0].into(),
-        [200.0, 200.0, 0.0].into(),
-        [-200.0, 200.0, 0.0].into(),
-    ];
-    m.mesh.triangles = vec![[0, 1, 2], [0, 2, 3]];
-    m.material = vec![GRASS, GRASS];
+    let mut m = MaterialMesh::flat_ground(200.0, GRASS);
     m.add_box(DVec3::new(30.0, 18.0, 0.0), 0.3, DVec3::new(12.0, 8.0, 6.0), WALL);
     m.add_box(DVec3::new(-25.0, -20.0, 0.0), -0.5, DVec3::new(15.0, 10.0, 7.0), WALL);
     m.add_box(DVec3::new(55.0, -30.0, 0.0), 1.0, DVec3::new(20.0, 6.0, 8.0), WALL);
@@ -50,10 +42,25 @@ fn polar(scan: &SimulatedScan, cfg: &RadarConfig) -> PolarScan {
     PolarScan::from_png(&scan.png, cfg.resolution_m)
 }
 
+/// The measured scan with the range offset removed (no Doppler: the radar stands still).
+fn measured(scan: &SimulatedScan, cfg: &RadarConfig) -> PolarScan {
+    correct_ranges(&polar(scan, cfg), cfg.range_offset_m, cfg.doppler_beta, None)
+}
+
+/// The simulator's noise-free power in the same corrected bins: the truth.
+fn truth(scan: &SimulatedScan, cfg: &RadarConfig) -> PolarScan {
+    correct_ranges(
+        &PolarScan { power: scan.clean.clone(), ..polar(scan, cfg) },
+        cfg.range_offset_m,
+        cfg.doppler_beta,
+        None,
+    )
+}
+
 #[test]
 fn filter_matches_a_scipy_reference_on_real_sized_rows() {
     let (scan, cfg) = simulate(DVec3::ZERO, true);
-    let p = correct_ranges(&polar(&scan, &cfg), cfg.range_offset_m, cfg.doppler_beta, None);
+    let p = measured(&scan, &cfg);
     let fcfg = FilterConfig::default();
     let ours = preprocess(&p, &fcfg);
     let dir = tempfile::tempdir().unwrap();
@@ -108,16 +115,11 @@ np.stack([out, np.broadcast_to(y[:, :width] - thr, out.shape)]).tofile(sys.argv[
 #[test]
 fn filter_keeps_target_energy_and_removes_clutter() {
     let (scan, cfg) = simulate(DVec3::ZERO, true);
-    let p = correct_ranges(&polar(&scan, &cfg), cfg.range_offset_m, cfg.doppler_beta, None);
+    let p = measured(&scan, &cfg);
     let fcfg = FilterConfig::default();
     let filtered = preprocess(&p, &fcfg);
     // Truth from the simulator's noise-free power, in corrected bins: targets stand 20 dB above the floor.
-    let clean = correct_ranges(
-        &PolarScan { power: scan.clean.clone(), ..polar(&scan, &cfg) },
-        cfg.range_offset_m,
-        cfg.doppler_beta,
-        None,
-    );
+    let clean = truth(&scan, &cfg);
     let first = (7.0f64 / cfg.resolution_m).ceil() as usize;
     let (mut target_energy, mut kept_energy, mut clutter, mut clutter_removed) = (0.0f64, 0.0f64, 0usize, 0usize);
     for i in 0..400 {
@@ -205,15 +207,10 @@ fn doppler_correction_aligns_up_and_down_chirps() {
 fn cfar_finds_the_known_poles() {
     let (scan, cfg) = simulate(DVec3::ZERO, true);
     let (_, poles) = street();
-    let p = correct_ranges(&polar(&scan, &cfg), cfg.range_offset_m, cfg.doppler_beta, None);
+    let p = measured(&scan, &cfg);
     let points = extract_points(&p, &CfarConfig { max_range_m: 80.0, ..CfarConfig::default() });
     assert!(!points.is_empty());
-    let clean = correct_ranges(
-        &PolarScan { power: scan.clean.clone(), ..polar(&scan, &cfg) },
-        cfg.range_offset_m,
-        cfg.doppler_beta,
-        None,
-    );
+    let clean = truth(&scan, &cfg);
     for (pos, radius) in poles {
         // The radar frame is x forward, y right (z down): a world point (x, y) is at azimuth atan2(−y, x).
         let az = (-pos.y).atan2(pos.x).rem_euclid(std::f64::consts::TAU);

@@ -156,15 +156,7 @@ fn band_depression(clean: &[f32], cfg: &RadarConfig, centre: i64, half: i64, h: 
 #[test]
 fn ground_band_moves_with_pitch_as_h_over_sin_depression() {
     // Flat ground, nothing else; the beam axis tilted 3° down, the radar 3 m up.
-    let mut ground = MaterialMesh::default();
-    ground.mesh.vertices = vec![
-        [-300.0, -300.0, 0.0].into(),
-        [300.0, -300.0, 0.0].into(),
-        [300.0, 300.0, 0.0].into(),
-        [-300.0, 300.0, 0.0].into(),
-    ];
-    ground.mesh.triangles = vec![[0, 1, 2], [0, 2, 3]];
-    ground.material = vec![GRASS, GRASS];
+    let ground = MaterialMesh::flat_ground(300.0, GRASS);
     let scene = Scene::default().with(&ground, Vec::new());
     // Full Boreas-RT width (300 m) so the band is not cut by the maximum range, and the fan beam's main lobe
     // alone (sidelobes are tested by eye in the exported scans).

@@ -155,6 +155,14 @@ impl MaterialMesh {
         self.push_tri(a, c, d, m);
     }
 
+    /// A flat square of ground at z = 0, `half` metres from the origin to each edge.
+    pub fn flat_ground(half: f64, m: u16) -> MaterialMesh {
+        let mut g = MaterialMesh::default();
+        let h = half;
+        g.push_quad(DVec3::new(-h, -h, 0.0), DVec3::new(h, -h, 0.0), DVec3::new(h, h, 0.0), DVec3::new(-h, h, 0.0), m);
+        g
+    }
+
     /// An oriented box: centre of the bottom face `c`, heading `yaw`, size (length, width, height).
     pub fn add_box(&mut self, c: DVec3, yaw: f64, size: DVec3, m: u16) {
         let (s, co) = yaw.sin_cos();
