@@ -33,7 +33,19 @@ pub struct BenchReport {
     pub bvh_memory_mb_median: f64,
     pub submap_triangles_median: usize,
     pub rays_per_s: f64,
+    /// A 2048² float matmul on the model's device, the yardstick for the model's GFLOP/s.
+    pub matmul_gflops: f64,
+    pub inference: Vec<ModelTiming>,
     pub peak_memory_mb: f64,
+}
+
+/// One scan of forward-model inference.
+#[derive(Clone, Debug, Serialize)]
+pub struct ModelTiming {
+    pub preset: String,
+    pub scan_s: f64,
+    pub gflops: f64,
+    pub fraction_of_matmul: f64,
 }
 
 impl std::fmt::Display for BenchReport {
@@ -56,7 +68,15 @@ impl std::fmt::Display for BenchReport {
             "submaps: median {} triangles, BVH build {:.3} s, BVH memory {:.1} MB",
             self.submap_triangles_median, self.bvh_build_s_median, self.bvh_memory_mb_median
         )?;
-        write!(f, "patch tracing {:.2} Mrays/s; peak memory {:.0} MB", self.rays_per_s / 1e6, self.peak_memory_mb)
+        writeln!(f, "patch tracing {:.2} Mrays/s", self.rays_per_s / 1e6)?;
+        for m in &self.inference {
+            writeln!(
+                f,
+                "model `{}`: one scan (400 patches) in {:.3} s, {:.1} GFLOP/s = {:.2} of a 2048² matmul ({:.1} GFLOP/s, same run)",
+                m.preset, m.scan_s, m.gflops, m.fraction_of_matmul, self.matmul_gflops
+            )?;
+        }
+        write!(f, "peak memory {:.0} MB", self.peak_memory_mb)
     }
 }
 
@@ -192,6 +212,37 @@ pub fn run(progress: &dyn Progress) -> Result<BenchReport, Box<dyn std::error::E
         baseline: t_naive,
         speedup: t_naive / t_pre,
     });
+    // Forward-model inference on one scan (400 patches) for both presets, against a large matmul's GFLOP/s.
+    progress.update("model inference", 4, 5);
+    let _guard = tch::no_grad_guard();
+    let device = crate::runtime::device();
+    let a = tch::Tensor::randn([2048, 2048], (tch::Kind::Float, device));
+    let _ = a.matmul(&a); // warm up
+    let t_mm = time_median(5, || {
+        std::hint::black_box(a.matmul(&a).sum(tch::Kind::Float).double_value(&[]));
+    });
+    let matmul_gflops = 2.0 * 2048f64.powi(3) / t_mm / 1e9;
+    let patches = crate::patch::PatchStack {
+        size: 61,
+        ranges: (0..400 * 3721).map(|k| ((k * 7919) % 12000) as f32 * 0.01).collect(),
+    };
+    let mut inference = Vec::new();
+    for cfg in [crate::model::ModelConfig::fast(), crate::model::ModelConfig::paper()] {
+        let vs = tch::nn::VarStore::new(device);
+        let model = crate::model::ForwardModel::new(&vs.root(), cfg.clone())?;
+        let _ = crate::model::predict(&model, &patches, device, 400);
+        let t = time_median(3, || {
+            std::hint::black_box(crate::model::predict(&model, &patches, device, 400));
+        });
+        let gflops = 400.0 * cfg.flops_per_patch() / t / 1e9;
+        inference.push(ModelTiming {
+            preset: cfg.preset.clone(),
+            scan_s: t,
+            gflops,
+            fraction_of_matmul: gflops / matmul_gflops,
+        });
+    }
+    drop(_guard);
     progress.update("done", 5, 5);
     let _ = std::fs::remove_dir_all(&dir);
     Ok(BenchReport {
@@ -202,6 +253,8 @@ pub fn run(progress: &dyn Progress) -> Result<BenchReport, Box<dyn std::error::E
         bvh_memory_mb_median,
         submap_triangles_median,
         rays_per_s: rays / t_scan,
+        matmul_gflops,
+        inference,
         peak_memory_mb: peak_memory_mb(),
     })
 }

@@ -87,6 +87,33 @@ impl ModelConfig {
         side * side
     }
 
+    /// Multiply-adds ×2 (FLOPs) of one patch's forward pass, counted layer by layer (convolutions, attention,
+    /// feed-forward, transposed convolutions; normalizations and activations ignored).
+    pub fn flops_per_patch(&self) -> f64 {
+        let c = self.channels;
+        let mut f = 0.0;
+        let mut side = self.patch_size as f64;
+        let mut cin = 1.0;
+        for &co in &c {
+            f += 2.0 * side * side * cin * co as f64 * 9.0;
+            side = (side / 2.0).floor();
+            cin = co as f64;
+        }
+        let (t, d, ff) = (self.tokens() as f64, self.dim as f64, self.feedforward as f64);
+        f += self.layers as f64
+            * (2.0 * t * d * 3.0 * d + 2.0 * 2.0 * t * t * d + 2.0 * t * d * d + 2.0 * 2.0 * t * d * ff);
+        let l1 = ((self.tokens() - 1) * 3 - 2 + 29) as f64;
+        f += 2.0 * t * d * 64.0 * 29.0; // translator: every input position scatters into 29 taps
+        let chans = [64.0, 64.0, 32.0, 16.0, 8.0];
+        let mut len = l1;
+        for i in 0..4 {
+            f += 2.0 * len * chans[i] * chans[i + 1] * 4.0;
+            len *= 2.0;
+        }
+        f += 2.0 * len * (9.0 * 8.0 + 8.0) * 5.0;
+        f
+    }
+
     /// Checks the geometry adds up to N_r bins.
     pub fn validate(&self) -> Result<(), ModelError> {
         let bad = |m: String| Err(ModelError::Config(m));
