@@ -148,3 +148,28 @@ fn short_training_run_learns_on_simulated_data() {
     assert_eq!(loaded.sidecar.training_sequences, vec![seq.name.clone()]);
     assert!(drlisa::model::train::log_path(&weights).exists());
 }
+
+#[test]
+fn shipped_model_beats_the_baselines_on_an_unseen_world() {
+    use drlisa::map::{MapConfig, PoseSource, build_map};
+    use drlisa::progress::Silent;
+    use drlisa::sim::{Route, SimConfig, simulate};
+    let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/fast-sim4.safetensors");
+    let loaded = model::load(&weights, Device::Cpu).unwrap();
+    // A world none of the training seeds (101–104) made.
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = SimConfig { route: Route::Suburbs, seed: 77, frames: 6, repeats: 0, ..SimConfig::default() };
+    sim.lidar.columns = 512;
+    sim.lidar.rate_hz = 5.0;
+    sim.radar.bins = 2900;
+    let out = simulate(&sim, dir.path(), &Silent).unwrap();
+    let seq = drlisa::Sequence::open(&out.teach).unwrap();
+    let map_dir = dir.path().join("map");
+    let map = build_map(&seq, PoseSource::Gt, &MapConfig::default(), &map_dir, &Silent).unwrap();
+    let report = model::quality::evaluate(&loaded, &seq, &map, &map_dir, 4, &Silent).unwrap();
+    println!("{report}");
+    assert!(report.model.masked_mse < report.zero.masked_mse, "{report}");
+    assert!(report.model.masked_mse < report.occupancy.masked_mse, "{report}");
+    // Loose: the waveforms follow the measurement (the occupancy's correlation is reported beside it).
+    assert!(report.model.correlation > 0.2, "{report}");
+}

@@ -5,6 +5,7 @@
 //! (post-norm, GELU) → 1-D transposed-convolution translator and decoder up to N_r bins → fused with the geometry
 //! skip branch (each lidar range mapped to its radar bin) → logits.
 
+pub mod quality;
 pub mod train;
 
 use serde::{Deserialize, Serialize};

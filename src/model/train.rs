@@ -87,19 +87,19 @@ pub enum TrainError {
 }
 
 /// One training example: a patch (cm) and its sparse target row (bin, filtered value before normalization).
-struct Example {
-    patch: Vec<u16>,
-    target: Vec<(u16, f32)>,
+pub struct Example {
+    pub patch: Vec<u16>,
+    pub target: Vec<(u16, f32)>,
 }
 
 /// The examples of one sequence, in frame order.
-struct SequenceData {
-    name: String,
-    frames: Vec<Vec<Example>>,
+pub struct SequenceData {
+    pub name: String,
+    pub frames: Vec<Vec<Example>>,
 }
 
 /// Renders the patches and preprocesses the targets of every radar frame of `seq` against `map`.
-fn build_sequence(
+pub fn build_sequence(
     seq: &Sequence,
     map: &SubmapMap,
     map_dir: &Path,
