@@ -179,6 +179,9 @@ struct TrainArgs {
     /// Random seed (weights, shuffling, negative sampling).
     #[arg(long, default_value_t = 0)]
     seed: i64,
+    /// Continue an interrupted run from OUT.last.safetensors and OUT.log.json.
+    #[arg(long)]
+    resume: bool,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -491,6 +494,7 @@ fn train(args: &TrainArgs) -> Result<()> {
         filter: !args.no_filter,
         seed: args.seed,
         azimuth_stride: args.azimuth_stride,
+        resume: args.resume,
         ..TrainConfig::default()
     };
     let pairs: Vec<_> = args.seq.iter().cloned().zip(args.map.iter().cloned()).collect();

@@ -147,6 +147,19 @@ fn short_training_run_learns_on_simulated_data() {
     let loaded = model::load(&weights, Device::Cpu).unwrap();
     assert_eq!(loaded.sidecar.training_sequences, vec![seq.name.clone()]);
     assert!(drlisa::model::train::log_path(&weights).exists());
+    assert!(!drlisa::model::train::last_path(&weights).exists(), "a finished run leaves no resume point");
+
+    // Interrupted after 2 epochs, then resumed to 3: the log continues, epochs are not redone.
+    let w2 = dir.path().join("r.safetensors");
+    let map_dir = dir.path().join("map");
+    let two = TrainConfig { epochs: 2, ..cfg.clone() };
+    let interrupted = train(&[(out.teach.clone(), map_dir.clone())], &w2, &two, &Silent).unwrap();
+    std::fs::copy(&w2, drlisa::model::train::last_path(&w2)).unwrap(); // as if stopped before cleaning up
+    let three = TrainConfig { epochs: 3, resume: true, ..cfg };
+    let resumed = train(&[(out.teach.clone(), map_dir)], &w2, &three, &Silent).unwrap();
+    assert_eq!(resumed.epochs.iter().map(|e| e.epoch).collect::<Vec<_>>(), vec![1, 2, 3]);
+    assert_eq!(resumed.epochs[0].train_loss, interrupted.epochs[0].train_loss, "finished epochs are kept, not redone");
+    assert!(resumed.epochs[2].train_loss.is_finite());
 }
 
 #[test]

@@ -50,6 +50,9 @@ pub struct TrainConfig {
     pub seed: i64,
     /// Use every n-th azimuth of each scan (1 = all 400).
     pub azimuth_stride: usize,
+    /// Continue from `<out>.last.safetensors` and `<out>.log.json` of an interrupted run with the same settings
+    /// (weights and epoch count resume; AdamW's moment estimates restart from zero).
+    pub resume: bool,
 }
 
 impl Default for TrainConfig {
@@ -68,6 +71,7 @@ impl Default for TrainConfig {
             negatives: 10.0,
             seed: 0,
             azimuth_stride: 1,
+            resume: false,
         }
     }
 }
@@ -193,6 +197,11 @@ pub fn log_path(weights: &Path) -> PathBuf {
     weights.with_extension("log.json")
 }
 
+/// The weights after the latest finished epoch, kept while a run is unfinished so it can resume.
+pub fn last_path(weights: &Path) -> PathBuf {
+    weights.with_extension("last.safetensors")
+}
+
 /// Trains a model on `(sequence, map folder)` pairs and writes the best-validation weights to `out`.
 pub fn train(
     pairs: &[(PathBuf, PathBuf)],
@@ -245,8 +254,9 @@ pub fn train(
 
     tch::manual_seed(cfg.seed);
     let device = crate::runtime::device();
-    let vs = nn::VarStore::new(device);
+    let mut vs = nn::VarStore::new(device);
     let model = ForwardModel::new(&vs.root(), model_cfg.clone())?;
+    let last = last_path(out);
     let mut opt = nn::AdamW::default().build(&vs, cfg.learning_rate).map_err(ModelError::from)?;
     let parameters = super::parameter_count(&vs);
     let mut log = TrainLog {
@@ -282,9 +292,32 @@ pub fn train(
     };
     let mut rng = crate::sim::rng::Rng::new(cfg.seed as u64);
     let mut best = f64::INFINITY;
+    let mut first_epoch = 1;
+    if cfg.resume {
+        let text = std::fs::read_to_string(log_path(out)).map_err(|e| DatasetError::io(&log_path(out), e))?;
+        let previous: TrainLog = serde_json::from_str(&text)
+            .map_err(|e| TrainError::Data(format!("{}: not a training log ({e})", log_path(out).display())))?;
+        if previous.config.preset != cfg.preset || previous.config.skip != cfg.skip || previous.config.loss != cfg.loss
+        {
+            return Err(TrainError::Data(format!(
+                "{}: the interrupted run used other settings",
+                log_path(out).display()
+            )));
+        }
+        vs.load(&last).map_err(|e| TrainError::Data(format!("{}: cannot resume from it ({e})", last.display())))?;
+        best = previous.epochs.iter().map(|e| e.val_loss).fold(f64::INFINITY, f64::min);
+        first_epoch = previous.epochs.len() + 1;
+        // Replay the shuffles of the finished epochs so the data order continues where it stopped.
+        for _ in 1..first_epoch {
+            for i in (1..train_set.len()).rev() {
+                let _ = (rng.uniform() * (i + 1) as f64) as usize;
+            }
+        }
+        log.epochs = previous.epochs;
+    }
     let total_batches = (cfg.epochs * train_set.len().div_ceil(cfg.batch)) as u64;
-    let mut done_batches = 0u64;
-    for epoch in 1..=cfg.epochs {
+    let mut done_batches = (first_epoch as u64 - 1) * train_set.len().div_ceil(cfg.batch) as u64;
+    for epoch in first_epoch..=cfg.epochs {
         let start = std::time::Instant::now();
         // Shuffle (Fisher–Yates, seeded).
         let mut order: Vec<usize> = (0..train_set.len()).collect();
@@ -343,9 +376,12 @@ pub fn train(
             };
             super::save(&vs, out, &sidecar)?;
         }
+        vs.save(&last).map_err(|e| TrainError::Data(format!("{}: cannot write ({e})", last.display())))?;
         std::fs::write(log_path(out), serde_json::to_string_pretty(&log).expect("plain data"))
             .map_err(|e| DatasetError::io(&log_path(out), e))?;
     }
+    // The run finished: the resume point is no longer needed.
+    let _ = std::fs::remove_file(&last);
     // The sidecar of the best checkpoint records the training's end too.
     let side = super::sidecar_path(out);
     if let Ok(text) = std::fs::read_to_string(&side)
