@@ -2,7 +2,7 @@
 # Reproduces assets/models/fast-sim4.safetensors: a `fast` forward model trained on simulated teach drives of all
 # four routes, with seeds different from the demo world's (2026).
 #   WORK   scratch folder for the simulated data and maps (default: $DRLISA_CACHE/shipped-model-data)
-#   EPOCHS training epochs (default 12)
+#   EPOCHS training epochs (default 12; the shipped weights are the best of the first 8)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/env.sh

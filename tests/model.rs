@@ -109,7 +109,7 @@ fn model_files_round_trip_and_refuse_mismatches() {
     let wrong = model::ModelSidecar { config: ModelConfig::paper(), ..sidecar.clone() };
     std::fs::write(&side, serde_json::to_string(&wrong).unwrap()).unwrap();
     let e = model::load(&path, Device::Cpu).err().unwrap().to_string();
-    assert!(e.contains("m.safetensors") && e.contains("shape"), "{e}");
+    assert!(e.contains("m.safetensors") && e.contains("wrong shape") && e.contains("missing"), "{e}");
     std::fs::remove_file(&side).unwrap();
     let e = model::load(&path, Device::Cpu).err().unwrap().to_string();
     assert!(e.contains("m.json") && e.contains("sidecar"), "{e}");

@@ -432,33 +432,42 @@ pub fn load(weights: &Path, device: tch::Device) -> Result<LoadedModel, ModelErr
     let file = tch::Tensor::read_safetensors(weights)
         .map_err(|e| err(weights, format!("not a readable safetensors file: {e}")))?;
     let expected = vs.variables();
-    let mut found = std::collections::HashMap::new();
-    for (name, t) in &file {
-        found.insert(name.clone(), t.size());
-    }
-    for (name, t) in &expected {
+    let found: std::collections::HashMap<String, Vec<i64>> = file.iter().map(|(n, t)| (n.clone(), t.size())).collect();
+    // Every difference, in name order, so the message is complete and the same on every run.
+    let mut names: Vec<&String> = expected.keys().collect();
+    names.sort();
+    let mut wrong_shape = Vec::new();
+    let mut missing = Vec::new();
+    for name in names {
         match found.get(name) {
-            None => {
-                return Err(err(
-                    weights,
-                    format!("weights lack {name} (the sidecar describes a {} model)", sidecar.config.preset),
-                ));
-            }
-            Some(shape) if *shape != t.size() => {
-                return Err(err(
-                    weights,
-                    format!(
-                        "{name} has shape {shape:?}, the {} architecture needs {:?}",
-                        sidecar.config.preset,
-                        t.size()
-                    ),
-                ));
+            None => missing.push(name.clone()),
+            Some(shape) if *shape != expected[name].size() => {
+                wrong_shape.push(format!("{name} has shape {shape:?}, needs {:?}", expected[name].size()))
             }
             _ => {}
         }
     }
-    if let Some(extra) = found.keys().find(|k| !expected.contains_key(*k)) {
-        return Err(err(weights, format!("unexpected variable {extra} (weights from another architecture?)")));
+    let mut extra: Vec<&String> = found.keys().filter(|k| !expected.contains_key(*k)).collect();
+    extra.sort();
+    if !(wrong_shape.is_empty() && missing.is_empty() && extra.is_empty()) {
+        let mut parts = Vec::new();
+        if !wrong_shape.is_empty() {
+            parts.push(format!("{} variables of the wrong shape (first: {})", wrong_shape.len(), wrong_shape[0]));
+        }
+        if !missing.is_empty() {
+            parts.push(format!("{} missing (first: {})", missing.len(), missing[0]));
+        }
+        if !extra.is_empty() {
+            parts.push(format!("{} unexpected (first: {})", extra.len(), extra[0]));
+        }
+        return Err(err(
+            weights,
+            format!(
+                "weights do not match the {} architecture the sidecar describes: {}",
+                sidecar.config.preset,
+                parts.join("; ")
+            ),
+        ));
     }
     vs.load(weights).map_err(|e| err(weights, format!("cannot load: {e}")))?;
     vs.freeze();
