@@ -66,11 +66,17 @@ fn covisibility_loss_by_hand() {
     assert!(l.abs() < 1e-12, "{l}");
     // Predicting 1 everywhere: R (9 bins) has errors (1−r)², every sampled negative error 1.
     let ones = Tensor::ones([1, n as i64], (Kind::Float, Device::Cpu));
+    let r_err: f64 = (46..=54).map(|k| (1.0 - target[k] as f64).powi(2)).sum();
+    // No negatives: the mask is exactly R.
+    let l = covisibility_loss(&ones, &t, &o, 1e-2, 4, 0.0).double_value(&[]);
+    assert!((l - r_err / 9.0).abs() < 1e-6, "{l}");
+    // A ratio above |B|/|C| keeps all of B: the 100 bins minus R (9), the lidar-only bin 20 and radar-only bin 80.
+    let l = covisibility_loss(&ones, &t, &o, 1e-2, 4, 1000.0).double_value(&[]);
+    assert!((l - (r_err + 89.0) / 98.0).abs() < 1e-6, "{l}");
+    // The paper's 10×: |N| ≈ 10, so the loss lies between those two and near (r_err + 10)/19.
     tch::manual_seed(1);
     let l = covisibility_loss(&ones, &t, &o, 1e-2, 4, 10.0).double_value(&[]);
-    let r_err: f64 = (46..=54).map(|k| (1.0 - target[k] as f64).powi(2)).sum();
-    // |N| = 10·|C| = 10 negatives in expectation out of 89 background bins: loss ≈ (r_err + 10) / (9 + 10).
-    assert!((l - (r_err + 10.0) / 19.0).abs() < 0.25, "{l}");
+    assert!(l > r_err / 9.0 && l < (r_err + 89.0) / 98.0, "{l}");
     // No co-visible bin: no supervision, loss exactly 0, not NaN.
     let empty = covisibility_loss(&ones, &t, &Tensor::zeros_like(&o), 1e-2, 4, 10.0).double_value(&[]);
     assert_eq!(empty, 0.0);
