@@ -93,16 +93,21 @@ pub fn correct_ranges(
         let t = (shift - whole) as f32;
         // b = j − shift = (j − whole − 1) + (1 − t): interpolate between src[k] and src[k + 1], k = j − whole − 1.
         let offset = -(whole as i64) - 1;
-        for (j, d) in dst.iter_mut().enumerate() {
-            let k = j as i64 + offset;
-            *d = if t == 0.0 {
-                // Whole-bin shift: b = k + 1 exactly.
-                if k + 1 >= 0 && k + 1 < bins as i64 { src[(k + 1) as usize] } else { 0.0 }
-            } else if k >= 0 && k + 1 < bins as i64 {
-                src[k as usize] * t + src[(k + 1) as usize] * (1.0 - t)
-            } else {
-                0.0
-            };
+        // Output bins whose sources k = j + offset and k + 1 both lie in the row (when t = 0 only k + 1 is read);
+        // the rest stay 0. The loop over them is branch-free so it vectorizes.
+        let lo = (-offset - if t == 0.0 { 1 } else { 0 }).clamp(0, bins as i64) as usize;
+        let hi = (bins as i64 - 1 - offset).clamp(lo as i64, bins as i64) as usize;
+        if lo == hi {
+            // Shifted entirely out of the row: all zero.
+        } else if t == 0.0 {
+            // Whole-bin shift: b = k + 1 exactly.
+            let start = (lo as i64 + offset + 1) as usize;
+            dst[lo..hi].copy_from_slice(&src[start..start + (hi - lo)]);
+        } else {
+            let start = (lo as i64 + offset) as usize;
+            for (d, pair) in dst[lo..hi].iter_mut().zip(src[start..].windows(2)) {
+                *d = pair[0] * t + pair[1] * (1.0 - t);
+            }
         }
     });
     out
@@ -138,6 +143,13 @@ mod tests {
         let s = scan(vec![vec![0., 0., 0., 0., 1., 0., 0., 0.]], vec![false], vec![0.0]);
         let c = correct_ranges(&s, -0.5, 0.05, Some(&v));
         assert_eq!(c.row(0), &[0., 0., 0.5, 0.5, 0., 0., 0., 0.]);
+        // Row ends: bins whose source falls outside the row are 0, fractional and whole shifts alike.
+        let flat = scan(vec![vec![1.0; 8]], vec![true], vec![0.0]);
+        assert_eq!(correct_ranges(&flat, 1.25, 0.0, None).row(0), &[0., 0., 0., 1., 1., 1., 1., 1.]);
+        assert_eq!(correct_ranges(&flat, -1.25, 0.0, None).row(0), &[1., 1., 1., 1., 1., 0., 0., 0.]);
+        assert_eq!(correct_ranges(&flat, 1.0, 0.0, None).row(0), &[0., 0., 1., 1., 1., 1., 1., 1.]);
+        assert_eq!(correct_ranges(&flat, -1.0, 0.0, None).row(0), &[1., 1., 1., 1., 1., 1., 0., 0.]);
+        assert!(correct_ranges(&flat, 9.0, 0.0, None).row(0).iter().all(|&v| v == 0.0));
         // Beam perpendicular to the motion: no Doppler.
         assert!(doppler_shift_m(true, 0.05, DVec3::new(5.0, 0.0, 0.0), std::f64::consts::FRAC_PI_2).abs() < 1e-15);
     }
