@@ -127,21 +127,30 @@ fn model_files_round_trip_and_refuse_mismatches() {
     assert!(e.contains("missing"), "{e}");
 }
 
-#[test]
-fn short_training_run_learns_on_simulated_data() {
+/// A short simulated suburban teach drive and its ground-truth map: (folder, output, sequence, map, map folder).
+fn teach_with_map(
+    seed: u64,
+) -> (tempfile::TempDir, drlisa::sim::SimOutput, drlisa::Sequence, drlisa::map::SubmapMap, std::path::PathBuf) {
     use drlisa::map::{MapConfig, PoseSource, build_map};
-    use drlisa::model::train::{TrainConfig, train};
     use drlisa::progress::Silent;
     use drlisa::sim::{Route, SimConfig, simulate};
     let dir = tempfile::tempdir().unwrap();
-    let mut sim = SimConfig { route: Route::Suburbs, seed: 21, frames: 6, repeats: 0, ..SimConfig::default() };
+    let mut sim = SimConfig { route: Route::Suburbs, seed, frames: 6, repeats: 0, ..SimConfig::default() };
     sim.lidar.columns = 512;
     sim.lidar.rate_hz = 5.0;
     sim.radar.bins = 2900;
     let out = simulate(&sim, dir.path(), &Silent).unwrap();
     let seq = drlisa::Sequence::open(&out.teach).unwrap();
     let map_dir = dir.path().join("map");
-    build_map(&seq, PoseSource::Gt, &MapConfig::default(), &map_dir, &Silent).unwrap();
+    let map = build_map(&seq, PoseSource::Gt, &MapConfig::default(), &map_dir, &Silent).unwrap();
+    (dir, out, seq, map, map_dir)
+}
+
+#[test]
+fn short_training_run_learns_on_simulated_data() {
+    use drlisa::model::train::{TrainConfig, train};
+    use drlisa::progress::Silent;
+    let (dir, out, seq, _, map_dir) = teach_with_map(21);
     let weights = dir.path().join("m.safetensors");
     let cfg = TrainConfig { epochs: 4, azimuth_stride: 8, batch: 32, ..TrainConfig::default() };
     let log = train(&[(out.teach.clone(), map_dir)], &weights, &cfg, &Silent).unwrap();
@@ -170,21 +179,11 @@ fn short_training_run_learns_on_simulated_data() {
 
 #[test]
 fn shipped_model_beats_the_baselines_on_an_unseen_world() {
-    use drlisa::map::{MapConfig, PoseSource, build_map};
     use drlisa::progress::Silent;
-    use drlisa::sim::{Route, SimConfig, simulate};
     let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/fast-sim4.safetensors");
     let loaded = model::load(&weights, Device::Cpu).unwrap();
     // A world none of the training seeds (101–104) made.
-    let dir = tempfile::tempdir().unwrap();
-    let mut sim = SimConfig { route: Route::Suburbs, seed: 77, frames: 6, repeats: 0, ..SimConfig::default() };
-    sim.lidar.columns = 512;
-    sim.lidar.rate_hz = 5.0;
-    sim.radar.bins = 2900;
-    let out = simulate(&sim, dir.path(), &Silent).unwrap();
-    let seq = drlisa::Sequence::open(&out.teach).unwrap();
-    let map_dir = dir.path().join("map");
-    let map = build_map(&seq, PoseSource::Gt, &MapConfig::default(), &map_dir, &Silent).unwrap();
+    let (_dir, _, seq, map, map_dir) = teach_with_map(77);
     let report = model::quality::evaluate(&loaded, &seq, &map, &map_dir, 4, &Silent).unwrap();
     println!("{report}");
     assert!(report.model.masked_mse < report.zero.masked_mse, "{report}");
