@@ -73,9 +73,6 @@ impl Drive {
             v = (v + a * dt).clamp(4.0, 25.0);
             pos += v * dt;
         }
-        if world.route == Route::Regional {
-            // Highways: stay at speed; the profile above already does.
-        }
         Drive { t0_us, dt_s: dt, s, cfg, phases }
     }
 

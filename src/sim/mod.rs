@@ -209,10 +209,9 @@ pub fn simulate(cfg: &SimConfig, out: &Path, progress: &dyn Progress) -> Result<
             dcfg.start_s_m += rng.range(-3.0, 3.0);
         }
         let drive = Drive::plan(&world, dcfg, t0, duration_s + 1.0, cfg.seed);
-        let full = world.mesh_with(&|i| keep[i]);
-        let mut changeable = MaterialMesh::default();
-        let only_changeable = World { static_mesh: MaterialMesh::default(), ..world.clone() };
-        changeable.append(&only_changeable.mesh_with(&|i| keep[i]));
+        let changeable = world.changeable_mesh(&|i| keep[i]);
+        let mut full = world.static_mesh.clone();
+        full.append(&changeable);
         let traffic = (k > 0 && cfg.traffic > 0)
             .then(|| Traffic::generate(&world, cfg.traffic, drive.arc_length(t0), t0, cfg.seed ^ k as u64));
         setups.push(DriveSetup {

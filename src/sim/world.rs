@@ -683,7 +683,7 @@ impl World {
                     });
                 }
                 // Tree lines along stretches of the road.
-                let phase = ((s / 150.0).floor() as u64 + side as u64) % 3;
+                let phase = ((s / 150.0).floor() as u64 + (side > 0.0) as u64) % 3;
                 if phase == 0 {
                     let (h, r) = (rng.range(4.0, 7.0), rng.range(2.5, 4.0));
                     place(self, "tree", Permanence::Static, rng.range(12.0, 16.0), r, &|m, p, _| tree(m, p, h, r));
@@ -707,6 +707,13 @@ impl World {
     /// (object index → Some(offset along the road, m) to keep it, shifted; None to remove it).
     pub fn mesh_with(&self, keep: &dyn Fn(usize) -> Option<f64>) -> MaterialMesh {
         let mut out = self.static_mesh.clone();
+        out.append(&self.changeable_mesh(keep));
+        out
+    }
+
+    /// The changeable objects alone, as [`World::mesh_with`] places them.
+    pub fn changeable_mesh(&self, keep: &dyn Fn(usize) -> Option<f64>) -> MaterialMesh {
+        let mut out = MaterialMesh::default();
         for (idx, m) in &self.changeable {
             if let Some(shift) = keep(*idx) {
                 if shift == 0.0 {
