@@ -206,10 +206,11 @@ struct LocalizeArgs {
     /// Repeat sequence folder.
     #[arg(long)]
     seq: PathBuf,
-    /// Forward-model file.
+    /// Forward-model file (.safetensors with its .json sidecar); the rltr method does not need one.
     #[arg(long)]
-    model: PathBuf,
-    /// Output folder for the pyboreas result file and the per-frame CSV.
+    model: Option<PathBuf>,
+    /// Output folder: <sequence>.txt (pyboreas localization file), <sequence>.frames.csv (per-frame record),
+    /// <sequence>.summary.json (configuration and totals).
     #[arg(long)]
     out: PathBuf,
     /// Radar frames to localize, as A..B (half-open) [default: all].
@@ -218,6 +219,30 @@ struct LocalizeArgs {
     /// Localization method.
     #[arg(long, value_enum, default_value_t = Method::Drlisa)]
     method: Method,
+    /// IMFIL evaluation budget per frame (the reference's 60).
+    #[arg(long, default_value_t = 60)]
+    budget: usize,
+    /// Use every n-th azimuth in the cost (1 = all of them, the paper).
+    #[arg(long, default_value_t = 1)]
+    azimuth_stride: usize,
+    /// Prior weight λ (tracking).
+    #[arg(long, default_value_t = 2.5)]
+    lambda: f64,
+    /// Prior σ of x, y, z in metres, comma-separated.
+    #[arg(long, value_name = "X,Y,Z", default_value = "0.5,0.2,0.2")]
+    sigma_m: String,
+    /// Prior σ of roll, pitch, yaw in degrees, comma-separated.
+    #[arg(long, value_name = "R,P,Y", default_value = "1,1,0.05")]
+    sigma_deg: String,
+    /// Turn pose gating (jump and coverage checks, recovery mode) off.
+    #[arg(long)]
+    no_gating: bool,
+    /// Initial radar pose T_world_radar as 12 numbers (3×4 row-major, map world frame) instead of ground truth.
+    #[arg(long, value_name = "12 NUMBERS", allow_hyphen_values = true)]
+    init_pose: Option<String>,
+    /// Also write a JSON configuration file's settings over the defaults (a LocalizeConfig).
+    #[arg(long, value_name = "FILE.json")]
+    config: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -298,7 +323,7 @@ fn run(cli: Cli) -> Result<()> {
         Some(Command::Simulate(args)) => simulate(&args),
         Some(Command::Map(args)) => map(&args),
         Some(Command::Train(args)) => train(&args),
-        Some(Command::Localize(_)) => not_yet("drlisa localize", 7),
+        Some(Command::Localize(args)) => localize(&args),
         Some(Command::Eval(args)) => {
             let report = drlisa::eval::evaluate(&args.pred, &args.gt, &args.reference)?;
             println!("{report}");
@@ -565,5 +590,98 @@ fn info(args: &InfoArgs) -> Result<()> {
     } else {
         println!("{summary}");
     }
+    Ok(())
+}
+
+fn parse_list<const N: usize>(text: &str, what: &str) -> Result<[f64; N]> {
+    let v: Vec<f64> = text
+        .split(|c: char| c == ',' || c.is_whitespace())
+        .filter(|t| !t.is_empty())
+        .map(|t| t.parse::<f64>().with_context(|| format!("{what}: {t:?} is not a number")))
+        .collect::<Result<_>>()?;
+    if v.len() != N || v.iter().any(|x| !x.is_finite()) {
+        bail!("{what}: expected {N} finite numbers, got {text:?}");
+    }
+    Ok(std::array::from_fn(|i| v[i]))
+}
+
+fn parse_frames(text: &str) -> Result<std::ops::Range<usize>> {
+    let (a, b) = text.split_once("..").with_context(|| format!("--frames {text:?}: expected A..B"))?;
+    let a: usize = if a.is_empty() { 0 } else { a.parse().with_context(|| format!("--frames: bad start {a:?}"))? };
+    let b: usize =
+        if b.is_empty() { usize::MAX } else { b.parse().with_context(|| format!("--frames: bad end {b:?}"))? };
+    if b <= a {
+        bail!("--frames {text:?} is empty");
+    }
+    Ok(a..b)
+}
+
+fn localize(args: &LocalizeArgs) -> Result<()> {
+    use drlisa::localize::{self, InitialPose, LocalizeConfig, MapContext};
+    let mut cfg: LocalizeConfig = match &args.config {
+        Some(p) => {
+            serde_json::from_str(&std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?)
+                .with_context(|| format!("{}: not a localization configuration", p.display()))?
+        }
+        None => LocalizeConfig::default(),
+    };
+    cfg.method = match args.method {
+        Method::Drlisa => localize::Method::Drlisa,
+        Method::Rltr => localize::Method::Rltr,
+    };
+    if args.config.is_none() {
+        cfg.imfil.budget = args.budget;
+        cfg.azimuth_stride = args.azimuth_stride;
+        cfg.prior.lambda = args.lambda;
+        cfg.prior.sigma_m = parse_list::<3>(&args.sigma_m, "--sigma-m")?;
+        cfg.prior.sigma_deg = parse_list::<3>(&args.sigma_deg, "--sigma-deg")?;
+        cfg.gating.enabled = !args.no_gating;
+    }
+    cfg.validate().map_err(|e| anyhow::anyhow!("invalid settings: {e}"))?;
+    let init = match &args.init_pose {
+        None => InitialPose::GroundTruth,
+        Some(text) => {
+            let v = parse_list::<12>(text, "--init-pose")?;
+            let m = drlisa::se3::rows4([
+                [v[0], v[1], v[2], v[3]],
+                [v[4], v[5], v[6], v[7]],
+                [v[8], v[9], v[10], v[11]],
+                [0.0, 0.0, 0.0, 1.0],
+            ]);
+            if !drlisa::se3::is_rigid(&m, 1e-6) {
+                bail!("--init-pose is not a rigid transform (rotation not orthonormal)");
+            }
+            InitialPose::Given(m)
+        }
+    };
+    let frames = match &args.frames {
+        Some(f) => parse_frames(f)?,
+        None => 0..usize::MAX,
+    };
+    let seq = drlisa::Sequence::open(&args.seq).with_context(|| format!("opening sequence {}", args.seq.display()))?;
+    let mut maps = MapContext::open(&args.map)?;
+    let loaded = match (&args.model, cfg.method) {
+        (Some(p), _) => Some(drlisa::model::load(p, drlisa::runtime::device())?),
+        (None, localize::Method::Drlisa) => bail!("--model is required for --method drlisa"),
+        (None, localize::Method::Rltr) => None,
+    };
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let bar = Bar::new();
+    let start = std::time::Instant::now();
+    let records = localize::localize_sequence(&seq, &mut maps, loaded.as_ref(), cfg, frames, init, &bar)?;
+    bar.0.finish_and_clear();
+    let wall = start.elapsed().as_secs_f64();
+    let results = localize::tracker::result_rows(&records, cfg.covariance);
+    let txt = args.out.join(format!("{}.txt", seq.name));
+    results.write(&txt)?;
+    let csv = args.out.join(format!("{}.frames.csv", seq.name));
+    std::fs::write(&csv, localize::tracker::frames_csv(&records))
+        .with_context(|| format!("writing {}", csv.display()))?;
+    let summary = localize::tracker::Summary::new(&seq.name, &cfg, &records, wall);
+    let json = args.out.join(format!("{}.summary.json", seq.name));
+    std::fs::write(&json, serde_json::to_string_pretty(&summary)?)
+        .with_context(|| format!("writing {}", json.display()))?;
+    println!("{summary}");
+    println!("wrote {}, {} and {}", txt.display(), csv.display(), json.display());
     Ok(())
 }

@@ -1,5 +1,17 @@
-//! Localization: the optimizer (IMFIL); the cost, prior and tracker land with issue #7.
+//! Localization, top to bottom: the objective of one scan ([`cost`]), the optimizer ([`imfil`]), an inverse
+//! covariance from the sampled curvature ([`covariance`]), the RLT&R-style baseline ([`rltr`]) and the sequence
+//! tracker that ties them to the odometry and the submaps ([`tracker`]).
 
+pub mod cost;
+pub mod covariance;
 pub mod imfil;
+pub mod rltr;
+pub mod slices;
+pub mod tracker;
 
+pub use cost::{EvalTimes, Evaluation, MeasuredScan, Prior, ScanCost};
 pub use imfil::{ImfilOptions, ImfilResult, minimize};
+pub use tracker::{
+    FrameRecord, FrameStatus, InitialPose, LocalizeConfig, LocalizeError, MapContext, Method, TrackState, Tracker,
+    localize_sequence,
+};

@@ -1,0 +1,111 @@
+//! Cost-surface slices: the objective along each DoF (1-D) or over a pair of DoFs (2-D) around a pose, for the
+//! viewer's cost panel, `drlisa export --figure cost` and basin checks.
+
+use super::cost::ScanCost;
+use crate::progress::{Cancelled, Progress};
+use crate::se3::Vec6;
+use serde::Serialize;
+
+pub const AXIS_NAMES: [&str; 6] = ["x", "y", "z", "roll", "pitch", "yaw"];
+
+/// J_radar and the prior along one axis: `eps = centre + offsets[k]·e_axis`.
+#[derive(Clone, Debug, Serialize)]
+pub struct Slice1d {
+    pub axis: usize,
+    /// m for x, y, z; rad for the angles.
+    pub offsets: Vec<f64>,
+    pub radar: Vec<f64>,
+    pub prior: Vec<f64>,
+}
+
+impl Slice1d {
+    /// The offset with the lowest total cost.
+    pub fn argmin(&self) -> f64 {
+        let k = (0..self.offsets.len())
+            .min_by(|&a, &b| (self.radar[a] + self.prior[a]).total_cmp(&(self.radar[b] + self.prior[b])))
+            .unwrap_or(0);
+        self.offsets.get(k).copied().unwrap_or(0.0)
+    }
+}
+
+/// A 2-D slice over axes `(a, b)`: `values[i][j]` at `(offsets_a[i], offsets_b[j])`, radar term only.
+#[derive(Clone, Debug, Serialize)]
+pub struct Slice2d {
+    pub axes: (usize, usize),
+    pub offsets_a: Vec<f64>,
+    pub offsets_b: Vec<f64>,
+    pub radar: Vec<Vec<f64>>,
+}
+
+/// Symmetric offsets `−half … +half` in `steps` (odd: the centre is included).
+pub fn offsets(half: f64, steps: usize) -> Vec<f64> {
+    let steps = steps.max(2) | 1;
+    (0..steps).map(|k| -half + 2.0 * half * k as f64 / (steps - 1) as f64).collect()
+}
+
+/// Half-widths used by default: ±1 m and ±3° (the optimizer's box).
+pub fn default_half_widths() -> Vec6 {
+    let r = 3f64.to_radians();
+    [1.0, 1.0, 1.0, r, r, r]
+}
+
+/// 1-D slices through `centre` for the given axes.
+pub fn slices_1d(
+    cost: &ScanCost,
+    centre: &Vec6,
+    axes: &[usize],
+    half: &Vec6,
+    steps: usize,
+    progress: &dyn Progress,
+) -> Result<Vec<Slice1d>, Cancelled> {
+    let total = (axes.len() * (steps.max(2) | 1)) as u64;
+    let mut done = 0;
+    let mut out = Vec::new();
+    for &axis in axes {
+        let offs = offsets(half[axis], steps);
+        let (mut radar, mut prior) = (Vec::new(), Vec::new());
+        for &o in &offs {
+            if progress.cancelled() {
+                return Err(Cancelled);
+            }
+            let mut eps = *centre;
+            eps[axis] += o;
+            let e = cost.evaluate(&eps);
+            radar.push(e.radar);
+            prior.push(e.prior);
+            done += 1;
+            progress.update(&format!("cost slice {}", AXIS_NAMES[axis]), done, total);
+        }
+        out.push(Slice1d { axis, offsets: offs, radar, prior });
+    }
+    Ok(out)
+}
+
+/// A 2-D slice of the radar term through `centre` over axes `(a, b)`.
+pub fn slice_2d(
+    cost: &ScanCost,
+    centre: &Vec6,
+    axes: (usize, usize),
+    half: &Vec6,
+    steps: usize,
+    progress: &dyn Progress,
+) -> Result<Slice2d, Cancelled> {
+    let (oa, ob) = (offsets(half[axes.0], steps), offsets(half[axes.1], steps));
+    let total = (oa.len() * ob.len()) as u64;
+    let mut radar = Vec::new();
+    for (i, &a) in oa.iter().enumerate() {
+        let mut row = Vec::new();
+        for (j, &b) in ob.iter().enumerate() {
+            if progress.cancelled() {
+                return Err(Cancelled);
+            }
+            let mut eps = *centre;
+            eps[axes.0] += a;
+            eps[axes.1] += b;
+            row.push(cost.evaluate(&eps).radar);
+            progress.update("cost slice 2-D", (i * ob.len() + j + 1) as u64, total);
+        }
+        radar.push(row);
+    }
+    Ok(Slice2d { axes, offsets_a: oa, offsets_b: ob, radar })
+}

@@ -1,0 +1,913 @@
+//! The sequence tracker: per radar frame, the odometry prior, the active submap, the alignment (Dr-LiSA or the
+//! RLT&R-style baseline), pose gating with failure recovery, and a per-frame record.
+//!
+//! State: `T̂_rv`, the radar pose in the active submap vertex's lidar frame v, and the vertex index.
+//! 1. Prior `Ť_rv,k = T_{r_k←r_{k−1}} · T̂_rv,k−1` from the odometry; the first frame from ground truth or a pose.
+//! 2. Submap: the vertex nearest the prior (‖ρ‖ + 7‖φ‖, forward search); on a switch `Ť ← Ť · T_{v←v′}`.
+//! 3. Align (bounded ε around the prior), then gate: an implausible jump or a collapsed prediction is rejected
+//!    and the prior kept; three rejections in a row switch to recovery (λ lowered, jumps allowed), two clean
+//!    accepts switch back.
+
+use super::cost::{EvalTimes, MeasuredScan, Prior, ScanCost, strided_azimuths};
+use super::covariance::inverse_covariance;
+use super::imfil::{ImfilOptions, minimize};
+use super::rltr::{RltrConfig, RltrMap, align_se2};
+use crate::dataset::radar_png::resolution_for_stamp;
+use crate::dataset::{DatasetError, LocalizationResults, Odometry, ResultRow, Sequence};
+use crate::map::{MapError, SubmapMap};
+use crate::mesh::Tracer;
+use crate::model::LoadedModel;
+use crate::patch::PatchRenderer;
+use crate::progress::{Cancelled, Progress};
+use crate::radar::{CfarConfig, PolarScan, correct_ranges, extract_points};
+use crate::se3::{self, Mat6, Vec6};
+use glam::DMat4;
+use serde::{Deserialize, Serialize};
+use std::cell::RefCell;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Which alignment runs per frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Direct radar–lidar alignment with the forward model (the paper).
+    #[default]
+    Drlisa,
+    /// RLT&R-style baseline: CFAR points, SE(2) ICP against the submap geometry near the radar plane.
+    Rltr,
+}
+
+/// Pose gating (the reference's `--pose-gating`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct GatingConfig {
+    /// Gate at all. Default true.
+    pub enabled: bool,
+    /// In tracking, a correction larger than this on any translation axis is a jump, m. Default 0.2.
+    pub max_jump_m: f64,
+    /// … or on any rotation axis, degrees. Default 0.5.
+    pub max_jump_deg: f64,
+    /// A predicted azimuth is active with at least 3 bins above this. Default 0.05.
+    pub active_level: f32,
+    /// Coverage collapse: the estimate's active fraction below this share of the prior's … Default 0.75.
+    pub coverage_ratio: f64,
+    /// … and lower by more than this. Default 0.2.
+    pub coverage_drop: f64,
+    /// Observed mismatch: more than this share of the measured evidence on inactive azimuths. Default 0.6.
+    pub max_mismatch: f64,
+    /// Consecutive rejections that switch tracking → recovery. Default 3.
+    pub rejections_to_recover: usize,
+    /// Consecutive jump-free accepts that switch recovery → tracking. Default 2.
+    pub accepts_to_track: usize,
+    /// λ of the prior in recovery. Default 1.
+    pub recovery_lambda: f64,
+}
+
+impl Default for GatingConfig {
+    fn default() -> Self {
+        GatingConfig {
+            enabled: true,
+            max_jump_m: 0.2,
+            max_jump_deg: 0.5,
+            active_level: 0.05,
+            coverage_ratio: 0.75,
+            coverage_drop: 0.2,
+            max_mismatch: 0.6,
+            rejections_to_recover: 3,
+            accepts_to_track: 2,
+            recovery_lambda: 1.0,
+        }
+    }
+}
+
+/// Everything `drlisa localize` can tune; defaults are the paper's / the reference's.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LocalizeConfig {
+    pub method: Method,
+    pub prior: Prior,
+    /// Box of ε around the prior: ±this on x, y, z, m. Default 1.
+    pub bound_m: f64,
+    /// … and on roll, pitch, yaw, degrees. Default 3.
+    pub bound_deg: f64,
+    /// IMFIL options; the default budget is the reference's 60 evaluations.
+    pub imfil: ImfilOptions,
+    /// Use every n-th azimuth in the cost (1: all 400, the paper). Default 1.
+    pub azimuth_stride: usize,
+    /// Patches per inference batch. Default 100.
+    pub batch: usize,
+    pub gating: GatingConfig,
+    /// No submap vertex within this score (‖ρ‖ + 7‖φ‖, m) of the prior: the frame is flagged and dead-reckoned.
+    /// Default 30 (the submaps' accumulation radius).
+    pub max_submap_distance_m: f64,
+    pub rltr: RltrConfig,
+    /// Estimate a diagonal inverse covariance from the cost's sampled curvature. Default true.
+    pub covariance: bool,
+}
+
+impl Default for LocalizeConfig {
+    fn default() -> Self {
+        LocalizeConfig {
+            method: Method::Drlisa,
+            prior: Prior::default(),
+            bound_m: 1.0,
+            bound_deg: 3.0,
+            imfil: ImfilOptions { budget: 60, ..ImfilOptions::default() },
+            azimuth_stride: 1,
+            batch: 100,
+            gating: GatingConfig::default(),
+            max_submap_distance_m: 30.0,
+            rltr: RltrConfig::default(),
+            covariance: true,
+        }
+    }
+}
+
+impl LocalizeConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        self.prior.validate()?;
+        if !(self.bound_m > 0.0 && self.bound_deg > 0.0) {
+            return Err(format!("bounds must be positive, got ±{} m and ±{}°", self.bound_m, self.bound_deg));
+        }
+        if self.azimuth_stride == 0 || self.batch == 0 {
+            return Err("azimuth stride and batch must be at least 1".into());
+        }
+        if self.imfil.budget == 0 {
+            return Err("the IMFIL budget must be at least 1 evaluation".into());
+        }
+        Ok(())
+    }
+
+    /// The box of ε: `(lo, hi)`.
+    pub fn bounds(&self) -> (Vec6, Vec6) {
+        let r = self.bound_deg.to_radians();
+        let hi = [self.bound_m, self.bound_m, self.bound_m, r, r, r];
+        (hi.map(|v| -v), hi)
+    }
+}
+
+/// Tracking or recovering from rejections.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TrackState {
+    Tracking,
+    Recovery,
+}
+
+/// What became of a frame.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FrameStatus {
+    /// The first frame, placed at its initial pose without alignment.
+    Initialized,
+    Accepted,
+    /// Gated: the prior was kept. The reasons are in the record.
+    Rejected,
+    /// No submap vertex near the prior; dead-reckoned.
+    NoSubmap,
+    /// The scan has no evidence after filtering; dead-reckoned.
+    EmptyScan,
+    /// The cost was not finite at the prior; dead-reckoned.
+    NanCost,
+}
+
+impl FrameStatus {
+    pub fn name(&self) -> &'static str {
+        match self {
+            FrameStatus::Initialized => "initialized",
+            FrameStatus::Accepted => "accepted",
+            FrameStatus::Rejected => "rejected",
+            FrameStatus::NoSubmap => "no_submap",
+            FrameStatus::EmptyScan => "empty_scan",
+            FrameStatus::NanCost => "nan_cost",
+        }
+    }
+
+    /// Whether the estimate came from an alignment of this frame.
+    pub fn aligned(&self) -> bool {
+        matches!(self, FrameStatus::Accepted)
+    }
+}
+
+/// Wall-clock split of a frame, s.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct FrameTimes {
+    pub preprocess_s: f64,
+    /// Summed over the evaluations.
+    pub eval: EvalTimes,
+    /// Optimizer and bookkeeping: the frame's time minus everything above.
+    pub optimizer_s: f64,
+    pub frame_s: f64,
+}
+
+/// Prediction coverage of one evaluation, for gating.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Coverage {
+    /// Share of used azimuths whose prediction is active.
+    pub active_fraction: f64,
+    /// Share of the measured evidence that lies on inactive azimuths.
+    pub mismatch: f64,
+}
+
+/// One frame of the per-frame record.
+#[derive(Clone, Debug, Serialize)]
+pub struct FrameRecord {
+    pub frame: usize,
+    pub radar_us: i64,
+    pub vertex: usize,
+    pub ref_lidar_us: i64,
+    pub state: TrackState,
+    pub status: FrameStatus,
+    pub reasons: Vec<String>,
+    /// `Ť_rv` and `T̂_rv` (T_radar←vertex), rows.
+    pub prior: [[f64; 4]; 4],
+    pub estimate: [[f64; 4]; 4],
+    /// The correction found, ε = [ρ (m); φ (rad)] (before gating).
+    pub eps: Vec6,
+    pub cost_prior: f64,
+    pub cost_final: f64,
+    pub evaluations: usize,
+    pub cache_hits: usize,
+    pub times: FrameTimes,
+    pub coverage_prior: Coverage,
+    pub coverage_final: Coverage,
+    /// Inverse covariance of `T̂` in left-perturbation coordinates, when estimated.
+    #[serde(skip)]
+    pub inv_cov: Option<Mat6>,
+    /// Errors of the prior and of the estimate against ground truth when the sequence has it:
+    /// `[x, y, z (m), roll, pitch, yaw (°)]` of `log(T̂ · T_gt⁻¹)` in the radar frame.
+    pub prior_error: Option<[f64; 6]>,
+    pub error: Option<[f64; 6]>,
+}
+
+impl FrameRecord {
+    pub fn estimate_pose(&self) -> DMat4 {
+        se3::rows4(self.estimate)
+    }
+    pub fn prior_pose(&self) -> DMat4 {
+        se3::rows4(self.prior)
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LocalizeError {
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error(transparent)]
+    Map(#[from] MapError),
+    #[error("{}: {problem}", path.display())]
+    Input { path: PathBuf, problem: String },
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    #[error("localization cancelled")]
+    Cancelled(#[from] Cancelled),
+}
+
+/// How the first frame is placed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum InitialPose {
+    /// The ground-truth radar pose of the first frame (the reference's choice).
+    GroundTruth,
+    /// A given `T_world_radar` (world: the map's frame).
+    Given(DMat4),
+}
+
+/// A loaded map with its ray tracers built on demand.
+pub struct MapContext {
+    pub map: SubmapMap,
+    pub dir: PathBuf,
+    tracers: HashMap<usize, Tracer>,
+    rltr: HashMap<usize, RltrMap>,
+}
+
+impl MapContext {
+    pub fn open(dir: &Path) -> Result<MapContext, LocalizeError> {
+        let map = SubmapMap::read(dir)?;
+        if map.vertices.is_empty() {
+            return Err(LocalizeError::Input { path: dir.join("map.json"), problem: "the map has no vertices".into() });
+        }
+        Ok(MapContext { map, dir: dir.to_path_buf(), tracers: HashMap::new(), rltr: HashMap::new() })
+    }
+
+    /// The BVH of vertex `k`'s mesh (built once).
+    pub fn tracer(&mut self, k: usize) -> Result<&Tracer, LocalizeError> {
+        if !self.tracers.contains_key(&k) {
+            let mesh = self.map.load_mesh(&self.dir, k)?;
+            self.tracers.insert(k, Tracer::new(&mesh));
+        }
+        Ok(&self.tracers[&k])
+    }
+
+    fn rltr_map(&mut self, k: usize) -> Result<&RltrMap, LocalizeError> {
+        if !self.rltr.contains_key(&k) {
+            let mesh = self.map.load_mesh(&self.dir, k)?;
+            self.rltr.insert(k, RltrMap::new(&mesh));
+        }
+        Ok(&self.rltr[&k])
+    }
+
+    /// Keeps at most the `keep` most recent vertices' tracers around `k` (memory: ≈16 MB each).
+    fn evict(&mut self, k: usize, keep: usize) {
+        self.tracers.retain(|&v, _| v + keep > k && v <= k + keep);
+        self.rltr.retain(|&v, _| v + keep > k && v <= k + keep);
+    }
+
+    /// ‖ρ‖ + 7‖φ‖ between the lidar pose and vertex k.
+    pub fn vertex_distance(&self, t_world_lidar: &DMat4, k: usize) -> f64 {
+        let xi = se3::se3_log(&(se3::inverse(&self.map.vertices[k].pose()) * *t_world_lidar));
+        let (rho, phi) = se3::split(&xi);
+        rho.length() + 7.0 * phi.length()
+    }
+}
+
+/// Aligns the frames of one repeat sequence.
+pub struct Tracker<'a> {
+    pub seq: &'a Sequence,
+    pub odometry: Odometry,
+    pub model: Option<&'a LoadedModel>,
+    pub config: LocalizeConfig,
+    pub cfar: CfarConfig,
+    state: TrackState,
+    rejections: usize,
+    accepts: usize,
+    /// Last frame's estimate and its vertex.
+    last: Option<(usize, usize, DMat4)>,
+}
+
+/// Reads the sequence's radar odometry, naming what it needs when absent.
+pub fn read_odometry(seq: &Sequence) -> Result<Odometry, LocalizeError> {
+    let path = seq.root.join(crate::dataset::odometry::RELATIVE_PATH);
+    if !path.exists() {
+        return Err(LocalizeError::Input {
+            path,
+            problem: "missing: localization needs the radar odometry of the repeat sequence (one row per radar frame: \
+                      time_us,x,y,yaw,vx,vy,omega; `drlisa simulate` writes it)"
+                .into(),
+        });
+    }
+    Ok(Odometry::read(&path)?)
+}
+
+impl<'a> Tracker<'a> {
+    pub fn new(
+        seq: &'a Sequence,
+        model: Option<&'a LoadedModel>,
+        config: LocalizeConfig,
+    ) -> Result<Tracker<'a>, LocalizeError> {
+        config.validate().map_err(LocalizeError::Config)?;
+        if config.method == Method::Drlisa && model.is_none() {
+            return Err(LocalizeError::Config("the drlisa method needs a forward model (--model)".into()));
+        }
+        let odometry = read_odometry(seq)?;
+        Ok(Tracker {
+            seq,
+            odometry,
+            model,
+            config,
+            cfar: CfarConfig::default(),
+            state: TrackState::Tracking,
+            rejections: 0,
+            accepts: 0,
+            last: None,
+        })
+    }
+
+    fn odometry_index(&self, k: usize) -> Result<usize, LocalizeError> {
+        let t = self.seq.radar[k].timestamp_us;
+        self.odometry.rows.binary_search_by_key(&t, |r| r.time_us).map_err(|_| LocalizeError::Input {
+            path: self.seq.root.join(crate::dataset::odometry::RELATIVE_PATH),
+            problem: format!("no odometry row for radar frame {k} ({t} µs)"),
+        })
+    }
+
+    /// Ground-truth `T_radar←vertex` of frame k, when the sequence has radar poses.
+    pub fn ground_truth(&self, maps: &MapContext, k: usize, vertex: usize) -> Option<DMat4> {
+        let t_wr = self.seq.gt_pose(crate::dataset::Sensor::Radar, self.seq.radar[k].timestamp_us)?;
+        Some(se3::inverse(&t_wr) * maps.map.vertices[vertex].pose())
+    }
+
+    /// The prior of frame `k` and its vertex, before alignment.
+    pub fn prior(&self, maps: &MapContext, k: usize, init: InitialPose) -> Result<(usize, DMat4), LocalizeError> {
+        let t_rl = self.seq.calib.t_radar_lidar;
+        match self.last {
+            Some((k_prev, v, t_rv)) => {
+                let (a, b) = (self.odometry_index(k)?, self.odometry_index(k_prev)?);
+                let prior = self.odometry.delta(a, b) * t_rv;
+                let t_wl = maps.map.vertices[v].pose() * se3::inverse(&prior) * t_rl;
+                let v2 = maps.map.nearest_vertex(&t_wl, v);
+                Ok((v2, prior * maps.map.relative(v, v2)))
+            }
+            None => {
+                let t_wr = match init {
+                    InitialPose::Given(t) => t,
+                    InitialPose::GroundTruth => {
+                        let t = self.seq.radar[k].timestamp_us;
+                        self.seq.gt_pose(crate::dataset::Sensor::Radar, t).ok_or_else(|| LocalizeError::Input {
+                            path: self.seq.root.join("applanix/radar_poses.csv"),
+                            problem: format!("no ground-truth pose at the first frame ({t} µs) to initialize from"),
+                        })?
+                    }
+                };
+                let v = maps.map.nearest_vertex(&(t_wr * t_rl), 0);
+                // nearest_vertex searches forward and stops early; the first frame scans the whole map.
+                let v = (0..maps.map.vertices.len())
+                    .min_by(|&a, &b| {
+                        maps.vertex_distance(&(t_wr * t_rl), a).total_cmp(&maps.vertex_distance(&(t_wr * t_rl), b))
+                    })
+                    .unwrap_or(v);
+                Ok((v, se3::inverse(&t_wr) * maps.map.vertices[v].pose()))
+            }
+        }
+    }
+
+    /// Reads and prepares frame k's scan (range offset, Doppler from the odometry velocity, filter, ΔTᵢ).
+    pub fn measured_scan(&self, k: usize) -> Result<(PolarScan, MeasuredScan), LocalizeError> {
+        let png = self.seq.radar_scan(k)?;
+        let polar = PolarScan::from_png(&png, resolution_for_stamp(self.seq.radar[k].timestamp_us));
+        let vel = self.odometry.rows[self.odometry_index(k)?].body_velocity();
+        let filter = match self.model {
+            Some(m) => m.sidecar.filter,
+            None => crate::radar::FilterConfig::default(),
+        };
+        let misc = &self.seq.calib.misc;
+        let scan = MeasuredScan::prepare(&polar, misc.radar_offset, misc.radar_doppler_beta, &vel, &filter);
+        Ok((polar, scan))
+    }
+
+    /// Localizes frame `k` (frames must come in increasing order; the first one is initialized).
+    pub fn step(&mut self, maps: &mut MapContext, k: usize, init: InitialPose) -> Result<FrameRecord, LocalizeError> {
+        let t0 = Instant::now();
+        let first = self.last.is_none();
+        let (vertex, prior) = self.prior(maps, k, init)?;
+        maps.evict(vertex, 3);
+        let radar_us = self.seq.radar[k].timestamp_us;
+        let t_rl = self.seq.calib.t_radar_lidar;
+        let mut rec = FrameRecord {
+            frame: k,
+            radar_us,
+            vertex,
+            ref_lidar_us: maps.map.vertices[vertex].lidar_us,
+            state: self.state,
+            status: FrameStatus::Initialized,
+            reasons: Vec::new(),
+            prior: se3::to_rows4(&prior),
+            estimate: se3::to_rows4(&prior),
+            eps: [0.0; 6],
+            cost_prior: f64::NAN,
+            cost_final: f64::NAN,
+            evaluations: 0,
+            cache_hits: 0,
+            times: FrameTimes::default(),
+            coverage_prior: Coverage::default(),
+            coverage_final: Coverage::default(),
+            inv_cov: None,
+            prior_error: None,
+            error: None,
+        };
+        let t_wl = maps.map.vertices[vertex].pose() * se3::inverse(&prior) * t_rl;
+        let near = maps.vertex_distance(&t_wl, vertex);
+        if first {
+            rec.reasons.push("initial pose".into());
+        } else if near > self.config.max_submap_distance_m {
+            rec.status = FrameStatus::NoSubmap;
+            rec.reasons.push(format!("nearest vertex {vertex} is {near:.1} m away"));
+        } else {
+            match self.config.method {
+                Method::Drlisa => self.align_drlisa(maps, k, &prior, &mut rec)?,
+                Method::Rltr => self.align_rltr(maps, k, &prior, &mut rec)?,
+            }
+        }
+        if let Some(gt) = self.ground_truth(maps, k, vertex) {
+            rec.prior_error = Some(pose_error(&prior, &gt));
+            rec.error = Some(pose_error(&rec.estimate_pose(), &gt));
+        }
+        rec.state = self.state;
+        self.last = Some((k, vertex, rec.estimate_pose()));
+        rec.times.frame_s = t0.elapsed().as_secs_f64();
+        let e = &rec.times.eval;
+        rec.times.optimizer_s =
+            (rec.times.frame_s - rec.times.preprocess_s - e.render_s - e.inference_s - e.residual_s).max(0.0);
+        Ok(rec)
+    }
+
+    fn lambda(&self) -> f64 {
+        match self.state {
+            TrackState::Tracking => self.config.prior.lambda,
+            TrackState::Recovery => self.config.gating.recovery_lambda,
+        }
+    }
+
+    fn align_drlisa(
+        &mut self,
+        maps: &mut MapContext,
+        k: usize,
+        prior: &DMat4,
+        rec: &mut FrameRecord,
+    ) -> Result<(), LocalizeError> {
+        let loaded = self.model.expect("checked in new");
+        let tp = Instant::now();
+        let (_, scan) = self.measured_scan(k)?;
+        rec.times.preprocess_s = tp.elapsed().as_secs_f64();
+        if scan.evidence_bins == 0 {
+            rec.status = FrameStatus::EmptyScan;
+            rec.reasons.push("no bin above the filter threshold".into());
+            return Ok(());
+        }
+        let tracer = maps.tracer(rec.vertex)?;
+        let prior_cfg = Prior { lambda: self.lambda(), ..self.config.prior };
+        let cost = ScanCost {
+            renderer: PatchRenderer::new(tracer, loaded.sidecar.patch),
+            model: &loaded.model,
+            device: loaded.vs.device(),
+            scan: &scan,
+            prior: prior_cfg,
+            t_prior: *prior,
+            azimuths: strided_azimuths(scan.azimuths(), self.config.azimuth_stride),
+            batch: self.config.batch,
+        };
+        let gating = self.config.gating;
+        let times = RefCell::new(EvalTimes::default());
+        let coverage: RefCell<Vec<(Vec6, Coverage)>> = RefCell::new(Vec::new());
+        let f = |x: &[f64]| -> f64 {
+            let eps: Vec6 = std::array::from_fn(|j| x[j]);
+            let (_, pred, mut t) = cost.predict(&cost.pose(&eps));
+            let tr = Instant::now();
+            let radar = cost.residual(&pred);
+            coverage.borrow_mut().push((eps, prediction_coverage(&cost, &pred, gating.active_level)));
+            t.residual_s = tr.elapsed().as_secs_f64();
+            *times.borrow_mut() += t;
+            radar + cost.prior.cost(&eps)
+        };
+        let (lo, hi) = self.config.bounds();
+        let result = minimize(f, &[0.0; 6], &lo, &hi, &self.config.imfil).map_err(LocalizeError::Config)?;
+        rec.times.eval = *times.borrow();
+        rec.evaluations = result.evaluations;
+        rec.cache_hits = result.cache_hits;
+        rec.cost_prior = result.history.first().map_or(f64::NAN, |h| h.1);
+        rec.cost_final = result.f;
+        let eps: Vec6 = std::array::from_fn(|j| result.x[j]);
+        rec.eps = eps;
+        let cov = coverage.borrow();
+        let find = |e: &Vec6| cov.iter().find(|(x, _)| x == e).map(|c| c.1).unwrap_or_default();
+        rec.coverage_prior = find(&[0.0; 6]);
+        rec.coverage_final = find(&eps);
+        if !rec.cost_prior.is_finite() || rec.cost_prior >= f64::MAX / 8.0 {
+            rec.status = FrameStatus::NanCost;
+            rec.reasons.push("the cost at the prior is not finite".into());
+            return Ok(());
+        }
+        if self.config.covariance
+            && let Some((m, fallback)) = inverse_covariance(&result.history, &eps, result.f, &prior_cfg)
+        {
+            rec.inv_cov = Some(m);
+            if fallback.iter().any(|f| *f) {
+                rec.reasons.push(format!("covariance: prior curvature on axes {:?}", axes(&fallback)));
+            }
+        }
+        let mut prediction_reasons = Vec::new();
+        let (c0, c1) = (rec.coverage_prior, rec.coverage_final);
+        if c1.active_fraction < gating.coverage_ratio * c0.active_fraction
+            && c0.active_fraction - c1.active_fraction > gating.coverage_drop
+        {
+            prediction_reasons.push(format!(
+                "coverage collapse: {:.2} of azimuths active, {:.2} at the prior",
+                c1.active_fraction, c0.active_fraction
+            ));
+        }
+        if c1.mismatch > gating.max_mismatch {
+            prediction_reasons.push(format!("observed mismatch: {:.2} of the evidence unpredicted", c1.mismatch));
+        }
+        self.gate(prior, &eps, prediction_reasons, rec);
+        Ok(())
+    }
+
+    fn align_rltr(
+        &mut self,
+        maps: &mut MapContext,
+        k: usize,
+        prior: &DMat4,
+        rec: &mut FrameRecord,
+    ) -> Result<(), LocalizeError> {
+        let tp = Instant::now();
+        let png = self.seq.radar_scan(k)?;
+        let polar = PolarScan::from_png(&png, resolution_for_stamp(self.seq.radar[k].timestamp_us));
+        let odo = self.odometry.rows[self.odometry_index(k)?];
+        let vel = odo.body_velocity();
+        let v = glam::DVec3::new(vel[0], vel[1], vel[2]);
+        let misc = &self.seq.calib.misc;
+        let velocity = move |_: usize| v;
+        let corrected = correct_ranges(&polar, misc.radar_offset, misc.radar_doppler_beta, Some(&velocity));
+        let points = extract_points(&corrected, &self.cfar);
+        let points = crate::radar::cfar::motion_compensate(&points, &vel, polar.reference_time_us());
+        rec.times.preprocess_s = tp.elapsed().as_secs_f64();
+        if points.len() < self.config.rltr.min_points {
+            rec.status = FrameStatus::EmptyScan;
+            rec.reasons.push(format!("{} CFAR points", points.len()));
+            return Ok(());
+        }
+        let cfg = self.config.rltr;
+        let map = maps.rltr_map(rec.vertex)?;
+        let te = Instant::now();
+        let fit = align_se2(&points, map, prior, &cfg);
+        rec.times.eval.residual_s = te.elapsed().as_secs_f64();
+        rec.evaluations = fit.iterations;
+        rec.cost_prior = fit.cost_initial;
+        rec.cost_final = fit.cost_final;
+        if fit.matched < cfg.min_points {
+            rec.status = FrameStatus::Rejected;
+            rec.reasons.push(format!("ICP matched {} of {} points", fit.matched, points.len()));
+            self.reject(rec);
+            return Ok(());
+        }
+        rec.eps = fit.eps;
+        rec.inv_cov = fit.inv_cov;
+        self.gate(prior, &fit.eps, Vec::new(), rec);
+        Ok(())
+    }
+
+    /// Applies the jump gate and the state machine; `prediction_reasons` reject in both states.
+    fn gate(&mut self, prior: &DMat4, eps: &Vec6, prediction_reasons: Vec<String>, rec: &mut FrameRecord) {
+        let g = self.config.gating;
+        let mut jump = Vec::new();
+        for (j, name) in ["x", "y", "z", "roll", "pitch", "yaw"].iter().enumerate() {
+            let (v, limit) = if j < 3 { (eps[j], g.max_jump_m) } else { (eps[j].to_degrees(), g.max_jump_deg) };
+            if v.abs() > limit {
+                jump.push(format!("jump: {name} {v:+.3} beyond ±{limit}"));
+            }
+        }
+        let reject =
+            g.enabled && (!prediction_reasons.is_empty() || (self.state == TrackState::Tracking && !jump.is_empty()));
+        rec.reasons.extend(prediction_reasons);
+        rec.reasons.extend(jump.iter().cloned());
+        if reject {
+            rec.status = FrameStatus::Rejected;
+            self.reject(rec);
+            return;
+        }
+        rec.status = FrameStatus::Accepted;
+        rec.estimate = se3::to_rows4(&(se3::se3_exp(eps) * *prior));
+        self.rejections = 0;
+        if self.state == TrackState::Recovery {
+            self.accepts = if jump.is_empty() { self.accepts + 1 } else { 0 };
+            if self.accepts >= g.accepts_to_track {
+                self.state = TrackState::Tracking;
+                self.accepts = 0;
+            }
+        }
+    }
+
+    fn reject(&mut self, rec: &mut FrameRecord) {
+        self.rejections += 1;
+        self.accepts = 0;
+        if self.state == TrackState::Tracking && self.rejections >= self.config.gating.rejections_to_recover {
+            self.state = TrackState::Recovery;
+        }
+        rec.inv_cov = None;
+    }
+}
+
+fn axes(flags: &[bool; 6]) -> Vec<&'static str> {
+    ["x", "y", "z", "roll", "pitch", "yaw"].iter().zip(flags).filter(|(_, f)| **f).map(|(n, _)| *n).collect()
+}
+
+/// Coverage of a prediction: active azimuths (≥ 3 bins above `level`) and the measured evidence outside them.
+pub fn prediction_coverage(cost: &ScanCost, pred: &[f32], level: f32) -> Coverage {
+    let n_r = cost.scan.n_r;
+    let (mut active, mut evidence, mut missed) = (0usize, 0f64, 0f64);
+    for (k, &i) in cost.azimuths.iter().enumerate() {
+        let on = pred[k * n_r..(k + 1) * n_r].iter().filter(|&&p| p > level).count() >= 3;
+        let e: f64 = cost.scan.row(i).iter().map(|&v| v as f64).sum();
+        evidence += e;
+        if on {
+            active += 1;
+        } else {
+            missed += e;
+        }
+    }
+    Coverage {
+        active_fraction: active as f64 / cost.azimuths.len().max(1) as f64,
+        mismatch: if evidence > 0.0 { missed / evidence } else { 0.0 },
+    }
+}
+
+/// `[x, y, z (m), roll, pitch, yaw (°)]` of `log(T · T_gt⁻¹)`.
+pub fn pose_error(t: &DMat4, gt: &DMat4) -> [f64; 6] {
+    let xi = se3::se3_log(&(*t * se3::inverse(gt)));
+    [xi[0], xi[1], xi[2], xi[3].to_degrees(), xi[4].to_degrees(), xi[5].to_degrees()]
+}
+
+/// Runs the tracker over `frames` of the sequence.
+pub fn localize_sequence(
+    seq: &Sequence,
+    maps: &mut MapContext,
+    model: Option<&LoadedModel>,
+    config: LocalizeConfig,
+    frames: std::ops::Range<usize>,
+    init: InitialPose,
+    progress: &dyn Progress,
+) -> Result<Vec<FrameRecord>, LocalizeError> {
+    let mut tracker = Tracker::new(seq, model, config)?;
+    let frames = frames.start.min(seq.radar.len())..frames.end.min(seq.radar.len());
+    if frames.is_empty() {
+        return Err(LocalizeError::Input {
+            path: seq.root.join("radar"),
+            problem: format!("no radar frames in the requested range (the sequence has {})", seq.radar.len()),
+        });
+    }
+    let total = frames.len() as u64;
+    let mut out = Vec::with_capacity(frames.len());
+    for (n, k) in frames.enumerate() {
+        if progress.cancelled() {
+            return Err(Cancelled.into());
+        }
+        progress.update(&format!("{}: frame {k}", seq.name), n as u64, total);
+        out.push(tracker.step(maps, k, init)?);
+    }
+    progress.update(&format!("{}: done", seq.name), total, total);
+    Ok(out)
+}
+
+/// The pyboreas result rows: `T_s1_s2 = T̂_rv⁻¹` with s1 the vertex's lidar frame.
+pub fn result_rows(records: &[FrameRecord], with_covariance: bool) -> LocalizationResults {
+    // A file carries covariances on every row or none: rows without an estimate get the prior's.
+    LocalizationResults {
+        rows: records
+            .iter()
+            .map(|r| ResultRow {
+                radar_us: r.radar_us,
+                ref_lidar_us: r.ref_lidar_us,
+                t_s1_s2: se3::inverse(&r.estimate_pose()),
+                inv_cov: with_covariance.then(|| r.inv_cov.unwrap_or_else(|| prior_information(&Prior::default()))),
+            })
+            .collect(),
+    }
+}
+
+/// `diag(1/σⱼ²)`: what is known about a frame that was only dead-reckoned (optimistic: drift is not modelled).
+pub fn prior_information(prior: &Prior) -> Mat6 {
+    let s = prior.sigmas();
+    let mut m = [[0.0; 6]; 6];
+    for j in 0..6 {
+        m[j][j] = 1.0 / (s[j] * s[j]);
+    }
+    Mat6(m)
+}
+
+/// The per-frame CSV header.
+pub const FRAMES_CSV_HEADER: &str = "frame,radar_us,ref_lidar_us,vertex,state,status,eps_x_m,eps_y_m,eps_z_m,\
+eps_roll_deg,eps_pitch_deg,eps_yaw_deg,cost_prior,cost_final,evaluations,cache_hits,preprocess_s,render_s,\
+inference_s,residual_s,optimizer_s,frame_s,active_prior,active_final,mismatch_final,\
+err_x_m,err_y_m,err_z_m,err_roll_deg,err_pitch_deg,err_yaw_deg,\
+prior_err_x_m,prior_err_y_m,prior_err_z_m,prior_err_roll_deg,prior_err_pitch_deg,prior_err_yaw_deg,reasons";
+
+/// The per-frame CSV (one row per processed frame; errors empty without ground truth).
+pub fn frames_csv(records: &[FrameRecord]) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::from(FRAMES_CSV_HEADER);
+    s.push('\n');
+    let six = |e: &Option<[f64; 6]>| match e {
+        Some(e) => e.iter().map(|v| format!("{v:.6}")).collect::<Vec<_>>().join(","),
+        None => ",,,,,".to_string(),
+    };
+    for r in records {
+        let e = &r.eps;
+        let _ = writeln!(
+            s,
+            "{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},\
+             {:.4},{:.4},{:.4},{},{},\"{}\"",
+            r.frame,
+            r.radar_us,
+            r.ref_lidar_us,
+            r.vertex,
+            match r.state {
+                TrackState::Tracking => "tracking",
+                TrackState::Recovery => "recovery",
+            },
+            r.status.name(),
+            e[0],
+            e[1],
+            e[2],
+            e[3].to_degrees(),
+            e[4].to_degrees(),
+            e[5].to_degrees(),
+            r.cost_prior,
+            r.cost_final,
+            r.evaluations,
+            r.cache_hits,
+            r.times.preprocess_s,
+            r.times.eval.render_s,
+            r.times.eval.inference_s,
+            r.times.eval.residual_s,
+            r.times.optimizer_s,
+            r.times.frame_s,
+            r.coverage_prior.active_fraction,
+            r.coverage_final.active_fraction,
+            r.coverage_final.mismatch,
+            six(&r.error),
+            six(&r.prior_error),
+            r.reasons.join("; ").replace('"', "'"),
+        );
+    }
+    s
+}
+
+/// Totals of a localized sequence, for the terminal and `<sequence>.summary.json`.
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    pub sequence: String,
+    pub config: LocalizeConfig,
+    pub frames: usize,
+    pub accepted: usize,
+    pub rejected: usize,
+    /// Frames flagged no_submap, empty_scan or nan_cost.
+    pub flagged: usize,
+    pub recovery_frames: usize,
+    pub frame_median_s: f64,
+    pub frame_p90_s: f64,
+    pub evaluations_mean: f64,
+    pub render_s_mean: f64,
+    pub inference_s_mean: f64,
+    pub wall_s: f64,
+    /// RMS of the radar-frame errors `log(T̂·T_gt⁻¹)` (x, y, z m; roll, pitch, yaw °) over frames with ground truth;
+    /// `drlisa eval` gives the pyboreas table.
+    pub rms_error: Option<[f64; 6]>,
+    pub rms_prior_error: Option<[f64; 6]>,
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+fn rms(errors: &[[f64; 6]]) -> Option<[f64; 6]> {
+    (!errors.is_empty()).then(|| {
+        std::array::from_fn(|j| (errors.iter().map(|e| e[j] * e[j]).sum::<f64>() / errors.len() as f64).sqrt())
+    })
+}
+
+impl Summary {
+    pub fn new(sequence: &str, config: &LocalizeConfig, records: &[FrameRecord], wall_s: f64) -> Summary {
+        let aligned: Vec<&FrameRecord> = records.iter().filter(|r| r.status != FrameStatus::Initialized).collect();
+        let mut times: Vec<f64> = aligned.iter().map(|r| r.times.frame_s).collect();
+        times.sort_by(f64::total_cmp);
+        let n = aligned.len().max(1) as f64;
+        let count = |s: FrameStatus| records.iter().filter(|r| r.status == s).count();
+        Summary {
+            sequence: sequence.into(),
+            config: *config,
+            frames: records.len(),
+            accepted: count(FrameStatus::Accepted),
+            rejected: count(FrameStatus::Rejected),
+            flagged: count(FrameStatus::NoSubmap) + count(FrameStatus::EmptyScan) + count(FrameStatus::NanCost),
+            recovery_frames: records.iter().filter(|r| r.state == TrackState::Recovery).count(),
+            frame_median_s: percentile(&times, 0.5),
+            frame_p90_s: percentile(&times, 0.9),
+            evaluations_mean: aligned.iter().map(|r| r.evaluations as f64).sum::<f64>() / n,
+            render_s_mean: aligned.iter().map(|r| r.times.eval.render_s).sum::<f64>() / n,
+            inference_s_mean: aligned.iter().map(|r| r.times.eval.inference_s).sum::<f64>() / n,
+            wall_s,
+            rms_error: rms(&aligned.iter().filter_map(|r| r.error).collect::<Vec<_>>()),
+            rms_prior_error: rms(&aligned.iter().filter_map(|r| r.prior_error).collect::<Vec<_>>()),
+        }
+    }
+}
+
+impl std::fmt::Display for Summary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "{}: {} frames ({:?}): {} accepted, {} rejected, {} flagged, {} in recovery",
+            self.sequence,
+            self.frames,
+            self.config.method,
+            self.accepted,
+            self.rejected,
+            self.flagged,
+            self.recovery_frames
+        )?;
+        writeln!(
+            f,
+            "per frame: median {:.2} s, p90 {:.2} s, {:.1} evaluations (render {:.2} s, inference {:.2} s); total {:.1} s",
+            self.frame_median_s,
+            self.frame_p90_s,
+            self.evaluations_mean,
+            self.render_s_mean,
+            self.inference_s_mean,
+            self.wall_s
+        )?;
+        let line = |f: &mut std::fmt::Formatter<'_>, name: &str, e: &Option<[f64; 6]>| match e {
+            Some(e) => writeln!(
+                f,
+                "{name} RMS (radar frame): x {:.3} m, y {:.3} m, z {:.3} m, roll {:.3}°, pitch {:.3}°, yaw {:.3}°",
+                e[0], e[1], e[2], e[3], e[4], e[5]
+            ),
+            None => Ok(()),
+        };
+        line(f, "estimate", &self.rms_error)?;
+        line(f, "prior   ", &self.rms_prior_error)
+    }
+}

@@ -1,0 +1,221 @@
+//! Localization end to end on a short simulated teach/repeat pair: `drlisa localize` (both methods) writes the
+//! pyboreas file, the per-frame CSV and the summary; pyboreas `eval_local` prints the RMSE `drlisa eval` computes;
+//! bad cases are flagged, not crashes.
+
+mod common;
+
+use drlisa::dataset::{LocalizationResults, Sequence};
+use drlisa::localize::{FrameStatus, InitialPose, LocalizeConfig, MapContext, Method, localize_sequence};
+use drlisa::map::{MapConfig, PoseSource, build_map};
+use drlisa::progress::Silent;
+use drlisa::sim::{Route, SimConfig, SimOutput, simulate};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+struct Setup {
+    _dir: tempfile::TempDir,
+    out: SimOutput,
+    map_dir: PathBuf,
+}
+
+/// One suburban world: a 10-frame teach (with its map) and a 10-frame repeat, shared by the tests.
+fn setup() -> &'static Setup {
+    static SETUP: OnceLock<Setup> = OnceLock::new();
+    SETUP.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let mut sim = SimConfig { route: Route::Suburbs, seed: 55, frames: 10, repeats: 1, ..SimConfig::default() };
+        sim.lidar.columns = 512;
+        sim.lidar.rate_hz = 5.0;
+        sim.radar.bins = 2900;
+        let out = simulate(&sim, dir.path(), &Silent).unwrap();
+        let teach = Sequence::open(&out.teach).unwrap();
+        let map_dir = dir.path().join("map");
+        build_map(&teach, PoseSource::Gt, &MapConfig::default(), &map_dir, &Silent).unwrap();
+        Setup { _dir: dir, out, map_dir }
+    })
+}
+
+fn drlisa() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_drlisa"))
+}
+
+fn model_path() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/fast-sim4.safetensors")
+}
+
+fn run_ok(cmd: &mut Command) -> String {
+    let out = cmd.output().unwrap();
+    assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).unwrap()
+}
+
+#[test]
+fn rltr_localizes_the_repeat_and_pyboreas_agrees_with_drlisa_eval() {
+    let s = setup();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("rltr");
+    let repeat = &s.out.repeats[0];
+    let printed = run_ok(
+        drlisa()
+            .args(["localize", "--method", "rltr", "--map"])
+            .arg(&s.map_dir)
+            .arg("--seq")
+            .arg(repeat)
+            .arg("--out")
+            .arg(&out),
+    );
+    println!("{printed}");
+    let name = repeat.file_name().unwrap().to_str().unwrap();
+    let results = LocalizationResults::read(&out.join(format!("{name}.txt"))).unwrap();
+    let seq = Sequence::open(repeat).unwrap();
+    assert_eq!(results.rows.len(), seq.radar.len(), "one row per radar frame");
+    assert!(results.rows.iter().all(|r| r.inv_cov.is_some()));
+    let csv = std::fs::read_to_string(out.join(format!("{name}.frames.csv"))).unwrap();
+    assert_eq!(csv.lines().count(), seq.radar.len() + 1);
+    assert!(csv.lines().skip(2).all(|l| l.contains(",accepted,")), "{csv}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join(format!("{name}.summary.json"))).unwrap()).unwrap();
+    assert_eq!(summary["frames"], 10);
+
+    // pyboreas wants boreas-20* names: link both sequences and name the result file alike.
+    let gt = dir.path().join("gt");
+    std::fs::create_dir_all(&gt).unwrap();
+    let (teach_name, repeat_name) = ("boreas-2024-12-04-00-00", "boreas-2024-12-05-00-00");
+    std::os::unix::fs::symlink(&s.out.teach, gt.join(teach_name)).unwrap();
+    std::os::unix::fs::symlink(repeat, gt.join(repeat_name)).unwrap();
+    let pred = dir.path().join("pred");
+    std::fs::create_dir_all(&pred).unwrap();
+    std::fs::copy(out.join(format!("{name}.txt")), pred.join(format!("{repeat_name}.txt"))).unwrap();
+    let ours = drlisa::eval::evaluate(&pred, &gt, teach_name).unwrap();
+    println!("{ours}");
+    let text = common::run_python(
+        r#"
+import sys
+from pyboreas.eval.localization import eval_local
+eval_local(sys.argv[1], sys.argv[2], sys.argv[3], ref_sensor="lidar", test_sensor="radar", dim=3)
+"#,
+        &[pred.to_str().unwrap(), gt.to_str().unwrap(), teach_name],
+    );
+    let line = text.lines().find(|l| l.contains("RMSE: long.")).unwrap_or_else(|| panic!("{text}"));
+    let theirs: Vec<f64> = line.split_whitespace().filter_map(|w| w.parse::<f64>().ok()).collect();
+    let r = &ours.sequences[0].rmse;
+    let mine = [r.longitudinal_m, r.lateral_m, r.vertical_m, r.roll_deg, r.pitch_deg, r.yaw_deg];
+    assert_eq!(theirs.len(), 6, "{text}");
+    for (a, b) in theirs.iter().zip(mine) {
+        assert!((a - b).abs() <= 1e-6 * b.abs().max(1e-3), "pyboreas {a} vs drlisa {b}\n{text}");
+    }
+    // Planar accuracy from CFAR + ICP on clean simulated geometry.
+    assert!(r.longitudinal_m < 0.3 && r.lateral_m < 0.3 && r.yaw_deg < 0.5, "{ours}");
+    assert_eq!(ours.sequences[0].failures, 0);
+    // `drlisa eval` prints the same table from the command line.
+    let table = run_ok(drlisa().args(["eval", "--pred"]).arg(&pred).arg("--gt").arg(&gt).args(["--ref", teach_name]));
+    assert!(table.contains(repeat_name) && table.contains("failures"), "{table}");
+}
+
+#[test]
+fn drlisa_lowers_the_cost_and_stays_near_the_truth() {
+    let s = setup();
+    let seq = Sequence::open(&s.out.repeats[0]).unwrap();
+    let mut maps = MapContext::open(&s.map_dir).unwrap();
+    let loaded = drlisa::model::load(&model_path(), tch::Device::Cpu).unwrap();
+    // Small: 20 azimuths, 25 evaluations per frame; the full configuration is what `drlisa localize` runs.
+    let mut cfg = LocalizeConfig { azimuth_stride: 20, ..LocalizeConfig::default() };
+    cfg.imfil.budget = 25;
+    let records =
+        localize_sequence(&seq, &mut maps, Some(&loaded), cfg, 2..5, InitialPose::GroundTruth, &Silent).unwrap();
+    assert_eq!(records.len(), 3);
+    assert_eq!(records[0].status, FrameStatus::Initialized);
+    assert!(records[0].error.unwrap().iter().all(|v| v.abs() < 1e-9), "the first frame starts at the truth");
+    for r in &records[1..] {
+        assert!(r.evaluations > 10 && r.evaluations <= 25 + 12, "{} evaluations", r.evaluations);
+        assert!(r.cost_final <= r.cost_prior, "cost rose: {} → {}", r.cost_prior, r.cost_final);
+        assert!(r.times.eval.inference_s > 0.0 && r.times.eval.render_s > 0.0);
+        let e = r.error.unwrap();
+        assert!(e[..3].iter().all(|v| v.abs() < 0.5) && e[3..].iter().all(|v| v.abs() < 2.0), "{e:?}");
+        if r.status == FrameStatus::Accepted {
+            let m = r.inv_cov.unwrap();
+            assert!((0..6).all(|i| m.0[i][i] > 0.0));
+        }
+    }
+    // The result rows invert the estimates into T_s1_s2.
+    let rows = drlisa::localize::tracker::result_rows(&records, true);
+    let t = rows.rows[1].t_s1_s2 * records[1].estimate_pose();
+    assert!(drlisa::se3::max_abs_diff4(&t, &glam::DMat4::IDENTITY) < 1e-9);
+}
+
+#[test]
+fn bad_cases_are_flagged_not_crashes() {
+    let s = setup();
+    let dir = tempfile::tempdir().unwrap();
+    // A copy of the repeat whose radar frame 3 is blank and whose odometry is missing a row for frame 6.
+    let repeat = dir.path().join("repeat");
+    copy_dir(&s.out.repeats[0], &repeat);
+    let seq = Sequence::open(&repeat).unwrap();
+    let mut png = seq.radar_scan(3).unwrap();
+    png.power.iter_mut().for_each(|p| *p = 0);
+    png.write(&seq.radar[3].path).unwrap();
+    let mut maps = MapContext::open(&s.map_dir).unwrap();
+    let cfg = LocalizeConfig { method: Method::Rltr, ..LocalizeConfig::default() };
+    let records = localize_sequence(&seq, &mut maps, None, cfg, 0..5, InitialPose::GroundTruth, &Silent).unwrap();
+    assert_eq!(records[3].status, FrameStatus::EmptyScan, "{:?}", records[3].reasons);
+    assert_eq!(records[4].status, FrameStatus::Accepted, "tracking continues after the blank frame");
+
+    // An initial pose 500 m from every submap: flagged frames, dead-reckoned, no crash.
+    let far = drlisa::se3::from_rt(glam::DMat3::IDENTITY, glam::DVec3::new(5e5, 5e6, 100.0));
+    let records = localize_sequence(&seq, &mut maps, None, cfg, 0..3, InitialPose::Given(far), &Silent).unwrap();
+    assert!(records[1..].iter().all(|r| r.status == FrameStatus::NoSubmap), "{:?}", records[1].reasons);
+
+    // The drlisa method without a model, and missing odometry, are clear errors.
+    let e =
+        localize_sequence(&seq, &mut maps, None, LocalizeConfig::default(), 0..3, InitialPose::GroundTruth, &Silent)
+            .err()
+            .unwrap()
+            .to_string();
+    assert!(e.contains("forward model"), "{e}");
+    std::fs::remove_file(repeat.join(drlisa::dataset::odometry::RELATIVE_PATH)).unwrap();
+    let seq = Sequence::open(&repeat).unwrap();
+    let e = localize_sequence(&seq, &mut maps, None, cfg, 0..3, InitialPose::GroundTruth, &Silent)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("radar_odometry.csv") && e.contains("missing"), "{e}");
+
+    // The command line refuses a NaN initial pose and an empty frame range, naming the problem.
+    let out = drlisa()
+        .args(["localize", "--method", "rltr", "--map"])
+        .arg(&s.map_dir)
+        .arg("--seq")
+        .arg(&s.out.repeats[0])
+        .arg("--out")
+        .arg(dir.path().join("o"))
+        .args(["--init-pose", "1 0 0 NaN 0 1 0 0 0 0 1 0"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--init-pose"), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = drlisa()
+        .args(["localize", "--method", "rltr", "--frames", "5..5", "--map"])
+        .arg(&s.map_dir)
+        .arg("--seq")
+        .arg(&s.out.repeats[0])
+        .arg("--out")
+        .arg(dir.path().join("o"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("empty"), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let p = e.path();
+        if p.is_dir() {
+            copy_dir(&p, &to.join(e.file_name()));
+        } else {
+            std::fs::copy(&p, to.join(e.file_name())).unwrap();
+        }
+    }
+}
