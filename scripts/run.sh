@@ -1,9 +1,16 @@
 #!/usr/bin/env bash
-# `make run`: set up libtorch if missing, build in release, run the main job.
+# `make run`: set up libtorch (and, without a display, Xvfb) if missing, build in release, open the viewer on the
+# built-in demo data (generated, mapped and cached on first use: ≈1 min, ≈450 MB). Extra arguments go to
+# `drlisa view`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/env.sh
 cargo build --release
-# Until the viewer lands (issue #8) the main job is the demo data: generated on first use into the cache
-# (≈1 min, ≈450 MB), then summarized.
-exec target/release/drlisa demo "$@"
+if [ -n "${DISPLAY:-}${WAYLAND_DISPLAY:-}" ]; then
+    exec target/release/drlisa view "$@"
+fi
+# No display (a server or CI): run the real window under Xvfb and save what it shows.
+source scripts/display-env.sh
+mkdir -p target/viewer
+echo "no display: running the viewer under Xvfb; it saves target/viewer/demo.png once frame 5 is computed" >&2
+exec xvfb-run -a -s "-screen 0 1600x1000x24" target/release/drlisa view --frame 5 --screenshot target/viewer/demo.png "$@"

@@ -5,4 +5,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/env.sh
 source scripts/pyboreas-env.sh
+source scripts/display-env.sh
 cargo test --release "$@"

@@ -108,3 +108,527 @@ pub fn preprocessing_stages(
     }
     out
 }
+
+/// Colormaps with explicit ranges, shared by the viewer and the exports so both show the same colours.
+pub mod colormap {
+    /// Perceptually ordered dark→bright ("inferno"-like) for intensities: `t` in [0, 1].
+    pub fn intensity(t: f32) -> [u8; 3] {
+        const STOPS: [[f32; 3]; 6] = [
+            [0.0, 0.0, 4.0],
+            [40.0, 11.0, 84.0],
+            [120.0, 28.0, 109.0],
+            [203.0, 71.0, 79.0],
+            [248.0, 149.0, 64.0],
+            [252.0, 255.0, 164.0],
+        ];
+        ramp(&STOPS, t)
+    }
+
+    /// Blue–white–red for signed differences: `t` in [−1, 1].
+    pub fn diverging(t: f32) -> [u8; 3] {
+        const STOPS: [[f32; 3]; 5] =
+            [[5.0, 48.0, 97.0], [103.0, 169.0, 207.0], [247.0, 247.0, 247.0], [239.0, 138.0, 98.0], [103.0, 0.0, 31.0]];
+        ramp(&STOPS, 0.5 * (t + 1.0))
+    }
+
+    /// Near = yellow, far = dark blue, for range patches: `t` in [0, 1]; misses are drawn black by the caller.
+    pub fn range(t: f32) -> [u8; 3] {
+        const STOPS: [[f32; 3]; 5] =
+            [[253.0, 231.0, 37.0], [94.0, 201.0, 98.0], [33.0, 145.0, 140.0], [59.0, 82.0, 139.0], [68.0, 1.0, 84.0]];
+        ramp(&STOPS, t)
+    }
+
+    fn ramp<const N: usize>(stops: &[[f32; 3]; N], t: f32) -> [u8; 3] {
+        let t = if t.is_finite() { t.clamp(0.0, 1.0) } else { 0.0 };
+        let x = t * (N - 1) as f32;
+        let i = (x.floor() as usize).min(N - 2);
+        let f = x - i as f32;
+        std::array::from_fn(|c| (stops[i][c] * (1.0 - f) + stops[i + 1][c] * f).round() as u8)
+    }
+}
+
+/// `[rows][cols]` values through a colormap with the explicit range `[lo, hi]`.
+pub fn colorize(values: &[f32], cols: usize, lo: f32, hi: f32, map: fn(f32) -> [u8; 3]) -> RgbImage {
+    let rows = values.len() / cols.max(1);
+    let span = (hi - lo).max(1e-12);
+    RgbImage::from_fn(cols as u32, rows as u32, |x, y| Rgb(map((values[y as usize * cols + x as usize] - lo) / span)))
+}
+
+/// Signed values through the diverging map with the symmetric range `±limit`.
+pub fn colorize_signed(values: &[f32], cols: usize, limit: f32) -> RgbImage {
+    let l = limit.max(1e-12);
+    RgbImage::from_fn(cols as u32, (values.len() / cols.max(1)) as u32, |x, y| {
+        Rgb(colormap::diverging(values[y as usize * cols + x as usize] / l))
+    })
+}
+
+/// A range patch (m, 0 = no hit) in the range colormap over `[0, max_range]`, misses black, with a red border.
+pub fn range_patch(ranges: &[f32], size: usize, max_range: f32, scale: u32) -> RgbImage {
+    let s = scale.max(1);
+    let n = size as u32 * s;
+    let border = (s / 2).max(2);
+    RgbImage::from_fn(n + 2 * border, n + 2 * border, |x, y| {
+        if x < border || y < border || x >= n + border || y >= n + border {
+            return Rgb([220, 20, 20]);
+        }
+        let (c, r) = (((x - border) / s) as usize, ((y - border) / s) as usize);
+        let v = ranges[r * size + c];
+        if v <= 0.0 { Rgb([0, 0, 0]) } else { Rgb(colormap::range(v / max_range)) }
+    })
+}
+
+/// Bird's-eye Cartesian resampling of `[azimuth][bin]` values (bin j at range j·res), x forward up, y right
+/// right; nearest azimuth, linear in range; outside the data 0.
+pub fn polar_to_cartesian(
+    values: &[f32],
+    azimuths_rad: &[f64],
+    bins: usize,
+    res: f64,
+    half_extent_m: f64,
+    px: usize,
+) -> Vec<f32> {
+    let n = azimuths_rad.len();
+    let mut order: Vec<(f64, usize)> =
+        azimuths_rad.iter().map(|a| a.rem_euclid(std::f64::consts::TAU)).zip(0..n).collect();
+    order.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let scale = 2.0 * half_extent_m / px as f64;
+    let mut out = vec![0f32; px * px];
+    if n == 0 {
+        return out;
+    }
+    for r in 0..px {
+        for c in 0..px {
+            let x = half_extent_m - (r as f64 + 0.5) * scale;
+            let y = (c as f64 + 0.5) * scale - half_extent_m;
+            let b = x.hypot(y) / res;
+            if b >= (bins - 1) as f64 {
+                continue;
+            }
+            let az = y.atan2(x).rem_euclid(std::f64::consts::TAU);
+            let k = order.partition_point(|(a, _)| *a < az);
+            let (a0, i0) = order[(k + n - 1) % n];
+            let (a1, i1) = order[k % n];
+            let tau = std::f64::consts::TAU;
+            let row = if (az - a0).rem_euclid(tau) <= (a1 - az).rem_euclid(tau) { i0 } else { i1 };
+            let j = b.floor() as usize;
+            let t = (b - j as f64) as f32;
+            out[r * px + c] = values[row * bins + j] * (1.0 - t) + values[row * bins + j + 1] * t;
+        }
+    }
+    out
+}
+
+/// One line of a plot.
+#[derive(Clone, Debug)]
+pub struct Series {
+    pub name: String,
+    pub rgb: [u8; 3],
+    pub points: Vec<(f64, f64)>,
+    /// Dashed (markers for priors, ground truth …).
+    pub dashed: bool,
+}
+
+/// A line plot: title, axis labels, series, and optional vertical markers `(x, name, rgb)`.
+#[derive(Clone, Debug, Default)]
+pub struct LinePlot {
+    pub title: String,
+    pub x_label: String,
+    pub y_label: String,
+    pub series: Vec<Series>,
+    pub markers: Vec<(f64, String, [u8; 3])>,
+}
+
+impl LinePlot {
+    fn bounds(&self) -> (f64, f64, f64, f64) {
+        let pts = self.series.iter().flat_map(|s| s.points.iter()).filter(|p| p.0.is_finite() && p.1.is_finite());
+        let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for &(x, y) in pts {
+            (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+        }
+        for (x, _, _) in &self.markers {
+            (x0, x1) = (x0.min(*x), x1.max(*x));
+        }
+        if x0 > x1 {
+            return (0.0, 1.0, 0.0, 1.0);
+        }
+        let pad = |a: f64, b: f64| if b - a < 1e-12 { (a - 0.5, b + 0.5) } else { (a, b) };
+        let (x0, x1) = pad(x0, x1);
+        let (y0, y1) = pad(y0, y1);
+        let m = 0.05 * (y1 - y0);
+        (x0, x1, y0 - m, y1 + m)
+    }
+
+    /// The plot as an SVG document of `w`×`h` px.
+    pub fn to_svg(&self, w: u32, h: u32) -> String {
+        use std::fmt::Write as _;
+        let (x0, x1, y0, y1) = self.bounds();
+        let (l, r, t, b) = (70.0, 20.0, 36.0, 50.0);
+        let (pw, ph) = (w as f64 - l - r, h as f64 - t - b);
+        let sx = |x: f64| l + (x - x0) / (x1 - x0) * pw;
+        let sy = |y: f64| t + (1.0 - (y - y0) / (y1 - y0)) * ph;
+        let esc = |s: &str| s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;");
+        let mut s = format!(
+            "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" viewBox=\"0 0 {w} {h}\" \
+             font-family=\"sans-serif\" font-size=\"12\">\n<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n"
+        );
+        let _ = writeln!(
+            s,
+            "<text x=\"{}\" y=\"22\" text-anchor=\"middle\" font-size=\"15\">{}</text>",
+            w / 2,
+            esc(&self.title)
+        );
+        let _ = writeln!(s, "<rect x=\"{l}\" y=\"{t}\" width=\"{pw}\" height=\"{ph}\" fill=\"none\" stroke=\"#444\"/>");
+        for k in 0..=4 {
+            let (xv, yv) = (x0 + (x1 - x0) * k as f64 / 4.0, y0 + (y1 - y0) * k as f64 / 4.0);
+            let _ = writeln!(
+                s,
+                "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>",
+                sx(xv),
+                t + ph + 16.0,
+                tick(xv)
+            );
+            let _ = writeln!(
+                s,
+                "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\">{}</text>",
+                l - 6.0,
+                sy(yv) + 4.0,
+                tick(yv)
+            );
+        }
+        let _ = writeln!(
+            s,
+            "<text x=\"{:.1}\" y=\"{}\" text-anchor=\"middle\">{}</text>",
+            l + pw / 2.0,
+            h - 12,
+            esc(&self.x_label)
+        );
+        let _ = writeln!(
+            s,
+            "<text x=\"16\" y=\"{:.1}\" text-anchor=\"middle\" transform=\"rotate(-90 16 {:.1})\">{}</text>",
+            t + ph / 2.0,
+            t + ph / 2.0,
+            esc(&self.y_label)
+        );
+        for (x, name, c) in &self.markers {
+            let _ = writeln!(
+                s,
+                "<line x1=\"{0:.1}\" y1=\"{t}\" x2=\"{0:.1}\" y2=\"{1:.1}\" stroke=\"rgb({2},{3},{4})\" stroke-dasharray=\"5,4\"><title>{5}</title></line>",
+                sx(*x),
+                t + ph,
+                c[0],
+                c[1],
+                c[2],
+                esc(name)
+            );
+        }
+        for (k, ser) in self.series.iter().enumerate() {
+            let pts: Vec<String> = ser
+                .points
+                .iter()
+                .filter(|p| p.0.is_finite() && p.1.is_finite())
+                .map(|&(x, y)| format!("{:.2},{:.2}", sx(x), sy(y)))
+                .collect();
+            let c = ser.rgb;
+            let dash = if ser.dashed { " stroke-dasharray=\"6,4\"" } else { "" };
+            let _ = writeln!(
+                s,
+                "<polyline fill=\"none\" stroke=\"rgb({},{},{})\" stroke-width=\"1.5\"{dash} points=\"{}\"/>",
+                c[0],
+                c[1],
+                c[2],
+                pts.join(" ")
+            );
+            let ly = t + 14.0 + 16.0 * k as f64;
+            let _ = writeln!(
+                s,
+                "<text x=\"{:.1}\" y=\"{ly:.1}\" fill=\"rgb({},{},{})\">{}</text>",
+                l + 8.0,
+                c[0],
+                c[1],
+                c[2],
+                esc(&ser.name)
+            );
+        }
+        s.push_str("</svg>\n");
+        s
+    }
+
+    /// The plot rasterized to a PNG-ready image (lines, frame and markers; labels only in the SVG).
+    pub fn to_image(&self, w: u32, h: u32) -> RgbImage {
+        let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
+        let (x0, x1, y0, y1) = self.bounds();
+        let (l, r, t, b) = (20.0, 20.0, 20.0, 20.0);
+        let (pw, ph) = (w as f64 - l - r, h as f64 - t - b);
+        let sx = |x: f64| l + (x - x0) / (x1 - x0) * pw;
+        let sy = |y: f64| t + (1.0 - (y - y0) / (y1 - y0)) * ph;
+        let frame = [(l, t, l + pw, t), (l + pw, t, l + pw, t + ph), (l + pw, t + ph, l, t + ph), (l, t + ph, l, t)];
+        for (a, b2, c, d) in frame {
+            draw_line(&mut img, (a, b2), (c, d), [68, 68, 68], false);
+        }
+        for (x, _, c) in &self.markers {
+            draw_line(&mut img, (sx(*x), t), (sx(*x), t + ph), *c, true);
+        }
+        for ser in &self.series {
+            for w2 in ser.points.windows(2) {
+                let (p, q) = (w2[0], w2[1]);
+                if [p.0, p.1, q.0, q.1].iter().all(|v| v.is_finite()) {
+                    draw_line(&mut img, (sx(p.0), sy(p.1)), (sx(q.0), sy(q.1)), ser.rgb, ser.dashed);
+                }
+            }
+        }
+        img
+    }
+}
+
+fn tick(v: f64) -> String {
+    if v != 0.0 && (v.abs() >= 1e4 || v.abs() < 1e-2) { format!("{v:.2e}") } else { format!("{v:.3}") }
+}
+
+/// A 1-px line by uniform sampling (dashed: 6 on, 4 off).
+fn draw_line(img: &mut RgbImage, a: (f64, f64), b: (f64, f64), rgb: [u8; 3], dashed: bool) {
+    let n = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).clamp(1, 100_000);
+    for k in 0..=n {
+        if dashed && k % 10 >= 6 {
+            continue;
+        }
+        let f = k as f64 / n as f64;
+        let (x, y) = (a.0 + (b.0 - a.0) * f, a.1 + (b.1 - a.1) * f);
+        if x >= 0.0 && y >= 0.0 && (x as u32) < img.width() && (y as u32) < img.height() {
+            img.put_pixel(x as u32, y as u32, Rgb(rgb));
+        }
+    }
+}
+
+/// Writes a plot as PNG or SVG by the file's extension.
+pub fn save_plot(plot: &LinePlot, path: &std::path::Path, w: u32, h: u32) -> std::io::Result<()> {
+    match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+        Some("svg") => std::fs::write(path, plot.to_svg(w, h)),
+        _ => plot.to_image(w, h).save(path).map_err(std::io::Error::other),
+    }
+}
+
+/// Panels built from a frame inspection, shared by the viewer's export and `drlisa export`.
+pub mod panels {
+    use super::{LinePlot, Series, colorize, colorize_signed, colormap, polar_to_cartesian};
+    use crate::localize::inspect::FrameInspection;
+    use crate::localize::slices::{AXIS_NAMES, Slice1d};
+    use image::{Rgb, RgbImage};
+
+    pub const MEASURED_RGB: [u8; 3] = [30, 110, 200];
+    pub const PREDICTED_RGB: [u8; 3] = [220, 60, 40];
+    pub const OCCUPANCY_RGB: [u8; 3] = [120, 120, 120];
+
+    /// The measured, predicted and difference images of a frame (`[azimuth][bin]`, or Cartesian `px`×`px`),
+    /// with the shared range `[0, vmax]` (difference: ±vmax).
+    pub fn scan_images(fi: &FrameInspection, vmax: f32, cartesian: Option<usize>) -> [RgbImage; 3] {
+        let diff: Vec<f32> = fi.measured.iter().zip(&fi.predicted).map(|(m, p)| m - p).collect();
+        let (m, p, d, cols) = match cartesian {
+            Some(px) => {
+                let c = |v: &[f32]| {
+                    polar_to_cartesian(
+                        v,
+                        &fi.azimuths_rad,
+                        fi.n_r,
+                        fi.resolution_m,
+                        fi.n_r as f64 * fi.resolution_m,
+                        px,
+                    )
+                };
+                (c(&fi.measured), c(&fi.predicted), c(&diff), px)
+            }
+            None => (fi.measured.clone(), fi.predicted.clone(), diff, fi.n_r),
+        };
+        [
+            colorize(&m, cols, 0.0, vmax, colormap::intensity),
+            colorize(&p, cols, 0.0, vmax, colormap::intensity),
+            colorize_signed(&d, cols, vmax),
+        ]
+    }
+
+    /// The three scan images side by side at `w`×`h` overall, with a dashed red line at the selected azimuth on
+    /// the predicted one (polar layout).
+    pub fn scan_triptych(fi: &FrameInspection, vmax: f32, azimuth: usize, w: u32, h: u32) -> RgbImage {
+        let imgs = scan_images(fi, vmax, None);
+        let gap = 8;
+        let each = (w.saturating_sub(2 * gap) / 3).max(1);
+        let mut out = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
+        for (k, img) in imgs.iter().enumerate() {
+            let mut r = image::imageops::resize(img, each, h, image::imageops::FilterType::Triangle);
+            if k == 1 && fi.azimuths() > 0 {
+                let y = ((azimuth as f64 + 0.5) / fi.azimuths() as f64 * h as f64) as u32;
+                for x in (0..each).filter(|x| x % 10 < 6) {
+                    r.put_pixel(x, y.min(h - 1), Rgb([255, 0, 0]));
+                }
+            }
+            image::imageops::replace(&mut out, &r, (k as u32 * (each + gap)) as i64, 0);
+        }
+        out
+    }
+
+    /// The shared colour range a scan suggests: the 99.5th percentile of measured and predicted values above 0.
+    pub fn auto_range(fi: &FrameInspection) -> f32 {
+        let mut v: Vec<f32> = fi.measured.iter().chain(&fi.predicted).copied().filter(|x| *x > 0.0).collect();
+        if v.is_empty() {
+            return 1.0;
+        }
+        let k = ((v.len() - 1) as f64 * 0.995) as usize;
+        let (_, x, _) = v.select_nth_unstable_by(k, f32::total_cmp);
+        x.max(1e-3)
+    }
+
+    /// Measured vs predicted waveform and the occupancy of one azimuth over range.
+    pub fn waveform_plot(fi: &FrameInspection, azimuth: usize) -> LinePlot {
+        let a = azimuth.min(fi.azimuths().saturating_sub(1));
+        let line = |v: &[f32], name: &str, rgb, dashed| Series {
+            name: name.into(),
+            rgb,
+            points: fi.row(v, a).iter().enumerate().map(|(j, &y)| (j as f64 * fi.resolution_m, y as f64)).collect(),
+            dashed,
+        };
+        LinePlot {
+            title: format!("frame {} azimuth {a} ({:.1}°)", fi.frame, fi.azimuths_rad[a].to_degrees()),
+            x_label: "range (m)".into(),
+            y_label: "normalized intensity".into(),
+            series: vec![
+                line(&fi.measured, "measured", MEASURED_RGB, false),
+                line(&fi.predicted, "predicted", PREDICTED_RGB, false),
+                line(&fi.occupancy, "occupancy (skip branch)", OCCUPANCY_RGB, true),
+            ],
+            markers: Vec::new(),
+        }
+    }
+
+    /// One 1-D cost slice with markers at the centre (0), the prior and the ground truth offsets when known.
+    pub fn cost_plot(s: &Slice1d, prior: Option<f64>, truth: Option<f64>) -> LinePlot {
+        let angular = s.axis >= 3;
+        let unit = |v: f64| if angular { v.to_degrees() } else { v };
+        let mut markers = vec![(0.0, "centre".to_string(), [0, 0, 0])];
+        if let Some(p) = prior {
+            markers.push((unit(p), "prior".into(), [40, 160, 40]));
+        }
+        if let Some(t) = truth {
+            markers.push((unit(t), "ground truth".into(), [200, 150, 0]));
+        }
+        let pts = |f: &dyn Fn(usize) -> f64| s.offsets.iter().enumerate().map(|(k, &o)| (unit(o), f(k))).collect();
+        LinePlot {
+            title: format!("cost along {}", AXIS_NAMES[s.axis]),
+            x_label: if angular { "offset (°)".into() } else { "offset (m)".into() },
+            y_label: "J".into(),
+            series: vec![
+                Series { name: "J radar".into(), rgb: PREDICTED_RGB, points: pts(&|k| s.radar[k]), dashed: false },
+                Series {
+                    name: "J radar + prior".into(),
+                    rgb: MEASURED_RGB,
+                    points: pts(&|k| s.radar[k] + s.prior[k]),
+                    dashed: true,
+                },
+            ],
+            markers,
+        }
+    }
+
+    /// Trajectories in the map's world plane: ground truth, odometry, estimates.
+    pub fn trajectory_plot(gt: &[(f64, f64)], odometry: &[(f64, f64)], estimate: &[(f64, f64)]) -> LinePlot {
+        LinePlot {
+            title: "trajectory".into(),
+            x_label: "east (m)".into(),
+            y_label: "north (m)".into(),
+            series: vec![
+                Series { name: "ground truth".into(), rgb: [200, 150, 0], points: gt.to_vec(), dashed: false },
+                Series { name: "odometry".into(), rgb: [40, 160, 40], points: odometry.to_vec(), dashed: true },
+                Series { name: "estimate".into(), rgb: PREDICTED_RGB, points: estimate.to_vec(), dashed: false },
+            ],
+            markers: Vec::new(),
+        }
+    }
+
+    /// Per-frame errors of one DoF group (translation m or rotation °) for estimate and prior.
+    pub fn error_plot(frames: &[(usize, [f64; 6])], rotation: bool) -> LinePlot {
+        let base = if rotation { 3 } else { 0 };
+        let colours = [[200, 40, 40], [40, 140, 40], [40, 80, 200]];
+        LinePlot {
+            title: if rotation { "rotation error".into() } else { "translation error".into() },
+            x_label: "frame".into(),
+            y_label: if rotation { "°".into() } else { "m".into() },
+            series: (0..3)
+                .map(|j| Series {
+                    name: AXIS_NAMES[base + j].into(),
+                    rgb: colours[j],
+                    points: frames.iter().map(|(k, e)| (*k as f64, e[base + j])).collect(),
+                    dashed: false,
+                })
+                .collect(),
+            markers: Vec::new(),
+        }
+    }
+}
+
+/// Minimal base64 (for PNG images embedded in SVG exports of raster panels).
+pub fn base64(bytes: &[u8]) -> String {
+    const T: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut s = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for c in bytes.chunks(3) {
+        let n = (c[0] as u32) << 16 | (*c.get(1).unwrap_or(&0) as u32) << 8 | *c.get(2).unwrap_or(&0) as u32;
+        for k in 0..4 {
+            if k <= c.len() {
+                s.push(T[(n >> (18 - 6 * k) & 63) as usize] as char);
+            } else {
+                s.push('=');
+            }
+        }
+    }
+    s
+}
+
+/// Saves a raster figure as PNG, or as SVG with the PNG embedded, by the file's extension.
+pub fn save_raster(img: &RgbImage, path: &std::path::Path) -> std::io::Result<()> {
+    let svg = path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("svg"));
+    if !svg {
+        return img.save(path).map_err(std::io::Error::other);
+    }
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).map_err(std::io::Error::other)?;
+    let (w, h) = img.dimensions();
+    std::fs::write(
+        path,
+        format!(
+            "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\"><image width=\"{w}\" height=\"{h}\" \
+             href=\"data:image/png;base64,{}\"/></svg>\n",
+            base64(&png)
+        ),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn base64_by_hand() {
+        assert_eq!(super::base64(b"Man"), "TWFu");
+        assert_eq!(super::base64(b"Ma"), "TWE=");
+        assert_eq!(super::base64(b"M"), "TQ==");
+    }
+}
+
+/// Several plots tiled `cols` wide into one `w`×`h` PNG or SVG (by the file's extension).
+pub fn save_plot_grid(plots: &[LinePlot], cols: usize, path: &std::path::Path, w: u32, h: u32) -> std::io::Result<()> {
+    let cols = cols.clamp(1, plots.len().max(1));
+    let rows = plots.len().div_ceil(cols).max(1);
+    let (cw, ch) = (w / cols as u32, h / rows as u32);
+    let svg = path.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("svg"));
+    if svg {
+        let mut s = format!("<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\">\n");
+        for (k, p) in plots.iter().enumerate() {
+            let (x, y) = ((k % cols) as u32 * cw, (k / cols) as u32 * ch);
+            let inner = p.to_svg(cw, ch).replacen("<svg ", &format!("<svg x=\"{x}\" y=\"{y}\" "), 1);
+            s.push_str(&inner);
+        }
+        s.push_str("</svg>\n");
+        return std::fs::write(path, s);
+    }
+    let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
+    for (k, p) in plots.iter().enumerate() {
+        let tile = p.to_image(cw, ch);
+        image::imageops::replace(&mut img, &tile, ((k % cols) as u32 * cw) as i64, ((k / cols) as u32 * ch) as i64);
+    }
+    img.save(path).map_err(std::io::Error::other)
+}

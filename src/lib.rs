@@ -6,7 +6,7 @@
 //! - [`dataset`]: the Boreas layout — radar PNG, lidar `.bin`, pose CSVs, calibration, sequences, result files.
 //! - [`eval`]: localization errors and RMSE as pyboreas computes them.
 //! - [`mesh`]: triangle meshes (OBJ) and the BVH ray tracer shared by patches and the simulator.
-//! - [`localize`]: IMFIL (the cost, prior and tracker follow).
+//! - [`localize`]: the cost and SE(3) prior, IMFIL, the sequence tracker, the RLT&R baseline, cost slices.
 //! - [`map`]: teach submaps (vertices, reconstruction, map.json, submap selection).
 //! - [`model`]: the forward model in tch, its losses, model files and training.
 //! - [`patch`]: 61×61 lidar range patches per radar azimuth.
@@ -14,6 +14,8 @@
 //! - [`sim`]: the simulator of procedural worlds and Boreas-layout sequences.
 //! - [`bench`]: the measurements behind `drlisa bench`.
 //! - [`runtime`]: the compute device libtorch sees.
+//! - `viewer` (feature `viewer`, default on): the egui/eframe debugging viewer. It sits on top of the core and
+//!   no core module imports it.
 
 pub mod bench;
 pub mod dataset;
@@ -29,5 +31,7 @@ pub mod radar;
 pub mod runtime;
 pub mod se3;
 pub mod sim;
+#[cfg(feature = "viewer")]
+pub mod viewer;
 
 pub use dataset::{DatasetError, Sequence};

@@ -318,8 +318,8 @@ fn main() {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        None => not_yet("drlisa (the viewer on the demo data)", 8),
-        Some(Command::View(_)) => not_yet("drlisa view", 8),
+        None => view(&ViewArgs { data: None, map: None, model: None, frame: 0, screenshot: None }),
+        Some(Command::View(args)) => view(&args),
         Some(Command::Simulate(args)) => simulate(&args),
         Some(Command::Map(args)) => map(&args),
         Some(Command::Train(args)) => train(&args),
@@ -683,5 +683,20 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
         .with_context(|| format!("writing {}", json.display()))?;
     println!("{summary}");
     println!("wrote {}, {} and {}", txt.display(), csv.display(), json.display());
+    Ok(())
+}
+
+fn view(args: &ViewArgs) -> Result<()> {
+    let options = drlisa::viewer::ViewerOptions {
+        sources: drlisa::viewer::Sources { data: args.data.clone(), map: args.map.clone(), model: args.model.clone() },
+        frame: args.frame,
+        screenshot: args.screenshot.clone(),
+        localize_all: true,
+        settings: None,
+    };
+    drlisa::viewer::run(options).map_err(|e| anyhow::anyhow!(e))?;
+    if let Some(p) = &args.screenshot {
+        println!("wrote {}", p.display());
+    }
     Ok(())
 }

@@ -27,6 +27,10 @@ impl CancelFlag {
     pub fn cancel(&self) {
         self.0.store(true, Ordering::Relaxed);
     }
+    /// Clears the flag for the next job.
+    pub fn reset(&self) {
+        self.0.store(false, Ordering::Relaxed);
+    }
     pub fn is_set(&self) -> bool {
         self.0.load(Ordering::Relaxed)
     }

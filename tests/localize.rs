@@ -6,35 +6,9 @@ mod common;
 
 use drlisa::dataset::{LocalizationResults, Sequence};
 use drlisa::localize::{FrameStatus, InitialPose, LocalizeConfig, MapContext, Method, localize_sequence};
-use drlisa::map::{MapConfig, PoseSource, build_map};
 use drlisa::progress::Silent;
-use drlisa::sim::{Route, SimConfig, SimOutput, simulate};
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::OnceLock;
-
-struct Setup {
-    _dir: tempfile::TempDir,
-    out: SimOutput,
-    map_dir: PathBuf,
-}
-
-/// One suburban world: a 10-frame teach (with its map) and a 10-frame repeat, shared by the tests.
-fn setup() -> &'static Setup {
-    static SETUP: OnceLock<Setup> = OnceLock::new();
-    SETUP.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap();
-        let mut sim = SimConfig { route: Route::Suburbs, seed: 55, frames: 10, repeats: 1, ..SimConfig::default() };
-        sim.lidar.columns = 512;
-        sim.lidar.rate_hz = 5.0;
-        sim.radar.bins = 2900;
-        let out = simulate(&sim, dir.path(), &Silent).unwrap();
-        let teach = Sequence::open(&out.teach).unwrap();
-        let map_dir = dir.path().join("map");
-        build_map(&teach, PoseSource::Gt, &MapConfig::default(), &map_dir, &Silent).unwrap();
-        Setup { _dir: dir, out, map_dir }
-    })
-}
 
 fn drlisa() -> Command {
     Command::new(env!("CARGO_BIN_EXE_drlisa"))
@@ -52,7 +26,7 @@ fn run_ok(cmd: &mut Command) -> String {
 
 #[test]
 fn rltr_localizes_the_repeat_and_pyboreas_agrees_with_drlisa_eval() {
-    let s = setup();
+    let s = common::small_world();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("rltr");
     let repeat = &s.out.repeats[0];
@@ -115,7 +89,7 @@ eval_local(sys.argv[1], sys.argv[2], sys.argv[3], ref_sensor="lidar", test_senso
 
 #[test]
 fn drlisa_lowers_the_cost_and_stays_near_the_truth() {
-    let s = setup();
+    let s = common::small_world();
     let seq = Sequence::open(&s.out.repeats[0]).unwrap();
     let mut maps = MapContext::open(&s.map_dir).unwrap();
     let loaded = drlisa::model::load(&model_path(), tch::Device::Cpu).unwrap();
@@ -146,7 +120,7 @@ fn drlisa_lowers_the_cost_and_stays_near_the_truth() {
 
 #[test]
 fn bad_cases_are_flagged_not_crashes() {
-    let s = setup();
+    let s = common::small_world();
     let dir = tempfile::tempdir().unwrap();
     // A copy of the repeat whose radar frame 3 is blank and whose odometry is missing a row for frame 6.
     let repeat = dir.path().join("repeat");

@@ -5,6 +5,7 @@
 pub mod cost;
 pub mod covariance;
 pub mod imfil;
+pub mod inspect;
 pub mod rltr;
 pub mod slices;
 pub mod tracker;

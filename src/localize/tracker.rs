@@ -105,6 +105,9 @@ pub struct LocalizeConfig {
     pub rltr: RltrConfig,
     /// Estimate a diagonal inverse covariance from the cost's sampled curvature. Default true.
     pub covariance: bool,
+    /// Filter settings for the measured scans instead of the model file's (its normalization and range grid are
+    /// always kept). Default None.
+    pub filter: Option<crate::radar::FilterConfig>,
 }
 
 impl Default for LocalizeConfig {
@@ -121,6 +124,7 @@ impl Default for LocalizeConfig {
             max_submap_distance_m: 30.0,
             rltr: RltrConfig::default(),
             covariance: true,
+            filter: None,
         }
     }
 }
@@ -334,6 +338,8 @@ pub struct Tracker<'a> {
     accepts: usize,
     /// Last frame's estimate and its vertex.
     last: Option<(usize, usize, DMat4)>,
+    /// Asked to stop: the optimizer's remaining evaluations return at once and the frame is flagged.
+    cancel: Option<std::sync::Arc<crate::progress::CancelFlag>>,
 }
 
 /// Reads the sequence's radar odometry, naming what it needs when absent.
@@ -371,7 +377,22 @@ impl<'a> Tracker<'a> {
             rejections: 0,
             accepts: 0,
             last: None,
+            cancel: None,
         })
+    }
+
+    /// Lets `flag` interrupt a frame's optimization (the viewer's cancel button, closing the window).
+    pub fn set_cancel(&mut self, flag: std::sync::Arc<crate::progress::CancelFlag>) {
+        self.cancel = Some(flag);
+    }
+
+    fn cancelled(&self) -> bool {
+        self.cancel.as_ref().is_some_and(|c| c.is_set())
+    }
+
+    /// Continues as if frame `k_prev` had been localized at `t_rv` against `vertex` (to re-run one frame).
+    pub fn resume_from(&mut self, k_prev: usize, vertex: usize, t_rv: DMat4) {
+        self.last = Some((k_prev, vertex, t_rv));
     }
 
     fn odometry_index(&self, k: usize) -> Result<usize, LocalizeError> {
@@ -427,9 +448,15 @@ impl<'a> Tracker<'a> {
         let png = self.seq.radar_scan(k)?;
         let polar = PolarScan::from_png(&png, resolution_for_stamp(self.seq.radar[k].timestamp_us));
         let vel = self.odometry.rows[self.odometry_index(k)?].body_velocity();
-        let filter = match self.model {
+        let base = match self.model {
             Some(m) => m.sidecar.filter,
             None => crate::radar::FilterConfig::default(),
+        };
+        let filter = match self.config.filter {
+            Some(f) => {
+                crate::radar::FilterConfig { normalization: base.normalization, output_bins: base.output_bins, ..f }
+            }
+            None => base,
         };
         let misc = &self.seq.calib.misc;
         let scan = MeasuredScan::prepare(&polar, misc.radar_offset, misc.radar_doppler_beta, &vel, &filter);
@@ -530,7 +557,11 @@ impl<'a> Tracker<'a> {
         let gating = self.config.gating;
         let times = RefCell::new(EvalTimes::default());
         let coverage: RefCell<Vec<(Vec6, Coverage)>> = RefCell::new(Vec::new());
+        let cancel = self.cancel.clone();
         let f = |x: &[f64]| -> f64 {
+            if cancel.as_ref().is_some_and(|c| c.is_set()) {
+                return f64::INFINITY;
+            }
             let eps: Vec6 = std::array::from_fn(|j| x[j]);
             let (_, pred, mut t) = cost.predict(&cost.pose(&eps));
             let tr = Instant::now();
@@ -542,6 +573,9 @@ impl<'a> Tracker<'a> {
         };
         let (lo, hi) = self.config.bounds();
         let result = minimize(f, &[0.0; 6], &lo, &hi, &self.config.imfil).map_err(LocalizeError::Config)?;
+        if self.cancelled() {
+            return Err(Cancelled.into());
+        }
         rec.times.eval = *times.borrow();
         rec.evaluations = result.evaluations;
         rec.cache_hits = result.cache_hits;

@@ -141,3 +141,31 @@ pub fn radar_pose(height: f64, pitch_deg: f64) -> glam::DMat4 {
     let boreas = se3::rows3([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]);
     se3::from_rt(glam::DMat3::from_rotation_y(-pitch_deg.to_radians()) * boreas, DVec3::new(0.0, 0.0, height))
 }
+
+/// A short simulated world: teach (with its ground-truth map) and one repeat.
+pub struct Setup {
+    pub _dir: tempfile::TempDir,
+    pub out: drlisa::sim::SimOutput,
+    pub map_dir: PathBuf,
+}
+
+/// One suburban world: a 10-frame teach (with its map) and a 10-frame repeat, shared by the tests.
+pub fn small_world() -> &'static Setup {
+    use drlisa::map::{MapConfig, PoseSource, build_map};
+    use drlisa::progress::Silent;
+    use drlisa::sim::{Route, SimConfig, simulate};
+    use std::sync::OnceLock;
+    static SETUP: OnceLock<Setup> = OnceLock::new();
+    SETUP.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let mut sim = SimConfig { route: Route::Suburbs, seed: 55, frames: 10, repeats: 1, ..SimConfig::default() };
+        sim.lidar.columns = 512;
+        sim.lidar.rate_hz = 5.0;
+        sim.radar.bins = 2900;
+        let out = simulate(&sim, dir.path(), &Silent).unwrap();
+        let teach = drlisa::Sequence::open(&out.teach).unwrap();
+        let map_dir = dir.path().join("map");
+        build_map(&teach, PoseSource::Gt, &MapConfig::default(), &map_dir, &Silent).unwrap();
+        Setup { _dir: dir, out, map_dir }
+    })
+}

@@ -1,0 +1,88 @@
+//! Everything needed to look at one frame: the measured and predicted polar scans on the model's range grid, the
+//! skip branch's occupancy, the range patch of every azimuth, and the cost at the pose shown. The viewer and
+//! `drlisa export` draw from this; nothing here knows about drawing.
+
+use super::cost::{EvalTimes, Evaluation, ScanCost, strided_azimuths};
+use super::tracker::{LocalizeConfig, LocalizeError, MapContext, Tracker};
+use crate::model::LoadedModel;
+use crate::patch::{PatchRenderer, PatchStack};
+use glam::DMat4;
+use std::time::Instant;
+
+/// One frame, predicted at one pose.
+#[derive(Clone, Debug)]
+pub struct FrameInspection {
+    pub frame: usize,
+    pub radar_us: i64,
+    pub vertex: usize,
+    /// `T_radar←vertex` the prediction was made at.
+    pub pose: DMat4,
+    pub azimuths_rad: Vec<f64>,
+    pub n_r: usize,
+    pub resolution_m: f64,
+    /// `[azimuth][n_r]`: preprocessed measurement (normalized), prediction, occupancy of the patch.
+    pub measured: Vec<f32>,
+    pub predicted: Vec<f32>,
+    pub occupancy: Vec<f32>,
+    pub patches: PatchStack,
+    pub cost: Evaluation,
+    pub seconds: f64,
+}
+
+impl FrameInspection {
+    pub fn azimuths(&self) -> usize {
+        self.azimuths_rad.len()
+    }
+    pub fn row<'a>(&self, v: &'a [f32], i: usize) -> &'a [f32] {
+        &v[i * self.n_r..(i + 1) * self.n_r]
+    }
+}
+
+/// Predicts frame `k` at `pose` (vertex, `T_rv`) with all azimuths, under `config`'s prior (ε = 0 at `pose`).
+pub fn inspect_frame(
+    tracker: &Tracker,
+    maps: &mut MapContext,
+    loaded: &LoadedModel,
+    k: usize,
+    vertex: usize,
+    pose: &DMat4,
+    config: &LocalizeConfig,
+) -> Result<FrameInspection, LocalizeError> {
+    let t0 = Instant::now();
+    let (_, scan) = tracker.measured_scan(k)?;
+    let tracer = maps.tracer(vertex)?;
+    let cost = ScanCost {
+        renderer: PatchRenderer::new(tracer, loaded.sidecar.patch),
+        model: &loaded.model,
+        device: loaded.vs.device(),
+        scan: &scan,
+        prior: config.prior,
+        t_prior: *pose,
+        azimuths: strided_azimuths(scan.azimuths(), 1),
+        batch: config.batch,
+    };
+    let (patches, predicted, mut times) = cost.predict(pose);
+    let tr = Instant::now();
+    let radar = cost.residual(&predicted);
+    times.residual_s = tr.elapsed().as_secs_f64();
+    let mc = &loaded.model.config;
+    let s = patches.size as i64;
+    let x = tch::Tensor::from_slice(&patches.ranges).view([patches.len() as i64, 1, s, s]);
+    let occupancy: Vec<f32> =
+        Vec::try_from(crate::model::occupancy(&x, mc.n_r, mc.resolution_m).flatten(0, 1)).unwrap_or_default();
+    Ok(FrameInspection {
+        frame: k,
+        radar_us: tracker.seq.radar[k].timestamp_us,
+        vertex,
+        pose: *pose,
+        azimuths_rad: scan.azimuths_rad.clone(),
+        n_r: scan.n_r,
+        resolution_m: mc.resolution_m,
+        measured: scan.waveforms.clone(),
+        predicted,
+        occupancy,
+        patches,
+        cost: Evaluation { radar, prior: 0.0, times: EvalTimes { ..times } },
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}

@@ -1,0 +1,30 @@
+//! One command enum feeds the menus, the keyboard shortcuts and the panels' buttons; the app applies them in
+//! one place after drawing.
+
+use super::state::PanelKind;
+use std::path::PathBuf;
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum Command {
+    /// Move by this many frames (←/→, Shift ×10).
+    Step(i64),
+    SetFrame(usize),
+    TogglePlay,
+    SelectAzimuth(usize),
+    /// Set the shared colour range from the current scan (one shot; the range stays locked afterwards).
+    AutoRange,
+    ToggleCartesian,
+    /// A parameter changed: re-predict the current frame.
+    ParamsChanged,
+    /// Re-localize the current frame with the current parameters (before/after shown).
+    Relocalize,
+    ComputeSlices,
+    /// Cancel the current frame job (prediction, slices, re-localization).
+    CancelFrameJob,
+    CancelTracker,
+    /// Export a panel: to this path, or through a save dialog when None.
+    Export(PanelKind, Option<PathBuf>),
+    OpenData,
+    OpenMap,
+    OpenModel,
+}

@@ -1,0 +1,733 @@
+//! The interactive debugging viewer (egui/eframe on wgpu), behind the `viewer` feature. It only calls the core:
+//! the core modules never import egui.
+//!
+//! One [`AppState`] holds what the panels draw; one [`Command`] enum carries everything the user can ask for
+//! (menus, shortcuts, buttons), applied in one place after drawing; heavy work runs on the [`worker`] threads
+//! with progress and cancellation, so the UI never blocks and a failed job only shows its error.
+
+pub mod command;
+pub mod dialogs;
+pub mod panels;
+pub mod state;
+pub mod worker;
+
+pub use command::Command;
+pub use dialogs::{Dialogs, NativeDialogs, QueuedDialogs};
+pub use state::{PanelKind, Settings};
+pub use worker::{Reply, Request, SessionInfo, Sources, Worker};
+
+use crate::localize::FrameRecord;
+use crate::localize::inspect::FrameInspection;
+use crate::localize::slices::Slice1d;
+use crate::se3;
+use egui::TextureHandle;
+use glam::DMat4;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// How the viewer starts.
+#[derive(Clone, Debug, Default)]
+pub struct ViewerOptions {
+    pub sources: Sources,
+    pub frame: usize,
+    /// Save a screenshot of the window once `frame` is fully computed, then close.
+    pub screenshot: Option<PathBuf>,
+    /// Localize the whole sequence in the background (on by default; tests may turn it off).
+    pub localize_all: bool,
+    /// Use these settings instead of the saved ones (and do not save them).
+    pub settings: Option<Settings>,
+}
+
+/// Cost slices of one frame around a pose.
+pub struct SliceResult {
+    pub frame: usize,
+    pub slices: Vec<Slice1d>,
+    pub centre: (usize, DMat4),
+}
+
+/// Offsets of the prior and the ground truth from a slice centre, ε such that `T = exp(ε^)·T_centre`.
+pub struct SliceMarkers {
+    pub prior: Option<[f64; 6]>,
+    pub truth: Option<[f64; 6]>,
+}
+
+/// Everything the panels draw.
+pub struct AppState {
+    pub settings: Settings,
+    pub info: Option<SessionInfo>,
+    pub frame: usize,
+    pub azimuth: usize,
+    pub playing: bool,
+    pub records: BTreeMap<usize, FrameRecord>,
+    pub inspection: Option<FrameInspection>,
+    /// J_radar of the current frame before the last parameter change.
+    pub previous_cost: Option<f64>,
+    pub relocalized: Option<FrameRecord>,
+    pub slices: Option<SliceResult>,
+    pub errors: Vec<String>,
+    pub exported: Vec<PathBuf>,
+    pub tracker_done: bool,
+}
+
+impl AppState {
+    pub fn pose_label(&self) -> &'static str {
+        match self.records.get(&self.frame) {
+            Some(r) if r.status.aligned() => "its estimate",
+            Some(_) => "its prior (not aligned)",
+            None => "ground truth (not localized yet)",
+        }
+    }
+
+    /// The pose the current frame is shown at: the estimate when there is one (else ground truth, by the worker).
+    pub fn shown_pose(&self) -> Option<(usize, DMat4)> {
+        self.records.get(&self.frame).map(|r| (r.vertex, r.estimate_pose()))
+    }
+
+    pub fn slice_markers(&self) -> SliceMarkers {
+        let Some(s) = &self.slices else { return SliceMarkers { prior: None, truth: None } };
+        let centre_inv = se3::inverse(&s.centre.1);
+        let offset = |t: &DMat4| se3::se3_log(&(*t * centre_inv));
+        let rec = self.records.get(&s.frame).filter(|r| r.vertex == s.centre.0);
+        let prior = rec.map(|r| offset(&r.prior_pose()));
+        // Ground truth: the estimate corrected by its recorded error (error = log(T̂·T_gt⁻¹)).
+        let truth = rec.and_then(|r| {
+            let e = r.error?;
+            let xi = [e[0], e[1], e[2], e[3].to_radians(), e[4].to_radians(), e[5].to_radians()];
+            Some(offset(&(se3::inverse(&se3::se3_exp(&xi)) * r.estimate_pose())))
+        });
+        SliceMarkers { prior, truth }
+    }
+
+    /// World xy of each localized frame's estimate.
+    pub fn estimate_xy(&self) -> Vec<(f64, f64)> {
+        let Some(info) = &self.info else { return Vec::new() };
+        self.records
+            .values()
+            .filter_map(|r| {
+                let t_wv = info.vertex_poses.get(r.vertex)?;
+                let p = se3::translation(&(*t_wv * se3::inverse(&r.estimate_pose())));
+                Some((p.x, p.y))
+            })
+            .collect()
+    }
+
+    pub fn errors_by_frame(&self) -> Vec<(usize, [f64; 6])> {
+        self.records.values().filter_map(|r| r.error.map(|e| (r.frame, e))).collect()
+    }
+}
+
+/// GPU textures of the current frame, rebuilt when what they show changes.
+#[derive(Default)]
+pub struct Textures {
+    pub measured: Option<TextureHandle>,
+    pub predicted: Option<TextureHandle>,
+    pub difference: Option<TextureHandle>,
+    pub patch: Option<TextureHandle>,
+    /// Where the measured, predicted and difference images were last drawn (for pointer tests and hit checks).
+    pub scan_rects: [Option<egui::Rect>; 3],
+    scans_key: Option<(u64, u32, bool)>,
+    patch_key: Option<(u64, usize)>,
+}
+
+struct Screenshot {
+    path: PathBuf,
+    requested: bool,
+    ready_frames: u32,
+    done: Arc<Mutex<Option<Result<(), String>>>>,
+}
+
+/// The viewer application.
+pub struct ViewerApp {
+    pub state: AppState,
+    worker: Worker,
+    textures: Textures,
+    dialogs: Box<dyn Dialogs>,
+    sources: Sources,
+    persist: bool,
+    saved: Settings,
+    inspection_id: u64,
+    waiting: bool,
+    last_play: Instant,
+    screenshot: Option<Screenshot>,
+    /// Set when a screenshot was written (or failed): read by `run` for the exit status.
+    pub screenshot_result: Arc<Mutex<Option<Result<(), String>>>>,
+    pending: Vec<Command>,
+}
+
+impl ViewerApp {
+    pub fn new(options: ViewerOptions, dialogs: Box<dyn Dialogs>) -> ViewerApp {
+        let (settings, note, persist) = match options.settings.clone() {
+            Some(s) => (s, None, false),
+            None => {
+                let (s, n) = Settings::load();
+                (s, n, true)
+            }
+        };
+        // With a screenshot to take, localize from the frame before it so that its estimate arrives soon.
+        let first = if options.screenshot.is_some() { options.frame.saturating_sub(1) } else { 0 };
+        let worker = Worker::start(options.sources.clone(), settings.config(), first, options.localize_all);
+        let result = Arc::new(Mutex::new(None));
+        let mut app = ViewerApp {
+            state: AppState {
+                settings: settings.clone(),
+                info: None,
+                frame: options.frame,
+                azimuth: 0,
+                playing: false,
+                records: BTreeMap::new(),
+                inspection: None,
+                previous_cost: None,
+                relocalized: None,
+                slices: None,
+                errors: note.into_iter().collect(),
+                exported: Vec::new(),
+                tracker_done: !options.localize_all,
+            },
+            worker,
+            textures: Textures::default(),
+            dialogs,
+            sources: options.sources.clone(),
+            persist,
+            saved: settings,
+            inspection_id: 0,
+            waiting: false,
+            last_play: Instant::now(),
+            screenshot: options.screenshot.map(|path| Screenshot {
+                path,
+                requested: false,
+                ready_frames: 0,
+                done: result.clone(),
+            }),
+            screenshot_result: result,
+            pending: Vec::new(),
+        };
+        app.state.azimuth = 100;
+        app
+    }
+
+    /// Queues a command as if a menu, key or button had sent it (tests drive the app this way too).
+    pub fn send(&mut self, c: Command) {
+        self.pending.push(c);
+    }
+
+    /// Whether a frame job (prediction, slices, re-localization) is running.
+    pub fn busy(&self) -> bool {
+        self.waiting
+    }
+
+    pub fn textures(&self) -> &Textures {
+        &self.textures
+    }
+
+    fn request_inspection(&mut self) {
+        if self.state.info.is_none() {
+            return;
+        }
+        let config = self.state.settings.config();
+        let _ = self.worker.requests.send(Request::Inspect {
+            frame: self.state.frame,
+            pose: self.state.shown_pose(),
+            config,
+        });
+        self.waiting = true;
+    }
+
+    /// Drains the worker's replies into the state.
+    fn poll(&mut self) {
+        while let Ok(reply) = self.worker.replies.try_recv() {
+            match reply {
+                Reply::Ready(info) => {
+                    self.state.frame = self.state.frame.min(info.frames.saturating_sub(1));
+                    self.state.info = Some(*info);
+                    self.request_inspection();
+                }
+                Reply::Inspection(fi) => {
+                    if fi.frame == self.state.frame {
+                        if self.state.inspection.as_ref().is_some_and(|old| old.frame != fi.frame) {
+                            self.state.previous_cost = None;
+                        }
+                        self.state.azimuth = self.state.azimuth.min(fi.azimuths().saturating_sub(1));
+                        self.state.inspection = Some(*fi);
+                        self.inspection_id += 1;
+                        self.waiting = false;
+                    }
+                }
+                Reply::Slices { frame, slices, centre } => {
+                    self.state.slices = Some(SliceResult { frame, slices, centre });
+                    self.waiting = false;
+                }
+                Reply::Record(r) => {
+                    let current = r.frame == self.state.frame;
+                    self.state.records.insert(r.frame, *r);
+                    // The frame on screen was shown at ground truth: show it at its estimate now.
+                    if current {
+                        self.request_inspection();
+                    }
+                }
+                Reply::Relocalized(r) => {
+                    self.state.relocalized = Some(*r);
+                    self.waiting = false;
+                }
+                Reply::Error(e) => {
+                    self.state.errors.push(e);
+                    self.waiting = false;
+                }
+                Reply::TrackerDone => self.state.tracker_done = true,
+            }
+        }
+    }
+
+    fn set_frame(&mut self, k: usize) {
+        let n = self.state.info.as_ref().map_or(0, |i| i.frames);
+        let k = k.min(n.saturating_sub(1));
+        if k != self.state.frame {
+            self.state.frame = k;
+            self.state.previous_cost = None;
+            self.state.relocalized = None;
+            self.request_inspection();
+        }
+    }
+
+    fn apply(&mut self, c: Command) {
+        match c {
+            Command::Step(d) => self.set_frame((self.state.frame as i64 + d).max(0) as usize),
+            Command::SetFrame(k) => self.set_frame(k),
+            Command::TogglePlay => self.state.playing = !self.state.playing,
+            Command::SelectAzimuth(a) => self.state.azimuth = a,
+            Command::AutoRange => {
+                if let Some(fi) = &self.state.inspection {
+                    self.state.settings.colour_max = crate::figures::panels::auto_range(fi);
+                }
+            }
+            Command::ToggleCartesian => self.state.settings.cartesian = !self.state.settings.cartesian,
+            Command::ParamsChanged => {
+                self.state.previous_cost = self.state.inspection.as_ref().map(|i| i.cost.radar);
+                self.request_inspection();
+            }
+            Command::Relocalize => {
+                let previous = self.state.frame.checked_sub(1).and_then(|k| self.state.records.get(&k)).cloned();
+                let config = self.state.settings.config();
+                let _ = self.worker.requests.send(Request::Relocalize { frame: self.state.frame, previous, config });
+                self.waiting = true;
+            }
+            Command::ComputeSlices => {
+                let _ = self.worker.requests.send(Request::Slices {
+                    frame: self.state.frame,
+                    pose: self.state.shown_pose(),
+                    config: self.state.settings.config(),
+                    steps: self.state.settings.slice_steps,
+                });
+                self.waiting = true;
+            }
+            Command::CancelFrameJob => self.worker.frame_job.cancel.cancel(),
+            Command::CancelTracker => self.worker.tracker_job.cancel.cancel(),
+            Command::Export(kind, path) => {
+                let name = format!("{}-frame{:04}-{}.png", self.sequence_name(), self.state.frame, kind.name());
+                let path = match path {
+                    Some(p) => Some(p),
+                    None => self.dialogs.save_file("Export panel", &name),
+                };
+                if let Some(p) = path {
+                    match self.export(kind, &p) {
+                        Ok(()) => {
+                            self.state.settings.last_export_dir = p.parent().map(Path::to_path_buf);
+                            self.state.exported.push(p);
+                        }
+                        Err(e) => self.state.errors.push(format!("export {}: {e}", p.display())),
+                    }
+                }
+            }
+            Command::OpenData | Command::OpenMap | Command::OpenModel => self.open(c),
+        }
+    }
+
+    fn sequence_name(&self) -> String {
+        self.state.info.as_ref().map_or("drlisa".into(), |i| i.sequence.clone())
+    }
+
+    /// Opens new sources through the dialogs and restarts the session on them.
+    fn open(&mut self, c: Command) {
+        let mut s = self.sources.clone();
+        match c {
+            Command::OpenData => match self.dialogs.pick_folder("Open a sequence or dataset root") {
+                Some(p) => s.data = Some(p),
+                None => return,
+            },
+            Command::OpenMap => match self.dialogs.pick_folder("Open a submap folder (map.json)") {
+                Some(p) => s.map = Some(p),
+                None => return,
+            },
+            _ => match self.dialogs.pick_file("Open a forward model", &["safetensors"]) {
+                Some(p) => s.model = Some(p),
+                None => return,
+            },
+        }
+        if s.data.is_some() != s.map.is_some() {
+            // Wait for the other half before restarting.
+            self.sources = s;
+            self.state.errors.push("open both a sequence (File > Open data) and its map (File > Open map)".into());
+            return;
+        }
+        self.worker.tracker_job.cancel.cancel();
+        self.sources = s.clone();
+        self.worker = Worker::start(s, self.state.settings.config(), 0, !self.state.tracker_done || true);
+        self.state.info = None;
+        self.state.records.clear();
+        self.state.inspection = None;
+        self.state.slices = None;
+        self.state.tracker_done = false;
+        self.textures = Textures::default();
+    }
+
+    /// Writes a panel from core data (PNG or SVG by extension) and a JSON sidecar of what it shows.
+    pub fn export(&self, kind: PanelKind, path: &Path) -> Result<(), String> {
+        use crate::figures::{self, panels as fp};
+        let s = &self.state;
+        let (w, h) = (s.settings.export_width.max(64), s.settings.export_height.max(64));
+        let fi = s.inspection.as_ref();
+        let need = || fi.ok_or_else(|| "the frame is not computed yet".to_string());
+        let io = |e: std::io::Error| e.to_string();
+        match kind {
+            PanelKind::Scans => {
+                figures::save_raster(&fp::scan_triptych(need()?, s.settings.colour_max, s.azimuth, w, h), path)
+                    .map_err(io)?
+            }
+            PanelKind::Patch => {
+                let fi = need()?;
+                let a = s.azimuth.min(fi.azimuths().saturating_sub(1));
+                let scale = (w.min(h) / fi.patches.size as u32).max(1);
+                figures::save_raster(&figures::range_patch(fi.patches.patch(a), fi.patches.size, 120.0, scale), path)
+                    .map_err(io)?
+            }
+            PanelKind::Waveform => {
+                figures::save_plot(&fp::waveform_plot(need()?, s.azimuth), path, w, h).map_err(io)?
+            }
+            PanelKind::Cost => {
+                let sl = s.slices.as_ref().ok_or("no cost slices computed for this frame")?;
+                let m = s.slice_markers();
+                let plots: Vec<_> = sl
+                    .slices
+                    .iter()
+                    .map(|x| fp::cost_plot(x, m.prior.map(|p| p[x.axis]), m.truth.map(|t| t[x.axis])))
+                    .collect();
+                figures::save_plot_grid(&plots, 3, path, w, h).map_err(io)?
+            }
+            PanelKind::Trajectory => {
+                let info = s.info.as_ref().ok_or("no data open")?;
+                let gt: Vec<_> = info.gt_xy.iter().flatten().copied().collect();
+                figures::save_plot(&fp::trajectory_plot(&gt, &info.odometry_xy, &s.estimate_xy()), path, w, h)
+                    .map_err(io)?
+            }
+            PanelKind::Errors => {
+                let e = s.errors_by_frame();
+                figures::save_plot_grid(&[fp::error_plot(&e, false), fp::error_plot(&e, true)], 1, path, w, h)
+                    .map_err(io)?
+            }
+        }
+        let sidecar = serde_json::json!({
+            "panel": kind,
+            "sequence": self.sequence_name(),
+            "frame": s.frame,
+            "azimuth": s.azimuth,
+            "radar_us": fi.map(|f| f.radar_us),
+            "pose_t_radar_vertex": fi.map(|f| se3::to_rows4(&f.pose)),
+            "vertex": fi.map(|f| f.vertex),
+            "settings": s.settings,
+            "size": [w, h],
+        });
+        let side = path.with_extension(format!("{}.json", path.extension().and_then(|e| e.to_str()).unwrap_or("png")));
+        std::fs::write(&side, serde_json::to_string_pretty(&sidecar).unwrap_or_default())
+            .map_err(|e| format!("{}: {e}", side.display()))
+    }
+
+    fn update_textures(&mut self, ctx: &egui::Context) {
+        let Some(fi) = &self.state.inspection else { return };
+        let key = (self.inspection_id, self.state.settings.colour_max.to_bits(), self.state.settings.cartesian);
+        if self.textures.scans_key != Some(key) {
+            let imgs = crate::figures::panels::scan_images(
+                fi,
+                self.state.settings.colour_max,
+                self.state.settings.cartesian.then_some(600),
+            );
+            let tex = |name: &str, img: &image::RgbImage| {
+                let c = egui::ColorImage::from_rgb([img.width() as usize, img.height() as usize], img.as_raw());
+                ctx.load_texture(name, c, egui::TextureOptions::LINEAR)
+            };
+            self.textures.measured = Some(tex("measured", &imgs[0]));
+            self.textures.predicted = Some(tex("predicted", &imgs[1]));
+            self.textures.difference = Some(tex("difference", &imgs[2]));
+            self.textures.scans_key = Some(key);
+        }
+        let a = self.state.azimuth.min(fi.azimuths().saturating_sub(1));
+        if self.textures.patch_key != Some((self.inspection_id, a)) {
+            let img = crate::figures::range_patch(fi.patches.patch(a), fi.patches.size, 120.0, 4);
+            let c = egui::ColorImage::from_rgb([img.width() as usize, img.height() as usize], img.as_raw());
+            self.textures.patch = Some(ctx.load_texture("patch", c, egui::TextureOptions::NEAREST));
+            self.textures.patch_key = Some((self.inspection_id, a));
+        }
+    }
+
+    fn keyboard(&mut self, ctx: &egui::Context) {
+        let (left, right, space, shift) = ctx.input(|i| {
+            (
+                i.key_pressed(egui::Key::ArrowLeft),
+                i.key_pressed(egui::Key::ArrowRight),
+                i.key_pressed(egui::Key::Space),
+                i.modifiers.shift,
+            )
+        });
+        let step = if shift { 10 } else { 1 };
+        if left {
+            self.pending.push(Command::Step(-step));
+        }
+        if right {
+            self.pending.push(Command::Step(step));
+        }
+        if space {
+            self.pending.push(Command::TogglePlay);
+        }
+    }
+
+    fn menu(&mut self, ui: &mut egui::Ui) {
+        egui::MenuBar::new().ui(ui, |ui| {
+            ui.menu_button("File", |ui| {
+                if ui.button("Open data…").clicked() {
+                    self.pending.push(Command::OpenData);
+                }
+                if ui.button("Open map…").clicked() {
+                    self.pending.push(Command::OpenMap);
+                }
+                if ui.button("Open model…").clicked() {
+                    self.pending.push(Command::OpenModel);
+                }
+                ui.separator();
+                ui.menu_button("Export", |ui| {
+                    for k in PanelKind::ALL {
+                        if ui.button(format!("{}…", k.name())).clicked() {
+                            self.pending.push(Command::Export(k, None));
+                        }
+                    }
+                });
+            });
+            ui.menu_button("View", |ui| {
+                if ui.button("Cartesian / polar").clicked() {
+                    self.pending.push(Command::ToggleCartesian);
+                }
+                if ui.button("Auto colour range").clicked() {
+                    self.pending.push(Command::AutoRange);
+                }
+            });
+        });
+    }
+
+    fn jobs(&mut self, ui: &mut egui::Ui) {
+        let w = &self.worker;
+        if self.state.info.is_none() {
+            ui.horizontal(|ui| {
+                ui.label(format!("setting up: {}", w.setup.stage()));
+                ui.add(egui::ProgressBar::new(w.setup.fraction()).desired_width(300.0).show_percentage());
+            });
+        }
+        if self.waiting {
+            ui.horizontal(|ui| {
+                ui.label(w.frame_job.stage());
+                ui.add(egui::ProgressBar::new(w.frame_job.fraction()).desired_width(200.0).animate(true));
+                if ui.button("cancel").clicked() {
+                    self.pending.push(Command::CancelFrameJob);
+                }
+            });
+        }
+        if self.state.info.is_some() && !self.state.tracker_done {
+            ui.horizontal(|ui| {
+                ui.label(w.tracker_job.stage());
+                ui.add(egui::ProgressBar::new(w.tracker_job.fraction()).desired_width(200.0).show_percentage());
+                if ui.button("stop localizing").clicked() {
+                    self.pending.push(Command::CancelTracker);
+                }
+            });
+        }
+        let mut dismiss = None;
+        for (k, e) in self.state.errors.iter().enumerate() {
+            ui.horizontal(|ui| {
+                ui.colored_label(egui::Color32::from_rgb(220, 50, 50), format!("error: {e}"));
+                if ui.small_button("dismiss").clicked() {
+                    dismiss = Some(k);
+                }
+            });
+        }
+        if let Some(k) = dismiss {
+            self.state.errors.remove(k);
+        }
+        if let Some(p) = self.state.exported.last() {
+            ui.small(format!("exported {}", p.display()));
+        }
+    }
+
+    fn relocalized(&self, ui: &mut egui::Ui) {
+        let Some(r) = &self.state.relocalized else { return };
+        let before = self.state.records.get(&r.frame);
+        let fmt = |e: Option<[f64; 6]>| {
+            e.map_or("—".into(), |e| format!("x {:+.3} y {:+.3} z {:+.3} m, yaw {:+.3}°", e[0], e[1], e[2], e[5]))
+        };
+        ui.label(format!("re-localized frame {}: {} ({} evaluations)", r.frame, r.status.name(), r.evaluations));
+        ui.small(format!("before: {}", fmt(before.and_then(|b| b.error))));
+        ui.small(format!("after:  {}", fmt(r.error)));
+    }
+
+    fn screenshot_step(&mut self, ctx: &egui::Context) {
+        let Some(shot) = &mut self.screenshot else { return };
+        let s = &self.state;
+        let failed = !s.errors.is_empty() && s.info.is_none();
+        let ready = failed
+            || (s.info.is_some()
+                && s.inspection.as_ref().is_some_and(|i| i.frame == s.frame)
+                && s.slices.as_ref().is_some_and(|x| x.frame == s.frame)
+                && (s.tracker_done || s.records.contains_key(&s.frame))
+                && self.textures.measured.is_some());
+        // Slices are part of "every panel filled": ask once the prediction is in.
+        if s.info.is_some() && s.inspection.is_some() && s.slices.is_none() && !self.waiting {
+            self.pending.push(Command::ComputeSlices);
+        }
+        if !ready {
+            shot.ready_frames = 0;
+            return;
+        }
+        shot.ready_frames += 1;
+        if shot.ready_frames < 3 || shot.requested {
+            return;
+        }
+        shot.requested = true;
+        let (path, done) = (shot.path.clone(), shot.done.clone());
+        let ctx2 = ctx.clone();
+        ctx.request_screenshot(move |img: Arc<egui::ColorImage>| {
+            let [w, h] = img.size;
+            let bytes: Vec<u8> = img.pixels.iter().flat_map(|c| c.to_array()).collect();
+            let r = image::RgbaImage::from_raw(w as u32, h as u32, bytes)
+                .ok_or_else(|| "bad screenshot buffer".to_string())
+                .and_then(|i| i.save(&path).map_err(|e| format!("{}: {e}", path.display())));
+            if let Ok(mut d) = done.lock() {
+                *d = Some(r);
+            }
+            ctx2.send_viewport_cmd(egui::ViewportCommand::Close);
+            ctx2.request_repaint();
+        });
+    }
+
+    /// Draws one frame of the UI and applies the commands it produced.
+    pub fn draw(&mut self, ui: &mut egui::Ui) {
+        let ctx = ui.ctx().clone();
+        self.poll();
+        self.keyboard(&ctx);
+        if self.state.playing && self.last_play.elapsed().as_secs_f32() >= 1.0 / self.state.settings.play_fps.max(0.1) {
+            self.last_play = Instant::now();
+            let n = self.state.info.as_ref().map_or(0, |i| i.frames);
+            if self.state.frame + 1 >= n {
+                self.state.playing = false;
+            } else {
+                self.pending.push(Command::Step(1));
+            }
+        }
+        self.update_textures(&ctx);
+        let mut cmds = std::mem::take(&mut self.pending);
+        egui::Panel::top("menu").show(ui, |ui| self.menu(ui));
+        egui::Panel::bottom("timeline").show(ui, |ui| {
+            panels::timeline::ui(&self.state, ui, &mut cmds);
+            self.jobs(ui);
+        });
+        egui::Panel::left("params").default_size(260.0).show(ui, |ui| {
+            egui::ScrollArea::vertical().show(ui, |ui| {
+                let model = self.state.info.as_ref().map_or(String::new(), |i| i.model.clone());
+                panels::params::ui(&mut self.state.settings, &model, ui, &mut cmds);
+                self.relocalized(ui);
+            });
+        });
+        egui::CentralPanel::default().show(ui, |ui| {
+            egui::ScrollArea::vertical().show(ui, |ui| {
+                self.textures.scan_rects = panels::scans::ui(&self.state, &self.textures, ui, &mut cmds);
+                ui.separator();
+                ui.horizontal(|ui| {
+                    ui.vertical(|ui| {
+                        ui.set_width(280.0);
+                        panels::patch::ui(&self.state, &self.textures, ui);
+                    });
+                    ui.vertical(|ui| panels::waveform::ui(&self.state, ui));
+                });
+                ui.separator();
+                panels::cost::ui(&self.state, ui, &mut cmds);
+                ui.separator();
+                panels::poses::ui(&self.state, ui);
+            });
+        });
+        // Menu commands were pushed onto self.pending while drawing.
+        cmds.append(&mut self.pending);
+        for c in cmds {
+            self.apply(c);
+        }
+        if self.persist && self.state.settings != self.saved {
+            if let Err(e) = self.state.settings.save() {
+                self.state.errors.push(format!("settings not saved: {e}"));
+            }
+            self.saved = self.state.settings.clone();
+        }
+        self.screenshot_step(&ctx);
+        // Keep polling the workers while anything is in flight.
+        ctx.request_repaint_after(Duration::from_millis(if self.state.playing { 16 } else { 100 }));
+    }
+}
+
+impl eframe::App for ViewerApp {
+    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        self.draw(ui);
+    }
+}
+
+/// Opens the window (wgpu renderer) and runs until it is closed; with a screenshot, until it is saved.
+pub fn run(options: ViewerOptions) -> Result<(), String> {
+    let native = eframe::NativeOptions {
+        renderer: eframe::Renderer::Wgpu,
+        viewport: egui::ViewportBuilder::default().with_inner_size([1440.0, 960.0]).with_title("drlisa"),
+        ..Default::default()
+    };
+    let screenshot = options.screenshot.clone();
+    let result: Arc<Mutex<Option<Result<(), String>>>> = Arc::new(Mutex::new(None));
+    let r2 = result.clone();
+    eframe::run_native(
+        "drlisa",
+        native,
+        Box::new(move |_cc| {
+            let app = ViewerApp::new(options, Box::new(NativeDialogs));
+            let shared = app.screenshot_result.clone();
+            // Hand the screenshot outcome back to the caller.
+            std::thread::spawn(move || {
+                loop {
+                    std::thread::sleep(Duration::from_millis(50));
+                    if let Ok(v) = shared.lock()
+                        && let Some(r) = v.clone()
+                    {
+                        if let Ok(mut o) = r2.lock() {
+                            *o = Some(r);
+                        }
+                        return;
+                    }
+                }
+            });
+            Ok(Box::new(app))
+        }),
+    )
+    .map_err(|e| format!("could not open the window: {e}"))?;
+    if let Some(p) = screenshot {
+        // The callback may still be finishing its write.
+        for _ in 0..40 {
+            if let Ok(v) = result.lock()
+                && let Some(r) = v.clone()
+            {
+                return r;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        return Err(format!("{}: the window closed before the screenshot was taken", p.display()));
+    }
+    Ok(())
+}

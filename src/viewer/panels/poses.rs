@@ -1,0 +1,46 @@
+//! Trajectory (estimate, odometry, ground truth) and the 6-DoF errors over time, like the paper's Fig. 7.
+
+use super::line;
+use crate::viewer::AppState;
+
+pub fn ui(state: &AppState, ui: &mut egui::Ui) {
+    let Some(info) = &state.info else { return };
+    let gt: Vec<[f64; 2]> = info.gt_xy.iter().flatten().map(|(x, y)| [*x, *y]).collect();
+    let odo: Vec<[f64; 2]> = info.odometry_xy.iter().map(|(x, y)| [*x, *y]).collect();
+    let est: Vec<[f64; 2]> = state.estimate_xy().iter().map(|(x, y)| [*x, *y]).collect();
+    let here = info.gt_xy.get(state.frame).copied().flatten();
+    ui.horizontal(|ui| {
+        egui_plot::Plot::new("trajectory")
+            .data_aspect(1.0)
+            .width((ui.available_width() * 0.4).max(200.0))
+            .height(220.0)
+            .legend(egui_plot::Legend::default())
+            .show(ui, |p| {
+                p.line(line("ground truth", [200, 150, 0], gt));
+                p.line(line("odometry", [40, 160, 40], odo).style(egui_plot::LineStyle::dashed_loose()));
+                p.line(line("estimate", [220, 60, 40], est));
+                let v: Vec<[f64; 2]> = info.vertices_xy.iter().map(|(x, y)| [*x, *y]).collect();
+                p.points(egui_plot::Points::new("submap vertices", v).radius(2.0));
+                if let Some((x, y)) = here {
+                    p.points(egui_plot::Points::new("this frame", vec![[x, y]]).radius(5.0).color(egui::Color32::RED));
+                }
+            });
+        let errs = state.errors_by_frame();
+        ui.vertical(|ui| {
+            for (rot, title) in [(false, "translation error (m)"), (true, "rotation error (°)")] {
+                ui.small(title);
+                egui_plot::Plot::new(("errors", rot)).height(95.0).legend(egui_plot::Legend::default()).show(ui, |p| {
+                    let base = if rot { 3 } else { 0 };
+                    for (j, (name, c)) in
+                        [("x", [200, 40, 40]), ("y", [40, 140, 40]), ("z", [40, 80, 200])].iter().enumerate()
+                    {
+                        let names = if rot { ["roll", "pitch", "yaw"][j] } else { name };
+                        let pts = errs.iter().map(|(k, e)| [*k as f64, e[base + j]]).collect();
+                        p.line(line(names, *c, pts));
+                    }
+                    p.vline(egui_plot::VLine::new("frame", state.frame as f64).color(egui::Color32::GRAY));
+                });
+            }
+        });
+    });
+}

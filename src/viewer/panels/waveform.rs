@@ -1,0 +1,22 @@
+//! Measured vs predicted waveform of the selected azimuth, with the skip branch's occupancy.
+
+use super::line;
+use crate::figures::panels::{MEASURED_RGB, OCCUPANCY_RGB, PREDICTED_RGB};
+use crate::viewer::AppState;
+
+pub fn ui(state: &AppState, ui: &mut egui::Ui) {
+    let Some(fi) = &state.inspection else { return };
+    let a = state.azimuth.min(fi.azimuths().saturating_sub(1));
+    let pts = |v: &[f32]| -> Vec<[f64; 2]> {
+        fi.row(v, a).iter().enumerate().map(|(j, y)| [j as f64 * fi.resolution_m, *y as f64]).collect()
+    };
+    egui_plot::Plot::new("waveform")
+        .height(ui.available_height().clamp(120.0, 240.0))
+        .legend(egui_plot::Legend::default())
+        .x_axis_label("range (m)")
+        .show(ui, |p| {
+            p.line(line("measured", MEASURED_RGB, pts(&fi.measured)));
+            p.line(line("predicted", PREDICTED_RGB, pts(&fi.predicted)));
+            p.line(line("occupancy", OCCUPANCY_RGB, pts(&fi.occupancy)).style(egui_plot::LineStyle::dashed_loose()));
+        });
+}

@@ -1,0 +1,460 @@
+//! Background work for the viewer. Two threads own the heavy state (sequence, map tracers, model): the *session*
+//! thread answers requests for the current frame (predictions, cost slices, one-frame re-localization), the
+//! *tracker* thread localizes the whole sequence and sends each frame's record as it finishes. The UI thread only
+//! sends requests and drains replies; every job reports progress and can be cancelled.
+
+use crate::Sequence;
+use crate::localize::inspect::{FrameInspection, inspect_frame};
+use crate::localize::slices::{Slice1d, default_half_widths, slices_1d};
+use crate::localize::{FrameRecord, InitialPose, LocalizeConfig, MapContext, Method, Tracker};
+use crate::model::LoadedModel;
+use crate::progress::{CancelFlag, Progress};
+use crate::se3;
+use glam::{DMat4, DVec3};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, Sender, channel};
+use std::sync::{Arc, Mutex};
+
+/// What to open: a repeat sequence, its teach map and a model (None: the built-in demo).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Sources {
+    pub data: Option<PathBuf>,
+    pub map: Option<PathBuf>,
+    pub model: Option<PathBuf>,
+}
+
+/// Progress of one job, shared with the UI.
+#[derive(Default)]
+pub struct JobProgress {
+    pub stage: Mutex<String>,
+    pub done: AtomicU64,
+    pub total: AtomicU64,
+    pub cancel: Arc<CancelFlag>,
+}
+
+impl Progress for JobProgress {
+    fn update(&self, stage: &str, done: u64, total: u64) {
+        if let Ok(mut s) = self.stage.lock() {
+            s.clear();
+            s.push_str(stage);
+        }
+        self.done.store(done, Ordering::Relaxed);
+        self.total.store(total, Ordering::Relaxed);
+    }
+    fn cancelled(&self) -> bool {
+        self.cancel.is_set()
+    }
+}
+
+impl JobProgress {
+    pub fn fraction(&self) -> f32 {
+        let t = self.total.load(Ordering::Relaxed);
+        if t == 0 { 0.0 } else { self.done.load(Ordering::Relaxed) as f32 / t as f32 }
+    }
+    pub fn cancel_flag(&self) -> Arc<CancelFlag> {
+        self.cancel.clone()
+    }
+    pub fn stage(&self) -> String {
+        self.stage.lock().map(|s| s.clone()).unwrap_or_default()
+    }
+}
+
+/// What the session knows once it is open: enough to draw the timeline and trajectories without asking again.
+#[derive(Clone, Debug)]
+pub struct SessionInfo {
+    pub sequence: String,
+    pub frames: usize,
+    pub stamps_us: Vec<i64>,
+    /// Ground-truth radar positions in the map's world (when the sequence has them).
+    pub gt_xy: Vec<Option<(f64, f64)>>,
+    /// Odometry positions anchored at the first ground-truth pose.
+    pub odometry_xy: Vec<(f64, f64)>,
+    pub vertices_xy: Vec<(f64, f64)>,
+    pub vertex_poses: Vec<DMat4>,
+    pub model: String,
+    pub map: PathBuf,
+}
+
+/// Requests to the session thread.
+pub enum Request {
+    /// Predict frame k at the best pose known: the given one, else ground truth.
+    Inspect {
+        frame: usize,
+        pose: Option<(usize, DMat4)>,
+        config: LocalizeConfig,
+    },
+    Slices {
+        frame: usize,
+        pose: Option<(usize, DMat4)>,
+        config: LocalizeConfig,
+        steps: usize,
+    },
+    /// Re-localize frame k from the previous frame's estimate (or ground truth) with new parameters.
+    Relocalize {
+        frame: usize,
+        previous: Option<FrameRecord>,
+        config: LocalizeConfig,
+    },
+}
+
+/// Replies to the UI.
+pub enum Reply {
+    Ready(Box<SessionInfo>),
+    Inspection(Box<FrameInspection>),
+    Slices {
+        frame: usize,
+        slices: Vec<Slice1d>,
+        centre: (usize, DMat4),
+    },
+    Record(Box<FrameRecord>),
+    Relocalized(Box<FrameRecord>),
+    /// A job failed: shown, and the app keeps running.
+    Error(String),
+    TrackerDone,
+}
+
+/// The UI's handle on the background threads.
+pub struct Worker {
+    pub requests: Sender<Request>,
+    pub replies: Receiver<Reply>,
+    pub setup: Arc<JobProgress>,
+    pub frame_job: Arc<JobProgress>,
+    pub tracker_job: Arc<JobProgress>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Drop for Worker {
+    /// Stops every job and waits for the threads: libtorch must not be mid-inference while the process exits.
+    fn drop(&mut self) {
+        self.setup.cancel.cancel();
+        self.frame_job.cancel.cancel();
+        self.tracker_job.cancel.cancel();
+        let (tx, _) = channel();
+        drop(std::mem::replace(&mut self.requests, tx));
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+struct Session {
+    seq: Sequence,
+    maps: MapContext,
+    model: LoadedModel,
+}
+
+/// The demo's sequences, map and shipped model, generated or built on first use.
+fn demo_sources(progress: &JobProgress) -> Result<(PathBuf, PathBuf, PathBuf), String> {
+    let out = crate::sim::demo::ensure(progress).map_err(|e| format!("demo data: {e}"))?;
+    let repeat = out.repeats.first().cloned().ok_or("the demo has no repeat sequence")?;
+    let map_dir = crate::sim::demo::demo_dir().join("map");
+    if !map_dir.join("map.json").exists() {
+        let teach = Sequence::open(&out.teach).map_err(|e| e.to_string())?;
+        let tmp = map_dir.with_extension("partial");
+        let _ = std::fs::remove_dir_all(&tmp);
+        crate::map::build_map(&teach, crate::map::PoseSource::Gt, &Default::default(), &tmp, progress)
+            .map_err(|e| format!("demo map: {e}"))?;
+        std::fs::rename(&tmp, &map_dir).map_err(|e| format!("{}: {e}", map_dir.display()))?;
+    }
+    Ok((repeat, map_dir, shipped_model()?))
+}
+
+/// The shipped model, written from the binary into the cache (so an installed binary needs no assets folder).
+pub fn shipped_model() -> Result<PathBuf, String> {
+    let dir = crate::sim::demo::cache_dir().join("models");
+    let weights = dir.join("fast-sim4.safetensors");
+    let bytes: &[u8] = include_bytes!("../../assets/models/fast-sim4.safetensors");
+    let sidecar: &[u8] = include_bytes!("../../assets/models/fast-sim4.json");
+    let same = std::fs::read(&weights).map(|b| b == bytes).unwrap_or(false);
+    if !same {
+        std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        std::fs::write(&weights, bytes).map_err(|e| format!("{}: {e}", weights.display()))?;
+        std::fs::write(crate::model::sidecar_path(&weights), sidecar).map_err(|e| format!("{}: {e}", dir.display()))?;
+    }
+    Ok(weights)
+}
+
+/// A dataset root or a sequence folder → the sequence to localize (the first with radar that is not the map's
+/// teach sequence).
+fn pick_sequence(data: &std::path::Path, map: &std::path::Path) -> Result<PathBuf, String> {
+    if data.join("radar").is_dir() {
+        return Ok(data.to_path_buf());
+    }
+    let teach = crate::map::SubmapMap::read(map).map(|m| m.teach_sequence).unwrap_or_default();
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(data)
+        .map_err(|e| format!("{}: {e}", data.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join("radar").is_dir() && p.file_name().is_some_and(|n| n.to_string_lossy() != teach))
+        .collect();
+    dirs.sort();
+    dirs.into_iter().next().ok_or_else(|| format!("{}: no sequence folder with radar/ in it", data.display()))
+}
+
+fn open_session(sources: &Sources, progress: &JobProgress) -> Result<Session, String> {
+    let (seq_dir, map_dir, model_path) = match (&sources.data, &sources.map) {
+        (None, None) => {
+            let (s, m, w) = demo_sources(progress)?;
+            (s, m, sources.model.clone().unwrap_or(w))
+        }
+        (Some(d), Some(m)) => {
+            let model = match &sources.model {
+                Some(p) => p.clone(),
+                None => shipped_model()?,
+            };
+            (pick_sequence(d, m)?, m.clone(), model)
+        }
+        (Some(_), None) => return Err("a dataset needs its teach map too (--map)".into()),
+        (None, Some(_)) => return Err("a map needs the sequence to localize (--data)".into()),
+    };
+    progress.update("opening", 0, 1);
+    let seq = Sequence::open(&seq_dir).map_err(|e| e.to_string())?;
+    let maps = MapContext::open(&map_dir).map_err(|e| e.to_string())?;
+    let model = crate::model::load(&model_path, crate::runtime::device()).map_err(|e| e.to_string())?;
+    Ok(Session { seq, maps, model })
+}
+
+fn session_info(s: &Session, model: &str) -> SessionInfo {
+    let gt_xy = s
+        .seq
+        .radar
+        .iter()
+        .map(|f| s.seq.gt_pose(crate::dataset::Sensor::Radar, f.timestamp_us).map(|t| xy(&t)))
+        .collect();
+    let odometry_xy = match (crate::localize::tracker::read_odometry(&s.seq), s.seq.radar.first()) {
+        (Ok(odo), Some(first)) => {
+            let anchor = s.seq.gt_pose(crate::dataset::Sensor::Radar, first.timestamp_us).unwrap_or(DMat4::IDENTITY);
+            let base = odo.rows.first().map(|r| se3::inverse(&r.pose())).unwrap_or(DMat4::IDENTITY);
+            odo.rows.iter().map(|r| xy(&(anchor * base * r.pose()))).collect()
+        }
+        _ => Vec::new(),
+    };
+    let vertex_poses: Vec<DMat4> = s.maps.map.vertices.iter().map(|v| v.pose()).collect();
+    SessionInfo {
+        sequence: s.seq.name.clone(),
+        frames: s.seq.radar.len(),
+        stamps_us: s.seq.radar.iter().map(|f| f.timestamp_us).collect(),
+        gt_xy,
+        odometry_xy,
+        vertices_xy: vertex_poses.iter().map(xy).collect(),
+        vertex_poses,
+        model: model.to_string(),
+        map: s.maps.dir.clone(),
+    }
+}
+
+fn xy(t: &DMat4) -> (f64, f64) {
+    let p: DVec3 = se3::translation(t);
+    (p.x, p.y)
+}
+
+/// The vertex and ground-truth `T_rv` of frame k.
+fn gt_pose(s: &Session, tracker: &Tracker, k: usize) -> Option<(usize, DMat4)> {
+    let t_wr = s.seq.gt_pose(crate::dataset::Sensor::Radar, s.seq.radar.get(k)?.timestamp_us)?;
+    let t_wl = t_wr * s.seq.calib.t_radar_lidar;
+    let v = (0..s.maps.map.vertices.len())
+        .min_by(|&a, &b| s.maps.vertex_distance(&t_wl, a).total_cmp(&s.maps.vertex_distance(&t_wl, b)))?;
+    tracker.ground_truth(&s.maps, k, v).map(|t| (v, t))
+}
+
+impl Worker {
+    /// Starts the session thread (which opens the sources, then starts the tracker thread from `first_frame`).
+    pub fn start(sources: Sources, tracker_config: LocalizeConfig, first_frame: usize, localize_all: bool) -> Worker {
+        let (req_tx, req_rx) = channel::<Request>();
+        let (rep_tx, rep_rx) = channel::<Reply>();
+        let setup = Arc::new(JobProgress::default());
+        let frame_job = Arc::new(JobProgress::default());
+        let tracker_job = Arc::new(JobProgress::default());
+        let (s2, f2, t2) = (setup.clone(), frame_job.clone(), tracker_job.clone());
+        let thread = std::thread::Builder::new()
+            .name("drlisa-session".into())
+            .spawn(move || {
+                session_thread(sources, tracker_config, first_frame, localize_all, req_rx, rep_tx, s2, f2, t2)
+            })
+            .ok();
+        Worker { requests: req_tx, replies: rep_rx, setup, frame_job, tracker_job, thread }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn session_thread(
+    sources: Sources,
+    tracker_config: LocalizeConfig,
+    first_frame: usize,
+    localize_all: bool,
+    requests: Receiver<Request>,
+    replies: Sender<Reply>,
+    setup: Arc<JobProgress>,
+    frame_job: Arc<JobProgress>,
+    tracker_job: Arc<JobProgress>,
+) {
+    let mut session = match open_session(&sources, &setup) {
+        Ok(s) => s,
+        Err(e) => {
+            let _ = replies.send(Reply::Error(format!("could not open the data: {e}")));
+            return;
+        }
+    };
+    let model_name = sources.model.as_ref().map_or("shipped fast-sim4".to_string(), |p| p.display().to_string());
+    setup.update("ready", 1, 1);
+    let _ = replies.send(Reply::Ready(Box::new(session_info(&session, &model_name))));
+    let mut tracker_handle = None;
+    if localize_all {
+        let (seq_dir, map_dir, model_path) =
+            (session.seq.root.clone(), session.maps.dir.clone(), session_model_path(&sources));
+        let replies = replies.clone();
+        let job = tracker_job.clone();
+        tracker_handle = std::thread::Builder::new()
+            .name("drlisa-tracker".into())
+            .spawn(move || {
+                if let Err(e) =
+                    tracker_thread(&seq_dir, &map_dir, &model_path, tracker_config, first_frame, &replies, &job)
+                {
+                    let _ = replies.send(Reply::Error(format!("localization stopped: {e}")));
+                }
+                let _ = replies.send(Reply::TrackerDone);
+            })
+            .ok();
+    }
+    while let Ok(req) = requests.recv() {
+        // Only the newest request of a burst matters (the slider moves faster than predictions).
+        let mut req = req;
+        while let Ok(newer) = requests.try_recv() {
+            req = newer;
+        }
+        frame_job.cancel_reset();
+        let reply = handle(&mut session, req, &frame_job);
+        if replies.send(reply).is_err() {
+            break; // the window closed
+        }
+    }
+    tracker_job.cancel.cancel();
+    if let Some(t) = tracker_handle {
+        let _ = t.join();
+    }
+}
+
+fn session_model_path(sources: &Sources) -> PathBuf {
+    sources.model.clone().or_else(|| shipped_model().ok()).unwrap_or_default()
+}
+
+impl JobProgress {
+    fn cancel_reset(&self) {
+        self.cancel.reset();
+        self.update("", 0, 0);
+    }
+}
+
+fn handle(s: &mut Session, req: Request, job: &JobProgress) -> Reply {
+    match req {
+        Request::Inspect { frame, pose, config } => {
+            job.update(&format!("predicting frame {frame}"), 0, 1);
+            let tracker = match Tracker::new(&s.seq, Some(&s.model), config) {
+                Ok(t) => t,
+                Err(e) => return Reply::Error(e.to_string()),
+            };
+            let Some((v, t)) = pose.or_else(|| gt_pose(s, &tracker, frame)) else {
+                return Reply::Error(format!("frame {frame}: no pose to predict at (no estimate and no ground truth)"));
+            };
+            let r = inspect_frame(&tracker, &mut s.maps, &s.model, frame, v, &t, &config);
+            job.update("prediction done", 1, 1);
+            match r {
+                Ok(i) => Reply::Inspection(Box::new(i)),
+                Err(e) => Reply::Error(format!("frame {frame}: {e}")),
+            }
+        }
+        Request::Slices { frame, pose, config, steps } => {
+            let tracker = match Tracker::new(&s.seq, Some(&s.model), config) {
+                Ok(t) => t,
+                Err(e) => return Reply::Error(e.to_string()),
+            };
+            let Some((v, t)) = pose.or_else(|| gt_pose(s, &tracker, frame)) else {
+                return Reply::Error(format!("frame {frame}: no pose for the cost slices"));
+            };
+            let scan = match tracker.measured_scan(frame) {
+                Ok((_, m)) => m,
+                Err(e) => return Reply::Error(e.to_string()),
+            };
+            let tracer = match s.maps.tracer(v) {
+                Ok(t) => t,
+                Err(e) => return Reply::Error(e.to_string()),
+            };
+            let cost = crate::localize::ScanCost {
+                renderer: crate::patch::PatchRenderer::new(tracer, s.model.sidecar.patch),
+                model: &s.model.model,
+                device: s.model.vs.device(),
+                scan: &scan,
+                prior: config.prior,
+                t_prior: t,
+                azimuths: crate::localize::cost::strided_azimuths(scan.azimuths(), config.azimuth_stride),
+                batch: config.batch,
+            };
+            match slices_1d(&cost, &[0.0; 6], &[0, 1, 2, 3, 4, 5], &default_half_widths(), steps, job) {
+                Ok(slices) => Reply::Slices { frame, slices, centre: (v, t) },
+                Err(_) => Reply::Error("cost slices cancelled".into()),
+            }
+        }
+        Request::Relocalize { frame, previous, config } => {
+            job.update(&format!("re-localizing frame {frame}"), 0, 1);
+            let mut tracker = match Tracker::new(&s.seq, Some(&s.model), config) {
+                Ok(t) => t,
+                Err(e) => return Reply::Error(e.to_string()),
+            };
+            tracker.set_cancel(job.cancel_flag());
+            let init = match &previous {
+                Some(p) => {
+                    tracker.resume_from(p.frame, p.vertex, p.estimate_pose());
+                    InitialPose::GroundTruth
+                }
+                None => {
+                    // No previous estimate: start one frame earlier at ground truth.
+                    if frame == 0 {
+                        return Reply::Error("frame 0 is the initial frame: it is placed, not aligned".into());
+                    }
+                    if let Err(e) = tracker.step(&mut s.maps, frame - 1, InitialPose::GroundTruth) {
+                        return Reply::Error(e.to_string());
+                    }
+                    InitialPose::GroundTruth
+                }
+            };
+            let r = tracker.step(&mut s.maps, frame, init);
+            job.update("re-localized", 1, 1);
+            match r {
+                Ok(rec) => Reply::Relocalized(Box::new(rec)),
+                Err(e) => Reply::Error(format!("frame {frame}: {e}")),
+            }
+        }
+    }
+}
+
+fn tracker_thread(
+    seq_dir: &std::path::Path,
+    map_dir: &std::path::Path,
+    model_path: &std::path::Path,
+    config: LocalizeConfig,
+    first_frame: usize,
+    replies: &Sender<Reply>,
+    job: &JobProgress,
+) -> Result<(), String> {
+    let seq = Sequence::open(seq_dir).map_err(|e| e.to_string())?;
+    let mut maps = MapContext::open(map_dir).map_err(|e| e.to_string())?;
+    let model = match config.method {
+        Method::Drlisa => Some(crate::model::load(model_path, crate::runtime::device()).map_err(|e| e.to_string())?),
+        Method::Rltr => None,
+    };
+    let mut tracker = Tracker::new(&seq, model.as_ref(), config).map_err(|e| e.to_string())?;
+    tracker.set_cancel(job.cancel_flag());
+    let n = seq.radar.len();
+    for k in first_frame.min(n)..n {
+        if job.cancelled() {
+            return Err("cancelled".into());
+        }
+        job.update(&format!("localizing frame {k}"), (k - first_frame) as u64, (n - first_frame) as u64);
+        let rec = tracker.step(&mut maps, k, InitialPose::GroundTruth).map_err(|e| format!("frame {k}: {e}"))?;
+        if replies.send(Reply::Record(Box::new(rec))).is_err() {
+            return Ok(());
+        }
+    }
+    job.update("sequence localized", 1, 1);
+    Ok(())
+}

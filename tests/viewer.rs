@@ -1,0 +1,224 @@
+//! The viewer, driven for real: egui_kittest renders the app with wgpu on Mesa's software adapter while its worker
+//! threads ray-trace and run the shipped model; and `drlisa view --screenshot` opens the real window under Xvfb.
+
+#![cfg(feature = "viewer")]
+
+mod common;
+
+use drlisa::viewer::{Command, PanelKind, QueuedDialogs, Settings, Sources, ViewerApp, ViewerOptions};
+use egui_kittest::Harness;
+use egui_kittest::kittest::Queryable;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+fn model_path() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/fast-sim4.safetensors")
+}
+
+/// Small and quick: re-localization with 20 azimuths and a 12-evaluation budget.
+fn test_settings() -> Settings {
+    let mut s = Settings::default();
+    s.localize.azimuth_stride = 20;
+    s.localize.imfil.budget = 12;
+    s.slice_steps = 3;
+    s.export_width = 640;
+    s.export_height = 240;
+    s
+}
+
+fn harness(dialogs: QueuedDialogs) -> Harness<'static, ViewerApp> {
+    let w = common::small_world();
+    let options = ViewerOptions {
+        sources: Sources {
+            data: Some(w.out.repeats[0].clone()),
+            map: Some(w.map_dir.clone()),
+            model: Some(model_path()),
+        },
+        frame: 2,
+        screenshot: None,
+        localize_all: false,
+        settings: Some(test_settings()),
+    };
+    let app = ViewerApp::new(options, Box::new(dialogs));
+    Harness::builder()
+        .with_size(egui::Vec2::new(1400.0, 1000.0))
+        .wgpu()
+        .build_ui_state(|ui, app: &mut ViewerApp| app.draw(ui), app)
+}
+
+/// Steps the UI until `done` holds (the workers run on their own threads), failing after `secs`.
+fn step_until(h: &mut Harness<'static, ViewerApp>, secs: u64, what: &str, done: impl Fn(&ViewerApp) -> bool) {
+    let start = Instant::now();
+    while !done(h.state()) {
+        assert!(
+            start.elapsed() < Duration::from_secs(secs),
+            "timed out waiting for {what}; errors: {:?}",
+            h.state().state.errors
+        );
+        h.step();
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    h.step();
+}
+
+fn inspected(frame: usize) -> impl Fn(&ViewerApp) -> bool {
+    move |a: &ViewerApp| a.state.inspection.as_ref().is_some_and(|i| i.frame == frame) && !a.busy()
+}
+
+#[test]
+fn step_frames_select_an_azimuth_change_a_parameter_and_export() {
+    let dir = tempfile::tempdir().unwrap();
+    let export_png = dir.path().join("waveform.png");
+    let export_svg = dir.path().join("scans.svg");
+    let mut h = harness(QueuedDialogs(vec![export_png.clone()].into()));
+    step_until(&mut h, 240, "the first prediction", inspected(2));
+    assert!(h.state().state.errors.is_empty(), "{:?}", h.state().state.errors);
+    assert!(h.state().textures().predicted.is_some(), "the predicted scan is on screen");
+
+    // → steps one frame, Shift+← goes back ten (clamped at 0).
+    h.key_press(egui::Key::ArrowRight);
+    h.step();
+    assert_eq!(h.state().state.frame, 3);
+    step_until(&mut h, 120, "frame 3's prediction", inspected(3));
+    h.key_press_modifiers(egui::Modifiers::SHIFT, egui::Key::ArrowLeft);
+    h.step();
+    assert_eq!(h.state().state.frame, 0);
+    h.get_by_label(">").click();
+    h.step();
+    assert_eq!(h.state().state.frame, 1);
+    step_until(&mut h, 120, "frame 1's prediction", inspected(1));
+
+    // Click the predicted scan a quarter of the way down: that azimuth's patch and waveform are shown.
+    let rect = h.state().textures().scan_rects[1].expect("the predicted image was drawn");
+    let pos = egui::Pos2::new(rect.center().x, rect.top() + 0.25 * rect.height());
+    h.input_mut().events.push(egui::Event::PointerMoved(pos));
+    h.step();
+    for pressed in [true, false] {
+        h.input_mut().events.push(egui::Event::PointerButton {
+            pos,
+            button: egui::PointerButton::Primary,
+            pressed,
+            modifiers: egui::Modifiers::NONE,
+        });
+        h.step();
+    }
+    h.step();
+    let a = h.state().state.azimuth;
+    assert!((95..=105).contains(&a), "clicked a quarter down the 400 azimuths, selected {a}");
+    let fi = h.state().state.inspection.as_ref().unwrap();
+    h.get_by_label_contains(&format!("range patch, azimuth {a} "));
+    assert!(fi.patches.patch(a).iter().any(|r| *r > 0.0), "the selected azimuth's patch has hits");
+
+    // A stricter filter threshold changes the measured side and so the cost; the old cost is shown beside it.
+    let before = fi.cost.radar;
+    let measured_before: f32 = fi.measured.iter().sum();
+    h.state_mut().state.settings.filter.z_q = 5.0;
+    h.state_mut().send(Command::ParamsChanged);
+    step_until(&mut h, 120, "the re-prediction", |a| {
+        a.state.inspection.as_ref().is_some_and(|i| i.cost.radar != before) && !a.busy()
+    });
+    let fi = h.state().state.inspection.as_ref().unwrap();
+    assert!(fi.measured.iter().sum::<f32>() < measured_before, "z_q 5 keeps less of the scan");
+    assert_eq!(h.state().state.previous_cost, Some(before));
+    h.get_by_label_contains("before the change");
+
+    // Export through the File menu (the dialog seam answers with a path) and directly.
+    h.get_by_label("File").click();
+    h.run_steps(3);
+    h.get_by_label("Export").hover();
+    h.run_steps(3);
+    h.get_by_label("waveform…").click();
+    h.run_steps(3);
+    assert!(export_png.exists(), "errors: {:?}", h.state().state.errors);
+    let img = image::open(&export_png).unwrap();
+    assert_eq!((img.width(), img.height()), (640, 240));
+    let sidecar: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("waveform.png.json")).unwrap()).unwrap();
+    assert_eq!(sidecar["panel"], "waveform");
+    assert_eq!(sidecar["azimuth"], a);
+    h.state_mut().send(Command::Export(PanelKind::Scans, Some(export_svg.clone())));
+    h.step();
+    let svg = std::fs::read_to_string(&export_svg).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("data:image/png;base64,"));
+
+    // Cost slices run in the background and fill the panel.
+    h.get_by_label("compute").click();
+    step_until(&mut h, 180, "the cost slices", |a| a.state.slices.is_some() && !a.busy());
+    let s = h.state().state.slices.as_ref().unwrap();
+    assert_eq!(s.slices.len(), 6);
+    assert!(s.slices.iter().all(|x| x.radar.iter().all(|v| v.is_finite())));
+}
+
+#[test]
+fn a_failed_job_shows_its_error_and_the_app_keeps_running() {
+    let dir = tempfile::tempdir().unwrap();
+    // A map folder without map.json: the session cannot open, the window says why.
+    let options = ViewerOptions {
+        sources: Sources {
+            data: Some(common::small_world().out.repeats[0].clone()),
+            map: Some(dir.path().to_path_buf()),
+            model: Some(model_path()),
+        },
+        frame: 0,
+        screenshot: None,
+        localize_all: false,
+        settings: Some(test_settings()),
+    };
+    let app = ViewerApp::new(options, Box::new(QueuedDialogs::default()));
+    let mut h = Harness::builder()
+        .with_size(egui::Vec2::new(1200.0, 800.0))
+        .wgpu()
+        .build_ui_state(|ui, app: &mut ViewerApp| app.draw(ui), app);
+    step_until(&mut h, 60, "the error", |a| !a.state.errors.is_empty());
+    h.get_by_label_contains("map.json");
+    // Still running: commands on an empty session do nothing harmful, and a cancelled dialog changes nothing.
+    h.state_mut().send(Command::Step(1));
+    h.state_mut().send(Command::Export(PanelKind::Waveform, None));
+    h.state_mut().send(Command::OpenModel);
+    h.run_steps(3);
+    assert!(h.state().state.errors.iter().any(|e| e.contains("map.json")));
+}
+
+#[test]
+fn view_screenshot_opens_the_real_window_under_xvfb() {
+    let xvfb = std::process::Command::new("sh").args(["-c", "command -v xvfb-run"]).output().unwrap();
+    assert!(
+        xvfb.status.success(),
+        "xvfb-run is missing: `make test` installs it (scripts/display-env.sh), or apt-get install xvfb"
+    );
+    let w = common::small_world();
+    let dir = tempfile::tempdir().unwrap();
+    // The window reads its settings from the cache folder: small ones keep the frame's alignment short.
+    let cache = dir.path().join("cache");
+    std::fs::create_dir_all(&cache).unwrap();
+    std::fs::write(cache.join("viewer-settings.json"), serde_json::to_string(&test_settings()).unwrap()).unwrap();
+    let runtime = dir.path().join("xdg");
+    std::fs::create_dir_all(&runtime).unwrap();
+    let shot = dir.path().join("shot.png");
+    let out = std::process::Command::new("xvfb-run")
+        .args(["-a", "-s", "-screen 0 1600x1000x24"])
+        .arg(env!("CARGO_BIN_EXE_drlisa"))
+        .args(["view", "--frame", "3", "--data"])
+        .arg(&w.out.repeats[0])
+        .arg("--map")
+        .arg(&w.map_dir)
+        .arg("--model")
+        .arg(model_path())
+        .arg("--screenshot")
+        .arg(&shot)
+        .env("DRLISA_CACHE", &cache)
+        .env("XDG_RUNTIME_DIR", &runtime)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let img = image::open(&shot).unwrap().to_rgb8();
+    assert_eq!((img.width(), img.height()), (1440, 960), "the window's size");
+    // Not blank: many distinct colours (images, plots, text), and the predicted scan's intensity colours.
+    let mut colours = std::collections::HashSet::new();
+    for p in img.pixels().step_by(7) {
+        colours.insert(p.0);
+    }
+    assert!(colours.len() > 500, "only {} colours: blank window?", colours.len());
+    let red = img.pixels().filter(|p| p.0[0] > 200 && p.0[1] < 40 && p.0[2] < 40).count();
+    assert!(red > 200, "the red azimuth line and patch border are missing ({red} red pixels)");
+}
