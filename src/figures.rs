@@ -599,16 +599,6 @@ pub fn save_raster(img: &RgbImage, path: &std::path::Path) -> std::io::Result<()
     )
 }
 
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn base64_by_hand() {
-        assert_eq!(super::base64(b"Man"), "TWFu");
-        assert_eq!(super::base64(b"Ma"), "TWE=");
-        assert_eq!(super::base64(b"M"), "TQ==");
-    }
-}
-
 /// Several plots tiled `cols` wide into one `w`×`h` PNG or SVG (by the file's extension).
 pub fn save_plot_grid(plots: &[LinePlot], cols: usize, path: &std::path::Path, w: u32, h: u32) -> std::io::Result<()> {
     let cols = cols.clamp(1, plots.len().max(1));
@@ -631,4 +621,14 @@ pub fn save_plot_grid(plots: &[LinePlot], cols: usize, path: &std::path::Path, w
         image::imageops::replace(&mut img, &tile, ((k % cols) as u32 * cw) as i64, ((k / cols) as u32 * ch) as i64);
     }
     img.save(path).map_err(std::io::Error::other)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn base64_by_hand() {
+        assert_eq!(super::base64(b"Man"), "TWFu");
+        assert_eq!(super::base64(b"Ma"), "TWE=");
+        assert_eq!(super::base64(b"M"), "TQ==");
+    }
 }

@@ -303,6 +303,24 @@ struct ExportArgs {
     /// Output file; the extension picks PNG or SVG.
     #[arg(long, value_name = "FILE.png|.svg")]
     out: PathBuf,
+    /// Teach map (patch, waveform, cost; trajectory with --pred).
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// Forward model for patch, waveform and cost [default: the shipped model].
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Azimuth index for patch and waveform.
+    #[arg(long, default_value_t = 100)]
+    azimuth: usize,
+    /// Use every n-th azimuth in the cost slices.
+    #[arg(long, default_value_t = 4)]
+    azimuth_stride: usize,
+    /// Localization output folder whose <sequence>.txt adds the estimates to the trajectory figure.
+    #[arg(long)]
+    pred: Option<PathBuf>,
+    /// Figure size in pixels, WxH.
+    #[arg(long, default_value = "1600x600")]
+    size: String,
 }
 
 fn main() {
@@ -334,11 +352,6 @@ fn run(cli: Cli) -> Result<()> {
         Some(Command::Info(args)) => info(&args),
         Some(Command::Demo) => demo(),
     }
-}
-
-/// Commands of the contract that this build does not have yet say so plainly instead of pretending.
-fn not_yet(what: &str, issue: u32) -> Result<()> {
-    bail!("`{what}` is not available in this build yet (it lands with issue #{issue})")
 }
 
 /// An indicatif bar behind the core's progress trait.
@@ -400,9 +413,16 @@ fn simulate(args: &SimulateArgs) -> Result<()> {
 
 fn export(args: &ExportArgs) -> Result<()> {
     let seq = drlisa::Sequence::open(&args.seq)?;
-    if args.out.extension().and_then(|e| e.to_str()) != Some("png") {
-        bail!("{}: only PNG export is available in this build (SVG lands with issue #8)", args.out.display());
+    let ext = args.out.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+    if !matches!(ext.as_deref(), Some("png" | "svg")) {
+        bail!("{}: the extension must be .png or .svg", args.out.display());
     }
+    let (w, h) = args
+        .size
+        .split_once('x')
+        .and_then(|(a, b)| Some((a.parse::<u32>().ok()?, b.parse::<u32>().ok()?)))
+        .filter(|(a, b)| (64..=8192).contains(a) && (64..=8192).contains(b))
+        .with_context(|| format!("--size {:?}: expected WxH between 64 and 8192", args.size))?;
     let frame = seq.radar.get(args.frame).with_context(|| {
         format!("{}: no radar frame {} (the sequence has {})", seq.root.display(), args.frame, seq.radar.len())
     })?;
@@ -459,12 +479,111 @@ fn export(args: &ExportArgs) -> Result<()> {
             )
             .into()
         }
-        Figure::Patch => return not_yet("drlisa export --figure patch", 8),
-        Figure::Cost => return not_yet("drlisa export --figure cost", 8),
-        Figure::Trajectory => return not_yet("drlisa export --figure trajectory", 8),
-        Figure::Waveform => return not_yet("drlisa export --figure waveform", 8),
+        Figure::Patch | Figure::Waveform | Figure::Cost => return export_model_figure(args, &seq, w, h),
+        Figure::Trajectory => return export_trajectory(args, &seq, w, h),
     };
-    img.save(&args.out).with_context(|| format!("writing {}", args.out.display()))?;
+    drlisa::figures::save_raster(&img.to_rgb8(), &args.out)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    println!("wrote {}", args.out.display());
+    Ok(())
+}
+
+/// Patch, waveform and cost figures: the frame predicted at its ground-truth pose against the map.
+fn export_model_figure(args: &ExportArgs, seq: &drlisa::Sequence, w: u32, h: u32) -> Result<()> {
+    use drlisa::localize::{LocalizeConfig, MapContext, Tracker, inspect, slices};
+    let map_dir = args.map.as_ref().context("--map is required for patch, waveform and cost figures")?;
+    let mut maps = MapContext::open(map_dir)?;
+    let model_path = match &args.model {
+        Some(p) => p.clone(),
+        None => drlisa::viewer::worker::shipped_model().map_err(|e| anyhow::anyhow!(e))?,
+    };
+    let loaded = drlisa::model::load(&model_path, drlisa::runtime::device())?;
+    let cfg = LocalizeConfig { azimuth_stride: args.azimuth_stride.max(1), ..LocalizeConfig::default() };
+    let tracker = Tracker::new(seq, Some(&loaded), cfg)?;
+    let (vertex, _) = tracker.prior(&maps, args.frame, drlisa::localize::InitialPose::GroundTruth)?;
+    let gt = tracker
+        .ground_truth(&maps, args.frame, vertex)
+        .with_context(|| format!("{}: frame {} has no ground-truth pose", seq.root.display(), args.frame))?;
+    let fi = inspect::inspect_frame(&tracker, &mut maps, &loaded, args.frame, vertex, &gt, &cfg)?;
+    let a = args.azimuth.min(fi.azimuths() - 1);
+    let io = |e: std::io::Error| anyhow::anyhow!("writing {}: {e}", args.out.display());
+    match args.figure {
+        Figure::Patch => {
+            let scale = (w.min(h) / fi.patches.size as u32).max(1);
+            let img = drlisa::figures::range_patch(fi.patches.patch(a), fi.patches.size, 120.0, scale);
+            drlisa::figures::save_raster(&img, &args.out).map_err(io)?;
+        }
+        Figure::Waveform => {
+            drlisa::figures::save_plot(&drlisa::figures::panels::waveform_plot(&fi, a), &args.out, w, h).map_err(io)?
+        }
+        _ => {
+            let (_, scan) = tracker.measured_scan(args.frame)?;
+            let tracer = maps.tracer(vertex)?;
+            let cost = drlisa::localize::ScanCost {
+                renderer: drlisa::patch::PatchRenderer::new(tracer, loaded.sidecar.patch),
+                model: &loaded.model,
+                device: loaded.vs.device(),
+                scan: &scan,
+                prior: cfg.prior,
+                t_prior: gt,
+                azimuths: drlisa::localize::cost::strided_azimuths(scan.azimuths(), cfg.azimuth_stride),
+                batch: cfg.batch,
+            };
+            let bar = Bar::new();
+            let s = slices::slices_1d(&cost, &[0.0; 6], &[0, 1, 2, 3, 4, 5], &slices::default_half_widths(), 11, &bar)?;
+            bar.0.finish_and_clear();
+            let plots: Vec<_> = s.iter().map(|x| drlisa::figures::panels::cost_plot(x, None, Some(0.0))).collect();
+            drlisa::figures::save_plot_grid(&plots, 3, &args.out, w, h).map_err(io)?;
+            for x in &s {
+                let (k, unit) = if x.axis >= 3 { (180.0 / std::f64::consts::PI, "°") } else { (1.0, " m") };
+                let half = x.offsets.last().unwrap_or(&0.0) * k;
+                println!(
+                    "{:>5}: minimum at {:+.3}{unit} of ±{half:.3}{unit}",
+                    slices::AXIS_NAMES[x.axis],
+                    x.argmin() * k
+                );
+            }
+        }
+    }
+    println!("wrote {} (frame {}, azimuth {a}, at ground truth)", args.out.display(), args.frame);
+    Ok(())
+}
+
+/// Ground truth, odometry and (with --pred and --map) the estimates of a localized run.
+fn export_trajectory(args: &ExportArgs, seq: &drlisa::Sequence, w: u32, h: u32) -> Result<()> {
+    use drlisa::se3;
+    let xy = |t: &glam::DMat4| {
+        let p = se3::translation(t);
+        (p.x, p.y)
+    };
+    let gt: Vec<(f64, f64)> =
+        seq.radar_poses.as_ref().map(|p| p.rows.iter().map(|r| xy(&r.pose())).collect()).unwrap_or_default();
+    let odo = drlisa::localize::tracker::read_odometry(seq).ok();
+    let anchor =
+        seq.radar_poses.as_ref().and_then(|p| p.rows.first()).map(|r| r.pose()).unwrap_or(glam::DMat4::IDENTITY);
+    let odometry: Vec<(f64, f64)> = odo
+        .map(|o| {
+            let base = o.rows.first().map(|r| se3::inverse(&r.pose())).unwrap_or(glam::DMat4::IDENTITY);
+            o.rows.iter().map(|r| xy(&(anchor * base * r.pose()))).collect()
+        })
+        .unwrap_or_default();
+    let mut estimate = Vec::new();
+    if let Some(pred) = &args.pred {
+        let map_dir = args.map.as_ref().context("--pred needs --map to place the estimates")?;
+        let map = drlisa::map::SubmapMap::read(map_dir)?;
+        let results = drlisa::dataset::LocalizationResults::read(&pred.join(format!("{}.txt", seq.name)))?;
+        for r in &results.rows {
+            let v = map.vertices.iter().find(|v| v.lidar_us == r.ref_lidar_us).with_context(|| {
+                format!("{}: reference {} µs is not a vertex of the map", pred.display(), r.ref_lidar_us)
+            })?;
+            estimate.push(xy(&(v.pose() * r.t_s1_s2)));
+        }
+    }
+    if gt.is_empty() && odometry.is_empty() && estimate.is_empty() {
+        bail!("{}: no ground truth, odometry or estimates to draw", seq.root.display());
+    }
+    let plot = drlisa::figures::panels::trajectory_plot(&gt, &odometry, &estimate);
+    drlisa::figures::save_plot(&plot, &args.out, w, h).with_context(|| format!("writing {}", args.out.display()))?;
     println!("wrote {}", args.out.display());
     Ok(())
 }
@@ -666,17 +785,38 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
         (None, localize::Method::Rltr) => None,
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let frames = frames.start.min(seq.radar.len())..frames.end.min(seq.radar.len());
+    if frames.is_empty() {
+        bail!("{}: no radar frames in the requested range (the sequence has {})", seq.root.display(), seq.radar.len());
+    }
+    // The per-frame CSV grows as frames finish, so an interrupted run keeps what it did.
+    let csv = args.out.join(format!("{}.frames.csv", seq.name));
+    let mut csv_file = std::fs::File::create(&csv).with_context(|| format!("writing {}", csv.display()))?;
+    use std::io::Write as _;
+    writeln!(csv_file, "{}", localize::tracker::FRAMES_CSV_HEADER)?;
     let bar = Bar::new();
+    let quiet_bar = !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let start = std::time::Instant::now();
-    let records = localize::localize_sequence(&seq, &mut maps, loaded.as_ref(), cfg, frames, init, &bar)?;
+    let mut tracker = localize::Tracker::new(&seq, loaded.as_ref(), cfg)?;
+    let mut records = Vec::new();
+    for (n, k) in frames.clone().enumerate() {
+        drlisa::progress::Progress::update(&bar, &format!("frame {k}"), n as u64, frames.len() as u64);
+        let r = tracker.step(&mut maps, k, init)?;
+        csv_file.write_all(localize::tracker::frames_csv_row(&r).as_bytes())?;
+        csv_file.flush()?;
+        if quiet_bar {
+            let err = r.error.map_or(String::new(), |e| {
+                format!(", error x {:+.3} y {:+.3} z {:+.3} m, yaw {:+.3}°", e[0], e[1], e[2], e[5])
+            });
+            eprintln!("frame {k}: {} ({} evaluations, {:.1} s{err})", r.status.name(), r.evaluations, r.times.frame_s);
+        }
+        records.push(r);
+    }
     bar.0.finish_and_clear();
     let wall = start.elapsed().as_secs_f64();
     let results = localize::tracker::result_rows(&records, cfg.covariance);
     let txt = args.out.join(format!("{}.txt", seq.name));
     results.write(&txt)?;
-    let csv = args.out.join(format!("{}.frames.csv", seq.name));
-    std::fs::write(&csv, localize::tracker::frames_csv(&records))
-        .with_context(|| format!("writing {}", csv.display()))?;
     let summary = localize::tracker::Summary::new(&seq.name, &cfg, &records, wall);
     let json = args.out.join(format!("{}.summary.json", seq.name));
     std::fs::write(&json, serde_json::to_string_pretty(&summary)?)

@@ -17,7 +17,8 @@ pub fn axis_curvature(history: &[(Vec<f64>, f64)], best: &[f64], f_best: f64) ->
     (0..n)
         .map(|i| {
             let on_axis = |x: &[f64]| (0..n).all(|j| j == i || (x[j] - best[j]).abs() <= 1e-12 * (1.0 + best[j].abs()));
-            let (mut below, mut above): (Option<(f64, f64)>, Option<(f64, f64)>) = (None, None);
+            let mut below: Option<(f64, f64)> = None;
+            let mut above: Option<(f64, f64)> = None;
             for (x, f) in history {
                 if !on_axis(x) || !f.is_finite() {
                     continue;

@@ -259,7 +259,6 @@ pub fn align_se2(points: &[DVec3], map: &RltrMap, prior: &DMat4, cfg: &RltrConfi
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::path::Path;
 
     /// An L-shaped room of walls; the scan is the walls seen from an offset pose.
     fn walls() -> TriangleMesh {
@@ -278,7 +277,7 @@ mod tests {
         wall(DVec2::new(40.0, 20.0), DVec2::new(40.0, -25.0));
         wall(DVec2::new(-30.0, -15.0), DVec2::new(10.0, -25.0));
         wall(DVec2::new(-30.0, 20.0), DVec2::new(-30.0, -15.0));
-        TriangleMesh::validated(v, t, Path::new("walls")).expect("valid walls").0
+        TriangleMesh::validated(v, t, "walls").expect("valid walls").0
     }
 
     #[test]

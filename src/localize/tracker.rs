@@ -798,14 +798,23 @@ prior_err_x_m,prior_err_y_m,prior_err_z_m,prior_err_roll_deg,prior_err_pitch_deg
 
 /// The per-frame CSV (one row per processed frame; errors empty without ground truth).
 pub fn frames_csv(records: &[FrameRecord]) -> String {
-    use std::fmt::Write as _;
     let mut s = String::from(FRAMES_CSV_HEADER);
     s.push('\n');
+    for r in records {
+        s.push_str(&frames_csv_row(r));
+    }
+    s
+}
+
+/// One row of the per-frame CSV, with its newline.
+pub fn frames_csv_row(r: &FrameRecord) -> String {
+    use std::fmt::Write as _;
     let six = |e: &Option<[f64; 6]>| match e {
         Some(e) => e.iter().map(|v| format!("{v:.6}")).collect::<Vec<_>>().join(","),
         None => ",,,,,".to_string(),
     };
-    for r in records {
+    let mut s = String::new();
+    {
         let e = &r.eps;
         let _ = writeln!(
             s,

@@ -146,6 +146,7 @@ pub struct ViewerApp {
     dialogs: Box<dyn Dialogs>,
     sources: Sources,
     persist: bool,
+    localize_all: bool,
     saved: Settings,
     inspection_id: u64,
     waiting: bool,
@@ -190,6 +191,7 @@ impl ViewerApp {
             dialogs,
             sources: options.sources.clone(),
             persist,
+            localize_all: options.localize_all,
             saved: settings,
             inspection_id: 0,
             waiting: false,
@@ -307,7 +309,8 @@ impl ViewerApp {
                 self.request_inspection();
             }
             Command::Relocalize => {
-                let previous = self.state.frame.checked_sub(1).and_then(|k| self.state.records.get(&k)).cloned();
+                let previous =
+                    self.state.frame.checked_sub(1).and_then(|k| self.state.records.get(&k)).cloned().map(Box::new);
                 let config = self.state.settings.config();
                 let _ = self.worker.requests.send(Request::Relocalize { frame: self.state.frame, previous, config });
                 self.waiting = true;
@@ -372,7 +375,7 @@ impl ViewerApp {
         }
         self.worker.tracker_job.cancel.cancel();
         self.sources = s.clone();
-        self.worker = Worker::start(s, self.state.settings.config(), 0, !self.state.tracker_done || true);
+        self.worker = Worker::start(s, self.state.settings.config(), 0, self.localize_all);
         self.state.info = None;
         self.state.records.clear();
         self.state.inspection = None;

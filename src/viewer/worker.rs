@@ -93,7 +93,7 @@ pub enum Request {
     /// Re-localize frame k from the previous frame's estimate (or ground truth) with new parameters.
     Relocalize {
         frame: usize,
-        previous: Option<FrameRecord>,
+        previous: Option<Box<FrameRecord>>,
         config: LocalizeConfig,
     },
 }
