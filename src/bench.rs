@@ -36,7 +36,32 @@ pub struct BenchReport {
     /// A 2048² float matmul on the model's device, the yardstick for the model's GFLOP/s.
     pub matmul_gflops: f64,
     pub inference: Vec<ModelTiming>,
+    /// Localizing frames of a simulated repeat drive: the paper-faithful configuration (all 400 azimuths, the
+    /// reference's IMFIL budget and scales) and the fast configuration, same model, same frames.
+    pub faithful: LocalizationTiming,
+    pub fast: LocalizationTiming,
+    /// `faithful.frame_median_s / fast.frame_median_s`.
+    pub fast_speedup: f64,
     pub peak_memory_mb: f64,
+}
+
+/// Per-frame localization timings of one configuration.
+#[derive(Clone, Debug, Serialize)]
+pub struct LocalizationTiming {
+    pub name: String,
+    pub azimuth_stride: usize,
+    pub budget: usize,
+    pub frames: usize,
+    pub frame_median_s: f64,
+    pub frame_p90_s: f64,
+    pub evaluations_mean: f64,
+    /// Means per frame, s.
+    pub render_s: f64,
+    pub inference_s: f64,
+    pub residual_s: f64,
+    pub optimizer_s: f64,
+    /// RMS of the radar-frame errors (x, y, z m; roll, pitch, yaw °) over the frames run.
+    pub rmse: [f64; 6],
 }
 
 /// One scan of forward-model inference.
@@ -76,6 +101,33 @@ impl std::fmt::Display for BenchReport {
                 m.preset, m.scan_s, m.gflops, m.fraction_of_matmul, self.matmul_gflops
             )?;
         }
+        writeln!(f, "localization (fast model, frames of a simulated repeat drive; errors vs ground truth):")?;
+        for l in [&self.faithful, &self.fast] {
+            writeln!(
+                f,
+                "  {:<9} stride {:>2}, budget {:>3}: {} frames, median {:.2} s, p90 {:.2} s, {:.1} evaluations; per frame \
+                 render {:.2} s, inference {:.2} s, residual {:.3} s, optimizer {:.3} s; RMSE x {:.3} y {:.3} z {:.3} m, \
+                 roll {:.3} pitch {:.3} yaw {:.3}°",
+                l.name,
+                l.azimuth_stride,
+                l.budget,
+                l.frames,
+                l.frame_median_s,
+                l.frame_p90_s,
+                l.evaluations_mean,
+                l.render_s,
+                l.inference_s,
+                l.residual_s,
+                l.optimizer_s,
+                l.rmse[0],
+                l.rmse[1],
+                l.rmse[2],
+                l.rmse[3],
+                l.rmse[4],
+                l.rmse[5]
+            )?;
+        }
+        writeln!(f, "  fast is {:.2}× faster than faithful (same run, same frames)", self.fast_speedup)?;
         write!(f, "peak memory {:.0} MB", self.peak_memory_mb)
     }
 }
@@ -112,7 +164,7 @@ pub fn peak_memory_mb() -> f64 {
 pub fn run(progress: &dyn Progress) -> Result<BenchReport, Box<dyn std::error::Error + Send + Sync>> {
     let dir = std::env::temp_dir().join(format!("drlisa-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let mut cfg = SimConfig { route: Route::Suburbs, seed: 7, frames: 12, repeats: 0, ..SimConfig::default() };
+    let mut cfg = SimConfig { route: Route::Suburbs, seed: 7, frames: 12, repeats: 1, ..SimConfig::default() };
     cfg.lidar.columns = 512;
     cfg.lidar.rate_hz = 5.0;
     let mut comparisons = Vec::new();
@@ -243,6 +295,18 @@ pub fn run(progress: &dyn Progress) -> Result<BenchReport, Box<dyn std::error::E
         });
     }
     drop(_guard);
+
+    // Localization: the same frames of the repeat drive in both configurations, started at ground truth.
+    progress.update("localization", 4, 5);
+    let repeat = dir.join("par").join(format!("{}-repeat1", cfg.prefix()));
+    let rseq = Sequence::open(&repeat)?;
+    let weights = crate::model::shipped_model()?;
+    let loaded = crate::model::load(&weights, device)?;
+    let faithful_cfg = crate::localize::LocalizeConfig::default();
+    let fast_cfg = crate::localize::LocalizeConfig { azimuth_stride: 4, ..faithful_cfg };
+    // Frame 2 starts at ground truth; 3.. are aligned (the faithful configuration is ≈2 min a frame here).
+    let faithful = localization_timing("faithful", &rseq, &dir.join("map"), &loaded, faithful_cfg, 2..5, progress)?;
+    let fast = localization_timing("fast", &rseq, &dir.join("map"), &loaded, fast_cfg, 2..5, progress)?;
     progress.update("done", 5, 5);
     let _ = std::fs::remove_dir_all(&dir);
     Ok(BenchReport {
@@ -255,7 +319,45 @@ pub fn run(progress: &dyn Progress) -> Result<BenchReport, Box<dyn std::error::E
         rays_per_s: rays / t_scan,
         matmul_gflops,
         inference,
+        fast_speedup: faithful.frame_median_s / fast.frame_median_s,
+        faithful,
+        fast,
         peak_memory_mb: peak_memory_mb(),
+    })
+}
+
+fn localization_timing(
+    name: &str,
+    seq: &Sequence,
+    map_dir: &std::path::Path,
+    loaded: &crate::model::LoadedModel,
+    cfg: crate::localize::LocalizeConfig,
+    frames: std::ops::Range<usize>,
+    progress: &dyn Progress,
+) -> Result<LocalizationTiming, Box<dyn std::error::Error + Send + Sync>> {
+    use crate::localize::{FrameStatus, InitialPose, MapContext, localize_sequence};
+    let mut maps = MapContext::open(map_dir)?;
+    let records = localize_sequence(seq, &mut maps, Some(loaded), cfg, frames, InitialPose::GroundTruth, progress)?;
+    let aligned: Vec<_> = records.iter().filter(|r| r.status != FrameStatus::Initialized).collect();
+    let n = aligned.len().max(1) as f64;
+    let mean = |f: &dyn Fn(&crate::localize::FrameRecord) -> f64| aligned.iter().map(|r| f(r)).sum::<f64>() / n;
+    let mut times: Vec<f64> = aligned.iter().map(|r| r.times.frame_s).collect();
+    times.sort_by(f64::total_cmp);
+    let errors: Vec<[f64; 6]> = aligned.iter().filter_map(|r| r.error).collect();
+    let m = errors.len().max(1) as f64;
+    Ok(LocalizationTiming {
+        name: name.into(),
+        azimuth_stride: cfg.azimuth_stride,
+        budget: cfg.imfil.budget,
+        frames: aligned.len(),
+        frame_median_s: median(times.clone()),
+        frame_p90_s: times.get(((times.len().max(1) - 1) as f64 * 0.9).round() as usize).copied().unwrap_or(f64::NAN),
+        evaluations_mean: mean(&|r| r.evaluations as f64),
+        render_s: mean(&|r| r.times.eval.render_s),
+        inference_s: mean(&|r| r.times.eval.inference_s),
+        residual_s: mean(&|r| r.times.eval.residual_s),
+        optimizer_s: mean(&|r| r.times.optimizer_s),
+        rmse: std::array::from_fn(|j| (errors.iter().map(|e| e[j] * e[j]).sum::<f64>() / m).sqrt()),
     })
 }
 

@@ -495,7 +495,7 @@ fn export_model_figure(args: &ExportArgs, seq: &drlisa::Sequence, w: u32, h: u32
     let mut maps = MapContext::open(map_dir)?;
     let model_path = match &args.model {
         Some(p) => p.clone(),
-        None => drlisa::viewer::worker::shipped_model().map_err(|e| anyhow::anyhow!(e))?,
+        None => drlisa::model::shipped_model().map_err(|e| anyhow::anyhow!(e))?,
     };
     let loaded = drlisa::model::load(&model_path, drlisa::runtime::device())?;
     let cfg = LocalizeConfig { azimuth_stride: args.azimuth_stride.max(1), ..LocalizeConfig::default() };

@@ -494,3 +494,18 @@ pub fn predict(
     }
     out
 }
+
+/// The shipped model, written from the binary into the cache (so an installed binary needs no assets folder).
+pub fn shipped_model() -> Result<PathBuf, String> {
+    let dir = crate::sim::demo::cache_dir().join("models");
+    let weights = dir.join("fast-sim4.safetensors");
+    let bytes: &[u8] = include_bytes!("../../assets/models/fast-sim4.safetensors");
+    let sidecar: &[u8] = include_bytes!("../../assets/models/fast-sim4.json");
+    let same = std::fs::read(&weights).map(|b| b == bytes).unwrap_or(false);
+    if !same {
+        std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        std::fs::write(&weights, bytes).map_err(|e| format!("{}: {e}", weights.display()))?;
+        std::fs::write(crate::model::sidecar_path(&weights), sidecar).map_err(|e| format!("{}: {e}", dir.display()))?;
+    }
+    Ok(weights)
+}

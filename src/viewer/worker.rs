@@ -157,23 +157,9 @@ fn demo_sources(progress: &JobProgress) -> Result<(PathBuf, PathBuf, PathBuf), S
             .map_err(|e| format!("demo map: {e}"))?;
         std::fs::rename(&tmp, &map_dir).map_err(|e| format!("{}: {e}", map_dir.display()))?;
     }
-    Ok((repeat, map_dir, shipped_model()?))
+    Ok((repeat, map_dir, crate::model::shipped_model()?))
 }
 
-/// The shipped model, written from the binary into the cache (so an installed binary needs no assets folder).
-pub fn shipped_model() -> Result<PathBuf, String> {
-    let dir = crate::sim::demo::cache_dir().join("models");
-    let weights = dir.join("fast-sim4.safetensors");
-    let bytes: &[u8] = include_bytes!("../../assets/models/fast-sim4.safetensors");
-    let sidecar: &[u8] = include_bytes!("../../assets/models/fast-sim4.json");
-    let same = std::fs::read(&weights).map(|b| b == bytes).unwrap_or(false);
-    if !same {
-        std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-        std::fs::write(&weights, bytes).map_err(|e| format!("{}: {e}", weights.display()))?;
-        std::fs::write(crate::model::sidecar_path(&weights), sidecar).map_err(|e| format!("{}: {e}", dir.display()))?;
-    }
-    Ok(weights)
-}
 
 /// A dataset root or a sequence folder → the sequence to localize (the first with radar that is not the map's
 /// teach sequence).
@@ -200,7 +186,7 @@ fn open_session(sources: &Sources, progress: &JobProgress) -> Result<Session, St
         (Some(d), Some(m)) => {
             let model = match &sources.model {
                 Some(p) => p.clone(),
-                None => shipped_model()?,
+                None => crate::model::shipped_model()?,
             };
             (pick_sequence(d, m)?, m.clone(), model)
         }
@@ -335,7 +321,7 @@ fn session_thread(
 }
 
 fn session_model_path(sources: &Sources) -> PathBuf {
-    sources.model.clone().or_else(|| shipped_model().ok()).unwrap_or_default()
+    sources.model.clone().or_else(|| crate::model::shipped_model().ok()).unwrap_or_default()
 }
 
 impl JobProgress {
