@@ -31,8 +31,8 @@ pub fn axis_curvature(history: &[(Vec<f64>, f64)], best: &[f64], f_best: f64) ->
                 }
             }
             let ((a, fa), (b, fb)) = (below?, above?);
-            // Second divided difference through (a, fa), (0, f*), (b, fb).
-            Some(2.0 * ((fb - f_best) / b - (f_best - fa) / a) / (b - a))
+            // Twice the second divided difference through (a, fa), (0, f*), (b, fb), a < 0 < b.
+            Some(2.0 * ((fb - f_best) / b - (f_best - fa) / -a) / (b - a))
         })
         .collect()
 }

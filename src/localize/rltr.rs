@@ -1,7 +1,8 @@
 //! The RLT&R-style baseline (Burnett et al. 2022, as VTR's radar–lidar localization module runs it): CFAR points
-//! of the radar scan, motion-compensated to the reference azimuth, aligned in SE(2) by point-to-point ICP with a
-//! Huber loss against the submap's lidar geometry near the radar plane (vertical surfaces within a small
-//! elevation of the plane, flattened onto it).
+//! of the radar scan, motion-compensated to the reference azimuth, aligned in SE(2) by ICP with a Huber loss
+//! against the submap's lidar geometry near the radar plane (vertical surfaces within a small elevation of the
+//! plane, flattened onto it). The residual is point-to-line (the surface normal is known from the mesh), which
+//! does not depend on how densely the map is sampled.
 //!
 //! The correction is planar: `T̂_rv = exp([Δx, Δy, 0, 0, 0, Δθ]^) · Ť_rv`; z, roll and pitch stay the prior's.
 
@@ -26,7 +27,7 @@ pub struct RltrConfig {
     pub final_pairing_m: f64,
     /// Huber threshold, m. Default 1.
     pub huber_m: f64,
-    /// ICP iterations at most. Default 40.
+    /// ICP iterations at most. Default 60.
     pub max_iterations: usize,
     /// Converged when the step is below 1 mm and 0.01°.
     pub min_points: usize,
@@ -43,7 +44,7 @@ impl Default for RltrConfig {
             pairing_m: 5.0,
             final_pairing_m: 1.0,
             huber_m: 1.0,
-            max_iterations: 40,
+            max_iterations: 60,
             min_points: 10,
             max_range_m: 80.0,
         }
@@ -57,9 +58,11 @@ pub struct RltrMap {
 }
 
 impl RltrMap {
-    /// Samples every triangle (centroid, corners, and points along its edges at `samples_per_m`).
+    /// Samples the surface of every non-horizontal triangle on a barycentric grid `1/samples_per_m` apart (so big
+    /// triangles are covered inside, not just at their corners); horizontal ones never pass the normal test.
     pub fn new(mesh: &TriangleMesh) -> RltrMap {
-        let step = 1.0 / RltrConfig::default().samples_per_m;
+        let cfg = RltrConfig::default();
+        let step = 1.0 / cfg.samples_per_m;
         let (mut points, mut normals) = (Vec::new(), Vec::new());
         for tri in &mesh.triangles {
             let [a, b, c] = tri.map(|i| mesh.vertices[i as usize].as_dvec3());
@@ -68,12 +71,16 @@ impl RltrMap {
                 continue;
             }
             let n = n.normalize();
-            points.push((a + b + c) / 3.0);
-            normals.push(n);
-            for (p, q) in [(a, b), (b, c), (c, a)] {
-                let m = ((q - p).length() / step).ceil().max(1.0) as usize;
-                for s in 0..m {
-                    points.push(p + (q - p) * (s as f64 / m as f64));
+            // Vertex frames are z-up lidar frames and poses tilt by a few degrees at most: skip the ground early.
+            if n.z.abs() > 0.9 {
+                continue;
+            }
+            let longest = (b - a).length().max((c - b).length()).max((a - c).length());
+            let m = ((longest / step).ceil() as usize).clamp(1, 2000);
+            for i in 0..=m {
+                for j in 0..=m - i {
+                    let (u, v) = (i as f64 / m as f64, j as f64 / m as f64);
+                    points.push(a + (b - a) * u + (c - a) * v);
                     normals.push(n);
                 }
             }
@@ -83,7 +90,8 @@ impl RltrMap {
 
     /// The 2-D map for a radar pose `t_rv`: points in the radar frame near its plane on vertical surfaces,
     /// flattened to z = 0 keeping the 3-D range, thinned to one per 10 cm cell.
-    pub fn slice(&self, t_rv: &DMat4, cfg: &RltrConfig) -> Vec<DVec2> {
+    /// …each with its surface normal in the plane (for the point-to-line residual).
+    pub fn slice(&self, t_rv: &DMat4, cfg: &RltrConfig) -> Vec<(DVec2, DVec2)> {
         let rot = se3::rotation(t_rv);
         let mut seen = std::collections::HashSet::new();
         let mut out = Vec::new();
@@ -94,12 +102,13 @@ impl RltrMap {
             if range > cfg.max_range_m || rho_xy < 1e-6 {
                 continue;
             }
-            if q.z.atan2(rho_xy).abs() >= cfg.elevation_threshold || (rot * *n).z.abs() >= cfg.max_normal_z {
+            let nr = rot * *n;
+            if q.z.atan2(rho_xy).abs() >= cfg.elevation_threshold || nr.z.abs() >= cfg.max_normal_z {
                 continue;
             }
             let flat = q.truncate() * (range / rho_xy);
             if seen.insert(((flat.x * 10.0).floor() as i64, (flat.y * 10.0).floor() as i64)) {
-                out.push(flat);
+                out.push((flat, nr.truncate().normalize_or_zero()));
             }
         }
         out
@@ -111,37 +120,39 @@ struct Grid {
     cell: f64,
     cells: HashMap<(i64, i64), Vec<u32>>,
     points: Vec<DVec2>,
+    normals: Vec<DVec2>,
 }
 
 impl Grid {
-    fn new(points: Vec<DVec2>, cell: f64) -> Grid {
+    fn new(slice: Vec<(DVec2, DVec2)>, cell: f64) -> Grid {
+        let (points, normals): (Vec<DVec2>, Vec<DVec2>) = slice.into_iter().unzip();
         let mut cells: HashMap<(i64, i64), Vec<u32>> = HashMap::new();
         for (i, p) in points.iter().enumerate() {
             cells.entry(Self::key(*p, cell)).or_default().push(i as u32);
         }
-        Grid { cell, cells, points }
+        Grid { cell, cells, points, normals }
     }
 
     fn key(p: DVec2, cell: f64) -> (i64, i64) {
         ((p.x / cell).floor() as i64, (p.y / cell).floor() as i64)
     }
 
-    fn nearest(&self, p: DVec2, radius: f64) -> Option<(DVec2, f64)> {
+    /// The nearest map point within `radius`: its index and distance.
+    fn nearest(&self, p: DVec2, radius: f64) -> Option<(usize, f64)> {
         let (cx, cy) = Self::key(p, self.cell);
         let r = (radius / self.cell).ceil() as i64;
-        let mut best: Option<(DVec2, f64)> = None;
+        let mut best: Option<(usize, f64)> = None;
         for dx in -r..=r {
             for dy in -r..=r {
                 for &i in self.cells.get(&(cx + dx, cy + dy)).map(Vec::as_slice).unwrap_or(&[]) {
-                    let q = self.points[i as usize];
-                    let d = p.distance_squared(q);
+                    let d = p.distance_squared(self.points[i as usize]);
                     if d <= radius * radius && best.is_none_or(|b| d < b.1) {
-                        best = Some((q, d));
+                        best = Some((i as usize, d));
                     }
                 }
             }
         }
-        best.map(|(q, d)| (q, d.sqrt()))
+        best.map(|(i, d)| (i, d.sqrt()))
     }
 }
 
@@ -155,9 +166,28 @@ pub struct Se2Fit {
     pub cost_initial: f64,
     pub cost_final: f64,
     pub matched: usize,
-    /// Gauss-Newton information of (x, y, yaw) in the 6-D layout, z/roll/pitch left at zero information's
-    /// stand-in (the prior's would be needed): None when the system is singular.
+    /// Gauss-Newton information of (x, y, yaw) over the residual variance, in the 6-D layout; z, roll and pitch
+    /// (not observed) get zero. None when too few points matched.
     pub inv_cov: Option<Mat6>,
+}
+
+/// Solves the 3×3 system `h·x = g` (Cramer's rule); None when it is singular.
+fn solve3(h: &[[f64; 3]; 3], g: &[f64; 3]) -> Option<[f64; 3]> {
+    let det = |m: &[[f64; 3]; 3]| {
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    };
+    let d = det(h);
+    if d.abs() < 1e-12 * (1.0 + h[0][0] * h[1][1] * h[2][2]).abs() {
+        return None;
+    }
+    Some(std::array::from_fn(|k| {
+        let mut m = *h;
+        for r in 0..3 {
+            m[r][k] = g[r];
+        }
+        det(&m) / d
+    }))
 }
 
 fn huber_weight(r: f64, k: f64) -> f64 {
@@ -184,18 +214,31 @@ pub fn align_se2(points: &[DVec3], map: &RltrMap, prior: &DMat4, cfg: &RltrConfi
         let radius = (cfg.pairing_m * 0.7f64.powi(it as i32)).max(cfg.final_pairing_m);
         let (c, s) = (theta.cos(), theta.sin());
         let tf = |p: DVec2| DVec2::new(c * p.x - s * p.y, s * p.x + c * p.y) + t;
-        // Weighted Procrustes over the Huber-weighted pairs.
-        let mut pairs = Vec::new();
+        // Gauss-Newton on the Huber-weighted point-to-line residuals r = n·(G·p − q).
+        let mut h = [[0.0f64; 3]; 3];
+        let mut g = [0.0f64; 3];
         let mut cost = 0.0;
+        matched = 0;
         for p in &src {
             let gp = tf(*p);
-            if let Some((q, d)) = grid.nearest(gp, radius) {
-                let w = huber_weight(d, cfg.huber_m);
-                cost += huber(d, cfg.huber_m);
-                pairs.push((gp, q, w));
+            let Some((k, _)) = grid.nearest(gp, radius) else { continue };
+            let n = grid.normals[k];
+            if n == DVec2::ZERO {
+                continue;
+            }
+            let r = n.dot(gp - grid.points[k]);
+            let w = huber_weight(r.abs(), cfg.huber_m);
+            cost += huber(r.abs(), cfg.huber_m);
+            matched += 1;
+            // d(G·p)/d[tx, ty, θ] for a left increment: [I | perp(G·p)].
+            let jac = [n.x, n.y, n.x * -gp.y + n.y * gp.x];
+            for u in 0..3 {
+                g[u] += w * jac[u] * r;
+                for v in 0..3 {
+                    h[u][v] += w * jac[u] * jac[v];
+                }
             }
         }
-        matched = pairs.len();
         if matched < cfg.min_points {
             break;
         }
@@ -204,35 +247,15 @@ pub fn align_se2(points: &[DVec3], map: &RltrMap, prior: &DMat4, cfg: &RltrConfi
             cost_initial = mean_cost;
         }
         cost_final = mean_cost;
-        let wsum: f64 = pairs.iter().map(|p| p.2).sum();
-        let mp = pairs.iter().map(|(a, _, w)| *a * *w).sum::<DVec2>() / wsum;
-        let mq = pairs.iter().map(|(_, b, w)| *b * *w).sum::<DVec2>() / wsum;
-        let (mut sxx, mut sxy) = (0.0, 0.0);
-        for (a, b, w) in &pairs {
-            let (a, b) = (*a - mp, *b - mq);
-            sxx += w * (a.x * b.x + a.y * b.y);
-            sxy += w * (a.x * b.y - a.y * b.x);
-        }
-        let dtheta = sxy.atan2(sxx);
+        info = h;
+        let Some(step) = solve3(&h, &g) else { break };
+        let (dtx, dty, dtheta) = (-step[0], -step[1], -step[2]);
+        // Compose the increment after G: p ↦ R(dθ)(R p + t) + dt.
         let (dc, ds) = (dtheta.cos(), dtheta.sin());
-        let rot = |p: DVec2| DVec2::new(dc * p.x - ds * p.y, ds * p.x + dc * p.y);
-        let dt = mq - rot(mp);
-        // Compose the increment after G.
+        t = DVec2::new(dc * t.x - ds * t.y, ds * t.x + dc * t.y) + DVec2::new(dtx, dty);
         theta += dtheta;
-        t = rot(t) + dt;
-        // Information of [tx, ty, θ] from the point-to-point Jacobians at the current pairs.
-        info = [[0.0; 3]; 3];
-        for (a, _, w) in &pairs {
-            let j = [[1.0, 0.0, -a.y], [0.0, 1.0, a.x]];
-            for r in j {
-                for u in 0..3 {
-                    for v in 0..3 {
-                        info[u][v] += w * r[u] * r[v];
-                    }
-                }
-            }
-        }
-        if dt.length() < 1e-3 && dtheta.abs() < 0.01f64.to_radians() && radius <= cfg.final_pairing_m {
+        if DVec2::new(dtx, dty).length() < 1e-4 && dtheta.abs() < 0.001f64.to_radians() && radius <= cfg.final_pairing_m
+        {
             break;
         }
     }
@@ -287,7 +310,7 @@ mod tests {
         // True pose: identity. Radar points: wall samples in the true radar frame.
         let truth = DMat4::IDENTITY;
         let pts: Vec<DVec3> =
-            map.slice(&truth, &RltrConfig::default()).iter().step_by(3).map(|p| p.extend(0.0)).collect();
+            map.slice(&truth, &RltrConfig::default()).iter().step_by(3).map(|p| p.0.extend(0.0)).collect();
         assert!(pts.len() > 100);
         // The prior is off by (0.6, −0.4) m and 1.5°.
         let off = se3::se3_exp(&[0.6, -0.4, 0.0, 0.0, 0.0, 1.5f64.to_radians()]);

@@ -160,7 +160,6 @@ fn demo_sources(progress: &JobProgress) -> Result<(PathBuf, PathBuf, PathBuf), S
     Ok((repeat, map_dir, crate::model::shipped_model()?))
 }
 
-
 /// A dataset root or a sequence folder → the sequence to localize (the first with radar that is not the map's
 /// teach sequence).
 fn pick_sequence(data: &std::path::Path, map: &std::path::Path) -> Result<PathBuf, String> {
