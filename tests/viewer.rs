@@ -119,8 +119,22 @@ fn step_frames_select_an_azimuth_change_a_parameter_and_export() {
     });
     let fi = h.state().state.inspection.as_ref().unwrap();
     assert!(fi.measured.iter().sum::<f32>() < measured_before, "z_q 5 keeps less of the scan");
+    let repredict = h.state().state.repredict_s.expect("the re-prediction is timed");
+    println!("parameter change → prediction on screen: {repredict:.2} s (400 azimuths, fast model, software wgpu)");
     assert_eq!(h.state().state.previous_cost, Some(before));
     h.get_by_label_contains("before the change");
+
+    // Browsing computed frames: the UI's own time per frame (drawing and commands; the GPU upload is amortized).
+    let mut worst = 0f64;
+    for _ in 0..30 {
+        h.step();
+        worst = worst.max(h.state().state.ui_frame_s);
+    }
+    println!(
+        "UI frame time while idle on a computed frame: mean {:.1} ms, worst {:.1} ms",
+        1e3 * h.state().state.ui_frame_mean_s,
+        1e3 * worst
+    );
 
     // Export through the File menu (the dialog seam answers with a path) and directly.
     h.get_by_label("File").click();

@@ -69,6 +69,11 @@ pub struct AppState {
     pub errors: Vec<String>,
     pub exported: Vec<PathBuf>,
     pub tracker_done: bool,
+    /// Logged timings: the last UI frame's CPU time (drawing + applying commands), its running mean, and the time
+    /// from the last parameter change to its prediction on screen, s.
+    pub ui_frame_s: f64,
+    pub ui_frame_mean_s: f64,
+    pub repredict_s: Option<f64>,
 }
 
 impl AppState {
@@ -155,6 +160,7 @@ pub struct ViewerApp {
     /// Set when a screenshot was written (or failed): read by `run` for the exit status.
     pub screenshot_result: Arc<Mutex<Option<Result<(), String>>>>,
     pending: Vec<Command>,
+    params_changed_at: Option<Instant>,
 }
 
 impl ViewerApp {
@@ -185,6 +191,9 @@ impl ViewerApp {
                 errors: note.into_iter().collect(),
                 exported: Vec::new(),
                 tracker_done: !options.localize_all,
+                ui_frame_s: 0.0,
+                ui_frame_mean_s: 0.0,
+                repredict_s: None,
             },
             worker,
             textures: Textures::default(),
@@ -204,6 +213,7 @@ impl ViewerApp {
             }),
             screenshot_result: result,
             pending: Vec::new(),
+            params_changed_at: None,
         };
         app.state.azimuth = 100;
         app
@@ -254,6 +264,9 @@ impl ViewerApp {
                         self.state.inspection = Some(*fi);
                         self.inspection_id += 1;
                         self.waiting = false;
+                        if let Some(t) = self.params_changed_at.take() {
+                            self.state.repredict_s = Some(t.elapsed().as_secs_f64());
+                        }
                     }
                 }
                 Reply::Slices { frame, slices, centre } => {
@@ -305,6 +318,7 @@ impl ViewerApp {
             }
             Command::ToggleCartesian => self.state.settings.cartesian = !self.state.settings.cartesian,
             Command::ParamsChanged => {
+                self.params_changed_at = Some(Instant::now());
                 self.state.previous_cost = self.state.inspection.as_ref().map(|i| i.cost.radar);
                 self.request_inspection();
             }
@@ -563,9 +577,15 @@ impl ViewerApp {
         if let Some(k) = dismiss {
             self.state.errors.remove(k);
         }
-        if let Some(p) = self.state.exported.last() {
-            ui.small(format!("exported {}", p.display()));
-        }
+        ui.horizontal(|ui| {
+            ui.small(format!("UI {:.1} ms/frame", 1e3 * self.state.ui_frame_mean_s));
+            if let Some(t) = self.state.repredict_s {
+                ui.small(format!("· last parameter change to prediction {t:.2} s"));
+            }
+            if let Some(p) = self.state.exported.last() {
+                ui.small(format!("· exported {}", p.display()));
+            }
+        });
     }
 
     fn relocalized(&self, ui: &mut egui::Ui) {
@@ -620,6 +640,7 @@ impl ViewerApp {
 
     /// Draws one frame of the UI and applies the commands it produced.
     pub fn draw(&mut self, ui: &mut egui::Ui) {
+        let started = Instant::now();
         let ctx = ui.ctx().clone();
         self.poll();
         self.keyboard(&ctx);
@@ -675,6 +696,8 @@ impl ViewerApp {
             self.saved = self.state.settings.clone();
         }
         self.screenshot_step(&ctx);
+        self.state.ui_frame_s = started.elapsed().as_secs_f64();
+        self.state.ui_frame_mean_s = 0.9 * self.state.ui_frame_mean_s + 0.1 * self.state.ui_frame_s;
         // Keep polling the workers while anything is in flight.
         ctx.request_repaint_after(Duration::from_millis(if self.state.playing { 16 } else { 100 }));
     }
