@@ -661,7 +661,6 @@ fn bench(args: &BenchArgs) -> Result<()> {
     let report = drlisa::bench::run(&bar).map_err(|e| anyhow::anyhow!("{e}"))?;
     bar.0.finish_and_clear();
     println!("{report}");
-    println!("(localization frame timings land with issues #7 and #9)");
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&report)?)
             .with_context(|| format!("writing {}", path.display()))?;
