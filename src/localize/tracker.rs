@@ -431,13 +431,11 @@ impl<'a> Tracker<'a> {
                         })?
                     }
                 };
-                let v = maps.map.nearest_vertex(&(t_wr * t_rl), 0);
-                // nearest_vertex searches forward and stops early; the first frame scans the whole map.
+                // The forward search of later frames may stop early: the first frame scans the whole map.
+                let t_wl = t_wr * t_rl;
                 let v = (0..maps.map.vertices.len())
-                    .min_by(|&a, &b| {
-                        maps.vertex_distance(&(t_wr * t_rl), a).total_cmp(&maps.vertex_distance(&(t_wr * t_rl), b))
-                    })
-                    .unwrap_or(v);
+                    .min_by(|&a, &b| maps.vertex_distance(&t_wl, a).total_cmp(&maps.vertex_distance(&t_wl, b)))
+                    .unwrap_or(0);
                 Ok((v, se3::inverse(&t_wr) * maps.map.vertices[v].pose()))
             }
         }
