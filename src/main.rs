@@ -240,7 +240,8 @@ struct LocalizeArgs {
     /// Initial radar pose T_world_radar as 12 numbers (3×4 row-major, map world frame) instead of ground truth.
     #[arg(long, value_name = "12 NUMBERS", allow_hyphen_values = true)]
     init_pose: Option<String>,
-    /// Also write a JSON configuration file's settings over the defaults (a LocalizeConfig).
+    /// Read every setting from this JSON file (a serialized LocalizeConfig, as in <sequence>.summary.json's
+    /// "config"; missing fields take their defaults) instead of the flags above; --method still applies.
     #[arg(long, value_name = "FILE.json")]
     config: Option<PathBuf>,
 }
