@@ -520,16 +520,8 @@ fn export_model_figure(args: &ExportArgs, seq: &drlisa::Sequence, w: u32, h: u32
         _ => {
             let (_, scan) = tracker.measured_scan(args.frame)?;
             let tracer = maps.tracer(vertex)?;
-            let cost = drlisa::localize::ScanCost {
-                renderer: drlisa::patch::PatchRenderer::new(tracer, loaded.sidecar.patch),
-                model: &loaded.model,
-                device: loaded.vs.device(),
-                scan: &scan,
-                prior: cfg.prior,
-                t_prior: gt,
-                azimuths: drlisa::localize::cost::strided_azimuths(scan.azimuths(), cfg.azimuth_stride),
-                batch: cfg.batch,
-            };
+            let cost =
+                drlisa::localize::ScanCost::new(tracer, &loaded, &scan, cfg.prior, gt, cfg.azimuth_stride, cfg.batch);
             let bar = Bar::new();
             let s = slices::slices_1d(&cost, &[0.0; 6], &[0, 1, 2, 3, 4, 5], &slices::default_half_widths(), 11, &bar)?;
             bar.0.finish_and_clear();

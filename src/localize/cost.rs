@@ -167,6 +167,29 @@ pub struct ScanCost<'a> {
 }
 
 impl<'a> ScanCost<'a> {
+    /// The cost of `scan` against the submap behind `tracer`, with `loaded`'s model and patch geometry, every
+    /// `azimuth_stride`-th azimuth, ε perturbing `t_prior`.
+    pub fn new(
+        tracer: &'a crate::mesh::Tracer,
+        loaded: &'a crate::model::LoadedModel,
+        scan: &'a MeasuredScan,
+        prior: Prior,
+        t_prior: DMat4,
+        azimuth_stride: usize,
+        batch: usize,
+    ) -> ScanCost<'a> {
+        ScanCost {
+            renderer: PatchRenderer::new(tracer, loaded.sidecar.patch),
+            model: &loaded.model,
+            device: loaded.vs.device(),
+            scan,
+            prior,
+            t_prior,
+            azimuths: strided_azimuths(scan.azimuths(), azimuth_stride),
+            batch,
+        }
+    }
+
     /// The pose `exp(ε^)·Ť_rm` of a perturbation.
     pub fn pose(&self, eps: &Vec6) -> DMat4 {
         se3::se3_exp(eps) * self.t_prior

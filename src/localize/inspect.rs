@@ -2,10 +2,10 @@
 //! skip branch's occupancy, the range patch of every azimuth, and the cost at the pose shown. The viewer and
 //! `drlisa export` draw from this; nothing here knows about drawing.
 
-use super::cost::{EvalTimes, Evaluation, ScanCost, strided_azimuths};
+use super::cost::{EvalTimes, Evaluation, ScanCost};
 use super::tracker::{LocalizeConfig, LocalizeError, MapContext, Tracker};
 use crate::model::LoadedModel;
-use crate::patch::{PatchRenderer, PatchStack};
+use crate::patch::PatchStack;
 use glam::DMat4;
 use std::time::Instant;
 
@@ -51,16 +51,7 @@ pub fn inspect_frame(
     let t0 = Instant::now();
     let (_, scan) = tracker.measured_scan(k)?;
     let tracer = maps.tracer(vertex)?;
-    let cost = ScanCost {
-        renderer: PatchRenderer::new(tracer, loaded.sidecar.patch),
-        model: &loaded.model,
-        device: loaded.vs.device(),
-        scan: &scan,
-        prior: config.prior,
-        t_prior: *pose,
-        azimuths: strided_azimuths(scan.azimuths(), 1),
-        batch: config.batch,
-    };
+    let cost = ScanCost::new(tracer, loaded, &scan, config.prior, *pose, 1, config.batch);
     let (patches, predicted, mut times) = cost.predict(pose);
     let tr = Instant::now();
     let radar = cost.residual(&predicted);

@@ -8,7 +8,7 @@
 //!    and the prior kept; three rejections in a row switch to recovery (λ lowered, jumps allowed), two clean
 //!    accepts switch back.
 
-use super::cost::{EvalTimes, MeasuredScan, Prior, ScanCost, strided_azimuths};
+use super::cost::{EvalTimes, MeasuredScan, Prior, ScanCost};
 use super::covariance::inverse_covariance;
 use super::imfil::{ImfilOptions, minimize};
 use super::rltr::{RltrConfig, RltrMap, align_se2};
@@ -17,7 +17,6 @@ use crate::dataset::{DatasetError, LocalizationResults, Odometry, ResultRow, Seq
 use crate::map::{MapError, SubmapMap};
 use crate::mesh::Tracer;
 use crate::model::LoadedModel;
-use crate::patch::PatchRenderer;
 use crate::progress::{Cancelled, Progress};
 use crate::radar::{CfarConfig, PolarScan, correct_ranges, extract_points};
 use crate::se3::{self, Mat6, Vec6};
@@ -542,16 +541,8 @@ impl<'a> Tracker<'a> {
         }
         let tracer = maps.tracer(rec.vertex)?;
         let prior_cfg = Prior { lambda: self.lambda(), ..self.config.prior };
-        let cost = ScanCost {
-            renderer: PatchRenderer::new(tracer, loaded.sidecar.patch),
-            model: &loaded.model,
-            device: loaded.vs.device(),
-            scan: &scan,
-            prior: prior_cfg,
-            t_prior: *prior,
-            azimuths: strided_azimuths(scan.azimuths(), self.config.azimuth_stride),
-            batch: self.config.batch,
-        };
+        let cost =
+            ScanCost::new(tracer, loaded, &scan, prior_cfg, *prior, self.config.azimuth_stride, self.config.batch);
         let gating = self.config.gating;
         let times = RefCell::new(EvalTimes::default());
         let coverage: RefCell<Vec<(Vec6, Coverage)>> = RefCell::new(Vec::new());

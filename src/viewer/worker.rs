@@ -364,16 +364,15 @@ fn handle(s: &mut Session, req: Request, job: &JobProgress) -> Reply {
                 Ok(t) => t,
                 Err(e) => return Reply::Error(e.to_string()),
             };
-            let cost = crate::localize::ScanCost {
-                renderer: crate::patch::PatchRenderer::new(tracer, s.model.sidecar.patch),
-                model: &s.model.model,
-                device: s.model.vs.device(),
-                scan: &scan,
-                prior: config.prior,
-                t_prior: t,
-                azimuths: crate::localize::cost::strided_azimuths(scan.azimuths(), config.azimuth_stride),
-                batch: config.batch,
-            };
+            let cost = crate::localize::ScanCost::new(
+                tracer,
+                &s.model,
+                &scan,
+                config.prior,
+                t,
+                config.azimuth_stride,
+                config.batch,
+            );
             match slices_1d(&cost, &[0.0; 6], &[0, 1, 2, 3, 4, 5], &default_half_widths(), steps, job) {
                 Ok(slices) => Reply::Slices { frame, slices, centre: (v, t) },
                 Err(_) => Reply::Error("cost slices cancelled".into()),
