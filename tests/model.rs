@@ -47,6 +47,38 @@ fn forward_shapes_and_occupancy() {
 }
 
 #[test]
+fn inference_forward_matches_the_training_forward() {
+    // forward_inference folds BatchNorm and fuses the first convolution with pooling: it must compute the same
+    // function as forward_t(.., false), including non-trivial running statistics and every skip branch.
+    tch::manual_seed(7);
+    for skip in [SkipBranch::Binary, SkipBranch::Gaussian, SkipBranch::None] {
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let m = ForwardModel::new(&vs.root(), ModelConfig { skip, ..ModelConfig::fast() }).unwrap();
+        // In double precision the two orders of rounding cannot hide a real difference.
+        vs.double();
+        tch::no_grad(|| {
+            for (name, mut v) in vs.variables() {
+                let r = Tensor::rand(v.size(), (Kind::Double, Device::Cpu));
+                if name.ends_with("running_var") {
+                    v.copy_(&(r * 1.5 + 0.5));
+                } else if name.ends_with("running_mean") {
+                    v.copy_(&((r - 0.5) * 0.4));
+                }
+            }
+        });
+        let ranges = Tensor::rand([5, 1, 61, 61], (Kind::Double, Device::Cpu)) * 80.0 + 7.0;
+        let holes = Tensor::rand([5, 1, 61, 61], (Kind::Double, Device::Cpu)).gt(0.3).to_kind(Kind::Double);
+        let x = ranges * holes;
+        let (a, b) = tch::no_grad(|| (m.forward_t(&x, false), m.forward_inference(&x)));
+        assert_eq!(a.size(), b.size());
+        let diff = f64::try_from((&a - &b).abs().max()).unwrap();
+        let scale = f64::try_from(a.abs().max()).unwrap();
+        println!("{skip:?}: max |difference| {diff:.2e} of max |logit| {scale:.2}");
+        assert!(diff <= 1e-9 * scale.max(1.0), "{skip:?}: {diff} vs {scale}");
+    }
+}
+
+#[test]
 fn covisibility_loss_by_hand() {
     let n = 100;
     let mut target = vec![0f32; n];
