@@ -228,7 +228,19 @@ pub struct Series {
     pub dashed: bool,
 }
 
-/// A line plot: title, axis labels, series, and optional vertical markers `(x, name, rgb)`.
+/// A raster drawn under a plot's lines, filling `x` × `y` (plot units, outer edges of the cells); row 0 of the
+/// image is the top (largest y).
+#[derive(Clone, Debug)]
+pub struct Heatmap {
+    pub image: RgbImage,
+    pub x: (f64, f64),
+    pub y: (f64, f64),
+    /// The value range the colours span, for the caption.
+    pub range: (f64, f64),
+}
+
+/// A line plot: title, axis labels, series, optional vertical markers `(x, name, rgb)`, an optional heatmap
+/// underneath and point markers `(x, y, name, rgb)` on top.
 #[derive(Clone, Debug, Default)]
 pub struct LinePlot {
     pub title: String,
@@ -236,10 +248,15 @@ pub struct LinePlot {
     pub y_label: String,
     pub series: Vec<Series>,
     pub markers: Vec<(f64, String, [u8; 3])>,
+    pub heatmap: Option<Heatmap>,
+    pub points: Vec<(f64, f64, String, [u8; 3])>,
 }
 
 impl LinePlot {
     fn bounds(&self) -> (f64, f64, f64, f64) {
+        if let Some(h) = &self.heatmap {
+            return (h.x.0, h.x.1, h.y.0, h.y.1);
+        }
         let pts = self.series.iter().flat_map(|s| s.points.iter()).filter(|p| p.0.is_finite() && p.1.is_finite());
         let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
         for &(x, y) in pts {
@@ -277,6 +294,25 @@ impl LinePlot {
             w / 2,
             esc(&self.title)
         );
+        if let Some(hm) = &self.heatmap {
+            let mut png = Vec::new();
+            if hm.image.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).is_ok() {
+                let _ = writeln!(
+                    s,
+                    "<image x=\"{l}\" y=\"{t}\" width=\"{pw}\" height=\"{ph}\" preserveAspectRatio=\"none\" \
+                     style=\"image-rendering:pixelated\" href=\"data:image/png;base64,{}\"/>",
+                    base64(&png)
+                );
+            }
+            let _ = writeln!(
+                s,
+                "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\" font-size=\"11\">colour: {} … {}</text>",
+                l + pw,
+                t - 4.0,
+                tick(hm.range.0),
+                tick(hm.range.1)
+            );
+        }
         let _ = writeln!(s, "<rect x=\"{l}\" y=\"{t}\" width=\"{pw}\" height=\"{ph}\" fill=\"none\" stroke=\"#444\"/>");
         for k in 0..=4 {
             let (xv, yv) = (x0 + (x1 - x0) * k as f64 / 4.0, y0 + (y1 - y0) * k as f64 / 4.0);
@@ -349,6 +385,28 @@ impl LinePlot {
                 esc(&ser.name)
             );
         }
+        for (k, (x, y, name, c)) in self.points.iter().enumerate() {
+            let _ = writeln!(
+                s,
+                "<circle cx=\"{:.1}\" cy=\"{:.1}\" r=\"5\" fill=\"none\" stroke=\"rgb({},{},{})\" stroke-width=\"2\"><title>{}</title></circle>",
+                sx(*x),
+                sy(*y),
+                c[0],
+                c[1],
+                c[2],
+                esc(name)
+            );
+            let ly = t + 14.0 + 16.0 * (self.series.len() + k) as f64;
+            let _ = writeln!(
+                s,
+                "<text x=\"{:.1}\" y=\"{ly:.1}\" fill=\"rgb({},{},{})\">o {}</text>",
+                l + 8.0,
+                c[0],
+                c[1],
+                c[2],
+                esc(name)
+            );
+        }
         s.push_str("</svg>\n");
         s
     }
@@ -361,6 +419,18 @@ impl LinePlot {
         let (pw, ph) = (w as f64 - l - r, h as f64 - t - b);
         let sx = |x: f64| l + (x - x0) / (x1 - x0) * pw;
         let sy = |y: f64| t + (1.0 - (y - y0) / (y1 - y0)) * ph;
+        if let Some(hm) = &self.heatmap {
+            let (iw, ih) = hm.image.dimensions();
+            for py in t as u32..(t + ph) as u32 {
+                for px in l as u32..(l + pw) as u32 {
+                    let u = (((px as f64 - l) / pw) * iw as f64) as u32;
+                    let v = (((py as f64 - t) / ph) * ih as f64) as u32;
+                    if px < w && py < h {
+                        img.put_pixel(px, py, *hm.image.get_pixel(u.min(iw - 1), v.min(ih - 1)));
+                    }
+                }
+            }
+        }
         let frame = [(l, t, l + pw, t), (l + pw, t, l + pw, t + ph), (l + pw, t + ph, l, t + ph), (l, t + ph, l, t)];
         for (a, b2, c, d) in frame {
             draw_line(&mut img, (a, b2), (c, d), [68, 68, 68], false);
@@ -374,6 +444,13 @@ impl LinePlot {
                 if [p.0, p.1, q.0, q.1].iter().all(|v| v.is_finite()) {
                     draw_line(&mut img, (sx(p.0), sy(p.1)), (sx(q.0), sy(q.1)), ser.rgb, ser.dashed);
                 }
+            }
+        }
+        for (x, y, _, c) in &self.points {
+            let (cx, cy) = (sx(*x), sy(*y));
+            for d in [-1.0, 0.0, 1.0] {
+                draw_line(&mut img, (cx - 6.0, cy + d), (cx + 6.0, cy + d), *c, false);
+                draw_line(&mut img, (cx + d, cy - 6.0), (cx + d, cy + 6.0), *c, false);
             }
         }
         img
@@ -409,9 +486,18 @@ pub fn save_plot(plot: &LinePlot, path: &std::path::Path, w: u32, h: u32) -> std
 
 /// Panels built from a frame inspection, shared by the viewer's export and `drlisa export`.
 pub mod panels {
-    use super::{LinePlot, Series, colorize, colorize_signed, colormap, polar_to_cartesian};
+    use super::{Heatmap, LinePlot, Series, colorize, colorize_signed, colormap, polar_to_cartesian};
     use crate::localize::inspect::FrameInspection;
-    use crate::localize::slices::{AXIS_NAMES, Slice1d};
+    use crate::localize::slices::{AXIS_NAMES, Slice1d, Slice2d};
+
+    /// One localized frame's height and attitude in the world (z-up lidar frame): `[z (m), roll, pitch (rad)]`.
+    #[derive(Clone, Debug, PartialEq)]
+    pub struct TrackingRow {
+        pub frame: usize,
+        pub estimate: [f64; 3],
+        pub prior: [f64; 3],
+        pub truth: Option<[f64; 3]>,
+    }
     use image::{Rgb, RgbImage};
 
     pub const MEASURED_RGB: [u8; 3] = [30, 110, 200];
@@ -494,7 +580,7 @@ pub mod panels {
                 line(&fi.predicted, "predicted", PREDICTED_RGB, false),
                 line(&fi.occupancy, "occupancy (skip branch)", OCCUPANCY_RGB, true),
             ],
-            markers: Vec::new(),
+            ..Default::default()
         }
     }
 
@@ -524,6 +610,77 @@ pub mod panels {
                 },
             ],
             markers,
+            ..Default::default()
+        }
+    }
+
+    /// A 2-D slice of J_radar as a heatmap (low cost dark) with the centre, the prior and the ground truth
+    /// marked; offsets in m and ° (angles), first axis across.
+    pub fn slice_2d_plot(s: &Slice2d, prior: Option<(f64, f64)>, truth: Option<(f64, f64)>) -> LinePlot {
+        let (a, b) = s.axes;
+        let unit = |axis: usize, v: f64| if axis >= 3 { v.to_degrees() } else { v };
+        let (na, nb) = (s.offsets_a.len(), s.offsets_b.len());
+        let values: Vec<f32> = (0..nb)
+            .rev()
+            .flat_map(|j| (0..na).map(move |i| (i, j)))
+            .map(|(i, j)| s.radar.get(i).and_then(|r| r.get(j)).copied().unwrap_or(f64::NAN) as f32)
+            .collect();
+        let finite = values.iter().copied().filter(|v| v.is_finite());
+        let (lo, hi) = finite.fold((f32::MAX, f32::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)));
+        let (lo, hi) = if lo <= hi { (lo, hi.max(lo + 1e-6)) } else { (0.0, 1.0) };
+        let image = colorize(&values, na.max(1), lo, hi, colormap::intensity);
+        let edges = |offs: &[f64], axis: usize| {
+            let (o0, o1) = (offs.first().copied().unwrap_or(-1.0), offs.last().copied().unwrap_or(1.0));
+            let half = if offs.len() > 1 { 0.5 * (o1 - o0) / (offs.len() - 1) as f64 } else { 0.5 };
+            (unit(axis, o0 - half), unit(axis, o1 + half))
+        };
+        let mut points = vec![(0.0, 0.0, "centre".to_string(), [255, 255, 255])];
+        if let Some((pa, pb)) = prior {
+            points.push((unit(a, pa), unit(b, pb), "prior".into(), [40, 200, 40]));
+        }
+        if let Some((ta, tb)) = truth {
+            points.push((unit(a, ta), unit(b, tb), "ground truth".into(), [255, 190, 0]));
+        }
+        let label = |axis: usize| format!("{} offset ({})", AXIS_NAMES[axis], if axis >= 3 { "°" } else { "m" });
+        LinePlot {
+            title: format!("J radar over {}–{}", AXIS_NAMES[a], AXIS_NAMES[b]),
+            x_label: label(a),
+            y_label: label(b),
+            heatmap: Some(Heatmap {
+                image,
+                x: edges(&s.offsets_a, a),
+                y: edges(&s.offsets_b, b),
+                range: (lo as f64, hi as f64),
+            }),
+            points,
+            ..Default::default()
+        }
+    }
+
+    /// One of height (m), roll or pitch (°) over the frames, like the paper's Fig. 7: `rows` are
+    /// `(frame, estimate, prior, ground truth)`, each `[z (m), roll, pitch (rad)]`; `which` picks 0, 1 or 2.
+    pub fn tracking_plot(rows: &[TrackingRow], which: usize) -> LinePlot {
+        let which = which.min(2);
+        let unit = |v: f64| if which == 0 { v } else { v.to_degrees() };
+        let pts = |f: &dyn Fn(&TrackingRow) -> Option<[f64; 3]>| {
+            rows.iter().filter_map(|r| f(r).map(|v| (r.frame as f64, unit(v[which])))).collect()
+        };
+        let name = ["height", "roll", "pitch"][which];
+        LinePlot {
+            title: format!("{name} tracking"),
+            x_label: "frame".into(),
+            y_label: if which == 0 { "z (m)".into() } else { format!("{name} (°)") },
+            series: vec![
+                Series { name: "ground truth".into(), rgb: [200, 150, 0], points: pts(&|r| r.truth), dashed: false },
+                Series { name: "prior".into(), rgb: [40, 160, 40], points: pts(&|r| Some(r.prior)), dashed: true },
+                Series {
+                    name: "estimate".into(),
+                    rgb: PREDICTED_RGB,
+                    points: pts(&|r| Some(r.estimate)),
+                    dashed: false,
+                },
+            ],
+            ..Default::default()
         }
     }
 
@@ -538,7 +695,7 @@ pub mod panels {
                 Series { name: "odometry".into(), rgb: [40, 160, 40], points: odometry.to_vec(), dashed: true },
                 Series { name: "estimate".into(), rgb: PREDICTED_RGB, points: estimate.to_vec(), dashed: false },
             ],
-            markers: Vec::new(),
+            ..Default::default()
         }
     }
 
@@ -558,7 +715,7 @@ pub mod panels {
                     dashed: false,
                 })
                 .collect(),
-            markers: Vec::new(),
+            ..Default::default()
         }
     }
 }

@@ -505,7 +505,7 @@ fn export_model_figure(args: &ExportArgs, seq: &drlisa::Sequence, w: u32, h: u32
     let gt = tracker
         .ground_truth(&maps, args.frame, vertex)
         .with_context(|| format!("{}: frame {} has no ground-truth pose", seq.root.display(), args.frame))?;
-    let fi = inspect::inspect_frame(&tracker, &mut maps, &loaded, args.frame, vertex, &gt, &cfg)?;
+    let fi = inspect::inspect_frame(&tracker, &mut maps, &loaded, args.frame, vertex, &gt, &cfg, 1)?;
     let a = args.azimuth.min(fi.azimuths() - 1);
     let io = |e: std::io::Error| anyhow::anyhow!("writing {}: {e}", args.out.display());
     match args.figure {
@@ -520,8 +520,7 @@ fn export_model_figure(args: &ExportArgs, seq: &drlisa::Sequence, w: u32, h: u32
         _ => {
             let (_, scan) = tracker.measured_scan(args.frame)?;
             let tracer = maps.tracer(vertex)?;
-            let cost =
-                drlisa::localize::ScanCost::new(tracer, &loaded, &scan, cfg.prior, gt, cfg.azimuth_stride, cfg.batch);
+            let cost = drlisa::localize::ScanCost::new(tracer, &loaded, &scan, gt, &cfg);
             let bar = Bar::new();
             let s = slices::slices_1d(&cost, &[0.0; 6], &[0, 1, 2, 3, 4, 5], &slices::default_half_widths(), 11, &bar)?;
             bar.0.finish_and_clear();

@@ -327,6 +327,16 @@ pub fn pose_at_time(t0: i64, pose0: &DMat4, t1: i64, pose1: &DMat4, t: i64) -> D
     interpolate(pose0, pose1, alpha)
 }
 
+/// Height, roll and pitch of a z-up frame's pose `T_world←frame`: `[z (m), roll, pitch (rad)]`, roll and pitch
+/// as in the yaw-pitch-roll (ZYX) Euler angles.
+pub fn z_roll_pitch(t: &DMat4) -> [f64; 3] {
+    let c = rotation(t);
+    // Row 2 of C = [−sin p, cos p sin r, cos p cos r] (glam stores columns: c.x_axis.z is C[2][0]).
+    let roll = c.y_axis.z.atan2(c.z_axis.z);
+    let pitch = (-c.x_axis.z).clamp(-1.0, 1.0).asin();
+    [translation(t).z, roll, pitch]
+}
+
 /// pyboreas `roll(r)`: the passive rotation about x.
 pub fn roll_matrix(r: f64) -> DMat3 {
     let (s, c) = r.sin_cos();

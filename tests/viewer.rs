@@ -21,6 +21,7 @@ fn test_settings() -> Settings {
     s.localize.azimuth_stride = 20;
     s.localize.imfil.budget = 12;
     s.slice_steps = 3;
+    s.slice_steps_2d = 3;
     s.export_width = 640;
     s.export_height = 240;
     s
@@ -120,7 +121,13 @@ fn step_frames_select_an_azimuth_change_a_parameter_and_export() {
     let fi = h.state().state.inspection.as_ref().unwrap();
     assert!(fi.measured.iter().sum::<f32>() < measured_before, "z_q 5 keeps less of the scan");
     let repredict = h.state().state.repredict_s.expect("the re-prediction is timed");
-    println!("parameter change → prediction on screen: {repredict:.2} s (400 azimuths, fast model, software wgpu)");
+    let full = h.state().state.repredict_full_s.expect("the full re-prediction is timed");
+    println!(
+        "parameter change → prediction on screen: preview (every 4th azimuth) {repredict:.2} s, all 400 azimuths \
+         {full:.2} s (fast model, software wgpu)"
+    );
+    assert!(repredict <= full);
+    assert_eq!(fi.preview_stride, 1, "the full prediction replaced the preview");
     assert_eq!(h.state().state.previous_cost, Some(before));
     h.get_by_label_contains("before the change");
 
@@ -161,6 +168,30 @@ fn step_frames_select_an_azimuth_change_a_parameter_and_export() {
     let s = h.state().state.slices.as_ref().unwrap();
     assert_eq!(s.slices.len(), 6);
     assert!(s.slices.iter().all(|x| x.radar.iter().all(|v| v.is_finite())));
+    // The default 2-D pairs: x–y, yaw–x, pitch–z, each 3×3 here, drawn as heatmaps.
+    let pairs: Vec<_> = s.slices_2d.iter().map(|x| x.axes).collect();
+    assert_eq!(pairs, vec![(0, 1), (5, 0), (4, 2)]);
+    assert!(s.slices_2d.iter().all(|x| x.radar.len() == 3 && x.radar.iter().flatten().all(|v| v.is_finite())));
+    assert_eq!(h.state().textures().slices_2d.len(), 3);
+    let cost_svg = dir.path().join("cost.svg");
+    h.state_mut().send(Command::Export(PanelKind::Cost, Some(cost_svg.clone())));
+    h.step();
+    let svg = std::fs::read_to_string(&cost_svg).unwrap();
+    assert_eq!(svg.matches("J radar over").count(), 3, "the 2-D slices are in the exported figure");
+
+    // Re-localize this frame: its record feeds the Fig. 7 tracking plots, exported headless-style.
+    h.state_mut().send(Command::Relocalize);
+    step_until(&mut h, 180, "the re-localization", |a| a.state.relocalized.is_some() && !a.busy());
+    let rec = h.state().state.relocalized.clone().unwrap();
+    h.state_mut().state.records.insert(rec.frame, rec);
+    let rows = h.state().state.tracking_rows();
+    assert_eq!(rows.len(), 1);
+    let truth = rows[0].truth.expect("the simulated sequence has ground truth");
+    assert!((rows[0].estimate[0] - truth[0]).abs() < 1.0, "{rows:?}");
+    let tracking = dir.path().join("tracking.png");
+    h.state_mut().send(Command::Export(PanelKind::Tracking, Some(tracking.clone())));
+    h.step();
+    assert_eq!(image::open(&tracking).unwrap().width(), 640);
 }
 
 #[test]

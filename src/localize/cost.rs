@@ -167,26 +167,28 @@ pub struct ScanCost<'a> {
 }
 
 impl<'a> ScanCost<'a> {
-    /// The cost of `scan` against the submap behind `tracer`, with `loaded`'s model and patch geometry, every
-    /// `azimuth_stride`-th azimuth, ε perturbing `t_prior`.
+    /// The cost of `scan` against the submap behind `tracer` with `loaded`'s model, ε perturbing `t_prior`, under
+    /// `config`'s prior, azimuth stride, batch and patch range override (else the model's patch geometry).
     pub fn new(
         tracer: &'a crate::mesh::Tracer,
         loaded: &'a crate::model::LoadedModel,
         scan: &'a MeasuredScan,
-        prior: Prior,
         t_prior: DMat4,
-        azimuth_stride: usize,
-        batch: usize,
+        config: &super::LocalizeConfig,
     ) -> ScanCost<'a> {
+        let mut patch = loaded.sidecar.patch;
+        if let Some([near, far]) = config.patch_range_m {
+            (patch.min_range_m, patch.max_range_m) = (near, far);
+        }
         ScanCost {
-            renderer: PatchRenderer::new(tracer, loaded.sidecar.patch),
+            renderer: PatchRenderer::new(tracer, patch),
             model: &loaded.model,
             device: loaded.vs.device(),
             scan,
-            prior,
+            prior: config.prior,
             t_prior,
-            azimuths: strided_azimuths(scan.azimuths(), azimuth_stride),
-            batch,
+            azimuths: strided_azimuths(scan.azimuths(), config.azimuth_stride),
+            batch: config.batch,
         }
     }
 

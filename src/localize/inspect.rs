@@ -27,6 +27,9 @@ pub struct FrameInspection {
     pub patches: PatchStack,
     pub cost: Evaluation,
     pub seconds: f64,
+    /// 1: every azimuth was predicted. n > 1: a preview from every n-th azimuth, each of the others showing the
+    /// prediction and patch of its nearest predicted azimuth (and `cost` from the predicted ones, scaled).
+    pub preview_stride: usize,
 }
 
 impl FrameInspection {
@@ -38,7 +41,10 @@ impl FrameInspection {
     }
 }
 
-/// Predicts frame `k` at `pose` (vertex, `T_rv`) with all azimuths, under `config`'s prior (ε = 0 at `pose`).
+/// Predicts frame `k` at `pose` (vertex, `T_rv`) with all azimuths, under `config`'s prior (ε = 0 at `pose`);
+/// with `preview_stride` n > 1 only every n-th azimuth is rendered and predicted (see
+/// [`FrameInspection::preview_stride`]), for a first look in a fraction of the time.
+#[allow(clippy::too_many_arguments)]
 pub fn inspect_frame(
     tracker: &Tracker,
     maps: &mut MapContext,
@@ -47,15 +53,22 @@ pub fn inspect_frame(
     vertex: usize,
     pose: &DMat4,
     config: &LocalizeConfig,
+    preview_stride: usize,
 ) -> Result<FrameInspection, LocalizeError> {
     let t0 = Instant::now();
     let (_, scan) = tracker.measured_scan(k)?;
     let tracer = maps.tracer(vertex)?;
-    let cost = ScanCost::new(tracer, loaded, &scan, config.prior, *pose, 1, config.batch);
+    let stride = preview_stride.max(1);
+    let cost = ScanCost::new(tracer, loaded, &scan, *pose, &LocalizeConfig { azimuth_stride: stride, ..*config });
     let (patches, predicted, mut times) = cost.predict(pose);
     let tr = Instant::now();
     let radar = cost.residual(&predicted);
     times.residual_s = tr.elapsed().as_secs_f64();
+    let (patches, predicted) = if stride > 1 {
+        expand_to_all_azimuths(&cost.azimuths, scan.azimuths(), patches, &predicted, scan.n_r)
+    } else {
+        (patches, predicted)
+    };
     let mc = &loaded.model.config;
     let s = patches.size as i64;
     let x = tch::Tensor::from_slice(&patches.ranges).view([patches.len() as i64, 1, s, s]);
@@ -75,5 +88,29 @@ pub fn inspect_frame(
         patches,
         cost: Evaluation { radar, prior: 0.0, times: EvalTimes { ..times } },
         seconds: t0.elapsed().as_secs_f64(),
+        preview_stride: stride,
     })
+}
+
+/// Fills every azimuth's patch and prediction from the nearest of the predicted azimuths `used` (sorted).
+fn expand_to_all_azimuths(
+    used: &[usize],
+    n: usize,
+    patches: PatchStack,
+    predicted: &[f32],
+    n_r: usize,
+) -> (PatchStack, Vec<f32>) {
+    let px = patches.size * patches.size;
+    let (mut ranges, mut pred) = (Vec::with_capacity(n * px), Vec::with_capacity(n * n_r));
+    for i in 0..n {
+        let j = used.partition_point(|&u| u < i);
+        let j = match (j.checked_sub(1), used.get(j)) {
+            (Some(a), Some(&b)) if i - used[a] <= b - i => a,
+            (Some(a), None) => a,
+            _ => j.min(used.len().saturating_sub(1)),
+        };
+        ranges.extend_from_slice(&patches.ranges[j * px..(j + 1) * px]);
+        pred.extend_from_slice(&predicted[j * n_r..(j + 1) * n_r]);
+    }
+    (PatchStack { size: patches.size, ranges }, pred)
 }

@@ -107,6 +107,9 @@ pub struct LocalizeConfig {
     /// Filter settings for the measured scans instead of the model file's (its normalization and range grid are
     /// always kept). Default None.
     pub filter: Option<crate::radar::FilterConfig>,
+    /// Near and far range limits of the range patches instead of the model file's (7 m, 120 m), m. A debugging
+    /// knob: the model saw its own limits in training. Default None.
+    pub patch_range_m: Option<[f32; 2]>,
 }
 
 impl Default for LocalizeConfig {
@@ -124,6 +127,7 @@ impl Default for LocalizeConfig {
             rltr: RltrConfig::default(),
             covariance: true,
             filter: None,
+            patch_range_m: None,
         }
     }
 }
@@ -139,6 +143,11 @@ impl LocalizeConfig {
         }
         if self.imfil.budget == 0 {
             return Err("the IMFIL budget must be at least 1 evaluation".into());
+        }
+        if let Some([near, far]) = self.patch_range_m
+            && !(near >= 0.0 && far > near)
+        {
+            return Err(format!("patch range limits must satisfy 0 ≤ near < far, got {near} m and {far} m"));
         }
         Ok(())
     }
@@ -339,6 +348,8 @@ pub struct Tracker<'a> {
     last: Option<(usize, usize, DMat4)>,
     /// Asked to stop: the optimizer's remaining evaluations return at once and the frame is flagged.
     cancel: Option<std::sync::Arc<crate::progress::CancelFlag>>,
+    /// While set, the optimizer waits before each evaluation (the viewer gives its frame jobs both cores).
+    pause: Option<std::sync::Arc<crate::progress::CancelFlag>>,
 }
 
 /// Reads the sequence's radar odometry, naming what it needs when absent.
@@ -377,12 +388,19 @@ impl<'a> Tracker<'a> {
             accepts: 0,
             last: None,
             cancel: None,
+            pause: None,
         })
     }
 
     /// Lets `flag` interrupt a frame's optimization (the viewer's cancel button, closing the window).
     pub fn set_cancel(&mut self, flag: std::sync::Arc<crate::progress::CancelFlag>) {
         self.cancel = Some(flag);
+    }
+
+    /// While `flag` is set the optimizer waits before each evaluation; the time waited is left out of the
+    /// frame's evaluation times but stays in its total.
+    pub fn set_pause(&mut self, flag: std::sync::Arc<crate::progress::CancelFlag>) {
+        self.pause = Some(flag);
     }
 
     fn cancelled(&self) -> bool {
@@ -540,15 +558,19 @@ impl<'a> Tracker<'a> {
             return Ok(());
         }
         let tracer = maps.tracer(rec.vertex)?;
-        let prior_cfg = Prior { lambda: self.lambda(), ..self.config.prior };
-        let cost =
-            ScanCost::new(tracer, loaded, &scan, prior_cfg, *prior, self.config.azimuth_stride, self.config.batch);
+        let mut cost = ScanCost::new(tracer, loaded, &scan, *prior, &self.config);
+        cost.prior.lambda = self.lambda();
         let gating = self.config.gating;
         let times = RefCell::new(EvalTimes::default());
         let coverage: RefCell<Vec<(Vec6, Coverage)>> = RefCell::new(Vec::new());
-        let cancel = self.cancel.clone();
+        let (cancel, pause) = (self.cancel.clone(), self.pause.clone());
         let f = |x: &[f64]| -> f64 {
-            if cancel.as_ref().is_some_and(|c| c.is_set()) {
+            let is_set =
+                |f: &Option<std::sync::Arc<crate::progress::CancelFlag>>| f.as_ref().is_some_and(|c| c.is_set());
+            while is_set(&pause) && !is_set(&cancel) {
+                std::thread::sleep(std::time::Duration::from_millis(5));
+            }
+            if is_set(&cancel) {
                 return f64::INFINITY;
             }
             let eps: Vec6 = std::array::from_fn(|j| x[j]);
@@ -582,7 +604,7 @@ impl<'a> Tracker<'a> {
             return Ok(());
         }
         if self.config.covariance
-            && let Some((m, fallback)) = inverse_covariance(&result.history, &eps, result.f, &prior_cfg)
+            && let Some((m, fallback)) = inverse_covariance(&result.history, &eps, result.f, &cost.prior)
         {
             rec.inv_cov = Some(m);
             if fallback.iter().any(|f| *f) {

@@ -19,6 +19,8 @@ pub enum Command {
     /// Re-localize the current frame with the current parameters (before/after shown).
     Relocalize,
     ComputeSlices,
+    /// Add or remove a DoF pair of the 2-D cost slices (computed with the next slices).
+    ToggleSlicePair((usize, usize)),
     /// Cancel the current frame job (prediction, slices, re-localization).
     CancelFrameJob,
     CancelTracker,

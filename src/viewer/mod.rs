@@ -18,7 +18,7 @@ pub use worker::{Reply, Request, SessionInfo, Sources, Worker};
 
 use crate::localize::FrameRecord;
 use crate::localize::inspect::FrameInspection;
-use crate::localize::slices::Slice1d;
+use crate::localize::slices::{Slice1d, Slice2d};
 use crate::se3;
 use egui::TextureHandle;
 use glam::DMat4;
@@ -44,6 +44,7 @@ pub struct ViewerOptions {
 pub struct SliceResult {
     pub frame: usize,
     pub slices: Vec<Slice1d>,
+    pub slices_2d: Vec<Slice2d>,
     pub centre: (usize, DMat4),
 }
 
@@ -70,10 +71,11 @@ pub struct AppState {
     pub exported: Vec<PathBuf>,
     pub tracker_done: bool,
     /// Logged timings: the last UI frame's CPU time (drawing + applying commands), its running mean, and the time
-    /// from the last parameter change to its prediction on screen, s.
+    /// from the last parameter change to its prediction on screen (the preview, then every azimuth), s.
     pub ui_frame_s: f64,
     pub ui_frame_mean_s: f64,
     pub repredict_s: Option<f64>,
+    pub repredict_full_s: Option<f64>,
 }
 
 impl AppState {
@@ -118,6 +120,26 @@ impl AppState {
             .collect()
     }
 
+    /// Height, roll and pitch of every localized frame's estimate and prior next to the ground truth (Fig. 7).
+    pub fn tracking_rows(&self) -> Vec<crate::figures::panels::TrackingRow> {
+        let Some(info) = &self.info else { return Vec::new() };
+        let world = |vertex: usize, t_rv: &DMat4| {
+            let t_wv = info.vertex_poses.get(vertex)?;
+            Some(se3::z_roll_pitch(&(*t_wv * se3::inverse(t_rv) * info.t_radar_lidar)))
+        };
+        self.records
+            .values()
+            .filter_map(|r| {
+                Some(crate::figures::panels::TrackingRow {
+                    frame: r.frame,
+                    estimate: world(r.vertex, &r.estimate_pose())?,
+                    prior: world(r.vertex, &r.prior_pose())?,
+                    truth: info.gt_attitude.get(r.frame).copied().flatten(),
+                })
+            })
+            .collect()
+    }
+
     pub fn errors_by_frame(&self) -> Vec<(usize, [f64; 6])> {
         self.records.values().filter_map(|r| r.error.map(|e| (r.frame, e))).collect()
     }
@@ -130,10 +152,13 @@ pub struct Textures {
     pub predicted: Option<TextureHandle>,
     pub difference: Option<TextureHandle>,
     pub patch: Option<TextureHandle>,
+    /// The 2-D cost slices' heatmaps, in the order of `SliceResult::slices_2d`.
+    pub slices_2d: Vec<TextureHandle>,
     /// Where the measured, predicted and difference images were last drawn (for pointer tests and hit checks).
     pub scan_rects: [Option<egui::Rect>; 3],
     scans_key: Option<(u64, u32, bool)>,
     patch_key: Option<(u64, usize)>,
+    slices_key: Option<u64>,
 }
 
 struct Screenshot {
@@ -161,6 +186,9 @@ pub struct ViewerApp {
     pub screenshot_result: Arc<Mutex<Option<Result<(), String>>>>,
     pending: Vec<Command>,
     params_changed_at: Option<Instant>,
+    /// The first prediction after a parameter change has not arrived yet.
+    repredict_pending: bool,
+    slices_id: u64,
 }
 
 impl ViewerApp {
@@ -194,6 +222,7 @@ impl ViewerApp {
                 ui_frame_s: 0.0,
                 ui_frame_mean_s: 0.0,
                 repredict_s: None,
+                repredict_full_s: None,
             },
             worker,
             textures: Textures::default(),
@@ -214,6 +243,8 @@ impl ViewerApp {
             screenshot_result: result,
             pending: Vec::new(),
             params_changed_at: None,
+            repredict_pending: false,
+            slices_id: 0,
         };
         app.state.azimuth = 100;
         app
@@ -242,6 +273,7 @@ impl ViewerApp {
             frame: self.state.frame,
             pose: self.state.shown_pose(),
             config,
+            preview_stride: self.state.settings.preview_stride.max(1),
         });
         self.waiting = true;
     }
@@ -261,16 +293,27 @@ impl ViewerApp {
                             self.state.previous_cost = None;
                         }
                         self.state.azimuth = self.state.azimuth.min(fi.azimuths().saturating_sub(1));
+                        let full = fi.preview_stride == 1;
                         self.state.inspection = Some(*fi);
                         self.inspection_id += 1;
-                        self.waiting = false;
-                        if let Some(t) = self.params_changed_at.take() {
-                            self.state.repredict_s = Some(t.elapsed().as_secs_f64());
+                        // A preview is followed by the full prediction: the job is still running.
+                        self.waiting = !full;
+                        if let Some(t) = self.params_changed_at {
+                            let s = t.elapsed().as_secs_f64();
+                            if self.repredict_pending {
+                                self.state.repredict_s = Some(s);
+                                self.repredict_pending = false;
+                            }
+                            if full {
+                                self.state.repredict_full_s = Some(s);
+                                self.params_changed_at = None;
+                            }
                         }
                     }
                 }
-                Reply::Slices { frame, slices, centre } => {
-                    self.state.slices = Some(SliceResult { frame, slices, centre });
+                Reply::Slices { frame, slices, slices_2d, centre } => {
+                    self.state.slices = Some(SliceResult { frame, slices, slices_2d, centre });
+                    self.slices_id += 1;
                     self.waiting = false;
                 }
                 Reply::Record(r) => {
@@ -319,6 +362,7 @@ impl ViewerApp {
             Command::ToggleCartesian => self.state.settings.cartesian = !self.state.settings.cartesian,
             Command::ParamsChanged => {
                 self.params_changed_at = Some(Instant::now());
+                self.repredict_pending = true;
                 self.state.previous_cost = self.state.inspection.as_ref().map(|i| i.cost.radar);
                 self.request_inspection();
             }
@@ -335,8 +379,19 @@ impl ViewerApp {
                     pose: self.state.shown_pose(),
                     config: self.state.settings.config(),
                     steps: self.state.settings.slice_steps,
+                    pairs: self.state.settings.slice_pairs.clone(),
+                    steps_2d: self.state.settings.slice_steps_2d,
                 });
                 self.waiting = true;
+            }
+            Command::ToggleSlicePair(pair) => {
+                let pairs = &mut self.state.settings.slice_pairs;
+                match pairs.iter().position(|p| *p == pair) {
+                    Some(k) => {
+                        pairs.remove(k);
+                    }
+                    None => pairs.push(pair),
+                }
             }
             Command::CancelFrameJob => self.worker.frame_job.cancel.cancel(),
             Command::CancelTracker => self.worker.tracker_job.cancel.cancel(),
@@ -424,11 +479,15 @@ impl ViewerApp {
             PanelKind::Cost => {
                 let sl = s.slices.as_ref().ok_or("no cost slices computed for this frame")?;
                 let m = s.slice_markers();
-                let plots: Vec<_> = sl
+                let mut plots: Vec<_> = sl
                     .slices
                     .iter()
                     .map(|x| fp::cost_plot(x, m.prior.map(|p| p[x.axis]), m.truth.map(|t| t[x.axis])))
                     .collect();
+                let pair = |v: Option<[f64; 6]>, (a, b): (usize, usize)| v.map(|v| (v[a], v[b]));
+                plots.extend(
+                    sl.slices_2d.iter().map(|x| fp::slice_2d_plot(x, pair(m.prior, x.axes), pair(m.truth, x.axes))),
+                );
                 figures::save_plot_grid(&plots, 3, path, w, h).map_err(io)?
             }
             PanelKind::Trajectory => {
@@ -436,6 +495,11 @@ impl ViewerApp {
                 let gt: Vec<_> = info.gt_xy.iter().flatten().copied().collect();
                 figures::save_plot(&fp::trajectory_plot(&gt, &info.odometry_xy, &s.estimate_xy()), path, w, h)
                     .map_err(io)?
+            }
+            PanelKind::Tracking => {
+                let rows = s.tracking_rows();
+                let plots: Vec<_> = (0..3).map(|k| fp::tracking_plot(&rows, k)).collect();
+                figures::save_plot_grid(&plots, 1, path, w, h).map_err(io)?
             }
             PanelKind::Errors => {
                 let e = s.errors_by_frame();
@@ -460,6 +524,21 @@ impl ViewerApp {
     }
 
     fn update_textures(&mut self, ctx: &egui::Context) {
+        if let Some(sl) = &self.state.slices
+            && self.textures.slices_key != Some(self.slices_id)
+        {
+            self.textures.slices_2d = sl
+                .slices_2d
+                .iter()
+                .enumerate()
+                .filter_map(|(k, s2)| {
+                    let img = crate::figures::panels::slice_2d_plot(s2, None, None).heatmap?.image;
+                    let c = egui::ColorImage::from_rgb([img.width() as usize, img.height() as usize], img.as_raw());
+                    Some(ctx.load_texture(format!("slice2d-{k}"), c, egui::TextureOptions::NEAREST))
+                })
+                .collect();
+            self.textures.slices_key = Some(self.slices_id);
+        }
         let Some(fi) = &self.state.inspection else { return };
         let key = (self.inspection_id, self.state.settings.colour_max.to_bits(), self.state.settings.cartesian);
         if self.textures.scans_key != Some(key) {
@@ -580,7 +659,8 @@ impl ViewerApp {
         ui.horizontal(|ui| {
             ui.small(format!("UI {:.1} ms/frame", 1e3 * self.state.ui_frame_mean_s));
             if let Some(t) = self.state.repredict_s {
-                ui.small(format!("· last parameter change to prediction {t:.2} s"));
+                let full = self.state.repredict_full_s.map_or(String::new(), |f| format!(", every azimuth {f:.2} s"));
+                ui.small(format!("· last parameter change to prediction: first view {t:.2} s{full}"));
             }
             if let Some(p) = self.state.exported.last() {
                 ui.small(format!("· exported {}", p.display()));
@@ -605,7 +685,7 @@ impl ViewerApp {
         let failed = !s.errors.is_empty() && s.info.is_none();
         let ready = failed
             || (s.info.is_some()
-                && s.inspection.as_ref().is_some_and(|i| i.frame == s.frame)
+                && s.inspection.as_ref().is_some_and(|i| i.frame == s.frame && i.preview_stride == 1)
                 && s.slices.as_ref().is_some_and(|x| x.frame == s.frame)
                 && (s.tracker_done || s.records.contains_key(&s.frame))
                 && self.textures.measured.is_some());
@@ -679,7 +759,7 @@ impl ViewerApp {
                     ui.vertical(|ui| panels::waveform::ui(&self.state, ui));
                 });
                 ui.separator();
-                panels::cost::ui(&self.state, ui, &mut cmds);
+                panels::cost::ui(&self.state, &self.textures, ui, &mut cmds);
                 ui.separator();
                 panels::poses::ui(&self.state, ui);
             });

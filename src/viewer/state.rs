@@ -18,6 +18,11 @@ pub struct Settings {
     pub cartesian: bool,
     /// Samples per 1-D cost slice.
     pub slice_steps: usize,
+    /// DoF pairs of the 2-D cost slices (0–5: x, y, z, roll, pitch, yaw) and samples per side.
+    pub slice_pairs: Vec<(usize, usize)>,
+    pub slice_steps_2d: usize,
+    /// A new prediction shows every n-th azimuth first (about n× sooner), then all of them; 1: all at once.
+    pub preview_stride: usize,
     /// Size of exported panels, px.
     pub export_width: u32,
     pub export_height: u32,
@@ -38,6 +43,10 @@ impl Default for Settings {
             colour_max: 1.0,
             cartesian: false,
             slice_steps: 11,
+            // The paper's pairs of interest: x–y, yaw–x, pitch–z.
+            slice_pairs: vec![(0, 1), (5, 0), (4, 2)],
+            slice_steps_2d: 9,
+            preview_stride: 4,
             export_width: 1600,
             export_height: 600,
             play_fps: 4.0,
@@ -88,16 +97,18 @@ pub enum PanelKind {
     Cost,
     Trajectory,
     Errors,
+    Tracking,
 }
 
 impl PanelKind {
-    pub const ALL: [PanelKind; 6] = [
+    pub const ALL: [PanelKind; 7] = [
         PanelKind::Scans,
         PanelKind::Patch,
         PanelKind::Waveform,
         PanelKind::Cost,
         PanelKind::Trajectory,
         PanelKind::Errors,
+        PanelKind::Tracking,
     ];
 
     pub fn name(self) -> &'static str {
@@ -108,6 +119,7 @@ impl PanelKind {
             PanelKind::Cost => "cost",
             PanelKind::Trajectory => "trajectory",
             PanelKind::Errors => "errors",
+            PanelKind::Tracking => "tracking",
         }
     }
 }

@@ -5,7 +5,7 @@
 
 use crate::Sequence;
 use crate::localize::inspect::{FrameInspection, inspect_frame};
-use crate::localize::slices::{Slice1d, default_half_widths, slices_1d};
+use crate::localize::slices::{Slice1d, Slice2d, default_half_widths, slice_2d, slices_1d};
 use crate::localize::{FrameRecord, InitialPose, LocalizeConfig, MapContext, Method, Tracker};
 use crate::model::LoadedModel;
 use crate::progress::{CancelFlag, Progress};
@@ -72,6 +72,10 @@ pub struct SessionInfo {
     pub odometry_xy: Vec<(f64, f64)>,
     pub vertices_xy: Vec<(f64, f64)>,
     pub vertex_poses: Vec<DMat4>,
+    /// Ground-truth height, roll and pitch of the lidar frame (z up) per radar frame: `[z (m), roll, pitch (rad)]`.
+    pub gt_attitude: Vec<Option<[f64; 3]>>,
+    /// `T_radar←lidar` of the sequence's calibration.
+    pub t_radar_lidar: DMat4,
     pub model: String,
     pub map: PathBuf,
 }
@@ -79,23 +83,19 @@ pub struct SessionInfo {
 /// Requests to the session thread.
 pub enum Request {
     /// Predict frame k at the best pose known: the given one, else ground truth.
-    Inspect {
-        frame: usize,
-        pose: Option<(usize, DMat4)>,
-        config: LocalizeConfig,
-    },
+    /// With `preview_stride` n > 1, a preview from every n-th azimuth first, then the full prediction.
+    Inspect { frame: usize, pose: Option<(usize, DMat4)>, config: LocalizeConfig, preview_stride: usize },
+    /// 1-D slices along every DoF (`steps` samples) and 2-D slices over `pairs` (`steps_2d`² samples).
     Slices {
         frame: usize,
         pose: Option<(usize, DMat4)>,
         config: LocalizeConfig,
         steps: usize,
+        pairs: Vec<(usize, usize)>,
+        steps_2d: usize,
     },
     /// Re-localize frame k from the previous frame's estimate (or ground truth) with new parameters.
-    Relocalize {
-        frame: usize,
-        previous: Option<Box<FrameRecord>>,
-        config: LocalizeConfig,
-    },
+    Relocalize { frame: usize, previous: Option<Box<FrameRecord>>, config: LocalizeConfig },
 }
 
 /// Replies to the UI.
@@ -105,6 +105,7 @@ pub enum Reply {
     Slices {
         frame: usize,
         slices: Vec<Slice1d>,
+        slices_2d: Vec<Slice2d>,
         centre: (usize, DMat4),
     },
     Record(Box<FrameRecord>),
@@ -200,12 +201,11 @@ fn open_session(sources: &Sources, progress: &JobProgress) -> Result<Session, St
 }
 
 fn session_info(s: &Session, model: &str) -> SessionInfo {
-    let gt_xy = s
-        .seq
-        .radar
-        .iter()
-        .map(|f| s.seq.gt_pose(crate::dataset::Sensor::Radar, f.timestamp_us).map(|t| xy(&t)))
-        .collect();
+    let gt: Vec<Option<DMat4>> =
+        s.seq.radar.iter().map(|f| s.seq.gt_pose(crate::dataset::Sensor::Radar, f.timestamp_us)).collect();
+    let gt_xy = gt.iter().map(|t| t.as_ref().map(xy)).collect();
+    let t_radar_lidar = s.seq.calib.t_radar_lidar;
+    let gt_attitude = gt.iter().map(|t| t.map(|t| se3::z_roll_pitch(&(t * t_radar_lidar)))).collect();
     let odometry_xy = match (crate::localize::tracker::read_odometry(&s.seq), s.seq.radar.first()) {
         (Ok(odo), Some(first)) => {
             let anchor = s.seq.gt_pose(crate::dataset::Sensor::Radar, first.timestamp_us).unwrap_or(DMat4::IDENTITY);
@@ -223,6 +223,8 @@ fn session_info(s: &Session, model: &str) -> SessionInfo {
         odometry_xy,
         vertices_xy: vertex_poses.iter().map(xy).collect(),
         vertex_poses,
+        gt_attitude,
+        t_radar_lidar,
         model: model.to_string(),
         map: s.maps.dir.clone(),
     }
@@ -284,34 +286,38 @@ fn session_thread(
     setup.update("ready", 1, 1);
     let _ = replies.send(Reply::Ready(Box::new(session_info(&session, &model_name))));
     let mut tracker_handle = None;
+    let pause = Arc::new(CancelFlag::default());
     if localize_all {
-        let (seq_dir, map_dir, model_path) =
-            (session.seq.root.clone(), session.maps.dir.clone(), session_model_path(&sources));
+        let paths = (session.seq.root.clone(), session.maps.dir.clone(), session_model_path(&sources));
         let replies = replies.clone();
-        let job = tracker_job.clone();
+        let (job, pause) = (tracker_job.clone(), pause.clone());
         tracker_handle = std::thread::Builder::new()
             .name("drlisa-tracker".into())
             .spawn(move || {
-                if let Err(e) =
-                    tracker_thread(&seq_dir, &map_dir, &model_path, tracker_config, first_frame, &replies, &job)
-                {
+                if let Err(e) = tracker_thread(&paths, tracker_config, first_frame, &replies, &job, pause) {
                     let _ = replies.send(Reply::Error(format!("localization stopped: {e}")));
                 }
                 let _ = replies.send(Reply::TrackerDone);
             })
             .ok();
     }
-    while let Ok(req) = requests.recv() {
-        // Only the newest request of a burst matters (the slider moves faster than predictions).
-        let mut req = req;
-        while let Ok(newer) = requests.try_recv() {
-            req = newer;
+    'session: while let Ok(first) = requests.recv() {
+        let mut next = Some(first);
+        // The background localization waits while the UI's job runs: that job is what the user is looking at.
+        pause.cancel();
+        while let Some(mut req) = next.take() {
+            // Only the newest request of a burst matters (the slider moves faster than predictions).
+            while let Ok(newer) = requests.try_recv() {
+                req = newer;
+            }
+            frame_job.cancel_reset();
+            let (reply, follow_up) = handle(&mut session, req, &frame_job);
+            if replies.send(reply).is_err() {
+                break 'session; // the window closed
+            }
+            next = follow_up;
         }
-        frame_job.cancel_reset();
-        let reply = handle(&mut session, req, &frame_job);
-        if replies.send(reply).is_err() {
-            break; // the window closed
-        }
+        pause.reset();
     }
     tracker_job.cancel.cancel();
     if let Some(t) = tracker_handle {
@@ -330,59 +336,61 @@ impl JobProgress {
     }
 }
 
-fn handle(s: &mut Session, req: Request, job: &JobProgress) -> Reply {
+/// Answers one request; a preview prediction comes with its follow-up (the full prediction), which the session
+/// loop runs next unless a newer request has arrived by then.
+fn handle(s: &mut Session, req: Request, job: &JobProgress) -> (Reply, Option<Request>) {
     match req {
-        Request::Inspect { frame, pose, config } => {
-            job.update(&format!("predicting frame {frame}"), 0, 1);
-            let tracker = match Tracker::new(&s.seq, Some(&s.model), config) {
-                Ok(t) => t,
-                Err(e) => return Reply::Error(e.to_string()),
-            };
-            let Some((v, t)) = pose.or_else(|| gt_pose(s, &tracker, frame)) else {
-                return Reply::Error(format!("frame {frame}: no pose to predict at (no estimate and no ground truth)"));
-            };
-            let r = inspect_frame(&tracker, &mut s.maps, &s.model, frame, v, &t, &config);
+        Request::Inspect { frame, pose, config, preview_stride } => {
+            let what = if preview_stride > 1 { "preview of frame" } else { "predicting frame" };
+            job.update(&format!("{what} {frame}"), 0, 1);
+            let r = (|| {
+                let tracker = Tracker::new(&s.seq, Some(&s.model), config).map_err(|e| e.to_string())?;
+                let (v, t) = pose
+                    .or_else(|| gt_pose(s, &tracker, frame))
+                    .ok_or_else(|| format!("frame {frame}: no pose to predict at (no estimate and no ground truth)"))?;
+                inspect_frame(&tracker, &mut s.maps, &s.model, frame, v, &t, &config, preview_stride)
+                    .map_err(|e| format!("frame {frame}: {e}"))
+            })();
             job.update("prediction done", 1, 1);
             match r {
-                Ok(i) => Reply::Inspection(Box::new(i)),
-                Err(e) => Reply::Error(format!("frame {frame}: {e}")),
+                Ok(i) => {
+                    let follow_up = (preview_stride > 1).then_some(Request::Inspect {
+                        frame,
+                        pose: Some((i.vertex, i.pose)),
+                        config,
+                        preview_stride: 1,
+                    });
+                    (Reply::Inspection(Box::new(i)), follow_up)
+                }
+                Err(e) => (Reply::Error(e), None),
             }
         }
-        Request::Slices { frame, pose, config, steps } => {
-            let tracker = match Tracker::new(&s.seq, Some(&s.model), config) {
-                Ok(t) => t,
-                Err(e) => return Reply::Error(e.to_string()),
-            };
-            let Some((v, t)) = pose.or_else(|| gt_pose(s, &tracker, frame)) else {
-                return Reply::Error(format!("frame {frame}: no pose for the cost slices"));
-            };
-            let scan = match tracker.measured_scan(frame) {
-                Ok((_, m)) => m,
-                Err(e) => return Reply::Error(e.to_string()),
-            };
-            let tracer = match s.maps.tracer(v) {
-                Ok(t) => t,
-                Err(e) => return Reply::Error(e.to_string()),
-            };
-            let cost = crate::localize::ScanCost::new(
-                tracer,
-                &s.model,
-                &scan,
-                config.prior,
-                t,
-                config.azimuth_stride,
-                config.batch,
-            );
-            match slices_1d(&cost, &[0.0; 6], &[0, 1, 2, 3, 4, 5], &default_half_widths(), steps, job) {
-                Ok(slices) => Reply::Slices { frame, slices, centre: (v, t) },
-                Err(_) => Reply::Error("cost slices cancelled".into()),
-            }
+        Request::Slices { frame, pose, config, steps, pairs, steps_2d } => {
+            let r = (|| {
+                let tracker = Tracker::new(&s.seq, Some(&s.model), config).map_err(|e| e.to_string())?;
+                let (v, t) = pose
+                    .or_else(|| gt_pose(s, &tracker, frame))
+                    .ok_or_else(|| format!("frame {frame}: no pose for the cost slices"))?;
+                let (_, scan) = tracker.measured_scan(frame).map_err(|e| e.to_string())?;
+                let tracer = s.maps.tracer(v).map_err(|e| e.to_string())?;
+                let cost = crate::localize::ScanCost::new(tracer, &s.model, &scan, t, &config);
+                let half = default_half_widths();
+                let cancelled = |_| "cost slices cancelled".to_string();
+                let slices = slices_1d(&cost, &[0.0; 6], &[0, 1, 2, 3, 4, 5], &half, steps, job).map_err(cancelled)?;
+                let slices_2d = pairs
+                    .iter()
+                    .map(|&p| slice_2d(&cost, &[0.0; 6], p, &half, steps_2d, job))
+                    .collect::<Result<Vec<_>, _>>()
+                    .map_err(cancelled)?;
+                Ok::<_, String>(Reply::Slices { frame, slices, slices_2d, centre: (v, t) })
+            })();
+            (r.unwrap_or_else(Reply::Error), None)
         }
         Request::Relocalize { frame, previous, config } => {
             job.update(&format!("re-localizing frame {frame}"), 0, 1);
             let mut tracker = match Tracker::new(&s.seq, Some(&s.model), config) {
                 Ok(t) => t,
-                Err(e) => return Reply::Error(e.to_string()),
+                Err(e) => return (Reply::Error(e.to_string()), None),
             };
             tracker.set_cancel(job.cancel_flag());
             let init = match &previous {
@@ -393,33 +401,35 @@ fn handle(s: &mut Session, req: Request, job: &JobProgress) -> Reply {
                 None => {
                     // No previous estimate: start one frame earlier at ground truth.
                     if frame == 0 {
-                        return Reply::Error("frame 0 is the initial frame: it is placed, not aligned".into());
+                        return (Reply::Error("frame 0 is the initial frame: it is placed, not aligned".into()), None);
                     }
                     if let Err(e) = tracker.step(&mut s.maps, frame - 1, InitialPose::GroundTruth) {
-                        return Reply::Error(e.to_string());
+                        return (Reply::Error(e.to_string()), None);
                     }
                     InitialPose::GroundTruth
                 }
             };
             let r = tracker.step(&mut s.maps, frame, init);
             job.update("re-localized", 1, 1);
-            match r {
+            let reply = match r {
                 Ok(rec) => Reply::Relocalized(Box::new(rec)),
                 Err(e) => Reply::Error(format!("frame {frame}: {e}")),
-            }
+            };
+            (reply, None)
         }
     }
 }
 
+/// Localizes the sequence (`paths`: sequence, map, model) from `first_frame` on, sending each frame's record.
 fn tracker_thread(
-    seq_dir: &std::path::Path,
-    map_dir: &std::path::Path,
-    model_path: &std::path::Path,
+    paths: &(PathBuf, PathBuf, PathBuf),
     config: LocalizeConfig,
     first_frame: usize,
     replies: &Sender<Reply>,
     job: &JobProgress,
+    pause: Arc<CancelFlag>,
 ) -> Result<(), String> {
+    let (seq_dir, map_dir, model_path) = paths;
     let seq = Sequence::open(seq_dir).map_err(|e| e.to_string())?;
     let mut maps = MapContext::open(map_dir).map_err(|e| e.to_string())?;
     let model = match config.method {
@@ -428,6 +438,7 @@ fn tracker_thread(
     };
     let mut tracker = Tracker::new(&seq, model.as_ref(), config).map_err(|e| e.to_string())?;
     tracker.set_cancel(job.cancel_flag());
+    tracker.set_pause(pause);
     let n = seq.radar.len();
     for k in first_frame.min(n)..n {
         if job.cancelled() {

@@ -1,4 +1,5 @@
-//! Trajectory (estimate, odometry, ground truth) and the 6-DoF errors over time, like the paper's Fig. 7.
+//! Trajectory (estimate, odometry, ground truth), the 6-DoF errors over time, and height / roll / pitch tracking
+//! like the paper's Fig. 7.
 
 use super::line;
 use crate::viewer::AppState;
@@ -42,5 +43,31 @@ pub fn ui(state: &AppState, ui: &mut egui::Ui) {
                 });
             }
         });
+    });
+    ui.small("height / roll / pitch of the lidar frame in the world (Fig. 7): ground truth, prior, estimate");
+    let rows = state.tracking_rows();
+    ui.horizontal(|ui| {
+        let w = (ui.available_width() / 3.0 - 8.0).max(150.0);
+        for (k, (name, unit)) in [("z", "m"), ("roll", "°"), ("pitch", "°")].into_iter().enumerate() {
+            let scale = |v: f64| if k == 0 { v } else { v.to_degrees() };
+            let pts = |f: &dyn Fn(&crate::figures::panels::TrackingRow) -> Option<[f64; 3]>| -> Vec<[f64; 2]> {
+                rows.iter().filter_map(|r| f(r).map(|v| [r.frame as f64, scale(v[k])])).collect()
+            };
+            ui.vertical(|ui| {
+                ui.small(format!("{name} ({unit})"));
+                egui_plot::Plot::new(("tracking", k)).width(w).height(110.0).legend(egui_plot::Legend::default()).show(
+                    ui,
+                    |p| {
+                        p.line(line("ground truth", [200, 150, 0], pts(&|r| r.truth)));
+                        p.line(
+                            line("prior", [40, 160, 40], pts(&|r| Some(r.prior)))
+                                .style(egui_plot::LineStyle::dashed_loose()),
+                        );
+                        p.line(line("estimate", [220, 60, 40], pts(&|r| Some(r.estimate))));
+                        p.vline(egui_plot::VLine::new("frame", state.frame as f64).color(egui::Color32::GRAY));
+                    },
+                );
+            });
+        }
     });
 }

@@ -18,6 +18,12 @@ pub fn ui(state: &AppState, tex: &Textures, ui: &mut egui::Ui, cmds: &mut Vec<Co
         if let Some(before) = state.previous_cost {
             ui.label(format!("(before the change {before:.2})"));
         }
+        if fi.preview_stride > 1 {
+            ui.colored_label(
+                Color32::from_rgb(200, 120, 0),
+                format!("preview: every {}th azimuth, all of them follow", fi.preview_stride),
+            );
+        }
         ui.separator();
         if ui.selectable_label(state.settings.cartesian, "Cartesian").clicked() {
             cmds.push(Command::ToggleCartesian);
