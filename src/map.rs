@@ -8,7 +8,7 @@
 //!   vertex (closest surface per cell, mean position of its returns), short gaps bridged, neighbouring cells
 //!   triangulated unless they straddle a depth discontinuity.
 //!
-//! Externally made meshes (NKSR or any OBJ in the vertex frame) drop in by pointing `mesh` in `map.json` at them.
+//! Externally made meshes (NKSR or any OBJ or PLY in the vertex frame) drop in by pointing `mesh` in `map.json` at them.
 
 use crate::dataset::{DatasetError, LidarScan, PoseTable, Sequence};
 use crate::mesh::{MeshError, TriangleMesh};
@@ -150,7 +150,7 @@ impl SubmapMap {
 
     /// Loads vertex `k`'s mesh.
     pub fn load_mesh(&self, dir: &Path, k: usize) -> Result<TriangleMesh, MapError> {
-        Ok(TriangleMesh::load_obj(&self.mesh_path(dir, k))?.0)
+        Ok(TriangleMesh::load(&self.mesh_path(dir, k))?.0)
     }
 
     /// `T_vertex(i)_vertex(j)`, the transform between two submap frames.

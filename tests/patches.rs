@@ -1,4 +1,5 @@
-//! Range patches on analytic scenes: closed-form ranges to 1 mm, the min-range rule and orientation conventions.
+//! Range patches on analytic scenes: closed-form ranges to 1 mm, the min-range rule and orientation conventions;
+//! meshes read from OBJ and PLY files.
 
 use drlisa::mesh::{Tracer, TriangleMesh};
 use drlisa::patch::{PatchConfig, PatchRenderer};
@@ -85,6 +86,17 @@ fn box_matches_slab_intersection() {
         }
     }
     let mesh = mesh_of(parts);
+    // The same box through a binary PLY file (as external reconstruction tools write them) and an OBJ file; the
+    // patch below is rendered from the PLY.
+    let dir = tempfile::tempdir().unwrap();
+    for name in ["box.ply", "box.obj"] {
+        let p = dir.path().join(name);
+        mesh.save(&p).unwrap();
+        assert_eq!(TriangleMesh::load(&p).unwrap().0, mesh, "{name}");
+    }
+    let e = TriangleMesh::load(&dir.path().join("box.stl")).unwrap_err().to_string();
+    assert!(e.contains("box.stl") && e.contains(".obj or .ply"), "{e}");
+    let mesh = TriangleMesh::load(&dir.path().join("box.ply")).unwrap().0;
     let hits = check(&mesh, &DMat4::IDENTITY, 0.05, |o, d| {
         let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
         for i in 0..3 {

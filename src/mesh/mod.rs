@@ -3,6 +3,7 @@
 //! Coordinates are f32 in a local metric frame (a submap vertex's lidar frame, or a world's local frame), never
 //! raw UTM/ENU coordinates: f32 has only ~6 cm of resolution at 600 km.
 
+pub mod ply;
 pub mod tracer;
 
 pub use tracer::{Hit, Tracer};
@@ -115,6 +116,26 @@ impl TriangleMesh {
         TriangleMesh::validated(vertices, triangles, &source)
     }
 
+    /// Loads a PLY file (ASCII or binary; polygons fanned into triangles).
+    pub fn load_ply(path: &Path) -> Result<(TriangleMesh, MeshReport), MeshError> {
+        let source = path.display().to_string();
+        if !path.exists() {
+            return Err(MeshError::invalid(&source, "missing (mesh file)"));
+        }
+        let bytes = std::fs::read(path).map_err(|err| MeshError::Io { path: path.to_path_buf(), err })?;
+        let (vertices, triangles) = ply::parse(&bytes).map_err(|e| MeshError::invalid(&source, e))?;
+        TriangleMesh::validated(vertices, triangles, &source)
+    }
+
+    /// Loads an `.obj` or `.ply` mesh by the file's extension.
+    pub fn load(path: &Path) -> Result<(TriangleMesh, MeshReport), MeshError> {
+        match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+            Some("ply") => Self::load_ply(path),
+            Some("obj") => Self::load_obj(path),
+            _ => Err(MeshError::invalid(&path.display().to_string(), "unknown mesh format: expected .obj or .ply")),
+        }
+    }
+
     /// The OBJ text (1-based indices, millimetre-exact coordinates).
     pub fn to_obj(&self) -> String {
         let mut s = String::with_capacity(self.vertices.len() * 32 + self.triangles.len() * 24);
@@ -125,6 +146,40 @@ impl TriangleMesh {
             let _ = writeln!(s, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1);
         }
         s
+    }
+
+    /// The binary little-endian PLY bytes (float vertices, int triangles), as MeshLab or Open3D read them.
+    pub fn to_ply(&self) -> Vec<u8> {
+        let mut b = format!(
+            "ply\nformat binary_little_endian 1.0\ncomment drlisa\nelement vertex {}\nproperty float x\n\
+             property float y\nproperty float z\nelement face {}\nproperty list uchar int vertex_indices\nend_header\n",
+            self.vertices.len(),
+            self.triangles.len()
+        )
+        .into_bytes();
+        for v in &self.vertices {
+            for c in [v.x, v.y, v.z] {
+                b.extend(c.to_le_bytes());
+            }
+        }
+        for t in &self.triangles {
+            b.push(3);
+            for i in t {
+                b.extend((*i as i32).to_le_bytes());
+            }
+        }
+        b
+    }
+
+    /// Saves as `.ply` (binary) or `.obj` by the file's extension.
+    pub fn save(&self, path: &Path) -> Result<(), MeshError> {
+        if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("ply")) {
+            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).map_err(|err| MeshError::Io { path: dir.to_path_buf(), err })?;
+            }
+            return std::fs::write(path, self.to_ply()).map_err(|err| MeshError::Io { path: path.to_path_buf(), err });
+        }
+        self.save_obj(path)
     }
 
     pub fn save_obj(&self, path: &Path) -> Result<(), MeshError> {

@@ -688,6 +688,7 @@ impl ViewerApp {
                 && s.inspection.as_ref().is_some_and(|i| i.frame == s.frame && i.preview_stride == 1)
                 && s.slices.as_ref().is_some_and(|x| x.frame == s.frame)
                 && (s.tracker_done || s.records.contains_key(&s.frame))
+                && !self.waiting
                 && self.textures.measured.is_some());
         // Slices are part of "every panel filled": ask once the prediction is in.
         if s.info.is_some() && s.inspection.is_some() && s.slices.is_none() && !self.waiting {
@@ -753,15 +754,17 @@ impl ViewerApp {
                 ui.separator();
                 ui.horizontal(|ui| {
                     ui.vertical(|ui| {
-                        ui.set_width(280.0);
+                        ui.set_width(230.0);
                         panels::patch::ui(&self.state, &self.textures, ui);
                     });
                     ui.vertical(|ui| panels::waveform::ui(&self.state, ui));
                 });
                 ui.separator();
-                panels::cost::ui(&self.state, &self.textures, ui, &mut cmds);
-                ui.separator();
-                panels::poses::ui(&self.state, ui);
+                // Cost slices beside the poses, so one window shows every panel.
+                ui.columns(2, |cols| {
+                    panels::cost::ui(&self.state, &self.textures, &mut cols[0], &mut cmds);
+                    panels::poses::ui(&self.state, &mut cols[1]);
+                });
             });
         });
         // Menu commands were pushed onto self.pending while drawing.

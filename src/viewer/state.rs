@@ -45,7 +45,7 @@ impl Default for Settings {
             slice_steps: 11,
             // The paper's pairs of interest: x–y, yaw–x, pitch–z.
             slice_pairs: vec![(0, 1), (5, 0), (4, 2)],
-            slice_steps_2d: 9,
+            slice_steps_2d: 7,
             preview_stride: 4,
             export_width: 1600,
             export_height: 600,

@@ -41,15 +41,19 @@ pub fn ui(state: &AppState, textures: &Textures, ui: &mut egui::Ui, cmds: &mut V
     });
     let Some(s) = &state.slices else { return };
     let marks = state.slice_markers();
-    ui.horizontal_wrapped(|ui| {
+    let w1 = (ui.available_width() / 3.0 - 10.0).clamp(120.0, 220.0);
+    egui::Grid::new("slices-1d").spacing([6.0, 2.0]).show(ui, |ui| {
         for (k, sl) in s.slices.iter().enumerate() {
+            if k == 3 {
+                ui.end_row();
+            }
             let a = sl.axis;
             let radar: Vec<[f64; 2]> = sl.offsets.iter().zip(&sl.radar).map(|(o, r)| [unit(a, *o), *r]).collect();
             let total: Vec<[f64; 2]> =
                 sl.offsets.iter().enumerate().map(|(i, o)| [unit(a, *o), sl.radar[i] + sl.prior[i]]).collect();
             ui.vertical(|ui| {
                 ui.small(format!("{} ({})", AXIS_NAMES[a], unit_name(a)));
-                egui_plot::Plot::new(("slice", k)).width(170.0).height(120.0).show_axes([true, false]).show(ui, |p| {
+                egui_plot::Plot::new(("slice", k)).width(w1).height(72.0).show_axes([true, false]).show(ui, |p| {
                     p.line(line("J radar", [220, 60, 40], radar));
                     p.line(line("J + prior", [30, 110, 200], total));
                     p.vline(egui_plot::VLine::new("centre", 0.0).color(egui::Color32::BLACK));
@@ -62,6 +66,8 @@ pub fn ui(state: &AppState, textures: &Textures, ui: &mut egui::Ui, cmds: &mut V
                 });
             });
         }
+    });
+    ui.horizontal(|ui| {
         for (k, (s2, tex)) in s.slices_2d.iter().zip(&textures.slices_2d).enumerate() {
             let (a, b) = s2.axes;
             let edges = |offs: &[f64], axis: usize| {
@@ -77,14 +83,9 @@ pub fn ui(state: &AppState, textures: &Textures, ui: &mut egui::Ui, cmds: &mut V
                 .filter(|v| v.is_finite())
                 .fold((f64::MAX, f64::MIN), |(l, h), v| (l.min(*v), h.max(*v)));
             ui.vertical(|ui| {
-                ui.small(format!(
-                    "{} ({}) across, {} ({}) up; J {lo:.3}..{hi:.3}",
-                    AXIS_NAMES[a],
-                    unit_name(a),
-                    AXIS_NAMES[b],
-                    unit_name(b)
-                ));
-                egui_plot::Plot::new(("slice2d", k)).width(200.0).height(170.0).show(ui, |p| {
+                ui.small(format!("{} ({}) across, {} ({}) up", AXIS_NAMES[a], unit_name(a), AXIS_NAMES[b], unit_name(b)))
+                    .on_hover_text(format!("J radar from {lo:.3} (dark) to {hi:.3} (bright)"));
+                egui_plot::Plot::new(("slice2d", k)).width(w1).height(120.0).show(ui, |p| {
                     let centre = egui_plot::PlotPoint::new(0.5 * (x0 + x1), 0.5 * (y0 + y1));
                     let size = egui::vec2((x1 - x0) as f32, (y1 - y0) as f32);
                     p.image(egui_plot::PlotImage::new("J radar", tex.id(), centre, size));

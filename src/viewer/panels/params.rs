@@ -1,4 +1,5 @@
-//! The parameter panel: prior σ and λ, IMFIL budget and scales, azimuth stride, filter σ, z_q and range crop.
+//! The parameter panel: prior σ and λ, IMFIL budget and scales, azimuth stride, filter σ, z_q and range crop,
+//! patch range limits, preview and slice sampling.
 //! Any change re-predicts the current frame; "re-localize" re-runs its alignment.
 
 use crate::viewer::{Command, Settings};
@@ -30,6 +31,23 @@ pub fn ui(settings: &mut Settings, model: &str, ui: &mut egui::Ui, cmds: &mut Ve
         ui.add(egui::Slider::new(&mut f.sigma_bins, 1.0..=40.0).text("σ (bins)"));
         ui.add(egui::Slider::new(&mut f.z_q, 0.5..=6.0).text("z_q"));
         ui.add(egui::Slider::new(&mut f.min_range_m, 0.0..=30.0).text("min range (m)"));
+    });
+    ui.collapsing("patch geometry", |ui| {
+        ui.small("61×61 at 0.1° is the model's input; the range limits can be overridden to see their effect");
+        let mut on = settings.localize.patch_range_m.is_some();
+        if ui.checkbox(&mut on, "override near / far range").changed() {
+            settings.localize.patch_range_m = on.then_some([7.0, 120.0]);
+        }
+        if let Some([near, far]) = &mut settings.localize.patch_range_m {
+            ui.add(egui::Slider::new(near, 0.0..=30.0).text("near (m)"));
+            ui.add(egui::Slider::new(far, 20.0..=200.0).text("far (m)"));
+            *far = far.max(*near + 1.0);
+        }
+    });
+    ui.collapsing("display", |ui| {
+        ui.add(egui::Slider::new(&mut settings.preview_stride, 1..=10).text("preview: every n-th azimuth first"));
+        ui.add(egui::Slider::new(&mut settings.slice_steps, 3..=41).text("1-D slice samples"));
+        ui.add(egui::Slider::new(&mut settings.slice_steps_2d, 3..=21).text("2-D slice samples per side"));
     });
     ui.collapsing("model", |ui| {
         ui.label(model);

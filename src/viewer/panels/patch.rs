@@ -8,7 +8,7 @@ pub fn ui(state: &AppState, tex: &Textures, ui: &mut egui::Ui) {
     let a = state.azimuth.min(fi.azimuths().saturating_sub(1));
     ui.label(format!("range patch, azimuth {a} ({:.1}°)", fi.azimuths_rad.get(a).copied().unwrap_or(0.0).to_degrees()));
     if let Some(h) = &tex.patch {
-        let side = ui.available_width().min(260.0);
+        let side = ui.available_width().min(220.0);
         let resp = ui.add(egui::Image::new((h.id(), Vec2::splat(side))).sense(egui::Sense::hover()));
         if let Some(p) = resp.hover_pos() {
             let s = fi.patches.size;

@@ -13,8 +13,8 @@ pub fn ui(state: &AppState, ui: &mut egui::Ui) {
     ui.horizontal(|ui| {
         egui_plot::Plot::new("trajectory")
             .data_aspect(1.0)
-            .width((ui.available_width() * 0.4).max(200.0))
-            .height(220.0)
+            .width((ui.available_width() * 0.45).max(160.0))
+            .height(150.0)
             .legend(egui_plot::Legend::default())
             .show(ui, |p| {
                 p.line(line("ground truth", [200, 150, 0], gt));
@@ -30,7 +30,7 @@ pub fn ui(state: &AppState, ui: &mut egui::Ui) {
         ui.vertical(|ui| {
             for (rot, title) in [(false, "translation error (m)"), (true, "rotation error (°)")] {
                 ui.small(title);
-                egui_plot::Plot::new(("errors", rot)).height(95.0).legend(egui_plot::Legend::default()).show(ui, |p| {
+                egui_plot::Plot::new(("errors", rot)).height(58.0).legend(egui_plot::Legend::default()).show(ui, |p| {
                     let base = if rot { 3 } else { 0 };
                     for (j, (name, c)) in
                         [("x", [200, 40, 40]), ("y", [40, 140, 40]), ("z", [40, 80, 200])].iter().enumerate()
@@ -47,7 +47,7 @@ pub fn ui(state: &AppState, ui: &mut egui::Ui) {
     ui.small("height / roll / pitch of the lidar frame in the world (Fig. 7): ground truth, prior, estimate");
     let rows = state.tracking_rows();
     ui.horizontal(|ui| {
-        let w = (ui.available_width() / 3.0 - 8.0).max(150.0);
+        let w = (ui.available_width() / 3.0 - 8.0).max(100.0);
         for (k, (name, unit)) in [("z", "m"), ("roll", "°"), ("pitch", "°")].into_iter().enumerate() {
             let scale = |v: f64| if k == 0 { v } else { v.to_degrees() };
             let pts = |f: &dyn Fn(&crate::figures::panels::TrackingRow) -> Option<[f64; 3]>| -> Vec<[f64; 2]> {
@@ -55,7 +55,7 @@ pub fn ui(state: &AppState, ui: &mut egui::Ui) {
             };
             ui.vertical(|ui| {
                 ui.small(format!("{name} ({unit})"));
-                egui_plot::Plot::new(("tracking", k)).width(w).height(110.0).legend(egui_plot::Legend::default()).show(
+                egui_plot::Plot::new(("tracking", k)).width(w).height(80.0).legend(egui_plot::Legend::default()).show(
                     ui,
                     |p| {
                         p.line(line("ground truth", [200, 150, 0], pts(&|r| r.truth)));

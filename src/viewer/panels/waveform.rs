@@ -11,7 +11,7 @@ pub fn ui(state: &AppState, ui: &mut egui::Ui) {
         fi.row(v, a).iter().enumerate().map(|(j, y)| [j as f64 * fi.resolution_m, *y as f64]).collect()
     };
     egui_plot::Plot::new("waveform")
-        .height(ui.available_height().clamp(120.0, 240.0))
+        .height(ui.available_height().clamp(120.0, 220.0))
         .legend(egui_plot::Legend::default())
         .x_axis_label("range (m)")
         .show(ui, |p| {
