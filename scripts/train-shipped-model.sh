@@ -3,6 +3,8 @@
 # four routes, with seeds different from the demo world's (2026).
 #   WORK   scratch folder for the simulated data and maps (default: $DRLISA_CACHE/shipped-model-data)
 #   EPOCHS training epochs (default 12; the shipped weights are the best of the first 8)
+#   OUT    weights file (default assets/models/fast-sim4.safetensors)
+#   EXTRA  more `drlisa train` flags, e.g. EXTRA="--loss mse" or EXTRA="--no-skip" for the ablations
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/env.sh
@@ -23,5 +25,6 @@ for pair in suburbs:101 industrial:102 regional:103 farm:104; do
     fi
     seqs+=("$seq") maps+=("$work/map-$route-s$seed")
 done
-"$bin" train --seq "${seqs[@]}" --map "${maps[@]}" --out assets/models/fast-sim4.safetensors \
-    --preset fast --epochs "${EPOCHS:-12}" --azimuth-stride 4 --seed 0
+# shellcheck disable=SC2086 # EXTRA is a list of flags
+"$bin" train --seq "${seqs[@]}" --map "${maps[@]}" --out "${OUT:-assets/models/fast-sim4.safetensors}" \
+    --preset fast --epochs "${EPOCHS:-12}" --azimuth-stride 4 --seed 0 ${EXTRA:-}

@@ -68,9 +68,16 @@ pub struct LocalizationTiming {
 #[derive(Clone, Debug, Serialize)]
 pub struct ModelTiming {
     pub preset: String,
+    /// One scan with `ForwardModel::forward_inference` (what localization uses).
     pub scan_s: f64,
     pub gflops: f64,
     pub fraction_of_matmul: f64,
+    /// The same scan through the training graph (`forward_t`, unfolded BatchNorm, libtorch pooling): the baseline.
+    pub plain_scan_s: f64,
+    /// Training: AdamW steps on the co-visibility loss at batch 64, samples per second, and the GFLOP/s that is
+    /// (≈3× the forward FLOPs per sample) as a fraction of the matmul's.
+    pub train_samples_per_s: f64,
+    pub train_fraction_of_matmul: f64,
 }
 
 impl std::fmt::Display for BenchReport {
@@ -97,8 +104,17 @@ impl std::fmt::Display for BenchReport {
         for m in &self.inference {
             writeln!(
                 f,
-                "model `{}`: one scan (400 patches) in {:.3} s, {:.1} GFLOP/s = {:.2} of a 2048² matmul ({:.1} GFLOP/s, same run)",
-                m.preset, m.scan_s, m.gflops, m.fraction_of_matmul, self.matmul_gflops
+                "model `{}`: one scan (400 patches) in {:.3} s ({:.2}× the training graph's {:.3} s), {:.1} GFLOP/s = {:.2} \
+                 of a 2048² matmul ({:.1} GFLOP/s, same run); training {:.0} samples/s at batch 64 = {:.2} of the matmul",
+                m.preset,
+                m.scan_s,
+                m.plain_scan_s / m.scan_s,
+                m.plain_scan_s,
+                m.gflops,
+                m.fraction_of_matmul,
+                self.matmul_gflops,
+                m.train_samples_per_s,
+                m.train_fraction_of_matmul
             )?;
         }
         writeln!(f, "localization (fast model, frames of a simulated repeat drive; errors vs ground truth):")?;
@@ -279,19 +295,33 @@ pub fn run(progress: &dyn Progress) -> Result<BenchReport, Box<dyn std::error::E
         ranges: (0..400 * 3721).map(|k| ((k * 7919) % 12000) as f32 * 0.01).collect(),
     };
     let mut inference = Vec::new();
+    let x = tch::Tensor::from_slice(&patches.ranges).view([400, 1, 61, 61]).to_device(device);
     for cfg in [crate::model::ModelConfig::fast(), crate::model::ModelConfig::paper()] {
         let vs = tch::nn::VarStore::new(device);
         let model = crate::model::ForwardModel::new(&vs.root(), cfg.clone())?;
-        let _ = crate::model::predict(&model, &patches, device, 400);
+        // In batches of 100, as localization runs it (larger batches are slower on CPU).
+        let batch = crate::localize::LocalizeConfig::default().batch;
+        let _ = crate::model::predict(&model, &patches, device, batch);
         let t = time_median(3, || {
-            std::hint::black_box(crate::model::predict(&model, &patches, device, 400));
+            std::hint::black_box(crate::model::predict(&model, &patches, device, batch));
         });
+        let t_plain = time_median(3, || {
+            for k in (0..400).step_by(batch) {
+                let y = model.forward_t(&x.narrow(0, k as i64, batch.min(400 - k) as i64), false);
+                std::hint::black_box(y.sum(tch::Kind::Float).double_value(&[]));
+            }
+        });
+        // Gradients are off in this inference section: on again for the training steps.
+        let train_s = tch::with_grad(|| training_step_s(&vs, &model, &x.narrow(0, 0, 64)))?;
         let gflops = 400.0 * cfg.flops_per_patch() / t / 1e9;
         inference.push(ModelTiming {
             preset: cfg.preset.clone(),
             scan_s: t,
             gflops,
             fraction_of_matmul: gflops / matmul_gflops,
+            plain_scan_s: t_plain,
+            train_samples_per_s: 64.0 / train_s,
+            train_fraction_of_matmul: 3.0 * 64.0 * cfg.flops_per_patch() / train_s / 1e9 / matmul_gflops,
         });
     }
     drop(_guard);
@@ -324,6 +354,25 @@ pub fn run(progress: &dyn Progress) -> Result<BenchReport, Box<dyn std::error::E
         fast,
         peak_memory_mb: peak_memory_mb(),
     })
+}
+
+/// Median seconds of one training step (forward, co-visibility loss, backward, AdamW) on the batch `x`.
+fn training_step_s(
+    vs: &tch::nn::VarStore,
+    model: &crate::model::ForwardModel,
+    x: &tch::Tensor,
+) -> Result<f64, Box<dyn std::error::Error + Send + Sync>> {
+    use tch::nn::OptimizerConfig as _;
+    let mut opt = tch::nn::AdamW::default().build(vs, 5e-4)?;
+    let occ = model.occupancy(x);
+    let target = (tch::Tensor::rand_like(&occ) * 0.2) * &occ;
+    let mut step = || {
+        let pred = model.forward_t(x, true).sigmoid();
+        let loss = crate::model::covisibility_loss(&pred, &target, &occ, 1e-2, 4, 10.0);
+        opt.backward_step(&loss);
+    };
+    step(); // warm up
+    Ok(time_median(3, step))
 }
 
 fn localization_timing(

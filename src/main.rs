@@ -35,12 +35,39 @@ enum Command {
     Eval(EvalArgs),
     /// Benchmark a frame's localization: timings, ratios against baselines measured in the same run.
     Bench(BenchArgs),
+    /// Check forward models' cost basins: is J_radar lowest at ground truth along each DoF?
+    Basin(BasinArgs),
     /// Summarize a sequence: frames per sensor, time span, distance travelled, radar width and resolution.
     Info(InfoArgs),
     /// Export a figure from core data, headless.
     Export(ExportArgs),
     /// Generate the built-in demo data on first use (cached) and summarize it.
     Demo,
+}
+
+#[derive(Args, Debug)]
+struct BasinArgs {
+    /// Sequence with ground truth (a repeat drive not used for training).
+    #[arg(long)]
+    seq: PathBuf,
+    /// Teach map of the sequence's route.
+    #[arg(long)]
+    map: PathBuf,
+    /// Forward models to compare on the same frames [default: the shipped model].
+    #[arg(long, num_args = 1..)]
+    model: Vec<PathBuf>,
+    /// Radar frames as A..B or A..B:STEP (half-open).
+    #[arg(long, default_value = "1..41:4")]
+    frames: String,
+    /// Use every n-th azimuth in the cost.
+    #[arg(long, default_value_t = 4)]
+    azimuth_stride: usize,
+    /// Samples per sweep (odd): ±1 m in x, y, ±0.5 m in z, ±2° in rotation.
+    #[arg(long, default_value_t = 21)]
+    steps: usize,
+    /// Also write the reports (every frame's minima) as JSON to this file.
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -349,6 +376,7 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Some(Command::Bench(args)) => bench(&args),
+        Some(Command::Basin(args)) => basin(&args),
         Some(Command::Export(args)) => export(&args),
         Some(Command::Info(args)) => info(&args),
         Some(Command::Demo) => demo(),
@@ -655,6 +683,41 @@ fn bench(args: &BenchArgs) -> Result<()> {
     println!("{report}");
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn basin(args: &BasinArgs) -> Result<()> {
+    use drlisa::localize::basin::{BasinConfig, BasinReport, cost_basins};
+    let (range, step) = match args.frames.split_once(':') {
+        Some((r, s)) => (r, s.parse::<usize>().with_context(|| format!("--frames {}: bad step `{s}`", args.frames))?),
+        None => (args.frames.as_str(), 1),
+    };
+    let range = parse_frames(range)?;
+    let frames: Vec<usize> = range.step_by(step.max(1)).collect();
+    let seq = drlisa::Sequence::open(&args.seq).with_context(|| format!("opening sequence {}", args.seq.display()))?;
+    let mut maps = drlisa::localize::MapContext::open(&args.map)?;
+    let models = if args.model.is_empty() {
+        vec![drlisa::model::shipped_model().map_err(|e| anyhow::anyhow!(e))?]
+    } else {
+        args.model.clone()
+    };
+    let cfg = drlisa::localize::LocalizeConfig { azimuth_stride: args.azimuth_stride.max(1), ..Default::default() };
+    let basin = BasinConfig { steps: args.steps.max(3) | 1, ..BasinConfig::default() };
+    let mut reports = Vec::new();
+    for path in &models {
+        let loaded = drlisa::model::load(path, drlisa::runtime::device())?;
+        let name = path.file_stem().map_or("model".into(), |s| s.to_string_lossy().to_string());
+        let bar = Bar::new();
+        let r = cost_basins(&seq, &mut maps, &loaded, &name, &frames, &cfg, &basin, &bar)?;
+        bar.0.finish_and_clear();
+        reports.push(r);
+    }
+    print!("{}", BasinReport::table(&reports));
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_string_pretty(&reports)?)
             .with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());
     }

@@ -222,4 +222,17 @@ fn shipped_model_beats_the_baselines_on_an_unseen_world() {
     assert!(report.model.masked_mse < report.occupancy.masked_mse, "{report}");
     // Loose: the waveforms follow the measurement (the occupancy's correlation is reported beside it).
     assert!(report.model.correlation > 0.2, "{report}");
+
+    // Cost basins on the same unseen frames (coarse here: 5 samples a sweep, every 8th azimuth; `drlisa basin`
+    // runs the full check): the minimum lies within one sample of the truth for the planar DoFs.
+    use drlisa::localize::basin::{BasinConfig, BasinReport, cost_basins};
+    let mut maps = drlisa::localize::MapContext::open(&map_dir).unwrap();
+    let cfg = drlisa::localize::LocalizeConfig { azimuth_stride: 8, ..Default::default() };
+    let basin = BasinConfig { steps: 5, tolerance_m: 0.5, tolerance_deg: 1.0, ..BasinConfig::default() };
+    let r = cost_basins(&seq, &mut maps, &loaded, "fast-sim4", &[1, 3, 5], &cfg, &basin, &Silent).unwrap();
+    print!("{}", BasinReport::table(std::slice::from_ref(&r)));
+    assert_eq!(r.frames.len(), 3);
+    for axis in [0, 1, 5] {
+        assert!(r.within[axis] >= 0.6, "axis {axis}: {:?}", r.frames);
+    }
 }

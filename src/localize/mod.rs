@@ -2,6 +2,7 @@
 //! covariance from the sampled curvature ([`covariance`]), the RLT&R-style baseline ([`rltr`]) and the sequence
 //! tracker that ties them to the odometry and the submaps ([`tracker`]).
 
+pub mod basin;
 pub mod cost;
 pub mod covariance;
 pub mod imfil;

@@ -83,8 +83,14 @@ pub fn ui(state: &AppState, textures: &Textures, ui: &mut egui::Ui, cmds: &mut V
                 .filter(|v| v.is_finite())
                 .fold((f64::MAX, f64::MIN), |(l, h), v| (l.min(*v), h.max(*v)));
             ui.vertical(|ui| {
-                ui.small(format!("{} ({}) across, {} ({}) up", AXIS_NAMES[a], unit_name(a), AXIS_NAMES[b], unit_name(b)))
-                    .on_hover_text(format!("J radar from {lo:.3} (dark) to {hi:.3} (bright)"));
+                ui.small(format!(
+                    "{} ({}) across, {} ({}) up",
+                    AXIS_NAMES[a],
+                    unit_name(a),
+                    AXIS_NAMES[b],
+                    unit_name(b)
+                ))
+                .on_hover_text(format!("J radar from {lo:.3} (dark) to {hi:.3} (bright)"));
                 egui_plot::Plot::new(("slice2d", k)).width(w1).height(120.0).show(ui, |p| {
                     let centre = egui_plot::PlotPoint::new(0.5 * (x0 + x1), 0.5 * (y0 + y1));
                     let size = egui::vec2((x1 - x0) as f32, (y1 - y0) as f32);

@@ -28,9 +28,18 @@ pub fn ui(state: &AppState, ui: &mut egui::Ui) {
             });
         let errs = state.errors_by_frame();
         ui.vertical(|ui| {
-            for (rot, title) in [(false, "translation error (m)"), (true, "rotation error (°)")] {
-                ui.small(title);
-                egui_plot::Plot::new(("errors", rot)).height(58.0).legend(egui_plot::Legend::default()).show(ui, |p| {
+            for (rot, title, names) in [
+                (false, "translation error (m):", ["x", "y", "z"]),
+                (true, "rotation error (°):", ["roll", "pitch", "yaw"]),
+            ] {
+                // Small plots: a coloured caption instead of a legend that would cover the lines.
+                ui.horizontal(|ui| {
+                    ui.small(title);
+                    for (n, c) in names.iter().zip([[200, 40, 40], [40, 140, 40], [40, 80, 200]]) {
+                        ui.colored_label(super::rgb(c), egui::RichText::new(*n).small());
+                    }
+                });
+                egui_plot::Plot::new(("errors", rot)).height(58.0).show(ui, |p| {
                     let base = if rot { 3 } else { 0 };
                     for (j, (name, c)) in
                         [("x", [200, 40, 40]), ("y", [40, 140, 40]), ("z", [40, 80, 200])].iter().enumerate()
@@ -44,7 +53,12 @@ pub fn ui(state: &AppState, ui: &mut egui::Ui) {
             }
         });
     });
-    ui.small("height / roll / pitch of the lidar frame in the world (Fig. 7): ground truth, prior, estimate");
+    ui.horizontal(|ui| {
+        ui.small("height / roll / pitch of the lidar frame in the world (Fig. 7):");
+        for (n, c) in [("ground truth", [200, 150, 0]), ("prior", [40, 160, 40]), ("estimate", [220, 60, 40])] {
+            ui.colored_label(super::rgb(c), egui::RichText::new(n).small());
+        }
+    });
     let rows = state.tracking_rows();
     ui.horizontal(|ui| {
         let w = (ui.available_width() / 3.0 - 8.0).max(100.0);
@@ -55,18 +69,15 @@ pub fn ui(state: &AppState, ui: &mut egui::Ui) {
             };
             ui.vertical(|ui| {
                 ui.small(format!("{name} ({unit})"));
-                egui_plot::Plot::new(("tracking", k)).width(w).height(80.0).legend(egui_plot::Legend::default()).show(
-                    ui,
-                    |p| {
-                        p.line(line("ground truth", [200, 150, 0], pts(&|r| r.truth)));
-                        p.line(
-                            line("prior", [40, 160, 40], pts(&|r| Some(r.prior)))
-                                .style(egui_plot::LineStyle::dashed_loose()),
-                        );
-                        p.line(line("estimate", [220, 60, 40], pts(&|r| Some(r.estimate))));
-                        p.vline(egui_plot::VLine::new("frame", state.frame as f64).color(egui::Color32::GRAY));
-                    },
-                );
+                egui_plot::Plot::new(("tracking", k)).width(w).height(80.0).show(ui, |p| {
+                    p.line(line("ground truth", [200, 150, 0], pts(&|r| r.truth)));
+                    p.line(
+                        line("prior", [40, 160, 40], pts(&|r| Some(r.prior)))
+                            .style(egui_plot::LineStyle::dashed_loose()),
+                    );
+                    p.line(line("estimate", [220, 60, 40], pts(&|r| Some(r.estimate))));
+                    p.vline(egui_plot::VLine::new("frame", state.frame as f64).color(egui::Color32::GRAY));
+                });
             });
         }
     });

@@ -1,0 +1,162 @@
+//! Cost basins: on frames with ground truth, sweep the pose along each DoF around the truth and ask whether the
+//! photometric cost J_radar has its minimum there. The check of a forward model that matters for localization
+//! (issue "Forward model", cost basin), run by `drlisa basin` for one or more models on the same frames.
+
+use super::cost::ScanCost;
+use super::slices::{AXIS_NAMES, offsets, slices_1d};
+use super::tracker::{InitialPose, LocalizeConfig, LocalizeError, MapContext, Tracker};
+use crate::dataset::Sequence;
+use crate::model::LoadedModel;
+use crate::progress::Progress;
+use crate::se3::Vec6;
+use serde::Serialize;
+
+/// Sweep widths and the tolerance a minimum must fall within. Defaults as the issue asks: ±1 m in x and y,
+/// ±0.5 m in z, ±2° in rotation, minimum within 0.1 m / 0.2° of ground truth.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct BasinConfig {
+    /// Half-widths of the sweeps: m for x, y, z; degrees for roll, pitch, yaw.
+    pub half: [f64; 6],
+    /// Samples per sweep (odd, so ground truth is one of them). Default 21 (0.1 m / 0.05 m / 0.2° spacing).
+    pub steps: usize,
+    pub tolerance_m: f64,
+    pub tolerance_deg: f64,
+}
+
+impl Default for BasinConfig {
+    fn default() -> Self {
+        BasinConfig { half: [1.0, 1.0, 0.5, 2.0, 2.0, 2.0], steps: 21, tolerance_m: 0.1, tolerance_deg: 0.2 }
+    }
+}
+
+impl BasinConfig {
+    fn half_si(&self) -> Vec6 {
+        std::array::from_fn(|j| if j >= 3 { self.half[j].to_radians() } else { self.half[j] })
+    }
+
+    /// Whether an offset of the minimum (m, rad) is within tolerance on `axis`.
+    pub fn within(&self, axis: usize, offset: f64) -> bool {
+        // Half a sample spacing of slack: offsets are exact multiples of the spacing up to rounding.
+        let tol = if axis >= 3 { self.tolerance_deg.to_radians() } else { self.tolerance_m };
+        offset.abs() <= tol * (1.0 + 1e-9)
+    }
+}
+
+/// One frame's minima: the offset from ground truth of J_radar's minimum along each axis (m, rad).
+#[derive(Clone, Debug, Serialize)]
+pub struct BasinFrame {
+    pub frame: usize,
+    pub argmin: Vec6,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct BasinReport {
+    pub model: String,
+    pub config: BasinConfig,
+    pub frames: Vec<BasinFrame>,
+    /// Per DoF: the fraction of frames whose minimum is within tolerance.
+    pub within: [f64; 6],
+    /// Per DoF: the median |offset| of the minimum (m, °).
+    pub median_abs: [f64; 6],
+}
+
+impl BasinReport {
+    fn from_frames(model: String, config: BasinConfig, frames: Vec<BasinFrame>) -> BasinReport {
+        let n = frames.len().max(1) as f64;
+        let within =
+            std::array::from_fn(|j| frames.iter().filter(|f| config.within(j, f.argmin[j])).count() as f64 / n);
+        let median_abs = std::array::from_fn(|j| {
+            let mut v: Vec<f64> = frames
+                .iter()
+                .map(|f| if j >= 3 { f.argmin[j].to_degrees().abs() } else { f.argmin[j].abs() })
+                .collect();
+            v.sort_by(f64::total_cmp);
+            v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+        });
+        BasinReport { model, config, frames, within, median_abs }
+    }
+
+    /// A table row per model: fraction within tolerance and median |offset| per DoF.
+    pub fn table(reports: &[BasinReport]) -> String {
+        use std::fmt::Write as _;
+        let mut s = String::new();
+        let c = reports.first().map(|r| r.config).unwrap_or_default();
+        let _ = writeln!(
+            s,
+            "J_radar minimum within {} m / {}° of ground truth (fraction of frames; median |offset| in m or °)",
+            c.tolerance_m, c.tolerance_deg
+        );
+        let _ = write!(s, "{:<28} {:>6}", "model", "frames");
+        for n in AXIS_NAMES {
+            let _ = write!(s, " {n:>14}");
+        }
+        s.push('\n');
+        for r in reports {
+            let _ = write!(s, "{:<28} {:>6}", r.model, r.frames.len());
+            for j in 0..6 {
+                let _ = write!(s, " {:>5.2} ({:>5.2})", r.within[j], r.median_abs[j]);
+            }
+            s.push('\n');
+        }
+        s
+    }
+}
+
+/// One frame's share of the whole run's progress.
+struct FramePart<'a> {
+    inner: &'a dyn Progress,
+    frame: usize,
+    index: u64,
+    of: u64,
+}
+
+impl Progress for FramePart<'_> {
+    fn update(&self, stage: &str, done: u64, total: u64) {
+        self.inner.update(&format!("frame {}: {stage}", self.frame), self.index * total + done, self.of * total);
+    }
+    fn cancelled(&self) -> bool {
+        self.inner.cancelled()
+    }
+}
+
+/// Sweeps J_radar around ground truth on each of `frames` of `seq` (every `config.azimuth_stride`-th azimuth),
+/// with `loaded`'s model against the map in `maps`. Frames without ground truth are skipped.
+#[allow(clippy::too_many_arguments)]
+pub fn cost_basins(
+    seq: &Sequence,
+    maps: &mut MapContext,
+    loaded: &LoadedModel,
+    name: &str,
+    frames: &[usize],
+    config: &LocalizeConfig,
+    basin: &BasinConfig,
+    progress: &dyn Progress,
+) -> Result<BasinReport, LocalizeError> {
+    let tracker = Tracker::new(seq, Some(loaded), *config)?;
+    let half = basin.half_si();
+    let mut out = Vec::new();
+    for (n, &k) in frames.iter().enumerate() {
+        if k >= seq.radar.len() {
+            return Err(LocalizeError::Config(format!(
+                "frame {k} is beyond the sequence's {} frames",
+                seq.radar.len()
+            )));
+        }
+        let (vertex, _) = tracker.prior(maps, k, InitialPose::GroundTruth)?;
+        let Some(gt) = tracker.ground_truth(maps, k, vertex) else { continue };
+        let (_, scan) = tracker.measured_scan(k)?;
+        let tracer = maps.tracer(vertex)?;
+        let cost = ScanCost::new(tracer, loaded, &scan, gt, config);
+        let part = FramePart { inner: progress, frame: k, index: n as u64, of: frames.len() as u64 };
+        let slices = slices_1d(&cost, &[0.0; 6], &[0, 1, 2, 3, 4, 5], &half, basin.steps, &part)?;
+        // The radar term only: the prior is centred on the sweep's centre and would pull every minimum there.
+        let argmin = std::array::from_fn(|j| {
+            let s = &slices[j];
+            let offs = offsets(half[j], basin.steps);
+            let i = (0..s.radar.len()).min_by(|&a, &b| s.radar[a].total_cmp(&s.radar[b])).unwrap_or(0);
+            offs.get(i).copied().unwrap_or(0.0)
+        });
+        out.push(BasinFrame { frame: k, argmin });
+    }
+    Ok(BasinReport::from_frames(name.to_string(), *basin, out))
+}
