@@ -495,7 +495,8 @@ pub mod panels {
     pub struct TrackingRow {
         pub frame: usize,
         pub estimate: [f64; 3],
-        pub prior: [f64; 3],
+        /// Known in the viewer; not kept in the pyboreas result file `drlisa export` reads.
+        pub prior: Option<[f64; 3]>,
         pub truth: Option<[f64; 3]>,
     }
     use image::{Rgb, RgbImage};
@@ -672,7 +673,7 @@ pub mod panels {
             y_label: if which == 0 { "z (m)".into() } else { format!("{name} (°)") },
             series: vec![
                 Series { name: "ground truth".into(), rgb: [200, 150, 0], points: pts(&|r| r.truth), dashed: false },
-                Series { name: "prior".into(), rgb: [40, 160, 40], points: pts(&|r| Some(r.prior)), dashed: true },
+                Series { name: "prior".into(), rgb: [40, 160, 40], points: pts(&|r| r.prior), dashed: true },
                 Series {
                     name: "estimate".into(),
                     rgb: PREDICTED_RGB,

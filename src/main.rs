@@ -307,9 +307,16 @@ struct InfoArgs {
 enum Figure {
     /// The radar scan in polar and Cartesian form, side by side.
     Polar,
+    /// Measured | predicted | difference at ground truth (needs --map), colour range from the scan.
+    Scans,
     Patch,
+    /// 1-D cost slices at ground truth (needs --map); 2-D slices x–y, yaw–x, pitch–z with --pairs.
     Cost,
     Trajectory,
+    /// Per-frame errors of the estimates in --pred against ground truth (needs --map).
+    Errors,
+    /// Height, roll and pitch of the estimates in --pred and of ground truth (Fig. 7; needs --map).
+    Tracking,
     Waveform,
     /// Bird's-eye view of the lidar scan nearest the radar frame.
     Lidar,
@@ -349,6 +356,9 @@ struct ExportArgs {
     /// Figure size in pixels, WxH.
     #[arg(long, default_value = "1600x600")]
     size: String,
+    /// 2-D cost slices to add to the cost figure, as DoF pairs (x, y, z, roll, pitch, yaw), e.g. x-y,yaw-x,pitch-z.
+    #[arg(long, value_delimiter = ',')]
+    pairs: Vec<String>,
 }
 
 fn main() {
@@ -446,6 +456,9 @@ fn export(args: &ExportArgs) -> Result<()> {
     if !matches!(ext.as_deref(), Some("png" | "svg")) {
         bail!("{}: the extension must be .png or .svg", args.out.display());
     }
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
     let (w, h) = args
         .size
         .split_once('x')
@@ -508,8 +521,11 @@ fn export(args: &ExportArgs) -> Result<()> {
             )
             .into()
         }
-        Figure::Patch | Figure::Waveform | Figure::Cost => return export_model_figure(args, &seq, w, h),
+        Figure::Patch | Figure::Waveform | Figure::Cost | Figure::Scans => {
+            return export_model_figure(args, &seq, w, h);
+        }
         Figure::Trajectory => return export_trajectory(args, &seq, w, h),
+        Figure::Errors | Figure::Tracking => return export_estimates(args, &seq, w, h),
     };
     drlisa::figures::save_raster(&img.to_rgb8(), &args.out)
         .with_context(|| format!("writing {}", args.out.display()))?;
@@ -545,14 +561,33 @@ fn export_model_figure(args: &ExportArgs, seq: &drlisa::Sequence, w: u32, h: u32
         Figure::Waveform => {
             drlisa::figures::save_plot(&drlisa::figures::panels::waveform_plot(&fi, a), &args.out, w, h).map_err(io)?
         }
+        Figure::Scans => {
+            let vmax = drlisa::figures::panels::auto_range(&fi);
+            let img = drlisa::figures::panels::scan_triptych(&fi, vmax, a, w, h);
+            drlisa::figures::save_raster(&img, &args.out).map_err(io)?;
+        }
         _ => {
+            let axis = |n: &str| slices::AXIS_NAMES.iter().position(|a| *a == n);
+            let pairs = args
+                .pairs
+                .iter()
+                .map(|p| {
+                    p.split_once('-')
+                        .and_then(|(a, b)| Some((axis(a)?, axis(b)?)))
+                        .with_context(|| format!("--pairs: `{p}` is not two of x, y, z, roll, pitch, yaw"))
+                })
+                .collect::<Result<Vec<_>>>()?;
             let (_, scan) = tracker.measured_scan(args.frame)?;
             let tracer = maps.tracer(vertex)?;
             let cost = drlisa::localize::ScanCost::new(tracer, &loaded, &scan, gt, &cfg);
             let bar = Bar::new();
             let s = slices::slices_1d(&cost, &[0.0; 6], &[0, 1, 2, 3, 4, 5], &slices::default_half_widths(), 11, &bar)?;
+            let mut plots: Vec<_> = s.iter().map(|x| drlisa::figures::panels::cost_plot(x, None, Some(0.0))).collect();
+            for &(a, b) in &pairs {
+                let s2 = slices::slice_2d(&cost, &[0.0; 6], (a, b), &slices::default_half_widths(), 9, &bar)?;
+                plots.push(drlisa::figures::panels::slice_2d_plot(&s2, None, Some((0.0, 0.0))));
+            }
             bar.0.finish_and_clear();
-            let plots: Vec<_> = s.iter().map(|x| drlisa::figures::panels::cost_plot(x, None, Some(0.0))).collect();
             drlisa::figures::save_plot_grid(&plots, 3, &args.out, w, h).map_err(io)?;
             for x in &s {
                 let (k, unit) = if x.axis >= 3 { (180.0 / std::f64::consts::PI, "°") } else { (1.0, " m") };
@@ -604,6 +639,49 @@ fn export_trajectory(args: &ExportArgs, seq: &drlisa::Sequence, w: u32, h: u32) 
     }
     let plot = drlisa::figures::panels::trajectory_plot(&gt, &odometry, &estimate);
     drlisa::figures::save_plot(&plot, &args.out, w, h).with_context(|| format!("writing {}", args.out.display()))?;
+    println!("wrote {}", args.out.display());
+    Ok(())
+}
+
+/// Errors and Fig.-7 tracking of the estimates in `--pred` against the sequence's ground truth.
+fn export_estimates(args: &ExportArgs, seq: &drlisa::Sequence, w: u32, h: u32) -> Result<()> {
+    use drlisa::figures::panels::{self, TrackingRow};
+    use drlisa::se3;
+    let pred = args.pred.as_ref().context("--pred (a localization output folder) is required for this figure")?;
+    let map_dir = args.map.as_ref().context("--map is required to place the estimates")?;
+    let map = drlisa::map::SubmapMap::read(map_dir)?;
+    let results = drlisa::dataset::LocalizationResults::read(&pred.join(format!("{}.txt", seq.name)))?;
+    let t_rl = seq.calib.t_radar_lidar;
+    let frame_of: std::collections::HashMap<i64, usize> =
+        seq.radar.iter().enumerate().map(|(k, f)| (f.timestamp_us, k)).collect();
+    let (mut errors, mut rows) = (Vec::new(), Vec::new());
+    for r in &results.rows {
+        let v = map.vertices.iter().find(|v| v.lidar_us == r.ref_lidar_us).with_context(|| {
+            format!("{}: reference {} µs is not a vertex of the map", pred.display(), r.ref_lidar_us)
+        })?;
+        let k = *frame_of
+            .get(&r.radar_us)
+            .with_context(|| format!("{}: {} µs is not a radar frame of {}", pred.display(), r.radar_us, seq.name))?;
+        let t_wr = v.pose() * r.t_s1_s2;
+        let gt = seq.gt_pose(drlisa::dataset::Sensor::Radar, r.radar_us);
+        if let Some(gt) = gt {
+            // As the per-frame CSV: log(T̂_rv · T_rv,gt⁻¹), translation m, rotation °.
+            let xi = se3::se3_log(&(se3::inverse(&t_wr) * gt));
+            errors.push((k, std::array::from_fn(|j| if j >= 3 { xi[j].to_degrees() } else { xi[j] })));
+        }
+        rows.push(TrackingRow {
+            frame: k,
+            estimate: se3::z_roll_pitch(&(t_wr * t_rl)),
+            prior: None,
+            truth: gt.map(|g| se3::z_roll_pitch(&(g * t_rl))),
+        });
+    }
+    let plots: Vec<_> = match args.figure {
+        Figure::Errors => vec![panels::error_plot(&errors, false), panels::error_plot(&errors, true)],
+        _ => (0..3).map(|j| panels::tracking_plot(&rows, j)).collect(),
+    };
+    drlisa::figures::save_plot_grid(&plots, 1, &args.out, w, h)
+        .with_context(|| format!("writing {}", args.out.display()))?;
     println!("wrote {}", args.out.display());
     Ok(())
 }

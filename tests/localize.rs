@@ -85,6 +85,51 @@ eval_local(sys.argv[1], sys.argv[2], sys.argv[3], ref_sensor="lidar", test_senso
     // `drlisa eval` prints the same table from the command line.
     let table = run_ok(drlisa().args(["eval", "--pred"]).arg(&pred).arg("--gt").arg(&gt).args(["--ref", teach_name]));
     assert!(table.contains(repeat_name) && table.contains("failures"), "{table}");
+
+    // The same estimates as headless figures: errors and Fig.-7 tracking from the result file, and the frame's
+    // scans and cost slices (with a 2-D pair) at ground truth.
+    let figs = dir.path().join("figs");
+    for (figure, file, extra) in [
+        ("errors", "errors.png", vec![]),
+        ("tracking", "tracking.svg", vec![]),
+        ("scans", "scans.png", vec![]),
+        ("cost", "cost.svg", vec!["--pairs", "x-y", "--azimuth-stride", "20"]),
+    ] {
+        let path = figs.join(file);
+        run_ok(
+            drlisa()
+                .args(["export", "--figure", figure, "--frame", "3", "--size", "900x600", "--map"])
+                .arg(&s.map_dir)
+                .arg("--seq")
+                .arg(repeat)
+                .arg("--pred")
+                .arg(&out)
+                .arg("--out")
+                .arg(&path)
+                .args(&extra),
+        );
+        if file.ends_with(".png") {
+            assert_eq!(image::open(&path).unwrap().width(), 900, "{figure}");
+        } else {
+            let svg = std::fs::read_to_string(&path).unwrap();
+            assert!(svg.starts_with("<svg"), "{figure}");
+            if figure == "tracking" {
+                assert_eq!(svg.matches("tracking</text>").count(), 3, "height, roll and pitch panels");
+            } else {
+                assert!(svg.contains("J radar over x–y"), "the 2-D slice is in the cost figure");
+            }
+        }
+    }
+    let bad = drlisa()
+        .args(["export", "--figure", "cost", "--pairs", "x-w", "--map"])
+        .arg(&s.map_dir)
+        .arg("--seq")
+        .arg(repeat)
+        .arg("--out")
+        .arg(figs.join("bad.png"))
+        .output()
+        .unwrap();
+    assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("`x-w`"));
 }
 
 #[test]

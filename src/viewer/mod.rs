@@ -133,7 +133,7 @@ impl AppState {
                 Some(crate::figures::panels::TrackingRow {
                     frame: r.frame,
                     estimate: world(r.vertex, &r.estimate_pose())?,
-                    prior: world(r.vertex, &r.prior_pose())?,
+                    prior: world(r.vertex, &r.prior_pose()),
                     truth: info.gt_attitude.get(r.frame).copied().flatten(),
                 })
             })

@@ -71,10 +71,7 @@ pub fn ui(state: &AppState, ui: &mut egui::Ui) {
                 ui.small(format!("{name} ({unit})"));
                 egui_plot::Plot::new(("tracking", k)).width(w).height(80.0).show(ui, |p| {
                     p.line(line("ground truth", [200, 150, 0], pts(&|r| r.truth)));
-                    p.line(
-                        line("prior", [40, 160, 40], pts(&|r| Some(r.prior)))
-                            .style(egui_plot::LineStyle::dashed_loose()),
-                    );
+                    p.line(line("prior", [40, 160, 40], pts(&|r| r.prior)).style(egui_plot::LineStyle::dashed_loose()));
                     p.line(line("estimate", [220, 60, 40], pts(&|r| Some(r.estimate))));
                     p.vline(egui_plot::VLine::new("frame", state.frame as f64).color(egui::Color32::GRAY));
                 });
