@@ -164,6 +164,8 @@ enum Preset {
 enum Loss {
     /// The paper's co-visibility loss.
     Covis,
+    /// The co-visibility loss with negatives also on bins the lidar sees and the radar does not (not the paper's).
+    CovisLidar,
     /// Plain MSE over all bins (ablation).
     Mse,
 }
@@ -726,6 +728,7 @@ fn train(args: &TrainArgs) -> Result<()> {
         batch: args.batch,
         loss: match args.loss {
             Loss::Covis => LossKind::Covis,
+            Loss::CovisLidar => LossKind::CovisLidar,
             Loss::Mse => LossKind::Mse,
         },
         skip: match (args.no_skip, args.skip) {

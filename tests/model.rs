@@ -112,6 +112,9 @@ fn covisibility_loss_by_hand() {
     // No co-visible bin: no supervision, loss exactly 0, not NaN.
     let empty = covisibility_loss(&ones, &t, &Tensor::zeros_like(&o), 1e-2, 4, 10.0).double_value(&[]);
     assert_eq!(empty, 0.0);
+    // The `covis-lidar` variant's background also holds the lidar-only bin 20: all of B is 90 bins.
+    let l = model::covisibility_loss_lidar_negatives(&ones, &t, &o, 1e-2, 4, 1000.0).double_value(&[]);
+    assert!((l - (r_err + 90.0) / 99.0).abs() < 1e-6, "{l}");
 }
 
 #[test]

@@ -437,9 +437,40 @@ pub fn covisibility_loss(
     window: i64,
     negatives: f64,
 ) -> Tensor {
+    covisibility(pred, target, occupancy, tau, window, negatives, false)
+}
+
+/// [`covisibility_loss`] with the background B = {k ∉ R, r < τ}: negatives may also fall on bins the lidar sees
+/// and the radar does not. The paper's B leaves the prediction on those bins unsupervised, so a model may predict
+/// returns wherever there is lidar geometry (open terrain, in the simulated farm worlds) and the cost then
+/// prefers poses that see less of it. A deviation from the paper, offered as `--loss covis-lidar`.
+pub fn covisibility_loss_lidar_negatives(
+    pred: &Tensor,
+    target: &Tensor,
+    occupancy: &Tensor,
+    tau: f64,
+    window: i64,
+    negatives: f64,
+) -> Tensor {
+    covisibility(pred, target, occupancy, tau, window, negatives, true)
+}
+
+fn covisibility(
+    pred: &Tensor,
+    target: &Tensor,
+    occupancy: &Tensor,
+    tau: f64,
+    window: i64,
+    negatives: f64,
+    lidar_background: bool,
+) -> Tensor {
     let c = occupancy.gt(0.5).logical_and(&target.gt(tau)).to_kind(Kind::Float);
     let r = c.unsqueeze(1).max_pool1d([2 * window + 1], [1], [window], [1], false).squeeze_dim(1).gt(0.5);
-    let background = r.logical_not().logical_and(&occupancy.le(0.5)).logical_and(&target.lt(tau));
+    let background = if lidar_background {
+        r.logical_not().logical_and(&target.lt(tau))
+    } else {
+        r.logical_not().logical_and(&occupancy.le(0.5)).logical_and(&target.lt(tau))
+    };
     // Sample |N| = ratio·|C| background bins per batch: keep each with probability ratio·|C| / |B|.
     let n_c = c.sum(Kind::Float);
     let n_b = background.to_kind(Kind::Float).sum(Kind::Float).clamp_min(1.0);

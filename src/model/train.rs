@@ -25,6 +25,10 @@ use tch::{Tensor, nn, nn::OptimizerConfig};
 pub enum LossKind {
     /// The paper's co-visibility loss.
     Covis,
+    /// The co-visibility loss with negatives drawn also from bins the lidar sees and the radar does not (the
+    /// paper's B excludes them, which leaves the prediction there unsupervised; see `covisibility_loss`).
+    #[serde(rename = "covis-lidar")]
+    CovisLidar,
     /// Plain MSE over all bins.
     Mse,
 }
@@ -288,6 +292,14 @@ pub fn train(
         LossKind::Covis => {
             covisibility_loss(pred, target, &model.occupancy(patches), cfg.tau, cfg.window, cfg.negatives)
         }
+        LossKind::CovisLidar => super::covisibility_loss_lidar_negatives(
+            pred,
+            target,
+            &model.occupancy(patches),
+            cfg.tau,
+            cfg.window,
+            cfg.negatives,
+        ),
         LossKind::Mse => mse_loss(pred, target),
     };
     let mut rng = crate::sim::rng::Rng::new(cfg.seed as u64);
@@ -366,7 +378,10 @@ pub fn train(
                 normalization_scale: scale,
                 patch,
                 filter: FilterConfig { enabled: cfg.filter, normalization: scale, ..filter },
-                loss: format!("{:?}", cfg.loss).to_lowercase(),
+                loss: serde_json::to_value(cfg.loss)
+                    .ok()
+                    .and_then(|v| v.as_str().map(String::from))
+                    .unwrap_or_default(),
                 training_sequences: data.iter().map(|d| d.name.clone()).collect(),
                 epochs: cfg.epochs,
                 best_epoch: epoch,
