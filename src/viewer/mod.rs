@@ -600,6 +600,13 @@ impl ViewerApp {
                 }
                 ui.separator();
                 ui.menu_button("Export", |ui| {
+                    ui.horizontal(|ui| {
+                        let set = &mut self.state.settings;
+                        ui.label("size");
+                        ui.add(egui::DragValue::new(&mut set.export_width).range(64..=8000).suffix(" px"));
+                        ui.label("×");
+                        ui.add(egui::DragValue::new(&mut set.export_height).range(64..=8000).suffix(" px"));
+                    });
                     for k in PanelKind::ALL {
                         if ui.button(format!("{}…", k.name())).clicked() {
                             self.pending.push(Command::Export(k, None));
