@@ -211,7 +211,10 @@ pub struct FrameTimes {
     pub eval: EvalTimes,
     /// Optimizer and bookkeeping: the frame's time minus everything above.
     pub optimizer_s: f64,
+    /// The frame's wall-clock time, not counting `paused_s`.
     pub frame_s: f64,
+    /// Time the optimizer waited for the viewer's jobs (see `Tracker::set_pause`).
+    pub paused_s: f64,
 }
 
 /// Prediction coverage of one evaluation, for gating.
@@ -397,8 +400,8 @@ impl<'a> Tracker<'a> {
         self.cancel = Some(flag);
     }
 
-    /// While `flag` is set the optimizer waits before each evaluation; the time waited is left out of the
-    /// frame's evaluation times but stays in its total.
+    /// While `flag` is set the optimizer waits before each evaluation; the time waited is recorded as the
+    /// frame's `paused_s` and left out of its `frame_s`.
     pub fn set_pause(&mut self, flag: std::sync::Arc<crate::progress::CancelFlag>) {
         self.pause = Some(flag);
     }
@@ -527,7 +530,7 @@ impl<'a> Tracker<'a> {
         }
         rec.state = self.state;
         self.last = Some((k, vertex, rec.estimate_pose()));
-        rec.times.frame_s = t0.elapsed().as_secs_f64();
+        rec.times.frame_s = (t0.elapsed().as_secs_f64() - rec.times.paused_s).max(0.0);
         let e = &rec.times.eval;
         rec.times.optimizer_s =
             (rec.times.frame_s - rec.times.preprocess_s - e.render_s - e.inference_s - e.residual_s).max(0.0);
@@ -564,12 +567,15 @@ impl<'a> Tracker<'a> {
         let times = RefCell::new(EvalTimes::default());
         let coverage: RefCell<Vec<(Vec6, Coverage)>> = RefCell::new(Vec::new());
         let (cancel, pause) = (self.cancel.clone(), self.pause.clone());
+        let paused = std::cell::Cell::new(0.0);
         let f = |x: &[f64]| -> f64 {
             let is_set =
                 |f: &Option<std::sync::Arc<crate::progress::CancelFlag>>| f.as_ref().is_some_and(|c| c.is_set());
+            let waited = Instant::now();
             while is_set(&pause) && !is_set(&cancel) {
                 std::thread::sleep(std::time::Duration::from_millis(5));
             }
+            paused.set(paused.get() + waited.elapsed().as_secs_f64());
             if is_set(&cancel) {
                 return f64::INFINITY;
             }
@@ -588,6 +594,7 @@ impl<'a> Tracker<'a> {
             return Err(Cancelled.into());
         }
         rec.times.eval = *times.borrow();
+        rec.times.paused_s = paused.get();
         rec.evaluations = result.evaluations;
         rec.cache_hits = result.cache_hits;
         rec.cost_prior = result.history.first().map_or(f64::NAN, |h| h.1);
