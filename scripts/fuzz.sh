@@ -7,7 +7,7 @@ source scripts/env.sh
 command -v cargo-fuzz >/dev/null || cargo install --locked cargo-fuzz
 export RUSTC_BOOTSTRAP=1
 seconds="${FUZZ_SECONDS:-60}"
-for target in radar_png pose_csv text_files; do
+for target in radar_png pose_csv text_files mesh_ply; do
     mkdir -p "fuzz/corpus/$target"
     echo "fuzz: $target for ${seconds}s"
     cargo fuzz run --release "$target" "fuzz/corpus/$target" fuzz/seeds -- -max_total_time="$seconds" -max_len=65536

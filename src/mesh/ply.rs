@@ -166,6 +166,9 @@ pub fn parse(bytes: &[u8]) -> Result<(Vec<Vec3>, Vec<[u32; 3]>), String> {
         if e.name == "vertex" && xyz.iter().any(Option::is_none) {
             return Err("the vertex element lacks x, y or z".into());
         }
+        if e.properties.is_empty() {
+            continue; // nothing to read, whatever the count says
+        }
         let mut scalars = vec![0f64; e.properties.len()];
         for k in 0..e.count {
             for (j, p) in e.properties.iter().enumerate() {
@@ -266,5 +269,8 @@ mod tests {
         assert!(parse(no_z.as_bytes()).unwrap_err().contains("x, y or z"));
         let words = QUAD.replace("1 1 0 0", "1 one 0 0");
         assert!(parse(words.as_bytes()).unwrap_err().contains("`one` is not a number"));
+        // An element without properties and an absurd count is skipped, not looped over.
+        let empty = QUAD.replace("element face 1", "element junk 18446744073709551615\nelement face 1");
+        assert_eq!(parse(empty.as_bytes()).unwrap().1.len(), 2);
     }
 }
