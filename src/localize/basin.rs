@@ -36,7 +36,7 @@ impl BasinConfig {
 
     /// Whether an offset of the minimum (m, rad) is within tolerance on `axis`.
     pub fn within(&self, axis: usize, offset: f64) -> bool {
-        // Half a sample spacing of slack: offsets are exact multiples of the spacing up to rounding.
+        // Offsets are multiples of the sample spacing up to rounding: a relative 1e-9 of slack.
         let tol = if axis >= 3 { self.tolerance_deg.to_radians() } else { self.tolerance_m };
         offset.abs() <= tol * (1.0 + 1e-9)
     }
