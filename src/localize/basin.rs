@@ -158,5 +158,12 @@ pub fn cost_basins(
         });
         out.push(BasinFrame { frame: k, argmin });
     }
+    if out.is_empty() {
+        return Err(LocalizeError::Config(format!(
+            "{}: none of the {} frames asked for has a ground-truth pose to sweep around",
+            seq.root.display(),
+            frames.len()
+        )));
+    }
     Ok(BasinReport::from_frames(name.to_string(), *basin, out))
 }
