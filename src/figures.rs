@@ -631,9 +631,8 @@ pub mod panels {
         let (lo, hi) = if lo <= hi { (lo, hi.max(lo + 1e-6)) } else { (0.0, 1.0) };
         let image = colorize(&values, na.max(1), lo, hi, colormap::intensity);
         let edges = |offs: &[f64], axis: usize| {
-            let (o0, o1) = (offs.first().copied().unwrap_or(-1.0), offs.last().copied().unwrap_or(1.0));
-            let half = if offs.len() > 1 { 0.5 * (o1 - o0) / (offs.len() - 1) as f64 } else { 0.5 };
-            (unit(axis, o0 - half), unit(axis, o1 + half))
+            let (e0, e1) = crate::localize::slices::cell_edges(offs);
+            (unit(axis, e0), unit(axis, e1))
         };
         let mut points = vec![(0.0, 0.0, "centre".to_string(), [255, 255, 255])];
         if let Some((pa, pb)) = prior {

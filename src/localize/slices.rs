@@ -43,6 +43,14 @@ pub fn offsets(half: f64, steps: usize) -> Vec<f64> {
     (0..steps).map(|k| -half + 2.0 * half * k as f64 / (steps - 1) as f64).collect()
 }
 
+/// The outer edges of the cells centred on evenly spaced `offsets` (half a spacing beyond the first and last), for
+/// drawing a 2-D slice as an image.
+pub fn cell_edges(offsets: &[f64]) -> (f64, f64) {
+    let (o0, o1) = (offsets.first().copied().unwrap_or(-1.0), offsets.last().copied().unwrap_or(1.0));
+    let half = if offsets.len() > 1 { 0.5 * (o1 - o0) / (offsets.len() - 1) as f64 } else { 0.5 };
+    (o0 - half, o1 + half)
+}
+
 /// Half-widths used by default: ±1 m and ±3° (the optimizer's box).
 pub fn default_half_widths() -> Vec6 {
     let r = 3f64.to_radians();

@@ -71,9 +71,8 @@ pub fn ui(state: &AppState, textures: &Textures, ui: &mut egui::Ui, cmds: &mut V
         for (k, (s2, tex)) in s.slices_2d.iter().zip(&textures.slices_2d).enumerate() {
             let (a, b) = s2.axes;
             let edges = |offs: &[f64], axis: usize| {
-                let (o0, o1) = (offs.first().copied().unwrap_or(-1.0), offs.last().copied().unwrap_or(1.0));
-                let half = if offs.len() > 1 { 0.5 * (o1 - o0) / (offs.len() - 1) as f64 } else { 0.5 };
-                (unit(axis, o0 - half), unit(axis, o1 + half))
+                let (e0, e1) = crate::localize::slices::cell_edges(offs);
+                (unit(axis, e0), unit(axis, e1))
             };
             let ((x0, x1), (y0, y1)) = (edges(&s2.offsets_a, a), edges(&s2.offsets_b, b));
             let (lo, hi) = s2
