@@ -4,7 +4,7 @@
 use crate::dataset::Sequence;
 use crate::map::{MapConfig, PoseSource, build_map};
 use crate::mesh::Tracer;
-use crate::patch::{PatchConfig, PatchRenderer};
+use crate::patch::{PatchConfig, PatchMethod, PatchRenderer};
 use crate::progress::{Progress, Silent};
 use crate::radar::{FilterConfig, PolarScan, correct_ranges, filter, preprocess};
 use crate::se3;
@@ -32,16 +32,19 @@ pub struct BenchReport {
     pub bvh_build_s_median: f64,
     pub bvh_memory_mb_median: f64,
     pub submap_triangles_median: usize,
+    /// Patch pixels per second, rasterized and traced one ray at a time (all threads).
     pub rays_per_s: f64,
+    pub rays_per_s_by_rays: f64,
     /// A 2048² float matmul on the model's device, the yardstick for the model's GFLOP/s.
     pub matmul_gflops: f64,
     pub inference: Vec<ModelTiming>,
     /// Localizing frames of a simulated repeat drive: the paper-faithful configuration (all 400 azimuths, the
     /// reference's IMFIL budget and scales) and the fast configuration, same model, same frames.
-    pub faithful: LocalizationTiming,
-    pub fast: LocalizationTiming,
+    /// None when the section was skipped (`--no-localization`).
+    pub faithful: Option<LocalizationTiming>,
+    pub fast: Option<LocalizationTiming>,
     /// `faithful.frame_median_s / fast.frame_median_s`.
-    pub fast_speedup: f64,
+    pub fast_speedup: Option<f64>,
     pub peak_memory_mb: f64,
 }
 
@@ -100,7 +103,12 @@ impl std::fmt::Display for BenchReport {
             "submaps: median {} triangles, BVH build {:.3} s, BVH memory {:.1} MB",
             self.submap_triangles_median, self.bvh_build_s_median, self.bvh_memory_mb_median
         )?;
-        writeln!(f, "patch tracing {:.2} Mrays/s", self.rays_per_s / 1e6)?;
+        writeln!(
+            f,
+            "patch pixels: {:.2} M/s rasterized, {:.2} M/s traced one ray at a time (all threads)",
+            self.rays_per_s / 1e6,
+            self.rays_per_s_by_rays / 1e6
+        )?;
         for m in &self.inference {
             writeln!(
                 f,
@@ -117,8 +125,11 @@ impl std::fmt::Display for BenchReport {
                 m.train_fraction_of_matmul
             )?;
         }
+        let (Some(faithful), Some(fast), Some(speedup)) = (&self.faithful, &self.fast, self.fast_speedup) else {
+            return write!(f, "localization: skipped\npeak memory {:.0} MB", self.peak_memory_mb);
+        };
         writeln!(f, "localization (fast model, frames of a simulated repeat drive; errors vs ground truth):")?;
-        for l in [&self.faithful, &self.fast] {
+        for l in [faithful, fast] {
             writeln!(
                 f,
                 "  {:<9} stride {:>2}, budget {:>3}: {} frames, median {:.2} s, p90 {:.2} s, {:.1} evaluations; per frame \
@@ -143,7 +154,7 @@ impl std::fmt::Display for BenchReport {
                 l.rmse[5]
             )?;
         }
-        writeln!(f, "  fast is {:.2}× faster than faithful (same run, same frames)", self.fast_speedup)?;
+        writeln!(f, "  fast is {:.2}× faster than faithful (same run, same frames)", speedup)?;
         write!(f, "peak memory {:.0} MB", self.peak_memory_mb)
     }
 }
@@ -177,7 +188,11 @@ pub fn peak_memory_mb() -> f64 {
 }
 
 /// Runs every benchmark in a temporary folder.
-pub fn run(progress: &dyn Progress) -> Result<BenchReport, Box<dyn std::error::Error + Send + Sync>> {
+/// Runs every section; `localization: false` skips the localization section (most of the run time).
+pub fn run(
+    progress: &dyn Progress,
+    localization: bool,
+) -> Result<BenchReport, Box<dyn std::error::Error + Send + Sync>> {
     let dir = std::env::temp_dir().join(format!("drlisa-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut cfg = SimConfig { route: Route::Suburbs, seed: 7, frames: 12, repeats: 1, ..SimConfig::default() };
@@ -226,25 +241,33 @@ pub fn run(progress: &dyn Progress) -> Result<BenchReport, Box<dyn std::error::E
     let poses = vec![t_rm; 400];
     let azimuths: Vec<f64> = (0..400).map(|i| i as f64 / 400.0 * std::f64::consts::TAU).collect();
     let renderer = PatchRenderer::new(&tracers[k], PatchConfig::default());
-    let t_scan = time_median(5, || {
+    let by_rays = PatchRenderer::new(&tracers[k], PatchConfig::default()).with_method(PatchMethod::RayByRay);
+    let t_scan = time_median(9, || {
         std::hint::black_box(renderer.render_scan(&poses, &azimuths));
+    });
+    let t_rays = time_median(5, || {
+        std::hint::black_box(by_rays.render_scan(&poses, &azimuths));
     });
     let t_serial = one.install(|| {
         time_median(2, || {
             for (p, a) in poses.iter().zip(&azimuths) {
-                std::hint::black_box(renderer.render(p, *a));
+                std::hint::black_box(by_rays.render(p, *a));
             }
         })
     });
     let rays = 400.0 * PatchConfig::default().pixels() as f64;
-    comparisons.push(Comparison {
-        what: "patches: one scan (400 × 61 × 61 rays)".into(),
-        unit: "s".into(),
-        value: t_scan,
-        baseline_name: "one ray at a time, 1 thread".into(),
-        baseline: t_serial,
-        speedup: t_serial / t_scan,
-    });
+    for (baseline_name, baseline) in
+        [("one ray at a time, all threads", t_rays), ("one ray at a time, 1 thread", t_serial)]
+    {
+        comparisons.push(Comparison {
+            what: "patches: one scan (400 × 61 × 61), rasterized".into(),
+            unit: "s".into(),
+            value: t_scan,
+            baseline_name: baseline_name.into(),
+            baseline,
+            speedup: baseline / t_scan,
+        });
+    }
 
     // Preprocessing a full-width scan (400 × 6848): corrections + filter, against a direct textbook convolution.
     progress.update("preprocessing", 3, 5);
@@ -327,16 +350,19 @@ pub fn run(progress: &dyn Progress) -> Result<BenchReport, Box<dyn std::error::E
     drop(_guard);
 
     // Localization: the same frames of the repeat drive in both configurations, started at ground truth.
-    progress.update("localization", 4, 5);
-    let repeat = dir.join("par").join(format!("{}-repeat1", cfg.prefix()));
-    let rseq = Sequence::open(&repeat)?;
-    let weights = crate::model::shipped_model()?;
-    let loaded = crate::model::load(&weights, device)?;
-    let faithful_cfg = crate::localize::LocalizeConfig::default();
-    let fast_cfg = crate::localize::LocalizeConfig { azimuth_stride: 4, ..faithful_cfg };
-    // Frame 2 starts at ground truth; 3.. are aligned (the faithful configuration is ≈2 min a frame here).
-    let faithful = localization_timing("faithful", &rseq, &dir.join("map"), &loaded, faithful_cfg, 2..5, progress)?;
-    let fast = localization_timing("fast", &rseq, &dir.join("map"), &loaded, fast_cfg, 2..5, progress)?;
+    let (mut faithful, mut fast) = (None, None);
+    if localization {
+        progress.update("localization", 4, 5);
+        let repeat = dir.join("par").join(format!("{}-repeat1", cfg.prefix()));
+        let rseq = Sequence::open(&repeat)?;
+        let weights = crate::model::shipped_model()?;
+        let loaded = crate::model::load(&weights, device)?;
+        let map = dir.join("map");
+        // Frame 2 starts at ground truth; 3.. are aligned (the faithful configuration is ≈1 min a frame here).
+        let (faithful_cfg, fast_cfg) = (faithful_config(), fast_config());
+        faithful = Some(localization_timing("faithful", &rseq, &map, &loaded, faithful_cfg, 2..5, progress)?);
+        fast = Some(localization_timing("fast", &rseq, &map, &loaded, fast_cfg, 2..5, progress)?);
+    }
     progress.update("done", 5, 5);
     let _ = std::fs::remove_dir_all(&dir);
     Ok(BenchReport {
@@ -347,13 +373,28 @@ pub fn run(progress: &dyn Progress) -> Result<BenchReport, Box<dyn std::error::E
         bvh_memory_mb_median,
         submap_triangles_median,
         rays_per_s: rays / t_scan,
+        rays_per_s_by_rays: rays / t_rays,
         matmul_gflops,
         inference,
-        fast_speedup: faithful.frame_median_s / fast.frame_median_s,
+        fast_speedup: match (&faithful, &fast) {
+            (Some(a), Some(b)) => Some(a.frame_median_s / b.frame_median_s),
+            _ => None,
+        },
         faithful,
         fast,
         peak_memory_mb: peak_memory_mb(),
     })
+}
+
+/// The paper-faithful localization configuration: all 400 azimuths, every pixel's ray traced on its own, the
+/// reference's IMFIL scales and budget.
+pub fn faithful_config() -> crate::localize::LocalizeConfig {
+    crate::localize::LocalizeConfig { patch_method: PatchMethod::RayByRay, ..Default::default() }
+}
+
+/// The fast configuration `drlisa bench` measures against it.
+pub fn fast_config() -> crate::localize::LocalizeConfig {
+    crate::localize::LocalizeConfig { azimuth_stride: 4, ..Default::default() }
 }
 
 /// Median seconds of one training step (forward, co-visibility loss, backward, AdamW) on the batch `x`.

@@ -293,6 +293,9 @@ struct BenchArgs {
     /// Also write the measurements as JSON to this file.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Skip the localization section (the faithful and fast configurations; most of the run time).
+    #[arg(long)]
+    no_localization: bool,
 }
 
 #[derive(Args, Debug)]
@@ -759,7 +762,7 @@ fn train(args: &TrainArgs) -> Result<()> {
 
 fn bench(args: &BenchArgs) -> Result<()> {
     let bar = Bar::new();
-    let report = drlisa::bench::run(&bar).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let report = drlisa::bench::run(&bar, !args.no_localization).map_err(|e| anyhow::anyhow!("{e}"))?;
     bar.0.finish_and_clear();
     println!("{report}");
     if let Some(path) = &args.json {

@@ -46,6 +46,8 @@ fn reconstructed_submaps_match_the_ground_truth_world() {
     let pcfg = PatchConfig::default();
     let (mut within, mut valid, mut spurious, mut empty_gt, mut holes) = (0usize, 0usize, 0usize, 0usize, 0usize);
     let mut radial = Vec::new();
+    // The rasterizing renderer against tracing every ray, on both meshes: (pixels compared, pixels off by > 1 mm).
+    let (mut compared, mut off) = (0usize, 0usize);
     for k in 0..map.vertices.len() {
         let t_wv = map.vertices[k].pose();
         let recon = map.load_mesh(map_dir.path(), k).unwrap();
@@ -62,6 +64,12 @@ fn reconstructed_submaps_match_the_ground_truth_world() {
             for i in (0..400).step_by(8) {
                 let az = i as f64 / 400.0 * std::f64::consts::TAU;
                 let (a, b) = (rr.render(&t_rm, az), rg.render(&t_rm, az));
+                if i % 40 == 0 {
+                    for (fast, by_rays) in [(&a, rr.render_by_rays(&t_rm, az)), (&b, rg.render_by_rays(&t_rm, az))] {
+                        compared += fast.len();
+                        off += fast.iter().zip(&by_rays).filter(|(x, y)| (*x - *y).abs() > 1e-3).count();
+                    }
+                }
                 for (x, y) in a.iter().zip(&b) {
                     if *y > 0.0 {
                         valid += 1;
@@ -92,6 +100,9 @@ fn reconstructed_submaps_match_the_ground_truth_world() {
         q(0.9),
         100.0 * spurious as f64 / empty_gt.max(1) as f64
     );
+    println!("rasterized patches vs ray tracing: {off} of {compared} pixels differ by more than 1 mm");
+    // Rays that graze a crack between triangles can fall either way with different rounding; nothing else may.
+    assert!(compared > 100_000 && off as f64 <= 1e-4 * compared as f64, "{off} of {compared} pixels differ");
     assert!(valid > 10_000);
     // The issue aims at 90 %; this reconstruction reaches about 80 % (see the note on issue #4), guarded here.
     assert!(frac > 0.75, "only {:.1} % of patch pixels agree within 0.2 m", 100.0 * frac);

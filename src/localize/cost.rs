@@ -181,7 +181,7 @@ impl<'a> ScanCost<'a> {
             (patch.min_range_m, patch.max_range_m) = (near, far);
         }
         ScanCost {
-            renderer: PatchRenderer::new(tracer, patch),
+            renderer: PatchRenderer::new(tracer, patch).with_method(config.patch_method),
             model: &loaded.model,
             device: loaded.vs.device(),
             scan,

@@ -110,6 +110,9 @@ pub struct LocalizeConfig {
     /// Near and far range limits of the range patches instead of the model file's (7 m, 120 m), m. A debugging
     /// knob: the model saw its own limits in training. Default None.
     pub patch_range_m: Option<[f32; 2]>,
+    /// How patches are computed: rasterized per patch (default) or traced ray by ray (the paper-faithful
+    /// reference; same ranges, slower).
+    pub patch_method: crate::patch::PatchMethod,
 }
 
 impl Default for LocalizeConfig {
@@ -128,6 +131,7 @@ impl Default for LocalizeConfig {
             covariance: true,
             filter: None,
             patch_range_m: None,
+            patch_method: crate::patch::PatchMethod::default(),
         }
     }
 }

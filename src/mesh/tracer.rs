@@ -1,10 +1,17 @@
-//! Closest-hit ray casting on an obvhs compressed-wide BVH. One tracer per mesh, built once, shared (it is
-//! plain data) by the patch renderer and the simulator, and traced in parallel with rayon.
+//! Closest-hit ray casting on an obvhs compressed-wide BVH, and volume queries (which triangles may lie inside a
+//! convex region) on the binary BVH it is built from. One tracer per mesh, built once, shared (it is plain data)
+//! by the patch renderer and the simulator, and traced in parallel with rayon.
 
 use super::TriangleMesh;
 use glam::Vec3A;
-use obvhs::{BvhBuildParams, cwbvh::CwBvh, cwbvh::builder::build_cwbvh_from_tris, ray::Ray, ray::RayHit};
+use obvhs::{
+    BvhBuildParams, aabb::Aabb, bvh2::Bvh2, bvh2::reinsertion::ReinsertionOptimizer, cwbvh::CwBvh,
+    cwbvh::bvh2_to_cwbvh::bvh2_to_cwbvh, ploc::PlocBuilder, ray::Ray, ray::RayHit, triangle::Triangle,
+};
 use std::time::Duration;
+
+/// Most triangles in a leaf of the binary BVH used for volume queries.
+const LEAF_TRIANGLES: u32 = 4;
 
 /// The closest surface along a ray.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -19,37 +26,80 @@ pub struct Hit {
 pub struct Tracer {
     bvh: CwBvh,
     /// Triangles in BVH leaf order, so a leaf's primitive id indexes them directly.
-    tris: Vec<obvhs::triangle::Triangle>,
+    tris: Vec<Triangle>,
+    /// The binary BVH the wide one was converted from, kept for volume queries (its nodes hold plain boxes).
+    bvh2: Bvh2,
+    /// Triangles in the binary BVH's leaf order.
+    tris2: Vec<Triangle>,
     triangle_count: usize,
     /// Time the BVH build took.
     pub build_time: Duration,
 }
 
 impl Tracer {
-    /// Builds the BVH (obvhs' medium-quality PLOC build, parallel).
+    /// Builds the BVH: obvhs' medium-quality PLOC build (parallel) and reinsertion pass into a binary BVH, then
+    /// the wide BVH from it — what `build_cwbvh_from_tris` does, keeping the binary one.
     pub fn new(mesh: &TriangleMesh) -> Tracer {
         let start = std::time::Instant::now();
-        let input: Vec<obvhs::triangle::Triangle> = (0..mesh.triangles.len())
+        let input: Vec<Triangle> = (0..mesh.triangles.len())
             .map(|k| {
                 let [a, b, c] = mesh.triangle(k);
-                obvhs::triangle::Triangle { v0: a.into(), v1: b.into(), v2: c.into() }
+                Triangle { v0: a.into(), v1: b.into(), v2: c.into() }
             })
             .collect();
-        let mut core = Duration::default();
-        let bvh = build_cwbvh_from_tris(&input, BvhBuildParams::medium_build(), &mut core);
+        let params = BvhBuildParams::medium_build();
+        let mut bvh2 = PlocBuilder::with_capacity(input.len()).build(
+            params.ploc_search_distance,
+            &input,
+            (0..input.len() as u32).collect(),
+            params.sort_precision,
+            params.search_depth_threshold,
+        );
+        ReinsertionOptimizer::default().run(&mut bvh2, params.reinsertion_batch_ratio, None);
+        let bvh = bvh2_to_cwbvh(&bvh2, params.max_prims_per_leaf.clamp(1, 3), true, false);
+        // Volume queries visit whole leaves: a few triangles a leaf quarters the nodes (and their cache misses).
+        obvhs::bvh2::leaf_collapser::collapse(&mut bvh2, LEAF_TRIANGLES, params.collapse_traversal_cost);
         let tris = bvh.primitive_indices.iter().map(|&i| input[i as usize]).collect();
-        Tracer { bvh, tris, triangle_count: input.len(), build_time: start.elapsed() }
+        let tris2 = bvh2.primitive_indices.iter().map(|&i| input[i as usize]).collect();
+        Tracer { bvh, tris, bvh2, tris2, triangle_count: input.len(), build_time: start.elapsed() }
     }
 
     pub fn triangle_count(&self) -> usize {
         self.triangle_count
     }
 
-    /// Bytes held by the BVH and its triangles.
+    /// Bytes held by both BVHs and their triangles.
     pub fn memory_bytes(&self) -> usize {
         self.bvh.nodes.len() * std::mem::size_of::<obvhs::cwbvh::node::CwBvhNode>()
             + self.bvh.primitive_indices.len() * 4
-            + self.tris.len() * std::mem::size_of::<obvhs::triangle::Triangle>()
+            + self.bvh2.nodes.len() * std::mem::size_of::<obvhs::bvh2::node::Bvh2Node>()
+            + self.bvh2.primitive_indices.len() * 4
+            + (self.tris.len() + self.tris2.len()) * std::mem::size_of::<Triangle>()
+    }
+
+    /// Calls `visit` with every triangle in a leaf whose box `overlaps` accepts, descending only into nodes whose
+    /// boxes it accepts: a volume query (`overlaps` must be conservative — never reject a box that holds part of
+    /// the volume).
+    pub fn for_each_triangle_in(&self, overlaps: impl Fn(&Aabb) -> bool, mut visit: impl FnMut(&Triangle)) {
+        let nodes = &self.bvh2.nodes;
+        if nodes.is_empty() {
+            return;
+        }
+        let mut stack: Vec<u32> = Vec::with_capacity(64);
+        stack.push(0);
+        while let Some(i) = stack.pop() {
+            let node = &nodes[i as usize];
+            if !overlaps(node.aabb()) {
+                continue;
+            }
+            let first = node.first_index as usize;
+            if node.is_leaf() {
+                self.tris2[first..first + node.prim_count as usize].iter().for_each(&mut visit);
+            } else {
+                stack.push(first as u32 + 1);
+                stack.push(first as u32);
+            }
+        }
     }
 
     /// The closest hit with `tmin ≤ t ≤ tmax` along `origin + t·dir` (`dir` unit length, so `t` is metres).
@@ -74,11 +124,11 @@ impl Tracer {
 /// Barycentric slack that closes the cracks between triangles sharing an edge: obvhs' own Möller–Trumbore test
 /// can let a ray that runs exactly along a shared edge miss both triangles, which axis-aligned synthetic scenes
 /// hit systematically. Overlapping by a hair is harmless for closest-hit queries.
-const EDGE_SLACK: f32 = 1e-6;
+pub(crate) const EDGE_SLACK: f32 = 1e-6;
 
 /// Möller–Trumbore ray/triangle intersection, two-sided, with [`EDGE_SLACK`]; `f32::INFINITY` on a miss.
 #[inline(always)]
-fn intersect(tri: &obvhs::triangle::Triangle, ray: &Ray) -> f32 {
+fn intersect(tri: &Triangle, ray: &Ray) -> f32 {
     let e1 = tri.v1 - tri.v0;
     let e2 = tri.v2 - tri.v0;
     let p = ray.direction.cross(e2);

@@ -16,6 +16,12 @@
 //!
 //! A pixel holds the Euclidean distance to the closest mesh hit. Hits nearer than `min_range_m` are passed through
 //! (the ray continues to farther surfaces); hits beyond `max_range_m` and misses give 0.
+//!
+//! Patches are rendered by [`raster`] (one frustum-culled BVH descent per patch, each triangle tested against the
+//! pixels it can cover); [`PatchRenderer::render_into_by_rays`] traces every pixel's ray on its own and is the
+//! reference it is tested and benchmarked against.
+
+pub mod raster;
 
 use crate::mesh::Tracer;
 use glam::{DMat3, DMat4, DVec3, Mat3A, Vec3A};
@@ -127,16 +133,40 @@ impl PatchStack {
     }
 }
 
+/// How patches are computed. Both give the same ranges (up to rays grazing cracks between triangles).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PatchMethod {
+    /// One frustum-culled BVH descent per patch, each triangle tested against the pixels it can cover. Default.
+    #[default]
+    Raster,
+    /// Every pixel's ray traced on its own (the plain approach, and the reference).
+    RayByRay,
+}
+
 /// Renders range patches from one submap's tracer.
 pub struct PatchRenderer<'a> {
     tracer: &'a Tracer,
     config: PatchConfig,
     local: Vec<Vec3A>,
+    raster: raster::Raster,
+    method: PatchMethod,
 }
 
 impl<'a> PatchRenderer<'a> {
     pub fn new(tracer: &'a Tracer, config: PatchConfig) -> PatchRenderer<'a> {
-        PatchRenderer { tracer, local: config.local_directions(), config }
+        PatchRenderer {
+            tracer,
+            local: config.local_directions(),
+            raster: raster::Raster::new(&config),
+            config,
+            method: PatchMethod::default(),
+        }
+    }
+
+    /// The same renderer computing patches by `method`.
+    pub fn with_method(self, method: PatchMethod) -> PatchRenderer<'a> {
+        PatchRenderer { method, ..self }
     }
 
     pub fn config(&self) -> &PatchConfig {
@@ -145,10 +175,18 @@ impl<'a> PatchRenderer<'a> {
 
     /// Renders the patch of the beam at `azimuth_rad` for the radar pose `t_rm` (map → radar) into `out`.
     pub fn render_into(&self, t_rm: &DMat4, azimuth_rad: f64, out: &mut [f32]) {
-        let t_mr = crate::se3::inverse(t_rm);
-        let origin: Vec3A = t_mr.col(3).truncate().as_vec3().into();
-        let rz = DMat3::from_rotation_z(azimuth_rad);
-        let m = Mat3A::from((crate::se3::rotation(&t_mr) * rz).as_mat3());
+        match self.method {
+            PatchMethod::Raster => {
+                let (origin, beam) = beam_frame(t_rm, azimuth_rad);
+                self.raster.render(self.tracer, origin, beam, out);
+            }
+            PatchMethod::RayByRay => self.render_into_by_rays(t_rm, azimuth_rad, out),
+        }
+    }
+
+    /// The same patch by tracing each pixel's ray on its own: the reference for [`Self::render_into`].
+    pub fn render_into_by_rays(&self, t_rm: &DMat4, azimuth_rad: f64, out: &mut [f32]) {
+        let (origin, m) = beam_frame(t_rm, azimuth_rad);
         let (tmin, tmax) = (self.config.min_range_m, self.config.max_range_m);
         for (px, d) in out.iter_mut().zip(&self.local) {
             *px = self.tracer.closest_hit(origin, m * *d, tmin, tmax).map_or(0.0, |h| h.t);
@@ -159,6 +197,13 @@ impl<'a> PatchRenderer<'a> {
     pub fn render(&self, t_rm: &DMat4, azimuth_rad: f64) -> Vec<f32> {
         let mut out = vec![0.0; self.config.pixels()];
         self.render_into(t_rm, azimuth_rad, &mut out);
+        out
+    }
+
+    /// One patch, traced ray by ray.
+    pub fn render_by_rays(&self, t_rm: &DMat4, azimuth_rad: f64) -> Vec<f32> {
+        let mut out = vec![0.0; self.config.pixels()];
+        self.render_into_by_rays(t_rm, azimuth_rad, &mut out);
         out
     }
 
@@ -173,6 +218,14 @@ impl<'a> PatchRenderer<'a> {
             .for_each(|(out, (t, &a))| self.render_into(t, a, out));
         PatchStack { size: self.config.size, ranges }
     }
+}
+
+/// The sensor position in the map frame and the rotation from the beam frame of `azimuth_rad` to the map frame.
+fn beam_frame(t_rm: &DMat4, azimuth_rad: f64) -> (Vec3A, Mat3A) {
+    let t_mr = crate::se3::inverse(t_rm);
+    let origin: Vec3A = t_mr.col(3).truncate().as_vec3().into();
+    let rz = DMat3::from_rotation_z(azimuth_rad);
+    (origin, Mat3A::from((crate::se3::rotation(&t_mr) * rz).as_mat3()))
 }
 
 #[cfg(test)]
