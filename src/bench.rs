@@ -53,6 +53,10 @@ pub struct BenchReport {
 pub struct LocalizationTiming {
     pub name: String,
     pub azimuth_stride: usize,
+    /// The coarse first stage, if any.
+    pub coarse: Option<crate::localize::CoarseStage>,
+    /// How patches were computed.
+    pub patch_method: PatchMethod,
     pub budget: usize,
     pub frames: usize,
     pub frame_median_s: f64,
@@ -130,12 +134,19 @@ impl std::fmt::Display for BenchReport {
         };
         writeln!(f, "localization (fast model, frames of a simulated repeat drive; errors vs ground truth):")?;
         for l in [faithful, fast] {
+            let coarse = l.coarse.map_or(String::new(), |c| {
+                format!(
+                    ", after IMFIL scales ≤ {} at azimuth stride {} (≤ {} evaluations)",
+                    c.last_scale, c.azimuth_stride, c.budget
+                )
+            });
             writeln!(
                 f,
-                "  {:<9} stride {:>2}, budget {:>3}: {} frames, median {:.2} s, p90 {:.2} s, {:.1} evaluations; per frame \
-                 render {:.2} s, inference {:.2} s, residual {:.3} s, optimizer {:.3} s; RMSE x {:.3} y {:.3} z {:.3} m, \
-                 roll {:.3} pitch {:.3} yaw {:.3}°",
+                "  {:<9} {:?} patches, azimuth stride {}{coarse}, budget {}: {} frames, median {:.2} s, p90 {:.2} s, \
+                 {:.1} evaluations; per frame render {:.2} s, inference {:.2} s, residual {:.3} s, optimizer {:.3} s; \
+                 RMSE x {:.3} y {:.3} z {:.3} m, roll {:.3} pitch {:.3} yaw {:.3}°",
                 l.name,
+                l.patch_method,
                 l.azimuth_stride,
                 l.budget,
                 l.frames,
@@ -154,6 +165,12 @@ impl std::fmt::Display for BenchReport {
                 l.rmse[5]
             )?;
         }
+        let ratio: Vec<String> = ["x", "y", "z", "roll", "pitch", "yaw"]
+            .iter()
+            .zip(fast.rmse.iter().zip(&faithful.rmse))
+            .map(|(n, (a, b))| format!("{n} {:.2}", a / b))
+            .collect();
+        writeln!(f, "  RMSE fast / faithful (same frames): {}", ratio.join(", "))?;
         writeln!(f, "  fast is {:.2}× faster than faithful (same run, same frames)", speedup)?;
         write!(f, "peak memory {:.0} MB", self.peak_memory_mb)
     }
@@ -358,10 +375,10 @@ pub fn run(
         let weights = crate::model::shipped_model()?;
         let loaded = crate::model::load(&weights, device)?;
         let map = dir.join("map");
-        // Frame 2 starts at ground truth; 3.. are aligned (the faithful configuration is ≈1 min a frame here).
+        // Frame 2 starts at ground truth; 3..7 are aligned (the faithful configuration is ≈45 s a frame here).
         let (faithful_cfg, fast_cfg) = (faithful_config(), fast_config());
-        faithful = Some(localization_timing("faithful", &rseq, &map, &loaded, faithful_cfg, 2..5, progress)?);
-        fast = Some(localization_timing("fast", &rseq, &map, &loaded, fast_cfg, 2..5, progress)?);
+        faithful = Some(localization_timing("faithful", &rseq, &map, &loaded, faithful_cfg, 2..7, progress)?);
+        fast = Some(localization_timing("fast", &rseq, &map, &loaded, fast_cfg, 2..7, progress)?);
     }
     progress.update("done", 5, 5);
     let _ = std::fs::remove_dir_all(&dir);
@@ -392,9 +409,14 @@ pub fn faithful_config() -> crate::localize::LocalizeConfig {
     crate::localize::LocalizeConfig { patch_method: PatchMethod::RayByRay, ..Default::default() }
 }
 
-/// The fast configuration `drlisa bench` measures against it.
+/// The fast configuration `drlisa bench` measures against it: rasterized patches; IMFIL's scales 1–3 on every
+/// 32nd azimuth (≤ 40 evaluations), the finer scales on every 8th, same total budget.
 pub fn fast_config() -> crate::localize::LocalizeConfig {
-    crate::localize::LocalizeConfig { azimuth_stride: 4, ..Default::default() }
+    crate::localize::LocalizeConfig {
+        azimuth_stride: 8,
+        coarse: Some(crate::localize::CoarseStage { azimuth_stride: 32, last_scale: 3, budget: 40 }),
+        ..Default::default()
+    }
 }
 
 /// Median seconds of one training step (forward, co-visibility loss, backward, AdamW) on the batch `x`.
@@ -438,6 +460,8 @@ fn localization_timing(
     Ok(LocalizationTiming {
         name: name.into(),
         azimuth_stride: cfg.azimuth_stride,
+        coarse: cfg.coarse,
+        patch_method: cfg.patch_method,
         budget: cfg.imfil.budget,
         frames: aligned.len(),
         frame_median_s: median(times.clone()),

@@ -254,6 +254,13 @@ struct LocalizeArgs {
     /// Use every n-th azimuth in the cost (1 = all of them, the paper).
     #[arg(long, default_value_t = 1)]
     azimuth_stride: usize,
+    /// Run IMFIL's coarse scales first on every STRIDE-th azimuth, up to scale LAST_SCALE (default 3) with at
+    /// most BUDGET evaluations (default 40, out of --budget), then the finer scales on --azimuth-stride's.
+    #[arg(long, value_name = "STRIDE[:LAST_SCALE[:BUDGET]]")]
+    coarse: Option<drlisa::localize::CoarseStage>,
+    /// Patches by tracing every pixel's ray on its own (the plain reference) instead of rasterizing them.
+    #[arg(long)]
+    ray_by_ray: bool,
     /// Prior weight λ (tracking).
     #[arg(long, default_value_t = 2.5)]
     lambda: f64,
@@ -889,6 +896,10 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
     if args.config.is_none() {
         cfg.imfil.budget = args.budget;
         cfg.azimuth_stride = args.azimuth_stride;
+        cfg.coarse = args.coarse;
+        if args.ray_by_ray {
+            cfg.patch_method = drlisa::patch::PatchMethod::RayByRay;
+        }
         cfg.prior.lambda = args.lambda;
         cfg.prior.sigma_m = parse_list::<3>(&args.sigma_m, "--sigma-m")?;
         cfg.prior.sigma_deg = parse_list::<3>(&args.sigma_deg, "--sigma-deg")?;

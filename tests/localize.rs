@@ -164,6 +164,32 @@ fn drlisa_lowers_the_cost_and_stays_near_the_truth() {
 }
 
 #[test]
+fn the_coarse_stage_runs_first_on_fewer_azimuths_and_never_ends_above_the_prior() {
+    let s = common::small_world();
+    let seq = Sequence::open(&s.out.repeats[0]).unwrap();
+    let mut maps = MapContext::open(&s.map_dir).unwrap();
+    let loaded = drlisa::model::load(&model_path(), tch::Device::Cpu).unwrap();
+    let coarse = drlisa::localize::CoarseStage { azimuth_stride: 80, last_scale: 2, budget: 14 };
+    let mut cfg = LocalizeConfig { azimuth_stride: 40, coarse: Some(coarse), ..LocalizeConfig::default() };
+    cfg.imfil.budget = 30;
+    let records =
+        localize_sequence(&seq, &mut maps, Some(&loaded), cfg, 2..4, InitialPose::GroundTruth, &Silent).unwrap();
+    let r = &records[1];
+    // Coarse ≤ 14 (+ a line search), 2 fine evaluations at the prior and the coarse estimate, then the rest.
+    assert!(r.evaluations > 14 && r.evaluations <= 30 + 12, "{} evaluations", r.evaluations);
+    // Both costs are on the fine stride's azimuths, and the fine stage starts from the better of the two.
+    assert!(r.cost_final <= r.cost_prior, "cost rose: {} → {}", r.cost_prior, r.cost_final);
+    assert!(r.coverage_prior.active_fraction > 0.0 && r.coverage_final.active_fraction > 0.0);
+    let e = r.error.unwrap();
+    assert!(e[..3].iter().all(|v| v.abs() < 0.5) && e[3..].iter().all(|v| v.abs() < 2.0), "{e:?}");
+    // A coarse stage that leaves the fine stage no scale is refused.
+    let bad = LocalizeConfig { coarse: Some(drlisa::localize::CoarseStage { last_scale: 8, ..coarse }), ..cfg };
+    assert!(bad.validate().unwrap_err().contains("last scale"));
+    assert!("16:3:40".parse::<drlisa::localize::CoarseStage>().unwrap() == drlisa::localize::CoarseStage::default());
+    assert!("16:x".parse::<drlisa::localize::CoarseStage>().unwrap_err().contains("STRIDE[:LAST_SCALE[:BUDGET]]"));
+}
+
+#[test]
 fn bad_cases_are_flagged_not_crashes() {
     let s = common::small_world();
     let dir = tempfile::tempdir().unwrap();

@@ -14,6 +14,6 @@ pub mod tracker;
 pub use cost::{EvalTimes, Evaluation, MeasuredScan, Prior, ScanCost};
 pub use imfil::{ImfilOptions, ImfilResult, minimize};
 pub use tracker::{
-    FrameRecord, FrameStatus, InitialPose, LocalizeConfig, LocalizeError, MapContext, Method, TrackState, Tracker,
-    localize_sequence,
+    CoarseStage, FrameRecord, FrameStatus, InitialPose, LocalizeConfig, LocalizeError, MapContext, Method, TrackState,
+    Tracker, localize_sequence,
 };

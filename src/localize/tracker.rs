@@ -81,6 +81,49 @@ impl Default for GatingConfig {
     }
 }
 
+/// A coarse first stage of the optimization: IMFIL's coarsest scales on a sparser set of azimuths, then the
+/// remaining scales on the full stride's, starting where the coarse stage ended. A large stencil only needs the
+/// cost's broad shape, which a few dozen azimuths give; the fine scales resolve centimetres and want them all.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct CoarseStage {
+    /// Every n-th azimuth at the coarse scales. Default 16.
+    pub azimuth_stride: usize,
+    /// The coarse stage runs IMFIL's scales `scale_start..=last_scale`, the fine stage the rest. Default 3
+    /// (stencils down to ⅛ of the box: ±25 cm, ±0.75°).
+    pub last_scale: i32,
+    /// Most evaluations of the coarse stage; the fine stage gets what is left of the budget (at least one
+    /// stencil). Default 40.
+    pub budget: usize,
+}
+
+impl Default for CoarseStage {
+    fn default() -> Self {
+        CoarseStage { azimuth_stride: 16, last_scale: 3, budget: 40 }
+    }
+}
+
+impl std::str::FromStr for CoarseStage {
+    type Err = String;
+
+    /// `STRIDE[:LAST_SCALE[:BUDGET]]`, e.g. `16:3:40`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let parts: Vec<&str> = s.split(':').collect();
+        let bad = || format!("`{s}`: expected STRIDE[:LAST_SCALE[:BUDGET]], e.g. 16:3:40");
+        if parts.is_empty() || parts.len() > 3 {
+            return Err(bad());
+        }
+        let mut c = CoarseStage { azimuth_stride: parts[0].trim().parse().map_err(|_| bad())?, ..Default::default() };
+        if let Some(k) = parts.get(1) {
+            c.last_scale = k.trim().parse().map_err(|_| bad())?;
+        }
+        if let Some(b) = parts.get(2) {
+            c.budget = b.trim().parse().map_err(|_| bad())?;
+        }
+        Ok(c)
+    }
+}
+
 /// Everything `drlisa localize` can tune; defaults are the paper's / the reference's.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -113,6 +156,8 @@ pub struct LocalizeConfig {
     /// How patches are computed: rasterized per patch (default) or traced ray by ray (the paper-faithful
     /// reference; same ranges, slower).
     pub patch_method: crate::patch::PatchMethod,
+    /// A coarse first optimization stage on fewer azimuths. Default None (one stage, as the paper).
+    pub coarse: Option<CoarseStage>,
 }
 
 impl Default for LocalizeConfig {
@@ -132,6 +177,7 @@ impl Default for LocalizeConfig {
             filter: None,
             patch_range_m: None,
             patch_method: crate::patch::PatchMethod::default(),
+            coarse: None,
         }
     }
 }
@@ -147,6 +193,17 @@ impl LocalizeConfig {
         }
         if self.imfil.budget == 0 {
             return Err("the IMFIL budget must be at least 1 evaluation".into());
+        }
+        if let Some(c) = self.coarse {
+            if c.azimuth_stride == 0 || c.budget == 0 {
+                return Err("the coarse stage's azimuth stride and budget must be at least 1".into());
+            }
+            if !(self.imfil.scale_start..self.imfil.scale_depth).contains(&c.last_scale) {
+                return Err(format!(
+                    "the coarse stage's last scale {} must lie in IMFIL's scales {}..{} and leave the fine stage one",
+                    c.last_scale, self.imfil.scale_start, self.imfil.scale_depth
+                ));
+            }
         }
         if let Some([near, far]) = self.patch_range_m
             && !(near >= 0.0 && far > near)
@@ -219,6 +276,44 @@ pub struct FrameTimes {
     pub frame_s: f64,
     /// Time the optimizer waited for the viewer's jobs (see `Tracker::set_pause`).
     pub paused_s: f64,
+}
+
+/// J(ε) = J_radar + prior on one optimization stage's azimuths, timing every evaluation, waiting while the
+/// tracker is paused and giving up (∞) once it is cancelled; the full stride's evaluations also record the
+/// prediction's coverage for the gating.
+struct Objective<'c, 'a> {
+    cost: &'c ScanCost<'a>,
+    record_coverage: bool,
+    active_level: f32,
+    times: &'c RefCell<EvalTimes>,
+    coverage: &'c RefCell<Vec<(Vec6, Coverage)>>,
+    paused: &'c std::cell::Cell<f64>,
+    cancel: Option<std::sync::Arc<crate::progress::CancelFlag>>,
+    pause: Option<std::sync::Arc<crate::progress::CancelFlag>>,
+}
+
+impl Objective<'_, '_> {
+    fn eval(&self, x: &[f64]) -> f64 {
+        let is_set = |f: &Option<std::sync::Arc<crate::progress::CancelFlag>>| f.as_ref().is_some_and(|c| c.is_set());
+        let waited = Instant::now();
+        while is_set(&self.pause) && !is_set(&self.cancel) {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        self.paused.set(self.paused.get() + waited.elapsed().as_secs_f64());
+        if is_set(&self.cancel) {
+            return f64::INFINITY;
+        }
+        let eps: Vec6 = std::array::from_fn(|j| x[j]);
+        let (_, pred, mut t) = self.cost.predict(&self.cost.pose(&eps));
+        let tr = Instant::now();
+        let radar = self.cost.residual(&pred);
+        if self.record_coverage {
+            self.coverage.borrow_mut().push((eps, prediction_coverage(self.cost, &pred, self.active_level)));
+        }
+        t.residual_s = tr.elapsed().as_secs_f64();
+        *self.times.borrow_mut() += t;
+        radar + self.cost.prior.cost(&eps)
+    }
 }
 
 /// Prediction coverage of one evaluation, for gating.
@@ -565,35 +660,72 @@ impl<'a> Tracker<'a> {
             return Ok(());
         }
         let tracer = maps.tracer(rec.vertex)?;
-        let mut cost = ScanCost::new(tracer, loaded, &scan, *prior, &self.config);
-        cost.prior.lambda = self.lambda();
+        let lambda = self.lambda();
+        let stage_cost = |config: &LocalizeConfig| {
+            let mut cost = ScanCost::new(tracer, loaded, &scan, *prior, config);
+            cost.prior.lambda = lambda;
+            cost
+        };
+        let cost = stage_cost(&self.config);
         let gating = self.config.gating;
         let times = RefCell::new(EvalTimes::default());
         let coverage: RefCell<Vec<(Vec6, Coverage)>> = RefCell::new(Vec::new());
         let (cancel, pause) = (self.cancel.clone(), self.pause.clone());
         let paused = std::cell::Cell::new(0.0);
-        let f = |x: &[f64]| -> f64 {
-            let is_set =
-                |f: &Option<std::sync::Arc<crate::progress::CancelFlag>>| f.as_ref().is_some_and(|c| c.is_set());
-            let waited = Instant::now();
-            while is_set(&pause) && !is_set(&cancel) {
-                std::thread::sleep(std::time::Duration::from_millis(5));
-            }
-            paused.set(paused.get() + waited.elapsed().as_secs_f64());
-            if is_set(&cancel) {
-                return f64::INFINITY;
-            }
-            let eps: Vec6 = std::array::from_fn(|j| x[j]);
-            let (_, pred, mut t) = cost.predict(&cost.pose(&eps));
-            let tr = Instant::now();
-            let radar = cost.residual(&pred);
-            coverage.borrow_mut().push((eps, prediction_coverage(&cost, &pred, gating.active_level)));
-            t.residual_s = tr.elapsed().as_secs_f64();
-            *times.borrow_mut() += t;
-            radar + cost.prior.cost(&eps)
+        let objective = |cost, record_coverage| Objective {
+            cost,
+            record_coverage,
+            active_level: gating.active_level,
+            times: &times,
+            coverage: &coverage,
+            paused: &paused,
+            cancel: cancel.clone(),
+            pause: pause.clone(),
         };
         let (lo, hi) = self.config.bounds();
-        let result = minimize(f, &[0.0; 6], &lo, &hi, &self.config.imfil).map_err(LocalizeError::Config)?;
+        let imfil = self.config.imfil;
+        let (result, cost_prior) = match self.config.coarse {
+            None => {
+                let f = objective(&cost, true);
+                let r = minimize(|x| f.eval(x), &[0.0; 6], &lo, &hi, &imfil).map_err(LocalizeError::Config)?;
+                let prior_value = r.history.first().map_or(f64::NAN, |h| h.1);
+                (r, prior_value)
+            }
+            Some(c) => {
+                let coarse_cost = stage_cost(&LocalizeConfig { azimuth_stride: c.azimuth_stride, ..self.config });
+                let coarse_opt = ImfilOptions { scale_depth: c.last_scale, budget: c.budget, ..imfil };
+                let coarse_f = objective(&coarse_cost, false);
+                let coarse =
+                    minimize(|x| coarse_f.eval(x), &[0.0; 6], &lo, &hi, &coarse_opt).map_err(LocalizeError::Config)?;
+                // On the full stride's azimuths the coarse estimate can be worse than the prior (the sparse cost
+                // is noisier): the fine stage starts from whichever of the two is better there.
+                let fine_f = objective(&cost, true);
+                let zero = vec![0.0; 6];
+                let known = [(zero.clone(), fine_f.eval(&zero)), (coarse.x.clone(), fine_f.eval(&coarse.x))];
+                let start = if known[1].1 < known[0].1 { &known[1] } else { &known[0] };
+                let repeats = std::cell::Cell::new(0);
+                let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(a, b)| (a - b).abs() < 1e-12);
+                let fine_eval = |x: &[f64]| match known.iter().find(|(p, _)| same(p, x)) {
+                    Some((_, v)) => {
+                        repeats.set(repeats.get() + 1);
+                        *v
+                    }
+                    None => fine_f.eval(x),
+                };
+                let left = imfil.budget.saturating_sub(coarse.evaluations + 2).max(13);
+                let fine_opt = ImfilOptions { scale_start: c.last_scale + 1, budget: left, ..imfil };
+                let mut fine = minimize(fine_eval, &start.0, &lo, &hi, &fine_opt).map_err(LocalizeError::Config)?;
+                fine.evaluations += coarse.evaluations + 2 - repeats.get();
+                fine.cache_hits += coarse.cache_hits + repeats.get();
+                fine.iterations += coarse.iterations;
+                for (x, v) in &known {
+                    if !fine.history.iter().any(|h| same(&h.0, x)) {
+                        fine.history.push((x.clone(), *v));
+                    }
+                }
+                (fine, known[0].1)
+            }
+        };
         if self.cancelled() {
             return Err(Cancelled.into());
         }
@@ -601,12 +733,14 @@ impl<'a> Tracker<'a> {
         rec.times.paused_s = paused.get();
         rec.evaluations = result.evaluations;
         rec.cache_hits = result.cache_hits;
-        rec.cost_prior = result.history.first().map_or(f64::NAN, |h| h.1);
+        rec.cost_prior = cost_prior;
         rec.cost_final = result.f;
         let eps: Vec6 = std::array::from_fn(|j| result.x[j]);
         rec.eps = eps;
         let cov = coverage.borrow();
-        let find = |e: &Vec6| cov.iter().find(|(x, _)| x == e).map(|c| c.1).unwrap_or_default();
+        // The optimizer hands back its points through the unit box: equal up to rounding.
+        let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(a, b)| (a - b).abs() < 1e-12);
+        let find = |e: &Vec6| cov.iter().find(|(x, _)| same(x, e)).map(|c| c.1).unwrap_or_default();
         rec.coverage_prior = find(&[0.0; 6]);
         rec.coverage_final = find(&eps);
         if !rec.cost_prior.is_finite() || rec.cost_prior >= f64::MAX / 8.0 {
