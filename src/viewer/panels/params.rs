@@ -1,7 +1,9 @@
-//! The parameter panel: prior σ and λ, IMFIL budget and scales, azimuth stride, filter σ, z_q and range crop,
-//! patch range limits, preview and slice sampling.
+//! The parameter panel: prior σ and λ, IMFIL budget and scales, azimuth stride and the coarse stage, filter σ,
+//! z_q and range crop, patch range limits and method, preview and slice sampling.
 //! Any change re-predicts the current frame; "re-localize" re-runs its alignment.
 
+use crate::localize::CoarseStage;
+use crate::patch::PatchMethod;
 use crate::viewer::{Command, Settings};
 
 pub fn ui(settings: &mut Settings, model: &str, ui: &mut egui::Ui, cmds: &mut Vec<Command>) {
@@ -23,7 +25,25 @@ pub fn ui(settings: &mut Settings, model: &str, ui: &mut egui::Ui, cmds: &mut Ve
         ui.add(egui::Slider::new(&mut o.scale_start, 0..=4).text("first scale k (h = 2^−k)"));
         ui.add(egui::Slider::new(&mut o.scale_depth, 1..=10).text("last scale k"));
         ui.add(egui::Slider::new(&mut settings.localize.azimuth_stride, 1..=20).text("azimuth stride"));
+        let mut coarse = settings.localize.coarse.is_some();
+        if ui
+            .checkbox(&mut coarse, "coarse stage first")
+            .on_hover_text("IMFIL's coarse scales on fewer azimuths, then the finer scales on the stride above")
+            .changed()
+        {
+            settings.localize.coarse = coarse.then(CoarseStage::default);
+        }
+        let (first, last) = (settings.localize.imfil.scale_start, settings.localize.imfil.scale_depth);
+        if let Some(c) = &mut settings.localize.coarse {
+            ui.add(egui::Slider::new(&mut c.azimuth_stride, 2..=64).text("coarse azimuth stride"));
+            ui.add(egui::Slider::new(&mut c.last_scale, first..=(last - 1).max(first)).text("coarse: last scale k"));
+            ui.add(egui::Slider::new(&mut c.budget, 6..=200).text("coarse budget"));
+        }
         ui.checkbox(&mut settings.localize.gating.enabled, "pose gating");
+        let mut by_rays = settings.localize.patch_method == PatchMethod::RayByRay;
+        if ui.checkbox(&mut by_rays, "trace patches ray by ray (reference, slower)").changed() {
+            settings.localize.patch_method = if by_rays { PatchMethod::RayByRay } else { PatchMethod::Raster };
+        }
     });
     ui.collapsing("radar filter", |ui| {
         let f = &mut settings.filter;
@@ -57,6 +77,14 @@ pub fn ui(settings: &mut Settings, model: &str, ui: &mut egui::Ui, cmds: &mut Ve
     });
     if settings.localize.imfil.scale_depth < settings.localize.imfil.scale_start {
         settings.localize.imfil.scale_depth = settings.localize.imfil.scale_start;
+    }
+    // The coarse stage must leave the fine one a scale; without room for both it is off.
+    let o = settings.localize.imfil;
+    if let Some(c) = &mut settings.localize.coarse {
+        c.last_scale = c.last_scale.clamp(o.scale_start, o.scale_depth - 1);
+        if o.scale_depth <= o.scale_start {
+            settings.localize.coarse = None;
+        }
     }
     if *settings != before {
         cmds.push(Command::ParamsChanged);
