@@ -33,10 +33,14 @@ pub struct Settings {
 
 impl Default for Settings {
     fn default() -> Self {
-        // The viewer localizes in the background while you browse: every 4th azimuth keeps a frame near 20 s on
-        // two CPU cores; set the stride to 1 for the paper's configuration.
-        let mut localize = LocalizeConfig { azimuth_stride: 4, ..LocalizeConfig::default() };
-        localize.imfil.budget = 60;
+        // The viewer localizes in the background while you browse: IMFIL's coarse scales on every 16th azimuth,
+        // the finer ones on every 4th, ≈5.5 s a frame on two CPU cores with no failure on the 80-frame suburbs
+        // drive (issue #9's notes); stride 1 without the coarse stage is the paper's configuration.
+        let localize = LocalizeConfig {
+            azimuth_stride: 4,
+            coarse: Some(crate::localize::CoarseStage { azimuth_stride: 16, last_scale: 3, budget: 40 }),
+            ..LocalizeConfig::default()
+        };
         Settings {
             localize,
             filter: FilterConfig::default(),
