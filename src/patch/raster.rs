@@ -322,9 +322,9 @@ impl Intersector {
     }
 }
 
-/// atan by its Taylor series where patches need it — three terms up to |x| = 0.07 (4°; error below 2e-9 rad),
-/// six up to 0.25 (below 2e-9 rad too), against a 0.1° pixel of 1.7e-3 rad — and by libm beyond, where the
-/// result only has to land outside the patch.
+/// atan by its Taylor series where patches need it — three terms up to |x| = 0.07 (4°), six up to 0.25, each
+/// truncation below 2e-9 rad and f32 rounding below 3e-8 rad (tested), against a 0.1° pixel of 1.7e-3 rad — and
+/// by libm beyond, where the result only has to land outside the patch.
 #[inline(always)]
 fn small_atan(x: f32) -> f32 {
     let x2 = x * x;
@@ -335,4 +335,23 @@ fn small_atan(x: f32) -> f32 {
         return x.atan();
     }
     x * (1.0 + x2 * (-1.0 / 3.0 + x2 * (1.0 / 5.0 + x2 * (-1.0 / 7.0 + x2 * (1.0 / 9.0 - x2 / 11.0)))))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::small_atan;
+
+    #[test]
+    fn small_atan_is_atan_where_patches_need_it_and_monotone_beyond() {
+        let mut prev = f32::NEG_INFINITY;
+        for k in -4000..=4000 {
+            let x = k as f32 * 1e-3; // −4 … 4
+            let got = small_atan(x);
+            if x.abs() <= 0.25 {
+                assert!((got as f64 - (x as f64).atan()).abs() < 3e-8, "atan({x}) = {got}");
+            }
+            assert!(got >= prev, "not monotone at {x}");
+            prev = got;
+        }
+    }
 }
