@@ -278,6 +278,11 @@ pub struct FrameTimes {
     pub paused_s: f64,
 }
 
+/// The same ε up to rounding: IMFIL hands its points back through the unit box.
+fn same_point(a: &[f64], b: &[f64]) -> bool {
+    a.iter().zip(b).all(|(a, b)| (a - b).abs() < 1e-12)
+}
+
 /// J(ε) = J_radar + prior on one optimization stage's azimuths, timing every evaluation, waiting while the
 /// tracker is paused and giving up (∞) once it is cancelled; the full stride's evaluations also record the
 /// prediction's coverage for the gating.
@@ -701,11 +706,12 @@ impl<'a> Tracker<'a> {
                 // is noisier): the fine stage starts from whichever of the two is better there.
                 let fine_f = objective(&cost, true);
                 let zero = vec![0.0; 6];
-                let known = [(zero.clone(), fine_f.eval(&zero)), (coarse.x.clone(), fine_f.eval(&coarse.x))];
+                let at_prior = fine_f.eval(&zero);
+                let at_coarse = if same_point(&coarse.x, &zero) { at_prior } else { fine_f.eval(&coarse.x) };
+                let known = [(zero, at_prior), (coarse.x.clone(), at_coarse)];
                 let start = if known[1].1 < known[0].1 { &known[1] } else { &known[0] };
                 let repeats = std::cell::Cell::new(0);
-                let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(a, b)| (a - b).abs() < 1e-12);
-                let fine_eval = |x: &[f64]| match known.iter().find(|(p, _)| same(p, x)) {
+                let fine_eval = |x: &[f64]| match known.iter().find(|(p, _)| same_point(p, x)) {
                     Some((_, v)) => {
                         repeats.set(repeats.get() + 1);
                         *v
@@ -715,11 +721,12 @@ impl<'a> Tracker<'a> {
                 let left = imfil.budget.saturating_sub(coarse.evaluations + 2).max(13);
                 let fine_opt = ImfilOptions { scale_start: c.last_scale + 1, budget: left, ..imfil };
                 let mut fine = minimize(fine_eval, &start.0, &lo, &hi, &fine_opt).map_err(LocalizeError::Config)?;
-                fine.evaluations += coarse.evaluations + 2 - repeats.get();
+                let extra = if same_point(&coarse.x, &known[0].0) { 1 } else { 2 };
+                fine.evaluations += coarse.evaluations + extra - repeats.get();
                 fine.cache_hits += coarse.cache_hits + repeats.get();
                 fine.iterations += coarse.iterations;
                 for (x, v) in &known {
-                    if !fine.history.iter().any(|h| same(&h.0, x)) {
+                    if !fine.history.iter().any(|h| same_point(&h.0, x)) {
                         fine.history.push((x.clone(), *v));
                     }
                 }
@@ -738,9 +745,7 @@ impl<'a> Tracker<'a> {
         let eps: Vec6 = std::array::from_fn(|j| result.x[j]);
         rec.eps = eps;
         let cov = coverage.borrow();
-        // The optimizer hands back its points through the unit box: equal up to rounding.
-        let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(a, b)| (a - b).abs() < 1e-12);
-        let find = |e: &Vec6| cov.iter().find(|(x, _)| same(x, e)).map(|c| c.1).unwrap_or_default();
+        let find = |e: &Vec6| cov.iter().find(|(x, _)| same_point(x, e)).map(|c| c.1).unwrap_or_default();
         rec.coverage_prior = find(&[0.0; 6]);
         rec.coverage_final = find(&eps);
         if !rec.cost_prior.is_finite() || rec.cost_prior >= f64::MAX / 8.0 {
