@@ -55,13 +55,18 @@ pub struct LocalizationTiming {
     pub azimuth_stride: usize,
     /// The coarse first stage, if any.
     pub coarse: Option<crate::localize::CoarseStage>,
+    /// The planar warp, if any.
+    pub planar_warp: Option<crate::localize::PlanarWarpStage>,
     /// How patches were computed.
     pub patch_method: PatchMethod,
     pub budget: usize,
     pub frames: usize,
     pub frame_median_s: f64,
     pub frame_p90_s: f64,
+    /// Model evaluations per frame, mean.
     pub evaluations_mean: f64,
+    /// Evaluations on a warped prediction per frame, mean.
+    pub warped_evaluations_mean: f64,
     /// Means per frame, s.
     pub render_s: f64,
     pub inference_s: f64,
@@ -140,6 +145,14 @@ impl std::fmt::Display for BenchReport {
                     c.last_scale, c.azimuth_stride, c.budget
                 )
             });
+            let coarse = match l.planar_warp {
+                Some(w) => format!(
+                    "{coarse}, planar warp (x, y, yaw: {:.0} warped evaluations; z, roll, pitch at azimuth stride {}, \
+                     ≤ {} evaluations from scale {})",
+                    l.warped_evaluations_mean, w.out_of_plane_stride, w.out_of_plane_budget, w.out_of_plane_scale_start
+                ),
+                None => coarse,
+            };
             writeln!(
                 f,
                 "  {:<9} {:?} patches, azimuth stride {}{coarse}, budget {}: {} frames, median {:.2} s, p90 {:.2} s, \
@@ -409,12 +422,12 @@ pub fn faithful_config() -> crate::localize::LocalizeConfig {
     crate::localize::LocalizeConfig { patch_method: PatchMethod::RayByRay, ..Default::default() }
 }
 
-/// The fast configuration `drlisa bench` measures against it: rasterized patches; IMFIL's scales 1–3 on every
-/// 32nd azimuth (≤ 40 evaluations), the finer scales on every 8th, same total budget.
+/// The fast configuration `drlisa bench` measures against it: rasterized patches, all 400 azimuths predicted
+/// once and warped for x, y, yaw, then z, roll, pitch on the model at every 8th azimuth (≤ 12 evaluations from
+/// stencils of 1/16 of the box).
 pub fn fast_config() -> crate::localize::LocalizeConfig {
     crate::localize::LocalizeConfig {
-        azimuth_stride: 8,
-        coarse: Some(crate::localize::CoarseStage { azimuth_stride: 32, last_scale: 3, budget: 40 }),
+        planar_warp: Some(crate::localize::PlanarWarpStage::default()),
         ..Default::default()
     }
 }
@@ -461,12 +474,14 @@ fn localization_timing(
         name: name.into(),
         azimuth_stride: cfg.azimuth_stride,
         coarse: cfg.coarse,
+        planar_warp: cfg.planar_warp,
         patch_method: cfg.patch_method,
         budget: cfg.imfil.budget,
         frames: aligned.len(),
         frame_median_s: median(times.clone()),
         frame_p90_s: times.get(((times.len().max(1) - 1) as f64 * 0.9).round() as usize).copied().unwrap_or(f64::NAN),
         evaluations_mean: mean(&|r| r.evaluations as f64),
+        warped_evaluations_mean: mean(&|r| r.warped_evaluations as f64),
         render_s: mean(&|r| r.times.eval.render_s),
         inference_s: mean(&|r| r.times.eval.inference_s),
         residual_s: mean(&|r| r.times.eval.residual_s),

@@ -258,6 +258,11 @@ struct LocalizeArgs {
     /// most BUDGET evaluations (default 40, out of --budget), then the finer scales on --azimuth-stride's.
     #[arg(long, value_name = "STRIDE[:LAST_SCALE[:BUDGET]]")]
     coarse: Option<drlisa::localize::CoarseStage>,
+    /// Predict every --azimuth-stride azimuth once at the prior and solve x, y, yaw on that prediction warped
+    /// (milliseconds an evaluation), then z, roll, pitch on the model at every STRIDE-th azimuth (default 8) with
+    /// at most BUDGET evaluations (default 12); ROUNDS > 1 (default 1) re-predicts at the estimate and repeats.
+    #[arg(long, value_name = "STRIDE[:BUDGET[:ROUNDS]]", conflicts_with = "coarse")]
+    planar_warp: Option<drlisa::localize::PlanarWarpStage>,
     /// Patches by tracing every pixel's ray on its own (the plain reference) instead of rasterizing them.
     #[arg(long)]
     ray_by_ray: bool,
@@ -897,6 +902,7 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
         cfg.imfil.budget = args.budget;
         cfg.azimuth_stride = args.azimuth_stride;
         cfg.coarse = args.coarse;
+        cfg.planar_warp = args.planar_warp;
         if args.ray_by_ray {
             cfg.patch_method = drlisa::patch::PatchMethod::RayByRay;
         }

@@ -264,3 +264,57 @@ fn copy_dir(from: &Path, to: &Path) {
         }
     }
 }
+
+#[test]
+fn the_planar_warp_predicts_what_the_model_predicts_after_a_planar_move() {
+    use drlisa::localize::ScanCost;
+    use drlisa::localize::warp::PlanarWarp;
+    let s = common::small_world();
+    let seq = Sequence::open(&s.out.repeats[0]).unwrap();
+    let mut maps = MapContext::open(&s.map_dir).unwrap();
+    let loaded = drlisa::model::load(&model_path(), tch::Device::Cpu).unwrap();
+    let cfg = LocalizeConfig { azimuth_stride: 4, ..LocalizeConfig::default() };
+    let tracker = drlisa::localize::Tracker::new(&seq, Some(&loaded), cfg).unwrap();
+    let k = 5;
+    let (vertex, t_gt) = tracker.prior(&maps, k, InitialPose::GroundTruth).unwrap();
+    let (_, scan) = tracker.measured_scan(k).unwrap();
+    let tracer = maps.tracer(vertex).unwrap();
+    let cost = ScanCost::new(tracer, &loaded, &scan, t_gt, &cfg);
+    // Predicted away from the truth (ε = 0), as a tracked frame's prior is.
+    let base = [0.3, -0.2, 0.05, 0.2f64.to_radians(), 0.0, 0.5f64.to_radians()];
+    let (_, pred, _) = cost.predict(&cost.pose(&base));
+    let warp = PlanarWarp::new(&cost, base, pred.clone()).unwrap();
+    let dist = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| ((x - y) * (x - y)) as f64).sum::<f64>().sqrt();
+    // The warp moves the prediction the way the model's prediction moves: towards the model's output at the
+    // moved pose, away from it when warped the other way.
+    for (axis, step) in [(0, 0.5), (1, -0.4), (5, -1.5f64.to_radians())] {
+        let mut eps = base;
+        eps[axis] += step;
+        let mut opposite = base;
+        opposite[axis] -= step;
+        let (_, truth, _) = cost.predict(&cost.pose(&eps));
+        let (w, o, b) = (dist(&warp.warped(&eps), &truth), dist(&warp.warped(&opposite), &truth), dist(&pred, &truth));
+        println!("axis {axis} step {step:+.4}: ‖model − warped‖ {w:.3}, unwarped {b:.3}, warped the other way {o:.3}");
+        assert!(w < 0.85 * o, "axis {axis}: warped {w}, unwarped {b}, opposite {o}");
+    }
+    // Swept along each planar axis through the truth, the warped cost is least next to it.
+    for (axis, unit, tol) in [(0, 0.05, 0.15), (1, 0.05, 0.15), (5, 0.25f64.to_radians(), 0.75f64.to_radians())] {
+        let sweep: Vec<(f64, f64, f64)> = (-16..=16)
+            .map(|t| {
+                let mut eps = base;
+                eps[axis] = t as f64 * unit;
+                (eps[axis], warp.residual(&eps), warp.residual_exact(&eps))
+            })
+            .collect();
+        let best = sweep.iter().min_by(|a, b| a.1.total_cmp(&b.1)).unwrap().0;
+        println!("axis {axis}: warped cost least at {best:+.4} (truth 0)");
+        // The moment form of the energy term agrees with the bin-by-bin sum.
+        assert!(sweep.iter().all(|s| (s.1 - s.2).abs() < 3e-3 * s.2), "{sweep:?}");
+        assert!(best.abs() <= tol, "axis {axis}: least at {best}");
+    }
+    let t = std::time::Instant::now();
+    for _ in 0..10 {
+        std::hint::black_box(warp.residual(&base));
+    }
+    println!("one warped evaluation of {} azimuths: {:.2} ms", cost.azimuths.len(), t.elapsed().as_secs_f64() * 100.0);
+}

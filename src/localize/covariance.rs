@@ -44,10 +44,16 @@ pub fn inverse_covariance(
     f_best: f64,
     prior: &Prior,
 ) -> Option<(Mat6, [bool; 6])> {
+    let curv = axis_curvature(history, best, f_best);
+    from_curvature(&std::array::from_fn(|i| curv[i]), prior)
+}
+
+/// The diagonal inverse covariance from per-axis curvatures of the total cost (found by solves over subsets of
+/// the axes, for instance), and which axes fell back to the prior.
+pub fn from_curvature(curv: &[Option<f64>; 6], prior: &Prior) -> Option<(Mat6, [bool; 6])> {
     if prior.lambda <= 0.0 {
         return None;
     }
-    let curv = axis_curvature(history, best, f_best);
     let floor = prior.curvature();
     let mut m = [[0.0; 6]; 6];
     let mut fallback = [false; 6];

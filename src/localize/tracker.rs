@@ -9,9 +9,10 @@
 //!    accepts switch back.
 
 use super::cost::{EvalTimes, MeasuredScan, Prior, ScanCost};
-use super::covariance::inverse_covariance;
+use super::covariance::{axis_curvature, from_curvature};
 use super::imfil::{ImfilOptions, minimize};
 use super::rltr::{RltrConfig, RltrMap, align_se2};
+use super::warp::{with_out_of_plane, with_planar};
 use crate::dataset::radar_png::resolution_for_stamp;
 use crate::dataset::{DatasetError, LocalizationResults, Odometry, ResultRow, Sequence};
 use crate::map::{MapError, SubmapMap};
@@ -124,6 +125,59 @@ impl std::str::FromStr for CoarseStage {
     }
 }
 
+/// Predict once, warp for the planar components (see [`super::warp`]): each round predicts every used azimuth
+/// at the current estimate (one model evaluation), solves x, y and yaw on the warped prediction (milliseconds an
+/// evaluation), then z, roll and pitch on the model at a sparser set of azimuths, where a 2-D radar says least.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PlanarWarpStage {
+    /// Every n-th azimuth for the model evaluations of z, roll and pitch. Default 8.
+    pub out_of_plane_stride: usize,
+    /// Most model evaluations of each round's z, roll, pitch solve. Default 12 (two 3-D stencils).
+    pub out_of_plane_budget: usize,
+    /// The first IMFIL scale of the z, roll, pitch solve: the prior already has them within a few σ, so it starts
+    /// at stencils of ⅛ of the box (±12.5 cm, ±0.375°). Default 3.
+    pub out_of_plane_scale_start: i32,
+    /// Most warped evaluations of each round's x, y, yaw solve. Default 200.
+    pub planar_budget: usize,
+    /// Rounds; each after the first re-predicts at the estimate. Default 1.
+    pub rounds: usize,
+}
+
+impl Default for PlanarWarpStage {
+    fn default() -> Self {
+        PlanarWarpStage {
+            out_of_plane_stride: 8,
+            out_of_plane_budget: 12,
+            out_of_plane_scale_start: 4,
+            planar_budget: 200,
+            rounds: 1,
+        }
+    }
+}
+
+impl std::str::FromStr for PlanarWarpStage {
+    type Err = String;
+
+    /// `STRIDE[:BUDGET[:ROUNDS]]` of the out-of-plane solve, e.g. `8:12:1`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let parts: Vec<&str> = s.split(':').collect();
+        let bad = || format!("`{s}`: expected STRIDE[:BUDGET[:ROUNDS]], e.g. 8:12:1");
+        if parts.is_empty() || parts.len() > 3 {
+            return Err(bad());
+        }
+        let mut w =
+            PlanarWarpStage { out_of_plane_stride: parts[0].trim().parse().map_err(|_| bad())?, ..Default::default() };
+        if let Some(b) = parts.get(1) {
+            w.out_of_plane_budget = b.trim().parse().map_err(|_| bad())?;
+        }
+        if let Some(r) = parts.get(2) {
+            w.rounds = r.trim().parse().map_err(|_| bad())?;
+        }
+        Ok(w)
+    }
+}
+
 /// Everything `drlisa localize` can tune; defaults are the paper's / the reference's.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -158,6 +212,9 @@ pub struct LocalizeConfig {
     pub patch_method: crate::patch::PatchMethod,
     /// A coarse first optimization stage on fewer azimuths. Default None (one stage, as the paper).
     pub coarse: Option<CoarseStage>,
+    /// Solve x, y, yaw on a warped prediction and z, roll, pitch on the model instead of all six on the model.
+    /// Default None (the paper's 6-D solve).
+    pub planar_warp: Option<PlanarWarpStage>,
 }
 
 impl Default for LocalizeConfig {
@@ -178,6 +235,7 @@ impl Default for LocalizeConfig {
             patch_range_m: None,
             patch_method: crate::patch::PatchMethod::default(),
             coarse: None,
+            planar_warp: None,
         }
     }
 }
@@ -202,6 +260,20 @@ impl LocalizeConfig {
                 return Err(format!(
                     "the coarse stage's last scale {} must lie in IMFIL's scales {}..{} and leave the fine stage one",
                     c.last_scale, self.imfil.scale_start, self.imfil.scale_depth
+                ));
+            }
+        }
+        if let Some(w) = self.planar_warp {
+            if self.coarse.is_some() {
+                return Err("the coarse stage and the planar warp are alternatives: choose one".into());
+            }
+            if w.out_of_plane_stride == 0 || w.out_of_plane_budget == 0 || w.planar_budget == 0 || w.rounds == 0 {
+                return Err("the planar warp's stride, budgets and rounds must be at least 1".into());
+            }
+            if !(self.imfil.scale_start..=self.imfil.scale_depth).contains(&w.out_of_plane_scale_start) {
+                return Err(format!(
+                    "the planar warp's first out-of-plane scale {} must lie in IMFIL's scales {}..={}",
+                    w.out_of_plane_scale_start, self.imfil.scale_start, self.imfil.scale_depth
                 ));
             }
         }
@@ -309,15 +381,129 @@ impl Objective<'_, '_> {
             return f64::INFINITY;
         }
         let eps: Vec6 = std::array::from_fn(|j| x[j]);
-        let (_, pred, mut t) = self.cost.predict(&self.cost.pose(&eps));
+        self.predict(&eps).1
+    }
+
+    /// The prediction at ε and J(ε); no prediction and ∞ once cancelled.
+    fn predict(&self, eps: &Vec6) -> (Vec<f32>, f64) {
+        if self.cancel.as_ref().is_some_and(|c| c.is_set()) {
+            return (Vec::new(), f64::INFINITY);
+        }
+        let (_, pred, mut t) = self.cost.predict(&self.cost.pose(eps));
         let tr = Instant::now();
         let radar = self.cost.residual(&pred);
         if self.record_coverage {
-            self.coverage.borrow_mut().push((eps, prediction_coverage(self.cost, &pred, self.active_level)));
+            self.coverage.borrow_mut().push((*eps, prediction_coverage(self.cost, &pred, self.active_level)));
         }
         t.residual_s = tr.elapsed().as_secs_f64();
         *self.times.borrow_mut() += t;
-        radar + self.cost.prior.cost(&eps)
+        (pred, radar + self.cost.prior.cost(eps))
+    }
+}
+
+/// The planar-warp solve of one frame (see [`PlanarWarpStage`]).
+struct PlanarWarpSolve<'c, 'a> {
+    stage: PlanarWarpStage,
+    /// The objective on the used azimuths: its predictions are warped.
+    fine: &'c Objective<'c, 'a>,
+    /// The objective of the z, roll, pitch solve.
+    out_of_plane: &'c Objective<'c, 'a>,
+    imfil: ImfilOptions,
+    bounds: (Vec6, Vec6),
+    times: &'c RefCell<EvalTimes>,
+    cancel: Option<std::sync::Arc<crate::progress::CancelFlag>>,
+}
+
+struct PlanarWarpOutcome {
+    /// ε over all six axes; `f` and the counts are the model's (the warped evaluations are counted apart).
+    result: super::imfil::ImfilResult,
+    /// J at the prior on the out-of-plane solve's azimuths, the ones `result.f` is on.
+    cost_prior: f64,
+    warped_evaluations: usize,
+    /// Per axis, from the last round's planar and out-of-plane solves.
+    curvature: [Option<f64>; 6],
+}
+
+impl PlanarWarpSolve<'_, '_> {
+    fn run(&self) -> Result<PlanarWarpOutcome, LocalizeError> {
+        let (lo, hi) = self.bounds;
+        let (plo, phi) = ([lo[0], lo[1], lo[5]], [hi[0], hi[1], hi[5]]);
+        let (olo, ohi) = ([lo[2], lo[3], lo[4]], [hi[2], hi[3], hi[4]]);
+        let planar_opt = ImfilOptions { budget: self.stage.planar_budget, ..self.imfil };
+        let oop_opt = ImfilOptions {
+            scale_start: self.stage.out_of_plane_scale_start,
+            budget: self.stage.out_of_plane_budget,
+            ..self.imfil
+        };
+        let cancelled = || self.cancel.as_ref().is_some_and(|c| c.is_set());
+        let fine = self.fine.cost;
+        let zero = [0.0; 6];
+        let (mut pred, _) = self.fine.predict(&zero);
+        let mut evaluations = 1;
+        // The prior's cost on the out-of-plane azimuths: from the prediction in hand when they are among its rows.
+        let rows: Option<Vec<usize>> =
+            self.out_of_plane.cost.azimuths.iter().map(|i| fine.azimuths.binary_search(i).ok()).collect();
+        let n_r = fine.scan.n_r;
+        let cost_prior = match rows {
+            Some(rows) if !pred.is_empty() => {
+                let sub: Vec<f32> = rows.iter().flat_map(|&k| pred[k * n_r..(k + 1) * n_r].iter().copied()).collect();
+                self.out_of_plane.cost.residual(&sub)
+            }
+            _ => {
+                evaluations += 1;
+                self.out_of_plane.eval(&zero)
+            }
+        };
+        let (mut eps, mut warped, mut cache_hits, mut iterations) = (zero, 0, 0, 0);
+        let mut curvature = [None; 6];
+        let mut last = None;
+        for round in 0..self.stage.rounds {
+            if round > 0 {
+                pred = self.fine.predict(&eps).0;
+                evaluations += 1;
+            }
+            if cancelled() {
+                break;
+            }
+            let warp = super::warp::PlanarWarp::new(fine, eps, std::mem::take(&mut pred))
+                .map_err(LocalizeError::Config)?;
+            let planar_f = |x: &[f64]| {
+                if cancelled() {
+                    return f64::INFINITY;
+                }
+                let t = Instant::now();
+                let e = with_planar(&eps, x);
+                let v = warp.residual(&e) + fine.prior.cost(&e);
+                self.times.borrow_mut().residual_s += t.elapsed().as_secs_f64();
+                v
+            };
+            let planar = minimize(planar_f, &[eps[0], eps[1], eps[5]], &plo, &phi, &planar_opt)
+                .map_err(LocalizeError::Config)?;
+            warped += planar.evaluations;
+            eps = with_planar(&eps, &planar.x);
+            let base = eps;
+            let oop_f = |x: &[f64]| self.out_of_plane.eval(&with_out_of_plane(&base, x));
+            let oop = minimize(oop_f, &[eps[2], eps[3], eps[4]], &olo, &ohi, &oop_opt).map_err(LocalizeError::Config)?;
+            evaluations += oop.evaluations;
+            cache_hits += oop.cache_hits;
+            iterations += planar.iterations + oop.iterations;
+            eps = with_out_of_plane(&eps, &oop.x);
+            let (pc, oc) =
+                (axis_curvature(&planar.history, &planar.x, planar.f), axis_curvature(&oop.history, &oop.x, oop.f));
+            curvature = [pc[0], pc[1], oc[0], oc[1], oc[2], pc[2]];
+            last = Some((oop.f, oop.stop));
+        }
+        let (f, stop) = last.unwrap_or((f64::INFINITY, super::imfil::StopReason::Budget));
+        let result = super::imfil::ImfilResult {
+            x: eps.to_vec(),
+            f,
+            evaluations,
+            cache_hits,
+            iterations,
+            stop,
+            history: Vec::new(),
+        };
+        Ok(PlanarWarpOutcome { result, cost_prior, warped_evaluations: warped, curvature })
     }
 }
 
@@ -347,8 +533,11 @@ pub struct FrameRecord {
     pub eps: Vec6,
     pub cost_prior: f64,
     pub cost_final: f64,
+    /// Model evaluations (render + inference).
     pub evaluations: usize,
     pub cache_hits: usize,
+    /// Evaluations on a warped prediction (planar warp only; milliseconds each).
+    pub warped_evaluations: usize,
     pub times: FrameTimes,
     pub coverage_prior: Coverage,
     pub coverage_final: Coverage,
@@ -608,6 +797,7 @@ impl<'a> Tracker<'a> {
             cost_final: f64::NAN,
             evaluations: 0,
             cache_hits: 0,
+            warped_evaluations: 0,
             times: FrameTimes::default(),
             coverage_prior: Coverage::default(),
             coverage_final: Coverage::default(),
@@ -689,14 +879,32 @@ impl<'a> Tracker<'a> {
         };
         let (lo, hi) = self.config.bounds();
         let imfil = self.config.imfil;
-        let (result, cost_prior) = match self.config.coarse {
-            None => {
+        let mut curvature = None;
+        let mut warped_evaluations = 0;
+        let (result, cost_prior) = match (self.config.planar_warp, self.config.coarse) {
+            (Some(w), _) => {
+                let oop_cost = stage_cost(&LocalizeConfig { azimuth_stride: w.out_of_plane_stride, ..self.config });
+                let solve = PlanarWarpSolve {
+                    stage: w,
+                    fine: &objective(&cost, true),
+                    out_of_plane: &objective(&oop_cost, true),
+                    imfil,
+                    bounds: (lo, hi),
+                    times: &times,
+                    cancel: cancel.clone(),
+                };
+                let s = solve.run()?;
+                curvature = Some(s.curvature);
+                warped_evaluations = s.warped_evaluations;
+                (s.result, s.cost_prior)
+            }
+            (None, None) => {
                 let f = objective(&cost, true);
                 let r = minimize(|x| f.eval(x), &[0.0; 6], &lo, &hi, &imfil).map_err(LocalizeError::Config)?;
                 let prior_value = r.history.first().map_or(f64::NAN, |h| h.1);
                 (r, prior_value)
             }
-            Some(c) => {
+            (None, Some(c)) => {
                 let coarse_cost = stage_cost(&LocalizeConfig { azimuth_stride: c.azimuth_stride, ..self.config });
                 let coarse_opt = ImfilOptions { scale_depth: c.last_scale, budget: c.budget, ..imfil };
                 let coarse_f = objective(&coarse_cost, false);
@@ -740,6 +948,7 @@ impl<'a> Tracker<'a> {
         rec.times.paused_s = paused.get();
         rec.evaluations = result.evaluations;
         rec.cache_hits = result.cache_hits;
+        rec.warped_evaluations = warped_evaluations;
         rec.cost_prior = cost_prior;
         rec.cost_final = result.f;
         let eps: Vec6 = std::array::from_fn(|j| result.x[j]);
@@ -753,8 +962,12 @@ impl<'a> Tracker<'a> {
             rec.reasons.push("the cost at the prior is not finite".into());
             return Ok(());
         }
+        let curvature = curvature.unwrap_or_else(|| {
+            let c = axis_curvature(&result.history, &eps, result.f);
+            std::array::from_fn(|i| c[i])
+        });
         if self.config.covariance
-            && let Some((m, fallback)) = inverse_covariance(&result.history, &eps, result.f, &cost.prior)
+            && let Some((m, fallback)) = from_curvature(&curvature, &cost.prior)
         {
             rec.inv_cov = Some(m);
             if fallback.iter().any(|f| *f) {
@@ -952,7 +1165,7 @@ pub fn prior_information(prior: &Prior) -> Mat6 {
 
 /// The per-frame CSV header.
 pub const FRAMES_CSV_HEADER: &str = "frame,radar_us,ref_lidar_us,vertex,state,status,eps_x_m,eps_y_m,eps_z_m,\
-eps_roll_deg,eps_pitch_deg,eps_yaw_deg,cost_prior,cost_final,evaluations,cache_hits,preprocess_s,render_s,\
+eps_roll_deg,eps_pitch_deg,eps_yaw_deg,cost_prior,cost_final,evaluations,cache_hits,warped_evaluations,preprocess_s,render_s,\
 inference_s,residual_s,optimizer_s,frame_s,active_prior,active_final,mismatch_final,\
 err_x_m,err_y_m,err_z_m,err_roll_deg,err_pitch_deg,err_yaw_deg,\
 prior_err_x_m,prior_err_y_m,prior_err_z_m,prior_err_roll_deg,prior_err_pitch_deg,prior_err_yaw_deg,reasons";
@@ -979,7 +1192,7 @@ pub fn frames_csv_row(r: &FrameRecord) -> String {
         let e = &r.eps;
         let _ = writeln!(
             s,
-            "{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},\
+            "{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},\
              {:.4},{:.4},{:.4},{},{},\"{}\"",
             r.frame,
             r.radar_us,
@@ -1000,6 +1213,7 @@ pub fn frames_csv_row(r: &FrameRecord) -> String {
             r.cost_final,
             r.evaluations,
             r.cache_hits,
+            r.warped_evaluations,
             r.times.preprocess_s,
             r.times.eval.render_s,
             r.times.eval.inference_s,

@@ -326,7 +326,7 @@ impl Intersector {
 /// truncation below 2e-9 rad and f32 rounding below 3e-8 rad (tested), against a 0.1° pixel of 1.7e-3 rad — and
 /// by libm beyond, where the result only has to land outside the patch.
 #[inline(always)]
-fn small_atan(x: f32) -> f32 {
+pub(crate) fn small_atan(x: f32) -> f32 {
     let x2 = x * x;
     if x2 <= 0.07 * 0.07 {
         return x * (1.0 + x2 * (-1.0 / 3.0 + x2 * (1.0 / 5.0)));

@@ -2,7 +2,7 @@
 //! z_q and range crop, patch range limits and method, preview and slice sampling.
 //! Any change re-predicts the current frame; "re-localize" re-runs its alignment.
 
-use crate::localize::CoarseStage;
+use crate::localize::{CoarseStage, PlanarWarpStage};
 use crate::patch::PatchMethod;
 use crate::viewer::{Command, Settings};
 
@@ -32,12 +32,37 @@ pub fn ui(settings: &mut Settings, model: &str, ui: &mut egui::Ui, cmds: &mut Ve
             .changed()
         {
             settings.localize.coarse = coarse.then(CoarseStage::default);
+            if coarse {
+                settings.localize.planar_warp = None;
+            }
         }
         let (first, last) = (settings.localize.imfil.scale_start, settings.localize.imfil.scale_depth);
         if let Some(c) = &mut settings.localize.coarse {
             ui.add(egui::Slider::new(&mut c.azimuth_stride, 2..=64).text("coarse azimuth stride"));
             ui.add(egui::Slider::new(&mut c.last_scale, first..=(last - 1).max(first)).text("coarse: last scale k"));
             ui.add(egui::Slider::new(&mut c.budget, 6..=200).text("coarse budget"));
+        }
+        let mut warp = settings.localize.planar_warp.is_some();
+        if ui
+            .checkbox(&mut warp, "planar warp (x, y, yaw on one warped prediction)")
+            .on_hover_text(
+                "predict once, solve x, y, yaw on that prediction resampled (ms an evaluation), then z, roll, pitch \
+                 on the model at a sparser stride; replaces the coarse stage",
+            )
+            .changed()
+        {
+            settings.localize.planar_warp = warp.then(PlanarWarpStage::default);
+            if warp {
+                settings.localize.coarse = None;
+            }
+        }
+        if let Some(w) = &mut settings.localize.planar_warp {
+            settings.localize.coarse = None;
+            ui.add(egui::Slider::new(&mut w.out_of_plane_stride, 1..=64).text("z, roll, pitch: azimuth stride"));
+            ui.add(egui::Slider::new(&mut w.out_of_plane_budget, 1..=120).text("z, roll, pitch: budget"));
+            ui.add(egui::Slider::new(&mut w.out_of_plane_scale_start, first..=last).text("z, roll, pitch: first scale k"));
+            ui.add(egui::Slider::new(&mut w.planar_budget, 6..=1000).text("x, y, yaw: warped budget"));
+            ui.add(egui::Slider::new(&mut w.rounds, 1..=4).text("rounds"));
         }
         ui.checkbox(&mut settings.localize.gating.enabled, "pose gating");
         let mut by_rays = settings.localize.patch_method == PatchMethod::RayByRay;
@@ -80,6 +105,9 @@ pub fn ui(settings: &mut Settings, model: &str, ui: &mut egui::Ui, cmds: &mut Ve
     }
     // The coarse stage must leave the fine one a scale; without room for both it is off.
     let o = settings.localize.imfil;
+    if let Some(w) = &mut settings.localize.planar_warp {
+        w.out_of_plane_scale_start = w.out_of_plane_scale_start.clamp(o.scale_start, o.scale_depth);
+    }
     if let Some(c) = &mut settings.localize.coarse {
         c.last_scale = c.last_scale.clamp(o.scale_start, o.scale_depth - 1);
         if o.scale_depth <= o.scale_start {
