@@ -190,6 +190,40 @@ fn the_coarse_stage_runs_first_on_fewer_azimuths_and_never_ends_above_the_prior(
 }
 
 #[test]
+fn the_planar_warp_solves_x_y_yaw_on_one_prediction_and_the_rest_on_the_model() {
+    use drlisa::localize::PlanarWarpStage;
+    let s = common::small_world();
+    let seq = Sequence::open(&s.out.repeats[0]).unwrap();
+    let mut maps = MapContext::open(&s.map_dir).unwrap();
+    let loaded = drlisa::model::load(&model_path(), tch::Device::Cpu).unwrap();
+    // Small: 100 azimuths predicted and warped, z, roll, pitch on 20 of them with at most 8 evaluations.
+    let warp = PlanarWarpStage { out_of_plane_stride: 20, out_of_plane_budget: 8, ..PlanarWarpStage::default() };
+    let cfg = LocalizeConfig { azimuth_stride: 4, planar_warp: Some(warp), ..LocalizeConfig::default() };
+    let records =
+        localize_sequence(&seq, &mut maps, Some(&loaded), cfg, 2..5, InitialPose::GroundTruth, &Silent).unwrap();
+    for r in &records[1..] {
+        // One prediction, then the out-of-plane solve (≤ 8 + a line search) on the model …
+        assert!(r.evaluations >= 2 && r.evaluations <= 1 + 8 + 4, "{} evaluations", r.evaluations);
+        // … and the planar one on the warped prediction: at least its first stencils.
+        assert!(r.warped_evaluations >= 7, "{} warped evaluations", r.warped_evaluations);
+        assert!(r.cost_final.is_finite() && r.cost_prior.is_finite());
+        let e = r.error.unwrap();
+        assert!(e[..3].iter().all(|v| v.abs() < 0.3) && e[3..].iter().all(|v| v.abs() < 1.5), "{e:?}");
+        if r.status == FrameStatus::Accepted {
+            assert!(r.inv_cov.unwrap().0.iter().enumerate().all(|(i, row)| row[i] > 0.0));
+        }
+    }
+    let csv = drlisa::localize::tracker::frames_csv(&records);
+    assert!(csv.lines().next().unwrap().contains("warped_evaluations"));
+    // With the coarse stage it is refused; the command-line form parses.
+    let both = LocalizeConfig { coarse: Some(drlisa::localize::CoarseStage::default()), ..cfg };
+    assert!(both.validate().unwrap_err().contains("alternatives"));
+    let parsed: PlanarWarpStage = "8:12:2".parse().unwrap();
+    assert_eq!((parsed.out_of_plane_stride, parsed.out_of_plane_budget, parsed.rounds), (8, 12, 2));
+    assert!("8:x".parse::<PlanarWarpStage>().unwrap_err().contains("STRIDE[:BUDGET[:ROUNDS]]"));
+}
+
+#[test]
 fn bad_cases_are_flagged_not_crashes() {
     let s = common::small_world();
     let dir = tempfile::tempdir().unwrap();

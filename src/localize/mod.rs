@@ -16,7 +16,6 @@ pub mod warp;
 pub use cost::{EvalTimes, Evaluation, MeasuredScan, Prior, ScanCost};
 pub use imfil::{ImfilOptions, ImfilResult, minimize};
 pub use tracker::{
-    CoarseStage, FrameRecord, FrameStatus, InitialPose, LocalizeConfig, LocalizeError, MapContext, Method, PlanarWarpStage,
-    TrackState,
-    Tracker, localize_sequence,
+    CoarseStage, FrameRecord, FrameStatus, InitialPose, LocalizeConfig, LocalizeError, MapContext, Method,
+    PlanarWarpStage, TrackState, Tracker, localize_sequence,
 };

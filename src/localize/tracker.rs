@@ -465,8 +465,8 @@ impl PlanarWarpSolve<'_, '_> {
             if cancelled() {
                 break;
             }
-            let warp = super::warp::PlanarWarp::new(fine, eps, std::mem::take(&mut pred))
-                .map_err(LocalizeError::Config)?;
+            let warp =
+                super::warp::PlanarWarp::new(fine, eps, std::mem::take(&mut pred)).map_err(LocalizeError::Config)?;
             let planar_f = |x: &[f64]| {
                 if cancelled() {
                     return f64::INFINITY;
@@ -483,7 +483,8 @@ impl PlanarWarpSolve<'_, '_> {
             eps = with_planar(&eps, &planar.x);
             let base = eps;
             let oop_f = |x: &[f64]| self.out_of_plane.eval(&with_out_of_plane(&base, x));
-            let oop = minimize(oop_f, &[eps[2], eps[3], eps[4]], &olo, &ohi, &oop_opt).map_err(LocalizeError::Config)?;
+            let oop =
+                minimize(oop_f, &[eps[2], eps[3], eps[4]], &olo, &ohi, &oop_opt).map_err(LocalizeError::Config)?;
             evaluations += oop.evaluations;
             cache_hits += oop.cache_hits;
             iterations += planar.iterations + oop.iterations;

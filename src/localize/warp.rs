@@ -330,7 +330,7 @@ impl RowSampler<'_> {
         let perp = self.perp;
         let rr = u * u + perp * perp;
         let r = rr.sqrt() * self.inv_res;
-        if !(r <= (n_r - 1) as f32) {
+        if r.is_nan() || r > (n_r - 1) as f32 {
             return (0.0, r);
         }
         // The line's angle from its direction at infinity; atan2 where it is not small (bins next to the radar).

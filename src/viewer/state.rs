@@ -33,12 +33,12 @@ pub struct Settings {
 
 impl Default for Settings {
     fn default() -> Self {
-        // The viewer localizes in the background while you browse: IMFIL's coarse scales on every 16th azimuth,
-        // the finer ones on every 4th, ≈5.5 s a frame on two CPU cores with no failure on the 80-frame suburbs
-        // drive (issue #9's notes); stride 1 without the coarse stage is the paper's configuration.
+        // The viewer localizes in the background while you browse: the planar warp (x, y, yaw on one prediction
+        // of all 400 azimuths, warped; z, roll, pitch on every 8th), ≈1.8 s a frame on two CPU cores and no
+        // failure on the 80-frame suburbs drive (issue #9's notes); without it, stride 1 is the paper's
+        // configuration.
         let localize = LocalizeConfig {
-            azimuth_stride: 4,
-            coarse: Some(crate::localize::CoarseStage { azimuth_stride: 16, last_scale: 3, budget: 40 }),
+            planar_warp: Some(crate::localize::PlanarWarpStage::default()),
             ..LocalizeConfig::default()
         };
         Settings {

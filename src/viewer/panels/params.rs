@@ -60,7 +60,9 @@ pub fn ui(settings: &mut Settings, model: &str, ui: &mut egui::Ui, cmds: &mut Ve
             settings.localize.coarse = None;
             ui.add(egui::Slider::new(&mut w.out_of_plane_stride, 1..=64).text("z, roll, pitch: azimuth stride"));
             ui.add(egui::Slider::new(&mut w.out_of_plane_budget, 1..=120).text("z, roll, pitch: budget"));
-            ui.add(egui::Slider::new(&mut w.out_of_plane_scale_start, first..=last).text("z, roll, pitch: first scale k"));
+            ui.add(
+                egui::Slider::new(&mut w.out_of_plane_scale_start, first..=last).text("z, roll, pitch: first scale k"),
+            );
             ui.add(egui::Slider::new(&mut w.planar_budget, 6..=1000).text("x, y, yaw: warped budget"));
             ui.add(egui::Slider::new(&mut w.rounds, 1..=4).text("rounds"));
         }
