@@ -388,10 +388,11 @@ pub fn run(
         let weights = crate::model::shipped_model()?;
         let loaded = crate::model::load(&weights, device)?;
         let map = dir.join("map");
-        // Frame 2 starts at ground truth; 3..7 are aligned (the faithful configuration is ≈45 s a frame here).
+        // Frame 2 starts at ground truth; 3..=11 are aligned (the faithful configuration is ≈47 s a frame here, so
+        // ≈7 min of the run; fewer frames make the RMSE comparison a coin toss).
         let (faithful_cfg, fast_cfg) = (faithful_config(), fast_config());
-        faithful = Some(localization_timing("faithful", &rseq, &map, &loaded, faithful_cfg, 2..7, progress)?);
-        fast = Some(localization_timing("fast", &rseq, &map, &loaded, fast_cfg, 2..7, progress)?);
+        faithful = Some(localization_timing("faithful", &rseq, &map, &loaded, faithful_cfg, 2..12, progress)?);
+        fast = Some(localization_timing("fast", &rseq, &map, &loaded, fast_cfg, 2..12, progress)?);
     }
     progress.update("done", 5, 5);
     let _ = std::fs::remove_dir_all(&dir);
