@@ -371,22 +371,24 @@ struct Objective<'c, 'a> {
 
 impl Objective<'_, '_> {
     fn eval(&self, x: &[f64]) -> f64 {
+        let eps: Vec6 = std::array::from_fn(|j| x[j]);
+        self.predict(&eps).1
+    }
+
+    /// Waits while the tracker is paused (the time goes to `paused`); false once it is cancelled.
+    fn proceed(&self) -> bool {
         let is_set = |f: &Option<std::sync::Arc<crate::progress::CancelFlag>>| f.as_ref().is_some_and(|c| c.is_set());
         let waited = Instant::now();
         while is_set(&self.pause) && !is_set(&self.cancel) {
             std::thread::sleep(std::time::Duration::from_millis(5));
         }
         self.paused.set(self.paused.get() + waited.elapsed().as_secs_f64());
-        if is_set(&self.cancel) {
-            return f64::INFINITY;
-        }
-        let eps: Vec6 = std::array::from_fn(|j| x[j]);
-        self.predict(&eps).1
+        !is_set(&self.cancel)
     }
 
-    /// The prediction at ε and J(ε); no prediction and ∞ once cancelled.
+    /// The prediction at ε and J(ε), after waiting out a pause; no prediction and ∞ once cancelled.
     fn predict(&self, eps: &Vec6) -> (Vec<f32>, f64) {
-        if self.cancel.as_ref().is_some_and(|c| c.is_set()) {
+        if !self.proceed() {
             return (Vec::new(), f64::INFINITY);
         }
         let (_, pred, mut t) = self.cost.predict(&self.cost.pose(eps));
@@ -411,7 +413,6 @@ struct PlanarWarpSolve<'c, 'a> {
     imfil: ImfilOptions,
     bounds: (Vec6, Vec6),
     times: &'c RefCell<EvalTimes>,
-    cancel: Option<std::sync::Arc<crate::progress::CancelFlag>>,
 }
 
 struct PlanarWarpOutcome {
@@ -435,7 +436,7 @@ impl PlanarWarpSolve<'_, '_> {
             budget: self.stage.out_of_plane_budget,
             ..self.imfil
         };
-        let cancelled = || self.cancel.as_ref().is_some_and(|c| c.is_set());
+        let cancelled = || self.fine.cancel.as_ref().is_some_and(|c| c.is_set());
         let fine = self.fine.cost;
         let zero = [0.0; 6];
         let (mut pred, _) = self.fine.predict(&zero);
@@ -468,7 +469,7 @@ impl PlanarWarpSolve<'_, '_> {
             let warp =
                 super::warp::PlanarWarp::new(fine, eps, std::mem::take(&mut pred)).map_err(LocalizeError::Config)?;
             let planar_f = |x: &[f64]| {
-                if cancelled() {
+                if !self.fine.proceed() {
                     return f64::INFINITY;
                 }
                 let t = Instant::now();
@@ -892,7 +893,6 @@ impl<'a> Tracker<'a> {
                     imfil,
                     bounds: (lo, hi),
                     times: &times,
-                    cancel: cancel.clone(),
                 };
                 let s = solve.run()?;
                 curvature = Some(s.curvature);

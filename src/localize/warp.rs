@@ -4,7 +4,8 @@
 //! moves every world point rigidly in the polar image: the bin at range r of azimuth i after the move looks at
 //! the point that, before it, lay at some other range r′ and azimuth θ′. So one prediction of all azimuths at a
 //! pose gives the prediction at nearby planar poses by resampling: bin (i, r) at ε reads the base prediction at
-//! (θ′, r′), bilinear in azimuth and range. What the warp leaves out — how a surface's radar return changes with
+//! (θ′, r′), through a Gaussian across azimuths and linearly in range (see [`KERNEL_SIGMA_ROWS`] for why not
+//! linearly in both). What the warp leaves out — how a surface's radar return changes with
 //! a viewing direction a few degrees different, and occlusions that open or close — is small over the ±1 m / ±3°
 //! box, and a warped evaluation costs milliseconds where a model evaluation costs most of a second.
 //!
@@ -42,9 +43,8 @@ pub struct PlanarWarp<'c> {
     // The scan and the used azimuths, not the whole cost: its model is not `Sync`.
     scan: &'c MeasuredScan,
     azimuths: &'c [usize],
+    /// Where the prediction was made.
     base: Vec6,
-    /// `[used azimuth][n_r]`, the model's output at `base`.
-    pred: Vec<f32>,
     /// `[padded row][phase][n_r]`: the prediction blurred by the Gaussian kernel centred at `row + phase/PHASES`,
     /// the padding being the wrapped-around rows on a full circle, else zeros. Computed once, so that a warped
     /// bin reads four values instead of twelve.
@@ -162,7 +162,6 @@ impl<'c> PlanarWarp<'c> {
             scan: cost.scan,
             azimuths: &cost.azimuths,
             base,
-            pred,
             blurred,
             res_m,
             spacing,
@@ -172,16 +171,6 @@ impl<'c> PlanarWarp<'c> {
             moments,
             far_bins,
         })
-    }
-
-    /// Where the prediction was made.
-    pub fn base(&self) -> &Vec6 {
-        &self.base
-    }
-
-    /// The base prediction, `[used azimuth][n_r]`.
-    pub fn base_prediction(&self) -> &[f32] {
-        &self.pred
     }
 
     /// The sampling line of every used azimuth at ε (only ε's planar part should differ from the base's).
@@ -240,7 +229,7 @@ impl<'c> PlanarWarp<'c> {
     /// The predicted waveforms at ε, `[used azimuth][n_r]`, warped from the base prediction.
     pub fn warped(&self, eps: &Vec6) -> Vec<f32> {
         let n_r = self.scan.n_r;
-        let mut out = vec![0.0f32; self.pred.len()];
+        let mut out = vec![0.0f32; self.azimuths.len() * n_r];
         let rows = self.rows(eps);
         out.par_chunks_mut(n_r).zip(rows.par_iter()).for_each(|(o, w)| self.warp_row(w, o));
         out
