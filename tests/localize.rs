@@ -346,6 +346,25 @@ fn the_planar_warp_predicts_what_the_model_predicts_after_a_planar_move() {
         assert!(sweep.iter().all(|s| (s.1 - s.2).abs() < 3e-3 * s.2), "{sweep:?}");
         assert!(best.abs() <= tol, "axis {axis}: least at {best}");
     }
+    // Smooth through the base, where every sample sits on a grid node at once: a kink or a step there would make
+    // the prediction's pose a sticky minimum. Second differences at 2 mm / 0.01° steps stay those of the
+    // neighbourhood (a linear interpolation, or a cut at the last bin, made them 30–40× larger at the base).
+    for (axis, unit) in [(0, 0.002), (1, 0.002), (5, 0.01f64.to_radians())] {
+        let v: Vec<f64> = (-6..=6)
+            .map(|t| {
+                let mut e = base;
+                e[axis] += t as f64 * unit;
+                warp.residual(&e)
+            })
+            .collect();
+        let d2: Vec<f64> = v.windows(3).map(|w| (w[0] - 2.0 * w[1] + w[2]).abs()).collect();
+        // Windows 4–6 hold the base point; the others are its neighbourhood.
+        let elsewhere =
+            d2.iter().enumerate().filter(|(i, _)| !(4..=6).contains(i)).map(|(_, d)| *d).fold(0.0, f64::max);
+        let at_base = d2[5];
+        println!("axis {axis}: |second difference| at the base {at_base:.4}, elsewhere ≤ {elsewhere:.4}");
+        assert!(at_base <= 3.0 * elsewhere + 1e-3, "axis {axis}: {v:?}");
+    }
     let t = std::time::Instant::now();
     for _ in 0..10 {
         std::hint::black_box(warp.residual(&base));

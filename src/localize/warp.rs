@@ -35,6 +35,10 @@ const KERNEL_SIGMA_ROWS: f64 = 0.9;
 const NEAR_M: f64 = 10.0;
 /// … and so are the last bins of the range.
 const FAR_MARGIN_BINS: usize = 64;
+/// Bins nearer the radar than this keep the base prediction: about the radar the polar image has no direction
+/// (bin 0 of a moved radar looks at the point it moved to, at whatever azimuth), and a warp there would jump
+/// with every move; nothing this near is seen anyway (the patches start at 7 m). m.
+const STILL_M: f64 = 2.0;
 /// σ of the Gaussian the prediction is smoothed with in range before the warp, bins.
 const RANGE_SIGMA_BINS: f64 = 2.0;
 
@@ -217,6 +221,8 @@ impl<'c> PlanarWarp<'c> {
             per_rad: (PHASES as f64 / self.spacing) as f32,
             lo: (TAPS * PHASES) as f32,
             hi: ((rows - TAPS) * PHASES) as f32,
+            base_row: &self.blurred[(w.k + PAD) * PHASES * self.scan.n_r..][..self.scan.n_r],
+            still_bins: (STILL_M / self.res_m).ceil() as usize,
         }
     }
 
@@ -308,20 +314,29 @@ struct RowSampler<'b> {
     per_rad: f32,
     lo: f32,
     hi: f32,
+    /// The row's own (blurred) base prediction, and the bins nearer than [`STILL_M`], which are not warped.
+    base_row: &'b [f32],
+    still_bins: usize,
 }
 
 impl RowSampler<'_> {
     /// The warped prediction at bin j and the range it reads, in bins.
     #[inline(always)]
     fn at(&self, j: usize) -> (f32, f32) {
+        if j < self.still_bins {
+            return (self.base_row[j], j as f32);
+        }
         let n_r = self.n_r;
         let u = j as f32 * self.step + self.par;
         let perp = self.perp;
         let rr = u * u + perp * perp;
         let r = rr.sqrt() * self.inv_res;
-        if r.is_nan() || r > (n_r - 1) as f32 {
+        if r.is_nan() {
             return (0.0, r);
         }
+        // Beyond the base's last bin the prediction is taken as the last bin's (a cut to 0 there would jump as
+        // the last bins cross it).
+        let r = r.min((n_r - 1) as f32);
         // The line's angle from its direction at infinity; atan2 where it is not small (bins next to the radar).
         let off = if rr < 1e-6 {
             0.0 // the radar itself: no direction
@@ -332,22 +347,30 @@ impl RowSampler<'_> {
         };
         // Clamped to the padding: only bins within a few metres of the radar can reach that far.
         let s = (self.row0 + off * self.per_rad).clamp(self.lo, self.hi);
+        // Cubic B-splines over the phases and over the bins: linear interpolation would put a kink at every
+        // node, and at the base pose every sample sits on a node at once, which made the base a sticky local
+        // minimum of the warped cost (measured). B-splines are twice differentiable.
         let s0 = s as usize;
-        let ws = s - s0 as f32;
-        let (row, phase) = (s0 / PHASES, s0 % PHASES);
-        // The next phase; after the last, the next row's first.
-        let (row1, phase1) = if phase + 1 == PHASES { (row + 1, 0) } else { (row, phase + 1) };
-        // The last bin interpolates from its left neighbour with weight 1.
-        let j0 = (r as usize).min(n_r - 2);
-        let wr = r - j0 as f32;
-        let at = |row: usize, phase: usize| {
-            let i = (row * PHASES + phase) * n_r + j0;
-            let (a, c) = (self.blurred[i], self.blurred[i + 1]);
-            a + wr * (c - a)
-        };
-        let v0 = at(row, phase);
-        (v0 + ws * (at(row1, phase1) - v0), r)
+        let ws = bspline(s - s0 as f32);
+        let j0 = (r as usize).min(n_r - 1);
+        let wr = bspline(r - j0 as f32);
+        let bins = [j0.saturating_sub(1), j0, (j0 + 1).min(n_r - 1), (j0 + 2).min(n_r - 1)];
+        let mut v = 0.0;
+        for (t, w) in ws.iter().enumerate() {
+            let p = s0 + t - 1;
+            let row = &self.blurred[((p / PHASES) * PHASES + p % PHASES) * n_r..][..n_r];
+            v += w * (wr[0] * row[bins[0]] + wr[1] * row[bins[1]] + wr[2] * row[bins[2]] + wr[3] * row[bins[3]]);
+        }
+        (v, r)
     }
+}
+
+/// Uniform cubic B-spline weights of the samples at −1, 0, +1, +2 for a position `t` ∈ [0, 1) past sample 0.
+#[inline(always)]
+fn bspline(t: f32) -> [f32; 4] {
+    let (t2, t3) = (t * t, t * t * t);
+    let u = 1.0 - t;
+    [u * u * u / 6.0, (3.0 * t3 - 6.0 * t2 + 4.0) / 6.0, (-3.0 * t3 + 3.0 * t2 + 3.0 * t + 1.0) / 6.0, t3 / 6.0]
 }
 
 /// A normalized Gaussian kernel, truncated at 3σ.
