@@ -347,30 +347,28 @@ impl RowSampler<'_> {
         };
         // Clamped to the padding: only bins within a few metres of the radar can reach that far.
         let s = (self.row0 + off * self.per_rad).clamp(self.lo, self.hi);
-        // Cubic B-splines over the phases and over the bins: linear interpolation would put a kink at every
+        // Quadratic B-splines over the phases and over the bins: linear interpolation would put a kink at every
         // node, and at the base pose every sample sits on a node at once, which made the base a sticky local
-        // minimum of the warped cost (measured). B-splines are twice differentiable.
-        let s0 = s as usize;
-        let ws = bspline(s - s0 as f32);
-        let j0 = (r as usize).min(n_r - 1);
-        let wr = bspline(r - j0 as f32);
-        let bins = [j0.saturating_sub(1), j0, (j0 + 1).min(n_r - 1), (j0 + 2).min(n_r - 1)];
+        // minimum of the warped cost (measured). B-splines of degree 2 have a continuous slope.
+        let s0 = (s + 0.5) as usize;
+        let ws = bspline2(s - s0 as f32);
+        let j0 = ((r + 0.5) as usize).min(n_r - 1);
+        let wr = bspline2(r - j0 as f32);
+        let bins = [j0.saturating_sub(1), j0, (j0 + 1).min(n_r - 1)];
         let mut v = 0.0;
         for (t, w) in ws.iter().enumerate() {
             let p = s0 + t - 1;
             let row = &self.blurred[((p / PHASES) * PHASES + p % PHASES) * n_r..][..n_r];
-            v += w * (wr[0] * row[bins[0]] + wr[1] * row[bins[1]] + wr[2] * row[bins[2]] + wr[3] * row[bins[3]]);
+            v += w * (wr[0] * row[bins[0]] + wr[1] * row[bins[1]] + wr[2] * row[bins[2]]);
         }
         (v, r)
     }
 }
 
-/// Uniform cubic B-spline weights of the samples at −1, 0, +1, +2 for a position `t` ∈ [0, 1) past sample 0.
+/// Quadratic B-spline weights of the samples at −1, 0, +1 for a position `t` ∈ [−½, ½] from sample 0.
 #[inline(always)]
-fn bspline(t: f32) -> [f32; 4] {
-    let (t2, t3) = (t * t, t * t * t);
-    let u = 1.0 - t;
-    [u * u * u / 6.0, (3.0 * t3 - 6.0 * t2 + 4.0) / 6.0, (-3.0 * t3 + 3.0 * t2 + 3.0 * t + 1.0) / 6.0, t3 / 6.0]
+fn bspline2(t: f32) -> [f32; 3] {
+    [0.5 * (0.5 - t) * (0.5 - t), 0.75 - t * t, 0.5 * (0.5 + t) * (0.5 + t)]
 }
 
 /// A normalized Gaussian kernel, truncated at 3σ.
