@@ -34,7 +34,7 @@ pub struct Settings {
 impl Default for Settings {
     fn default() -> Self {
         // The viewer localizes in the background while you browse: the planar warp (x, y, yaw on one prediction
-        // of all 400 azimuths, warped; z, roll, pitch on every 8th), ≈1.8 s a frame on two CPU cores, better in
+        // of all 400 azimuths, warped; z, roll, pitch on every 8th), ≈1.9–2.3 s a frame on two CPU cores, better in
         // x, y, yaw than every 4th azimuth with a coarse stage (issue #9's and #7's notes); without it, stride 1
         // is the paper's configuration.
         let localize = LocalizeConfig {
