@@ -18,6 +18,14 @@ fn model_path() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/fast-sim4.safetensors")
 }
 
+/// The shared small world's repeat, its map and the shipped model.
+fn repeat_map_model() -> (Sequence, MapContext, drlisa::model::LoadedModel) {
+    let s = common::small_world();
+    let seq = Sequence::open(&s.out.repeats[0]).unwrap();
+    let maps = MapContext::open(&s.map_dir).unwrap();
+    (seq, maps, drlisa::model::load(&model_path(), tch::Device::Cpu).unwrap())
+}
+
 fn run_ok(cmd: &mut Command) -> String {
     let out = cmd.output().unwrap();
     assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
@@ -134,10 +142,7 @@ eval_local(sys.argv[1], sys.argv[2], sys.argv[3], ref_sensor="lidar", test_senso
 
 #[test]
 fn drlisa_lowers_the_cost_and_stays_near_the_truth() {
-    let s = common::small_world();
-    let seq = Sequence::open(&s.out.repeats[0]).unwrap();
-    let mut maps = MapContext::open(&s.map_dir).unwrap();
-    let loaded = drlisa::model::load(&model_path(), tch::Device::Cpu).unwrap();
+    let (seq, mut maps, loaded) = repeat_map_model();
     // Small: 20 azimuths, 25 evaluations per frame; the full configuration is what `drlisa localize` runs.
     let mut cfg = LocalizeConfig { azimuth_stride: 20, ..LocalizeConfig::default() };
     cfg.imfil.budget = 25;
@@ -165,10 +170,7 @@ fn drlisa_lowers_the_cost_and_stays_near_the_truth() {
 
 #[test]
 fn the_coarse_stage_runs_first_on_fewer_azimuths_and_never_ends_above_the_prior() {
-    let s = common::small_world();
-    let seq = Sequence::open(&s.out.repeats[0]).unwrap();
-    let mut maps = MapContext::open(&s.map_dir).unwrap();
-    let loaded = drlisa::model::load(&model_path(), tch::Device::Cpu).unwrap();
+    let (seq, mut maps, loaded) = repeat_map_model();
     let coarse = drlisa::localize::CoarseStage { azimuth_stride: 80, last_scale: 2, budget: 14 };
     let mut cfg = LocalizeConfig { azimuth_stride: 40, coarse: Some(coarse), ..LocalizeConfig::default() };
     cfg.imfil.budget = 30;
@@ -192,10 +194,7 @@ fn the_coarse_stage_runs_first_on_fewer_azimuths_and_never_ends_above_the_prior(
 #[test]
 fn the_planar_warp_solves_x_y_yaw_on_one_prediction_and_the_rest_on_the_model() {
     use drlisa::localize::PlanarWarpStage;
-    let s = common::small_world();
-    let seq = Sequence::open(&s.out.repeats[0]).unwrap();
-    let mut maps = MapContext::open(&s.map_dir).unwrap();
-    let loaded = drlisa::model::load(&model_path(), tch::Device::Cpu).unwrap();
+    let (seq, mut maps, loaded) = repeat_map_model();
     // Small: 100 azimuths predicted and warped, z, roll, pitch on 20 of them with at most 8 evaluations.
     let warp = PlanarWarpStage { out_of_plane_stride: 20, out_of_plane_budget: 8, ..PlanarWarpStage::default() };
     let cfg = LocalizeConfig { azimuth_stride: 4, planar_warp: Some(warp), ..LocalizeConfig::default() };
@@ -303,10 +302,7 @@ fn copy_dir(from: &Path, to: &Path) {
 fn the_planar_warp_predicts_what_the_model_predicts_after_a_planar_move() {
     use drlisa::localize::ScanCost;
     use drlisa::localize::warp::PlanarWarp;
-    let s = common::small_world();
-    let seq = Sequence::open(&s.out.repeats[0]).unwrap();
-    let mut maps = MapContext::open(&s.map_dir).unwrap();
-    let loaded = drlisa::model::load(&model_path(), tch::Device::Cpu).unwrap();
+    let (seq, mut maps, loaded) = repeat_map_model();
     let cfg = LocalizeConfig { azimuth_stride: 4, ..LocalizeConfig::default() };
     let tracker = drlisa::localize::Tracker::new(&seq, Some(&loaded), cfg).unwrap();
     let k = 5;

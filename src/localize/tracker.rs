@@ -109,20 +109,32 @@ impl std::str::FromStr for CoarseStage {
 
     /// `STRIDE[:LAST_SCALE[:BUDGET]]`, e.g. `16:3:40`.
     fn from_str(s: &str) -> Result<Self, String> {
-        let parts: Vec<&str> = s.split(':').collect();
         let bad = || format!("`{s}`: expected STRIDE[:LAST_SCALE[:BUDGET]], e.g. 16:3:40");
-        if parts.is_empty() || parts.len() > 3 {
+        let d = CoarseStage::default();
+        let [stride, last, budget] =
+            colon_fields(s, [None, Some(d.last_scale as i64), Some(d.budget as i64)]).ok_or_else(bad)?;
+        let (Ok(azimuth_stride), Ok(last_scale), Ok(budget)) = (stride.try_into(), last.try_into(), budget.try_into())
+        else {
             return Err(bad());
-        }
-        let mut c = CoarseStage { azimuth_stride: parts[0].trim().parse().map_err(|_| bad())?, ..Default::default() };
-        if let Some(k) = parts.get(1) {
-            c.last_scale = k.trim().parse().map_err(|_| bad())?;
-        }
-        if let Some(b) = parts.get(2) {
-            c.budget = b.trim().parse().map_err(|_| bad())?;
-        }
-        Ok(c)
+        };
+        Ok(CoarseStage { azimuth_stride, last_scale, budget })
     }
+}
+
+/// Up to N `:`-separated integers, `defaults` where left out (None: required); None when malformed.
+fn colon_fields<const N: usize>(s: &str, defaults: [Option<i64>; N]) -> Option<[i64; N]> {
+    let parts: Vec<&str> = s.split(':').collect();
+    if parts.len() > N {
+        return None;
+    }
+    let mut out = [0; N];
+    for (k, d) in defaults.iter().enumerate() {
+        out[k] = match parts.get(k) {
+            Some(p) => p.trim().parse().ok()?,
+            None => (*d)?,
+        };
+    }
+    Some(out)
 }
 
 /// Predict once, warp for the planar components (see [`super::warp`]): each round predicts every used azimuth
@@ -136,7 +148,8 @@ pub struct PlanarWarpStage {
     /// Most model evaluations of each round's z, roll, pitch solve. Default 12 (two 3-D stencils).
     pub out_of_plane_budget: usize,
     /// The first IMFIL scale of the z, roll, pitch solve: the prior already has them within a few σ, so it starts
-    /// at stencils of ⅛ of the box (±12.5 cm, ±0.375°). Default 3.
+    /// at stencils of 1/16 of the box (±12.5 cm, ±0.375°). Default 4 (scale 3's one-stencil moves, 0.25 m and
+    /// 0.75°, are beyond the gating's jump limits).
     pub out_of_plane_scale_start: i32,
     /// Most warped evaluations of each round's x, y, yaw solve. Default 200.
     pub planar_budget: usize,
@@ -161,20 +174,16 @@ impl std::str::FromStr for PlanarWarpStage {
 
     /// `STRIDE[:BUDGET[:ROUNDS]]` of the out-of-plane solve, e.g. `8:12:1`.
     fn from_str(s: &str) -> Result<Self, String> {
-        let parts: Vec<&str> = s.split(':').collect();
         let bad = || format!("`{s}`: expected STRIDE[:BUDGET[:ROUNDS]], e.g. 8:12:1");
-        if parts.is_empty() || parts.len() > 3 {
+        let d = PlanarWarpStage::default();
+        let [stride, budget, rounds] =
+            colon_fields(s, [None, Some(d.out_of_plane_budget as i64), Some(d.rounds as i64)]).ok_or_else(bad)?;
+        let (Ok(out_of_plane_stride), Ok(out_of_plane_budget), Ok(rounds)) =
+            (stride.try_into(), budget.try_into(), rounds.try_into())
+        else {
             return Err(bad());
-        }
-        let mut w =
-            PlanarWarpStage { out_of_plane_stride: parts[0].trim().parse().map_err(|_| bad())?, ..Default::default() };
-        if let Some(b) = parts.get(1) {
-            w.out_of_plane_budget = b.trim().parse().map_err(|_| bad())?;
-        }
-        if let Some(r) = parts.get(2) {
-            w.rounds = r.trim().parse().map_err(|_| bad())?;
-        }
-        Ok(w)
+        };
+        Ok(PlanarWarpStage { out_of_plane_stride, out_of_plane_budget, rounds, ..d })
     }
 }
 
