@@ -2,11 +2,14 @@
 //! in its lidar frame, reconstructed from the motion-compensated lidar scans around it; `map.json` lists them.
 //!
 //! Reconstruction (robust and fast rather than NKSR-grade):
-//! - **ground**: a 2.5-D height grid in the vertex frame (lowest return per cell), grown outwards from under
-//!   the vehicle with a step limit so roofs and canopies never become ground, small holes filled;
-//! - **everything else**: the returns above the ground merged into one spherical range image seen from the
-//!   vertex (closest surface per cell, mean position of its returns), short gaps bridged, neighbouring cells
-//!   triangulated unless they straddle a depth discontinuity.
+//! - every return is placed with the pose at its own firing time, interpolated on the pose table's velocities
+//!   ([`PoseTable::pose_at_cubic`]): suspension pitch within a sweep is worth ~0.05°, 9 cm of height at 100 m;
+//! - **ground** ([`ground`]): a 2.5-D height grid in the vertex frame, grown outwards from under the vehicle with a
+//!   step limit so roofs and canopies never become ground, its heights from a smooth least-squares surface
+//!   through the ground returns (grazing rays turn millimetres of height into decimetres of range);
+//! - **everything else**: the returns above the ground merged into one layered spherical range image seen from
+//!   the vertex (every surface along a cell's ray, not only the nearest: radar poses beside the vertex see behind
+//!   what hides from it), short gaps bridged, neighbouring cells' consistent surfaces triangulated.
 //!
 //! Externally made meshes (NKSR or any OBJ or PLY in the vertex frame) drop in by pointing `mesh` in `map.json` at them.
 
@@ -14,10 +17,13 @@ use crate::dataset::{DatasetError, LidarScan, PoseTable, Sequence};
 use crate::mesh::{MeshError, TriangleMesh};
 use crate::progress::{Cancelled, Progress};
 use crate::se3;
-use glam::{DMat4, DVec3, Vec3};
+use glam::{DMat4, DVec3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+
+mod ground;
+use ground::GroundGrid;
 
 pub const MAP_VERSION: u32 = 1;
 
@@ -310,20 +316,21 @@ pub fn build_map(
 
 /// Adds the returns of `scan`, each placed with the pose at its own time, to `out` in the vertex frame.
 pub fn accumulate(scan: &LidarScan, poses: &PoseTable, t_vertex_world: &DMat4, max_range: f64, out: &mut Vec<DVec3>) {
-    // Poses at a few instants across the sweep, interpolated per point (the sweep lasts ~0.1 s).
-    let stamp = scan.timestamp_us;
-    let Some(mid) = poses.pose_at(stamp) else { return };
-    let (t_min, t_max) =
-        scan.points.iter().fold((0f32, 0f32), |(a, b), p| (a.min(p.time_offset_s), b.max(p.time_offset_s)));
-    let t_a = stamp + (t_min as f64 * 1e6) as i64;
-    let t_b = stamp + (t_max as f64 * 1e6) as i64;
-    let pa = poses.pose_at(t_a).unwrap_or(mid);
-    let pb = poses.pose_at(t_b).unwrap_or(mid);
+    let Some(mid) = poses.pose_at(scan.timestamp_us) else { return };
     let origin = (*t_vertex_world * mid).col(3).truncate();
+    // A column's returns share one firing time: one pose per distinct time.
+    let mut last: Option<(f32, DMat4)> = None;
     for p in &scan.points {
-        let t = stamp + (p.time_offset_s as f64 * 1e6) as i64;
-        let pose = if t_b > t_a { se3::pose_at_time(t_a, &pa, t_b, &pb, t) } else { mid };
-        let q = (*t_vertex_world * pose).transform_point3(DVec3::new(p.x as f64, p.y as f64, p.z as f64));
+        let pose = match last {
+            Some((t, pose)) if t == p.time_offset_s => pose,
+            _ => {
+                let t = scan.timestamp_us + (p.time_offset_s as f64 * 1e6).round() as i64;
+                let pose = *t_vertex_world * poses.pose_at_cubic(t).unwrap_or(mid);
+                last = Some((p.time_offset_s, pose));
+                pose
+            }
+        };
+        let q = pose.transform_point3(DVec3::new(p.x as f64, p.y as f64, p.z as f64));
         if (q - origin).length() < 1.0 {
             continue;
         }
@@ -347,134 +354,15 @@ pub fn reconstruct(points: &[DVec3], cfg: &MapConfig) -> TriangleMesh {
     mesh
 }
 
-struct GroundGrid {
-    cell: f64,
-    half: usize,
-    n: usize,
-    z: Vec<f32>,
-}
+/// Surfaces kept per cell of the range image: the nearest and up to three behind it.
+const MAX_LAYERS: usize = 4;
 
-impl GroundGrid {
-    fn build(points: &[DVec3], cfg: &MapConfig) -> GroundGrid {
-        let cell = cfg.ground_cell_m;
-        let half = (cfg.max_range_m / cell).ceil() as usize;
-        let n = 2 * half + 1;
-        let index = |p: &DVec3| {
-            let (i, j) = ((p.x / cell).round() as i64 + half as i64, (p.y / cell).round() as i64 + half as i64);
-            (i >= 0 && j >= 0 && (i as usize) < n && (j as usize) < n).then(|| i as usize * n + j as usize)
-        };
-        let mut lowest = vec![f32::INFINITY; n * n];
-        for p in points {
-            if let Some(k) = index(p) {
-                lowest[k] = lowest[k].min(p.z as f32);
-            }
-        }
-        // The mean height of the returns near the lowest one: the minimum alone is biased low by the range noise,
-        // which grazing rays magnify ~20× into range errors. The mean is taken at the cell centre, removing the
-        // in-cell slope to first order (points spread over the cell).
-        let (mut sum, mut count) = (vec![0f64; n * n], vec![0u32; n * n]);
-        for p in points {
-            if let Some(k) = index(p)
-                && (p.z as f32) <= lowest[k] + 0.15
-            {
-                sum[k] += p.z;
-                count[k] += 1;
-            }
-        }
-        let mut zmin: Vec<f32> =
-            (0..n * n).map(|k| if count[k] > 0 { (sum[k] / count[k] as f64) as f32 } else { f32::INFINITY }).collect();
-        // Fill holes from observed neighbours: far ground is sparsely sampled (a cell every few metres of range
-        // between beams), and terrain is smooth enough to interpolate across a few cells.
-        for pass in 0..6 {
-            let prev = zmin.clone();
-            for i in 1..n - 1 {
-                for j in 1..n - 1 {
-                    if prev[i * n + j].is_finite() {
-                        continue;
-                    }
-                    let nb: Vec<f32> = [(i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1)]
-                        .iter()
-                        .map(|&(a, b)| prev[a * n + b])
-                        .filter(|v| v.is_finite())
-                        .collect();
-                    if nb.len() >= if pass < 2 { 3 } else { 2 } {
-                        zmin[i * n + j] = nb.iter().sum::<f32>() / nb.len() as f32;
-                    }
-                }
-            }
-        }
-        // Grow from the lowest cell near the vehicle, accepting neighbours within the step limit.
-        let mut z = vec![f32::NAN; n * n];
-        let mut seed = None;
-        let mut best = f32::INFINITY;
-        for di in -3i64..=3 {
-            for dj in -3i64..=3 {
-                let k = (half as i64 + di) as usize * n + (half as i64 + dj) as usize;
-                if zmin[k] < best {
-                    best = zmin[k];
-                    seed = Some(k);
-                }
-            }
-        }
-        if let Some(s) = seed {
-            let mut queue = std::collections::VecDeque::from([s]);
-            z[s] = zmin[s];
-            while let Some(k) = queue.pop_front() {
-                let (i, j) = (k / n, k % n);
-                for (a, b) in [(i.wrapping_sub(1), j), (i + 1, j), (i, j.wrapping_sub(1)), (i, j + 1)] {
-                    if a >= n || b >= n {
-                        continue;
-                    }
-                    let m = a * n + b;
-                    if z[m].is_nan() && zmin[m].is_finite() && (zmin[m] - z[k]).abs() <= cfg.ground_step_m as f32 {
-                        z[m] = zmin[m];
-                        queue.push_back(m);
-                    }
-                }
-            }
-        }
-        GroundGrid { cell, half, n, z }
-    }
-
-    fn height(&self, x: f64, y: f64) -> Option<f64> {
-        let (i, j) =
-            ((x / self.cell).round() as i64 + self.half as i64, (y / self.cell).round() as i64 + self.half as i64);
-        if i < 0 || j < 0 || i as usize >= self.n || j as usize >= self.n {
-            return None;
-        }
-        let v = self.z[i as usize * self.n + j as usize];
-        (!v.is_nan()).then_some(v as f64)
-    }
-
-    fn triangulate(&self, mesh: &mut TriangleMesh) {
-        let n = self.n;
-        let mut index = vec![u32::MAX; n * n];
-        for i in 0..n {
-            for j in 0..n {
-                let v = self.z[i * n + j];
-                if !v.is_nan() {
-                    index[i * n + j] = mesh.vertices.len() as u32;
-                    let x = (i as f64 - self.half as f64) * self.cell;
-                    let y = (j as f64 - self.half as f64) * self.cell;
-                    mesh.vertices.push(Vec3::new(x as f32, y as f32, v));
-                }
-            }
-        }
-        for i in 0..n - 1 {
-            for j in 0..n - 1 {
-                let q = [index[i * n + j], index[(i + 1) * n + j], index[(i + 1) * n + j + 1], index[i * n + j + 1]];
-                if q[0] != u32::MAX && q[1] != u32::MAX && q[2] != u32::MAX {
-                    mesh.triangles.push([q[0], q[1], q[2]]);
-                }
-                if q[0] != u32::MAX && q[2] != u32::MAX && q[3] != u32::MAX {
-                    mesh.triangles.push([q[0], q[2], q[3]]);
-                }
-            }
-        }
-    }
-}
-
-/// Merges `points` (vertex frame) into a spherical range image from the origin and triangulates it.
+/// Merges `points` (vertex frame) into a layered spherical range image from the origin and triangulates it.
+///
+/// A cell keeps every surface along its ray, not only the nearest: the returns come from scans up to 30 m
+/// around the vertex, and a radar pose beside the vertex sees surfaces that a nearer one hides from the vertex
+/// (the far side of a parked car, a fence behind a bush). Layers of neighbouring cells at consistent ranges are
+/// triangulated together.
 fn triangulate_range_image(points: &[DVec3], cfg: &MapConfig, mesh: &mut TriangleMesh) {
     let res = cfg.angle_cell_deg.to_radians();
     let (el_min, el_max) = (-40f64.to_radians(), 50f64.to_radians());
@@ -490,82 +378,101 @@ fn triangulate_range_image(points: &[DVec3], cfg: &MapConfig, mesh: &mut Triangl
         let (row, col) = (((el - el_min) / res) as usize, ((az / res) as usize) % cols);
         Some((row * cols + col, r))
     };
-    // Closest surface per cell, then the mean position of the returns within 0.3 m of it.
-    let mut rmin = vec![f64::INFINITY; rows * cols];
-    for p in points {
-        if let Some((k, r)) = cell(p) {
-            rmin[k] = rmin[k].min(r);
-        }
-    }
-    let mut sum = vec![DVec3::ZERO; rows * cols];
-    let mut count = vec![0u32; rows * cols];
-    for p in points {
-        if let Some((k, r)) = cell(p)
-            && r <= rmin[k] + 0.3
-        {
-            sum[k] += *p;
-            count[k] += 1;
-        }
-    }
-    let mut pos: Vec<Option<DVec3>> =
-        (0..rows * cols).map(|k| (count[k] > 0).then(|| sum[k] / count[k] as f64)).collect();
+    let gap = |r: f64| cfg.depth_jump_rel * r + 0.3;
     let consistent = |a: DVec3, b: DVec3| {
         let (ra, rb) = (a.length(), b.length());
-        (ra - rb).abs() <= cfg.depth_jump_rel * ra.min(rb) + 0.3
+        (ra - rb).abs() <= gap(ra.min(rb))
+    };
+    // The returns by cell and range; a run of ranges without a jump is one surface, at its returns' mean.
+    let mut keyed: Vec<(u32, f32, u32)> =
+        points.iter().enumerate().filter_map(|(i, p)| cell(p).map(|(k, r)| (k as u32, r as f32, i as u32))).collect();
+    keyed.sort_unstable_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+    let mut layers: Vec<Vec<DVec3>> = vec![Vec::new(); rows * cols];
+    for run in keyed.chunk_by(|a, b| a.0 == b.0) {
+        let surfaces = &mut layers[run[0].0 as usize];
+        let (mut sum, mut count, mut last) = (DVec3::ZERO, 0u32, run[0].1);
+        for &(_, r, i) in run {
+            if count > 0 && (r - last) as f64 > gap(last as f64) {
+                surfaces.push(sum / count as f64);
+                (sum, count) = (DVec3::ZERO, 0);
+                if surfaces.len() == MAX_LAYERS {
+                    break;
+                }
+            }
+            sum += points[i as usize];
+            count += 1;
+            last = r;
+        }
+        if count > 0 && surfaces.len() < MAX_LAYERS {
+            surfaces.push(sum / count as f64);
+        }
+    }
+    // The surface of `of` at a range consistent with `p`, nearest in range.
+    let matching = |of: &[DVec3], p: DVec3| -> Option<usize> {
+        let r = p.length();
+        of.iter()
+            .enumerate()
+            .filter(|(_, q)| consistent(p, **q))
+            .min_by(|a, b| (a.1.length() - r).abs().total_cmp(&(b.1.length() - r).abs()))
+            .map(|(l, _)| l)
     };
     // Bridge vertical gaps of up to 3 cells between lidar beams, and single horizontal gaps.
     for c in 0..cols {
-        let mut last: Option<(usize, DVec3)> = None;
+        let mut last: Option<usize> = None;
         for r in 0..rows {
-            let Some(p) = pos[r * cols + c] else { continue };
-            if let Some((lr, lp)) = last
+            if layers[r * cols + c].is_empty() {
+                continue;
+            }
+            if let Some(lr) = last
                 && r - lr > 1
                 && r - lr <= 4
-                && consistent(lp, p)
             {
-                for g in lr + 1..r {
-                    let t = (g - lr) as f64 / (r - lr) as f64;
-                    pos[g * cols + c] = Some(lp + (p - lp) * t);
+                let (below, above) = (layers[lr * cols + c].clone(), layers[r * cols + c].clone());
+                for p in above {
+                    if let Some(l) = matching(&below, p) {
+                        let lp = below[l];
+                        for g in lr + 1..r {
+                            let t = (g - lr) as f64 / (r - lr) as f64;
+                            layers[g * cols + c].push(lp + (p - lp) * t);
+                        }
+                    }
                 }
             }
-            last = Some((r, p));
+            last = Some(r);
         }
     }
     for r in 0..rows {
         for c in 0..cols {
             let k = r * cols + c;
-            if pos[k].is_some() {
+            if !layers[k].is_empty() {
                 continue;
             }
-            let (a, b) = (pos[r * cols + (c + cols - 1) % cols], pos[r * cols + (c + 1) % cols]);
-            if let (Some(a), Some(b)) = (a, b)
-                && consistent(a, b)
-            {
-                pos[k] = Some((a + b) * 0.5);
+            let (a, b) = (r * cols + (c + cols - 1) % cols, r * cols + (c + 1) % cols);
+            let filled: Vec<DVec3> =
+                layers[a].iter().filter_map(|&p| matching(&layers[b], p).map(|l| (p + layers[b][l]) * 0.5)).collect();
+            layers[k] = filled;
+        }
+    }
+    let mut first = vec![0u32; rows * cols];
+    for k in 0..rows * cols {
+        first[k] = mesh.vertices.len() as u32;
+        mesh.vertices.extend(layers[k].iter().map(|p| p.as_vec3()));
+    }
+    // Each surface of a cell with the consistent surfaces of its neighbours.
+    let mut triangle = |a: usize, b: usize, c: usize| {
+        for (la, &pa) in layers[a].iter().enumerate() {
+            let (Some(lb), Some(lc)) = (matching(&layers[b], pa), matching(&layers[c], pa)) else { continue };
+            if consistent(layers[b][lb], layers[c][lc]) {
+                mesh.triangles.push([first[a] + la as u32, first[b] + lb as u32, first[c] + lc as u32]);
             }
         }
-    }
-    let mut index = vec![u32::MAX; rows * cols];
-    for k in 0..rows * cols {
-        if let Some(p) = pos[k] {
-            index[k] = mesh.vertices.len() as u32;
-            mesh.vertices.push(p.as_vec3());
-        }
-    }
-    let ok = |a: usize, b: usize, c: usize| {
-        let (Some(pa), Some(pb), Some(pc)) = (pos[a], pos[b], pos[c]) else { return false };
-        consistent(pa, pb) && consistent(pb, pc) && consistent(pa, pc)
     };
     for r in 0..rows - 1 {
         for c in 0..cols {
             let c1 = (c + 1) % cols;
             let (a, b, cc, d) = (r * cols + c, (r + 1) * cols + c, (r + 1) * cols + c1, r * cols + c1);
-            if ok(a, b, cc) {
-                mesh.triangles.push([index[a], index[b], index[cc]]);
-            }
-            if ok(a, cc, d) {
-                mesh.triangles.push([index[a], index[cc], index[d]]);
-            }
+            triangle(a, b, cc);
+            triangle(a, cc, d);
         }
     }
 }

@@ -174,6 +174,47 @@ impl PoseTable {
         Some(se3::pose_at_time(a.time_us, &a.pose(), b.time_us, &b.pose(), time_us))
     }
 
+    /// `T_enu_sensor` at `time_us` following the rows' velocities as well as their poses: cubic Hermite between
+    /// the bracketing rows (positions in ENU with `vel_enu`, rotations on the earlier row's tangent space with the
+    /// body rates `angvel`), constant body velocity from the end row outside the span. Motion that changes within
+    /// a lidar sweep — suspension pitching at ~1 Hz — bends between rows, and the straight SE(3) interpolation of
+    /// [`PoseTable::pose_at`] misses it by up to tenths of a degree. Rows without velocities (all zero) are
+    /// interpolated linearly.
+    pub fn pose_at_cubic(&self, time_us: i64) -> Option<DMat4> {
+        let (first, last) = (self.rows.first()?, self.rows.last()?);
+        let moving = |r: &PoseRecord| r.vel_enu != DVec3::ZERO || r.angvel != DVec3::ZERO;
+        if time_us <= first.time_us || time_us >= last.time_us {
+            let r = if time_us <= first.time_us { first } else { last };
+            let dt = (time_us - r.time_us) as f64 * 1e-6;
+            if !moving(r) {
+                return self.pose_at_or_extrapolate(time_us);
+            }
+            return Some(r.pose() * se3::se3_exp(&r.body_velocity().map(|v| v * dt)));
+        }
+        let i = self.rows.partition_point(|r| r.time_us <= time_us);
+        let (a, b) = (&self.rows[i - 1], &self.rows[i]);
+        if !moving(a) || !moving(b) {
+            return self.pose_at(time_us);
+        }
+        let h = (b.time_us - a.time_us) as f64 * 1e-6;
+        let s = (time_us - a.time_us) as f64 * 1e-6 / h;
+        let (h00, h10, h01, h11) = (
+            2.0 * s.powi(3) - 3.0 * s * s + 1.0,
+            s.powi(3) - 2.0 * s * s + s,
+            -2.0 * s.powi(3) + 3.0 * s * s,
+            s.powi(3) - s * s,
+        );
+        let (pa, pb) = (a.pose(), b.pose());
+        let position =
+            se3::translation(&pa) * h00 + a.vel_enu * (h10 * h) + se3::translation(&pb) * h01 + b.vel_enu * (h11 * h);
+        // C(t) = C_a·exp(φ(t)): φ(0) = 0, φ̇(0) = ω_a, φ(h) = φ_b, φ̇(h) = J_r(φ_b)⁻¹·ω_b.
+        let c_a = se3::rotation(&pa);
+        let phi_b = se3::so3_log(c_a.transpose() * se3::rotation(&pb));
+        let rate_b = se3::so3_left_jacobian_inv(-phi_b) * b.angvel;
+        let phi = a.angvel * (h10 * h) + phi_b * h01 + rate_b * (h11 * h);
+        Some(se3::from_rt(c_a * se3::so3_exp(phi), position))
+    }
+
     /// Like [`PoseTable::pose_at`], but extrapolates along the first or last two rows outside the span (the
     /// first azimuths of a scan precede the scan's stamp).
     pub fn pose_at_or_extrapolate(&self, time_us: i64) -> Option<DMat4> {
@@ -217,6 +258,52 @@ mod tests {
 1628184886518266,623425.5423358922,4848821.001065103,153.8522774607978,-0.0007490547842665253,0.0006796076110307553,-0.00045132016231723356,-0.010260319255352897,-0.019729407017131072,0.5777889820736111,0.00019610946384519714,-0.003005192489897175,-0.003739252572014723
 1628184886621965,623425.542356438,4848821.001067123,153.85227901781514,7.91151664154597e-05,0.00014684325632755677,1.400261357870802e-05,-0.01025332496520659,-0.01979039040654735,0.5777628439202026,-0.001172443777352661,-0.007096065528455139,0.005173419712921752
 ";
+
+    /// A sensor bobbing at 1.1 Hz (roll ±0.25°, heave ±2 cm) while driving and turning, sampled at 5 Hz with
+    /// exact velocities: between rows the cubic interpolation follows it ~50× closer than the linear one.
+    #[test]
+    fn cubic_interpolation_follows_motion_between_rows() {
+        let w = std::f64::consts::TAU * 1.1;
+        let a = 0.25f64.to_radians();
+        let truth = |t: f64| {
+            let c = glam::DMat3::from_rotation_z(0.3 * t) * glam::DMat3::from_rotation_x(a * (w * t).sin());
+            let p = DVec3::new(8.0 * t, 0.5 * t * t, 0.02 * (w * t).sin());
+            se3::from_rt(c, p)
+        };
+        let row = |t: f64| {
+            let e = 1e-6;
+            let (m, p) = (truth(t - e), truth(t + e));
+            let vel = (se3::translation(&p) - se3::translation(&m)) / (2.0 * e);
+            let omega = se3::so3_log(se3::rotation(&m).transpose() * se3::rotation(&p)) / (2.0 * e);
+            PoseRecord::from_pose((t * 1e6).round() as i64, &truth(t), vel, omega)
+        };
+        let table = PoseTable { rows: (0..6).map(|k| row(k as f64 * 0.2)).collect() };
+        let err = |m: DMat4, t: f64| {
+            let d = se3::inverse(&truth(t)) * m;
+            (se3::so3_log(se3::rotation(&d)).length(), se3::translation(&d).length())
+        };
+        let (mut cubic, mut linear) = ((0f64, 0f64), (0f64, 0f64));
+        for k in 0..100 {
+            let t = 0.01 + k as f64 * 0.0099;
+            let us = (t * 1e6).round() as i64;
+            let t = us as f64 * 1e-6;
+            let (c, l) = (err(table.pose_at_cubic(us).unwrap(), t), err(table.pose_at(us).unwrap(), t));
+            cubic = (cubic.0.max(c.0), cubic.1.max(c.1));
+            linear = (linear.0.max(l.0), linear.1.max(l.1));
+        }
+        assert!(linear.0 > 0.02f64.to_radians(), "linear rotation error {:.4}°", linear.0.to_degrees());
+        assert!(
+            cubic.0 < linear.0 / 20.0,
+            "rotation: cubic {:.5}°, linear {:.5}°",
+            cubic.0.to_degrees(),
+            linear.0.to_degrees()
+        );
+        assert!(cubic.1 < linear.1 / 20.0, "position: cubic {:.5} m, linear {:.5} m", cubic.1, linear.1);
+        // At the rows the cubic is the row; just past the end it follows the last row's velocity.
+        assert!(err(table.pose_at_cubic(400_000).unwrap(), 0.4).0 < 1e-9);
+        let past = err(table.pose_at_cubic(1_050_000).unwrap(), 1.05);
+        assert!(past.0 < 0.02f64.to_radians() && past.1 < 5e-3, "{past:?}");
+    }
 
     #[test]
     fn parses_round_trips_and_interpolates() {
