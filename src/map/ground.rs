@@ -211,31 +211,108 @@ impl GroundGrid {
         (!v.is_nan()).then_some(v as f64)
     }
 
+    /// Adds the ground to `mesh`: square blocks of up to [`MAX_BLOCK`] cells wherever the grid is that flat
+    /// (every vertex within [`FLAT_M`] of the block's two triangles), single cells elsewhere. Patches see little
+    /// ground but far, grazing ground, and a patch's cost grows with the triangles in its view: a smooth field
+    /// needs few. Where a block meets smaller ones their vertices on its edges are moved onto the edge (by at most
+    /// `FLAT_M`), so the mesh has no cracks.
     pub(super) fn triangulate(&self, mesh: &mut TriangleMesh) {
         let n = self.n;
+        let mut blocks = Vec::new();
+        for i in (0..n - 1).step_by(MAX_BLOCK) {
+            for j in (0..n - 1).step_by(MAX_BLOCK) {
+                self.split_into_blocks(i, j, MAX_BLOCK, &mut blocks);
+            }
+        }
+        // Larger blocks first: a smaller block's corners may lie on a larger one's edge.
+        blocks.sort_by_key(|&(_, _, size)| std::cmp::Reverse(size));
+        let mut height = self.z.clone();
+        for &(i, j, size) in &blocks {
+            if size == 1 {
+                continue;
+            }
+            let corners = [(i, j), (i + size, j), (i + size, j + size), (i, j + size)];
+            for e in 0..4 {
+                let ((i0, j0), (i1, j1)) = (corners[e], corners[(e + 1) % 4]);
+                let (h0, h1) = (height[i0 * n + j0], height[i1 * n + j1]);
+                for t in 1..size {
+                    let f = t as f32 / size as f32;
+                    let step =
+                        |a: usize, b: usize| (a as i64 + (b as i64 - a as i64) * t as i64 / size as i64) as usize;
+                    let (vi, vj) = (step(i0, i1), step(j0, j1));
+                    height[vi * n + vj] = h0 + (h1 - h0) * f;
+                }
+            }
+        }
         let mut index = vec![u32::MAX; n * n];
-        for i in 0..n {
-            for j in 0..n {
-                let v = self.z[i * n + j];
-                if !v.is_nan() {
-                    index[i * n + j] = mesh.vertices.len() as u32;
-                    let x = (i as f64 - self.half as f64) * self.cell;
-                    let y = (j as f64 - self.half as f64) * self.cell;
-                    mesh.vertices.push(Vec3::new(x as f32, y as f32, v));
+        let mut vertex = |i: usize, j: usize, mesh: &mut TriangleMesh| -> u32 {
+            let k = i * n + j;
+            if index[k] == u32::MAX {
+                index[k] = mesh.vertices.len() as u32;
+                let x = (i as f64 - self.half as f64) * self.cell;
+                let y = (j as f64 - self.half as f64) * self.cell;
+                mesh.vertices.push(Vec3::new(x as f32, y as f32, height[k]));
+            }
+            index[k]
+        };
+        let valid = |i: usize, j: usize| !self.z[i * n + j].is_nan();
+        for &(i, j, size) in &blocks {
+            let q = [(i, j), (i + size, j), (i + size, j + size), (i, j + size)];
+            for tri in [[q[0], q[1], q[2]], [q[0], q[2], q[3]]] {
+                if tri.iter().all(|&(a, b)| valid(a, b)) {
+                    let t = tri.map(|(a, b)| vertex(a, b, mesh));
+                    mesh.triangles.push(t);
                 }
             }
         }
-        for i in 0..n - 1 {
-            for j in 0..n - 1 {
-                let q = [index[i * n + j], index[(i + 1) * n + j], index[(i + 1) * n + j + 1], index[i * n + j + 1]];
-                if q[0] != u32::MAX && q[1] != u32::MAX && q[2] != u32::MAX {
-                    mesh.triangles.push([q[0], q[1], q[2]]);
+    }
+
+    /// The blocks covering the `size`-cell square at grid vertex (i, j): itself when flat and wholly valid, else
+    /// its quarters; single cells are kept whatever their validity (their triangles need three valid corners).
+    fn split_into_blocks(&self, i: usize, j: usize, size: usize, out: &mut Vec<(usize, usize, usize)>) {
+        let n = self.n;
+        if i + 1 >= n || j + 1 >= n {
+            return;
+        }
+        if size == 1 {
+            out.push((i, j, 1));
+            return;
+        }
+        if i + size < n && j + size < n && self.is_flat(i, j, size) {
+            out.push((i, j, size));
+            return;
+        }
+        let h = size / 2;
+        for (a, b) in [(i, j), (i + h, j), (i, j + h), (i + h, j + h)] {
+            self.split_into_blocks(a, b, h, out);
+        }
+    }
+
+    /// Whether every vertex of the block is valid and within [`FLAT_M`] of its two triangles (split along the
+    /// (i, j)–(i+size, j+size) diagonal, as they are emitted).
+    fn is_flat(&self, i: usize, j: usize, size: usize) -> bool {
+        let n = self.n;
+        let z = |a: usize, b: usize| self.z[a * n + b];
+        let (z00, z10, z11, z01) = (z(i, j), z(i + size, j), z(i + size, j + size), z(i, j + size));
+        for a in 0..=size {
+            for b in 0..=size {
+                let v = z(i + a, j + b);
+                if v.is_nan() {
+                    return false;
                 }
-                if q[0] != u32::MAX && q[2] != u32::MAX && q[3] != u32::MAX {
-                    mesh.triangles.push([q[0], q[2], q[3]]);
+                let (u, w) = (a as f32 / size as f32, b as f32 / size as f32);
+                // Below the diagonal (u ≥ w) the triangle (00, 10, 11), above it (00, 11, 01).
+                let plane = if u >= w {
+                    z00 + (z10 - z00) * u + (z11 - z10) * w
+                } else {
+                    z00 + (z11 - z01) * u + (z01 - z00) * w
+                };
+                if (v - plane).abs() > FLAT_M {
+                    return false;
                 }
             }
         }
+        true
     }
 }
 
@@ -246,6 +323,10 @@ const SURFACE_SPACING_M: f64 = 8.0;
 const BENDING_WEIGHT: f64 = 1.0;
 /// Residual scale of the reweighting pass, m.
 const HUBER_M: f64 = 0.05;
+/// Largest ground block, cells (a power of two).
+const MAX_BLOCK: usize = 8;
+/// Largest height difference a block may smooth over, m: 2 mm moves a hit at 1° of incidence by 11 cm.
+const FLAT_M: f32 = 0.002;
 /// How far the surface extends the observed ground region, m.
 const EXTEND_M: f64 = 8.0;
 /// A cell's mean residual beyond this many standard errors of the mean is structure, not noise, and is kept.
