@@ -314,7 +314,8 @@ pub fn build_map(
     Ok(map)
 }
 
-/// Adds the returns of `scan`, each placed with the pose at its own time, to `out` in the vertex frame.
+/// Adds the returns of `scan` to `out` in the vertex frame, each placed with the pose at its own firing time
+/// ([`PoseTable::pose_at_cubic`]; the scan's stamp is the middle of its sweep).
 pub fn accumulate(scan: &LidarScan, poses: &PoseTable, t_vertex_world: &DMat4, max_range: f64, out: &mut Vec<DVec3>) {
     let Some(mid) = poses.pose_at(scan.timestamp_us) else { return };
     let origin = (*t_vertex_world * mid).col(3).truncate();
@@ -351,11 +352,68 @@ pub fn reconstruct(points: &[DVec3], cfg: &MapConfig) -> TriangleMesh {
         .filter(|p| ground.height(p.x, p.y).is_none_or(|z| p.z > z + cfg.ground_band_m))
         .collect();
     triangulate_range_image(&objects, cfg, &mut mesh);
-    mesh
+    mesh.without_unused_vertices()
 }
 
 /// Surfaces kept per cell of the range image: the nearest and up to three behind it.
 const MAX_LAYERS: usize = 4;
+/// Largest block of range-image cells triangulated as one quad, cells (a power of two).
+const BLOCK_CELLS: usize = 8;
+/// A block's cells may lie this far from its two triangles, along their rays from the vertex, m.
+const BLOCK_FLAT_M: f64 = 0.03;
+
+/// The blocks (first row, first column, size in cells) covering the `size`-cell square of quads at (r, c): itself
+/// when every cell holds a single surface within [`BLOCK_FLAT_M`] of its two triangles, else its quarters; none at
+/// size 1 (single quads are triangulated surface by surface).
+fn range_blocks(
+    layers: &[Vec<DVec3>],
+    cols: usize,
+    rows: usize,
+    r: usize,
+    c: usize,
+    size: usize,
+    out: &mut Vec<(usize, usize, usize)>,
+) {
+    if size == 1 || r >= rows - 1 {
+        return;
+    }
+    if r + size < rows && range_block_is_flat(layers, cols, r, c, size) {
+        out.push((r, c, size));
+        return;
+    }
+    let h = size / 2;
+    for (a, b) in [(r, c), (r + h, c), (r, c + h), (r + h, c + h)] {
+        range_blocks(layers, cols, rows, a, b, h, out);
+    }
+}
+
+fn range_block_is_flat(layers: &[Vec<DVec3>], cols: usize, r: usize, c: usize, size: usize) -> bool {
+    let cell = |a: usize, b: usize| -> Option<DVec3> {
+        let l = &layers[(r + a) * cols + (c + b) % cols];
+        (l.len() == 1).then(|| l[0])
+    };
+    let (Some(p00), Some(p10), Some(p11), Some(p01)) = (cell(0, 0), cell(size, 0), cell(size, size), cell(0, size))
+    else {
+        return false;
+    };
+    // The quad's two triangles as (vertex, normal); a cell at (u, w) of the block lies over the first when u ≥ w.
+    let planes = [(p00, (p10 - p00).cross(p11 - p00)), (p00, (p11 - p00).cross(p01 - p00))];
+    for a in 0..=size {
+        for b in 0..=size {
+            let Some(p) = cell(a, b) else { return false };
+            let (origin, n) = planes[(a < b) as usize];
+            let r = p.length();
+            let along = n.dot(p / r);
+            if along.abs() < 1e-3 * n.length() {
+                return false; // the triangle seen edge-on from the vertex
+            }
+            if (n.dot(origin) / along - r).abs() > BLOCK_FLAT_M {
+                return false;
+            }
+        }
+    }
+    true
+}
 
 /// Merges `points` (vertex frame) into a layered spherical range image from the origin and triangulates it.
 ///
@@ -453,10 +511,43 @@ fn triangulate_range_image(points: &[DVec3], cfg: &MapConfig, mesh: &mut Triangl
             layers[k] = filled;
         }
     }
+    // Flat stretches (walls, fronts) as blocks of up to BLOCK_CELLS² cells: two triangles each. A patch's cost
+    // grows with the triangles in its view, and the returns' noise is no surface detail worth keeping.
+    let mut blocks = Vec::new();
+    for r in (0..rows - 1).step_by(BLOCK_CELLS) {
+        for c in (0..cols).step_by(BLOCK_CELLS) {
+            range_blocks(&layers, cols, rows, r, c, BLOCK_CELLS, &mut blocks);
+        }
+    }
+    blocks.sort_by_key(|&(_, _, size)| std::cmp::Reverse(size));
+    let mut covered = vec![false; rows * cols];
+    for &(r0, c0, size) in &blocks {
+        for r in r0..r0 + size {
+            for c in c0..c0 + size {
+                covered[r * cols + c % cols] = true;
+            }
+        }
+        // Cells on the block's edges onto the edges (larger blocks first): no cracks where it meets smaller ones.
+        let corners = [(r0, c0), (r0 + size, c0), (r0 + size, c0 + size), (r0, c0 + size)];
+        for e in 0..4 {
+            let ((ra, ca), (rb, cb)) = (corners[e], corners[(e + 1) % 4]);
+            let (pa, pb) = (layers[ra * cols + ca % cols][0], layers[rb * cols + cb % cols][0]);
+            for t in 1..size {
+                let step = |a: usize, b: usize| (a as i64 + (b as i64 - a as i64) * t as i64 / size as i64) as usize;
+                let k = step(ra, rb) * cols + step(ca, cb) % cols;
+                layers[k][0] = pa + (pb - pa) * (t as f64 / size as f64);
+            }
+        }
+    }
     let mut first = vec![0u32; rows * cols];
     for k in 0..rows * cols {
         first[k] = mesh.vertices.len() as u32;
         mesh.vertices.extend(layers[k].iter().map(|p| p.as_vec3()));
+    }
+    for &(r0, c0, size) in &blocks {
+        let v = |r: usize, c: usize| first[r * cols + c % cols];
+        let q = [v(r0, c0), v(r0 + size, c0), v(r0 + size, c0 + size), v(r0, c0 + size)];
+        mesh.triangles.extend([[q[0], q[1], q[2]], [q[0], q[2], q[3]]]);
     }
     // Each surface of a cell with the consistent surfaces of its neighbours.
     let mut triangle = |a: usize, b: usize, c: usize| {
@@ -469,6 +560,9 @@ fn triangulate_range_image(points: &[DVec3], cfg: &MapConfig, mesh: &mut Triangl
     };
     for r in 0..rows - 1 {
         for c in 0..cols {
+            if covered[r * cols + c] {
+                continue;
+            }
             let c1 = (c + 1) % cols;
             let (a, b, cc, d) = (r * cols + c, (r + 1) * cols + c, (r + 1) * cols + c1, r * cols + c1);
             triangle(a, b, cc);

@@ -325,8 +325,8 @@ fn the_planar_warp_predicts_what_the_model_predicts_after_a_planar_move() {
         let (_, truth, _) = cost.predict(&cost.pose(&eps));
         let (w, o, b) = (dist(&warp.warped(&eps), &truth), dist(&warp.warped(&opposite), &truth), dist(&pred, &truth));
         println!("axis {axis} step {step:+.4}: ‖model − warped‖ {w:.3}, unwarped {b:.3}, warped the other way {o:.3}");
-        // Ratios printed: 0.79 / 0.75 / 0.77 on single-surface submaps, 0.85 / 0.81 / 0.78 on layered ones (the
-        // model moves less with a planar step there: parallax between the layers, which no 2-D warp follows).
+        // Ratios printed: 0.79 / 0.75 / 0.77 on the single-surface submaps of session 5, 0.85 / 0.81 / 0.78 on
+        // the layered ones (the model, trained on the former, moves less with a planar step on the latter).
         assert!(w < 0.9 * o, "axis {axis}: warped {w}, unwarped {b}, opposite {o}");
     }
     // Swept along each planar axis through the truth, the warped cost is least next to it.

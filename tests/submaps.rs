@@ -104,7 +104,7 @@ fn reconstructed_submaps_match_the_ground_truth_world() {
     // Rays that graze a crack between triangles can fall either way with different rounding; nothing else may.
     assert!(compared > 100_000 && off as f64 <= 1e-4 * compared as f64, "{off} of {compared} pixels differ");
     assert!(valid > 10_000);
-    // The aim. This reconstruction prints 93.8 %; the per-scan straight-line motion compensation, per-cell
+    // The aim. This reconstruction prints 93.7 %; the per-scan straight-line motion compensation, per-cell
     // ground means and a single-surface range image printed 80.5 %.
     assert!(frac > 0.9, "only {:.1} % of patch pixels agree within 0.2 m", 100.0 * frac);
     assert!(q(0.5) < 0.1);

@@ -214,6 +214,30 @@ impl TriangleMesh {
     }
 
     /// The three corners of triangle `k`.
+    /// Drops the vertices no triangle uses, keeping the others in order.
+    pub fn without_unused_vertices(mut self) -> TriangleMesh {
+        let mut remap = vec![u32::MAX; self.vertices.len()];
+        for t in &self.triangles {
+            for &v in t {
+                remap[v as usize] = 0;
+            }
+        }
+        let mut kept = 0u32;
+        let mut vertices = Vec::with_capacity(self.vertices.len());
+        for (v, r) in self.vertices.iter().zip(remap.iter_mut()) {
+            if *r == 0 {
+                *r = kept;
+                kept += 1;
+                vertices.push(*v);
+            }
+        }
+        for t in &mut self.triangles {
+            *t = t.map(|v| remap[v as usize]);
+        }
+        self.vertices = vertices;
+        self
+    }
+
     pub fn triangle(&self, k: usize) -> [Vec3; 3] {
         self.triangles[k].map(|i| self.vertices[i as usize])
     }
@@ -233,6 +257,18 @@ mod tests {
             ],
             vec![[0, 1, 2], [0, 2, 3]],
         )
+    }
+
+    #[test]
+    fn unused_vertices_are_dropped_and_triangles_keep_their_corners() {
+        let (mut v, _) = quad();
+        v.insert(1, Vec3::splat(9.0));
+        v.push(Vec3::splat(7.0));
+        let m = TriangleMesh { vertices: v, triangles: vec![[0, 2, 3], [0, 3, 4]] };
+        let before: Vec<[Vec3; 3]> = (0..2).map(|k| m.triangle(k)).collect();
+        let m = m.without_unused_vertices();
+        assert_eq!(m.vertices, quad().0);
+        assert_eq!((0..2).map(|k| m.triangle(k)).collect::<Vec<_>>(), before);
     }
 
     #[test]
