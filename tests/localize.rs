@@ -201,8 +201,9 @@ fn the_planar_warp_solves_x_y_yaw_on_one_prediction_and_the_rest_on_the_model() 
     let records =
         localize_sequence(&seq, &mut maps, Some(&loaded), cfg, 2..5, InitialPose::GroundTruth, &Silent).unwrap();
     for r in &records[1..] {
-        // One prediction, then the out-of-plane solve (≤ 8 + a line search) on the model …
-        assert!(r.evaluations >= 2 && r.evaluations <= 1 + 8 + 4, "{} evaluations", r.evaluations);
+        // One prediction, then the out-of-plane solve on the model: IMFIL starts a stencil (6 points in 3-D) or a
+        // line search (≤ 4) only below its budget of 8, and finishes it …
+        assert!(r.evaluations >= 2 && r.evaluations <= 1 + 7 + 6, "{} evaluations", r.evaluations);
         // … and the planar one on the warped prediction: at least its first stencils.
         assert!(r.warped_evaluations >= 7, "{} warped evaluations", r.warped_evaluations);
         assert!(r.cost_final.is_finite() && r.cost_prior.is_finite());
