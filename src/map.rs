@@ -27,6 +27,15 @@ use ground::GroundGrid;
 
 pub const MAP_VERSION: u32 = 1;
 
+/// Which reconstruction built a map's meshes (`map.json`'s `reconstruction`; maps written before it was recorded
+/// read as 1). 2: per-return cubic motion compensation, the smooth ground surface, the layered range image,
+/// flat blocks.
+pub const RECONSTRUCTION_VERSION: u32 = 2;
+
+fn first_reconstruction() -> u32 {
+    1
+}
+
 /// Which poses place the lidar scans.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -98,6 +107,8 @@ impl MapVertex {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SubmapMap {
     pub version: u32,
+    #[serde(default = "first_reconstruction")]
+    pub reconstruction: u32,
     pub teach_sequence: String,
     pub poses: PoseSource,
     pub config: MapConfig,
@@ -305,6 +316,7 @@ pub fn build_map(
         .collect();
     let map = SubmapMap {
         version: MAP_VERSION,
+        reconstruction: RECONSTRUCTION_VERSION,
         teach_sequence: seq.name.clone(),
         poses: source,
         config: *cfg,

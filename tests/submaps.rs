@@ -41,6 +41,14 @@ fn reconstructed_submaps_match_the_ground_truth_world() {
     let map = build_map(&seq, PoseSource::Gt, &MapConfig::default(), map_dir.path(), &Silent).unwrap();
     assert!(map.vertices.len() >= 5, "{} vertices", map.vertices.len());
     assert_eq!(SubmapMap::read(map_dir.path()).unwrap(), map);
+    assert_eq!(map.reconstruction, drlisa::map::RECONSTRUCTION_VERSION);
+    // A map.json from before the reconstruction was recorded reads as the first one.
+    let old = tempfile::tempdir().unwrap();
+    let mut json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(map_dir.path().join("map.json")).unwrap()).unwrap();
+    json.as_object_mut().unwrap().remove("reconstruction");
+    std::fs::write(old.path().join("map.json"), json.to_string()).unwrap();
+    assert_eq!(SubmapMap::read(old.path()).unwrap().reconstruction, 1);
 
     let radar_poses = seq.radar_poses.as_ref().unwrap();
     let pcfg = PatchConfig::default();

@@ -150,7 +150,11 @@ fn demo_sources(progress: &JobProgress) -> Result<(PathBuf, PathBuf, PathBuf), S
     let out = crate::sim::demo::ensure(progress).map_err(|e| format!("demo data: {e}"))?;
     let repeat = out.repeats.first().cloned().ok_or("the demo has no repeat sequence")?;
     let map_dir = crate::sim::demo::demo_dir().join("map");
-    if !map_dir.join("map.json").exists() {
+    // Built again when an earlier reconstruction made it.
+    let current =
+        crate::map::SubmapMap::read(&map_dir).is_ok_and(|m| m.reconstruction == crate::map::RECONSTRUCTION_VERSION);
+    if !current {
+        let _ = std::fs::remove_dir_all(&map_dir);
         let teach = Sequence::open(&out.teach).map_err(|e| e.to_string())?;
         let tmp = map_dir.with_extension("partial");
         let _ = std::fs::remove_dir_all(&tmp);
