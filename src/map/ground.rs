@@ -22,23 +22,19 @@ impl GroundGrid {
         let cell = cfg.ground_cell_m;
         let half = (cfg.max_range_m / cell).ceil() as usize;
         let n = 2 * half + 1;
-        let index = |p: &DVec3| {
-            let (i, j) = ((p.x / cell).round() as i64 + half as i64, (p.y / cell).round() as i64 + half as i64);
-            (i >= 0 && j >= 0 && (i as usize) < n && (j as usize) < n).then(|| i as usize * n + j as usize)
-        };
+        let index = |p: &DVec3| cell_index(cell, half, p.x, p.y);
         let mut lowest = vec![f32::INFINITY; n * n];
         for p in points {
             if let Some(k) = index(p) {
                 lowest[k] = lowest[k].min(p.z as f32);
             }
         }
-        // The mean height of the returns near the lowest one: the minimum alone is biased low by the range noise,
-        // which grazing rays magnify ~20× into range errors. The mean is taken at the cell centre, removing the
-        // in-cell slope to first order (points spread over the cell).
+        // The mean height of the returns near the lowest one, a first guess which decides the region (the minimum
+        // alone is biased low by the range noise); `refine` replaces it.
         let (mut sum, mut count) = (vec![0f64; n * n], vec![0u32; n * n]);
         for p in points {
             if let Some(k) = index(p)
-                && (p.z as f32) <= lowest[k] + 0.15
+                && is_ground_return(p, lowest[k])
             {
                 sum[k] += p.z;
                 count[k] += 1;
@@ -103,21 +99,17 @@ impl GroundGrid {
 
     /// Replaces the region's cell heights by a smooth surface through the ground returns, plus each cell's mean
     /// residual where that is larger than the returns' scatter could make it (curbs, ramps: structure finer than
-    /// the surface's knots). `lowest` is each cell's lowest return; the returns within 0.15 m of it are ground.
+    /// the surface's knots). `lowest` is each cell's lowest return.
     fn refine(&mut self, points: &[DVec3], lowest: &[f32]) {
         let n = self.n;
-        let cell_of = |x: f64, y: f64| -> Option<usize> {
-            let (i, j) =
-                ((x / self.cell).round() as i64 + self.half as i64, (y / self.cell).round() as i64 + self.half as i64);
-            (i >= 0 && j >= 0 && (i as usize) < n && (j as usize) < n).then(|| i as usize * n + j as usize)
-        };
+        let cell_of = |x: f64, y: f64| cell_index(self.cell, self.half, x, y);
         // Returns binned at half a cell: each bin's centroid carries its mean height, exact for a surface that is
         // linear within the bin, and thousands of bins fit far faster than millions of returns.
         let bins_per_m = 2.0 / self.cell;
         let mut bins: std::collections::HashMap<(i64, i64), (DVec3, u32)> = std::collections::HashMap::new();
         for p in points {
             let Some(k) = cell_of(p.x, p.y) else { continue };
-            if self.z[k].is_nan() || p.z as f32 > lowest[k] + 0.15 {
+            if self.z[k].is_nan() || !is_ground_return(p, lowest[k]) {
                 continue;
             }
             let e = bins
@@ -148,7 +140,7 @@ impl GroundGrid {
         let mut residual = vec![(0u32, 0f64, 0f64); n * n];
         for p in points {
             let Some(k) = cell_of(p.x, p.y) else { continue };
-            if self.z[k].is_nan() || p.z as f32 > lowest[k] + 0.15 {
+            if self.z[k].is_nan() || !is_ground_return(p, lowest[k]) {
                 continue;
             }
             let r = p.z - surface.eval(p.x, p.y);
@@ -202,12 +194,7 @@ impl GroundGrid {
     }
 
     pub(super) fn height(&self, x: f64, y: f64) -> Option<f64> {
-        let (i, j) =
-            ((x / self.cell).round() as i64 + self.half as i64, (y / self.cell).round() as i64 + self.half as i64);
-        if i < 0 || j < 0 || i as usize >= self.n || j as usize >= self.n {
-            return None;
-        }
-        let v = self.z[i as usize * self.n + j as usize];
+        let v = self.z[cell_index(self.cell, self.half, x, y)?];
         (!v.is_nan()).then_some(v as f64)
     }
 
@@ -314,6 +301,20 @@ impl GroundGrid {
         }
         true
     }
+}
+
+/// The cell of a grid of `2·half + 1` cells a side, centred on the vertex, under (x, y).
+fn cell_index(cell: f64, half: usize, x: f64, y: f64) -> Option<usize> {
+    let n = 2 * half + 1;
+    let (i, j) = ((x / cell).round() as i64 + half as i64, (y / cell).round() as i64 + half as i64);
+    (i >= 0 && j >= 0 && (i as usize) < n && (j as usize) < n).then(|| i as usize * n + j as usize)
+}
+
+/// Returns this close above their cell's lowest one are ground, m.
+const GROUND_RETURN_BAND_M: f32 = 0.15;
+
+fn is_ground_return(p: &DVec3, lowest: f32) -> bool {
+    p.z as f32 <= lowest + GROUND_RETURN_BAND_M
 }
 
 /// Control-point spacing of the smooth ground surface, m: terrain bends over tens of metres, and 8 m knots follow
