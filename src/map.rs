@@ -374,6 +374,25 @@ const BLOCK_CELLS: usize = 8;
 /// A block's cells may lie this far from its two triangles, along their rays from the vertex, m.
 const BLOCK_FLAT_M: f64 = 0.03;
 
+/// Calls `visit(point, a, b, f)` for every grid point strictly inside an edge of the `size`-cell block at (r, c):
+/// the edge runs from corner `a` to corner `b`, the point lies at fraction `f` along it. Both meshers move these
+/// points onto the edge — where a block meets smaller ones, that leaves no crack.
+fn for_each_edge_point(
+    r: usize,
+    c: usize,
+    size: usize,
+    mut visit: impl FnMut((usize, usize), (usize, usize), (usize, usize), f64),
+) {
+    let corners = [(r, c), (r + size, c), (r + size, c + size), (r, c + size)];
+    for e in 0..4 {
+        let (a, b) = (corners[e], corners[(e + 1) % 4]);
+        for t in 1..size {
+            let step = |u: usize, v: usize| (u as i64 + (v as i64 - u as i64) * t as i64 / size as i64) as usize;
+            visit((step(a.0, b.0), step(a.1, b.1)), a, b, t as f64 / size as f64);
+        }
+    }
+}
+
 /// The blocks (first row, first column, size in cells) covering the `size`-cell square of quads at (r, c): itself
 /// when every cell holds a single surface within [`BLOCK_FLAT_M`] of its two triangles, else its quarters; none at
 /// size 1 (single quads are triangulated surface by surface).
@@ -540,16 +559,10 @@ fn triangulate_range_image(points: &[DVec3], cfg: &MapConfig, mesh: &mut Triangl
             }
         }
         // Cells on the block's edges onto the edges (larger blocks first): no cracks where it meets smaller ones.
-        let corners = [(r0, c0), (r0 + size, c0), (r0 + size, c0 + size), (r0, c0 + size)];
-        for e in 0..4 {
-            let ((ra, ca), (rb, cb)) = (corners[e], corners[(e + 1) % 4]);
+        for_each_edge_point(r0, c0, size, |(r, c), (ra, ca), (rb, cb), f| {
             let (pa, pb) = (layers[ra * cols + ca % cols][0], layers[rb * cols + cb % cols][0]);
-            for t in 1..size {
-                let step = |a: usize, b: usize| (a as i64 + (b as i64 - a as i64) * t as i64 / size as i64) as usize;
-                let k = step(ra, rb) * cols + step(ca, cb) % cols;
-                layers[k][0] = pa + (pb - pa) * (t as f64 / size as f64);
-            }
-        }
+            layers[r * cols + c % cols][0] = pa + (pb - pa) * f;
+        });
     }
     let mut first = vec![0u32; rows * cols];
     for k in 0..rows * cols {

@@ -215,21 +215,10 @@ impl GroundGrid {
         blocks.sort_by_key(|&(_, _, size)| std::cmp::Reverse(size));
         let mut height = self.z.clone();
         for &(i, j, size) in &blocks {
-            if size == 1 {
-                continue;
-            }
-            let corners = [(i, j), (i + size, j), (i + size, j + size), (i, j + size)];
-            for e in 0..4 {
-                let ((i0, j0), (i1, j1)) = (corners[e], corners[(e + 1) % 4]);
+            super::for_each_edge_point(i, j, size, |(vi, vj), (i0, j0), (i1, j1), f| {
                 let (h0, h1) = (height[i0 * n + j0], height[i1 * n + j1]);
-                for t in 1..size {
-                    let f = t as f32 / size as f32;
-                    let step =
-                        |a: usize, b: usize| (a as i64 + (b as i64 - a as i64) * t as i64 / size as i64) as usize;
-                    let (vi, vj) = (step(i0, i1), step(j0, j1));
-                    height[vi * n + vj] = h0 + (h1 - h0) * f;
-                }
-            }
+                height[vi * n + vj] = h0 + (h1 - h0) * f as f32;
+            });
         }
         let mut index = vec![u32::MAX; n * n];
         let mut vertex = |i: usize, j: usize, mesh: &mut TriangleMesh| -> u32 {
