@@ -263,6 +263,11 @@ struct LocalizeArgs {
     /// at most BUDGET evaluations (default 12); ROUNDS > 1 (default 1) re-predicts at the estimate and repeats.
     #[arg(long, value_name = "STRIDE[:BUDGET[:ROUNDS]]", conflicts_with = "coarse")]
     planar_warp: Option<drlisa::localize::PlanarWarpStage>,
+    /// Fuse the teach map's ground under the odometry prior into its z, roll and pitch, with σ SIGMA_Z_M
+    /// (default 0.05 m) and SIGMA_TILT_DEG (default 0.3°). An extension of the paper, whose SE(2)-odometry prior
+    /// carries them over from the last estimate.
+    #[arg(long, value_name = "SIGMA_Z_M[:SIGMA_TILT_DEG]", num_args = 0..=1, default_missing_value = "0.05:0.3")]
+    terrain_prior: Option<drlisa::localize::terrain::TerrainPrior>,
     /// Patches by tracing every pixel's ray on its own (the plain reference) instead of rasterizing them.
     #[arg(long)]
     ray_by_ray: bool,
@@ -903,6 +908,7 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
         cfg.azimuth_stride = args.azimuth_stride;
         cfg.coarse = args.coarse;
         cfg.planar_warp = args.planar_warp;
+        cfg.terrain = args.terrain_prior;
         if args.ray_by_ray {
             cfg.patch_method = drlisa::patch::PatchMethod::RayByRay;
         }

@@ -370,3 +370,50 @@ fn the_planar_warp_predicts_what_the_model_predicts_after_a_planar_move() {
     }
     println!("one warped evaluation of {} azimuths: {:.2} ms", cost.azimuths.len(), t.elapsed().as_secs_f64() * 100.0);
 }
+
+#[test]
+fn the_terrain_prior_puts_a_drifted_prior_back_on_the_mapped_ground() {
+    use drlisa::localize::terrain::TerrainPrior;
+    use drlisa::localize::tracker::pose_error;
+    use drlisa::localize::{PlanarWarpStage, Prior, Tracker};
+    let (seq, mut maps, loaded) = repeat_map_model();
+    let terrain = TerrainPrior::default();
+    let tracker = Tracker::new(&seq, Some(&loaded), LocalizeConfig::default()).unwrap();
+    let t_rl = seq.calib.t_radar_lidar;
+    let odometry = Prior::default().sigmas();
+    for k in [2, 4, 6, 8] {
+        let (v, _) = tracker.prior(&maps, k, InitialPose::GroundTruth).unwrap();
+        let gt = tracker.ground_truth(&maps, k, v).unwrap();
+        // An SE(2)-odometry prior that drifted: 0.4 m along the radar's z, 1° of roll, 1.5° of pitch.
+        let (r, p) = (1f64.to_radians(), 1.5f64.to_radians());
+        let drifted = drlisa::se3::se3_exp(&[0.0, 0.0, 0.4, r, p, 0.0]) * gt;
+        let f = maps.terrain_fusion(v, &drifted, &t_rl, &odometry, &terrain).unwrap().expect("ground under the road");
+        // The terrain pose alone: within the suspension's travel of the truth (the simulator bobs and pitches the
+        // body at 1.1–1.4 Hz by a few centimetres and tenths of a degree).
+        let o = f.terrain_offset;
+        let terrain_pose = drlisa::se3::se3_exp(&[0.0, 0.0, o[0], o[1], o[2], 0.0]) * drifted;
+        let e = pose_error(&terrain_pose, &gt);
+        assert!(e[2].abs() < 0.06 && e[3].abs() < 0.5 && e[4].abs() < 0.5, "frame {k}: terrain pose off by {e:?}");
+        // The fused prior moved most of the way (weights σ⁻²: 94 % of z, 92 % of roll and pitch).
+        let ef = pose_error(&f.prior, &gt);
+        assert!(ef[2].abs() < 0.08 && ef[3].abs() < 0.6 && ef[4].abs() < 0.6, "frame {k}: fused prior {ef:?}");
+        assert!(f.sigmas[0] < 0.05 && f.sigmas[2] < 0.3f64.to_radians());
+    }
+    // In the tracker: each frame's record says what the terrain did, and the estimate stays near the truth.
+    let warp = PlanarWarpStage { out_of_plane_stride: 20, out_of_plane_budget: 8, ..PlanarWarpStage::default() };
+    let cfg = LocalizeConfig {
+        azimuth_stride: 4,
+        planar_warp: Some(warp),
+        terrain: Some(terrain),
+        ..LocalizeConfig::default()
+    };
+    let records =
+        localize_sequence(&seq, &mut maps, Some(&loaded), cfg, 2..5, InitialPose::GroundTruth, &Silent).unwrap();
+    for r in &records[1..] {
+        assert!(r.reasons.iter().any(|s| s.starts_with("terrain: z")), "{:?}", r.reasons);
+        let e = r.error.unwrap();
+        assert!(e[..3].iter().all(|v| v.abs() < 0.3) && e[3..].iter().all(|v| v.abs() < 1.0), "{e:?}");
+    }
+    assert!("0.05:x".parse::<TerrainPrior>().unwrap_err().contains("SIGMA_Z_M"));
+    assert!(tracker.prior(&maps, seq.radar.len(), InitialPose::GroundTruth).is_err());
+}

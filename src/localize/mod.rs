@@ -10,6 +10,7 @@ pub mod imfil;
 pub mod inspect;
 pub mod rltr;
 pub mod slices;
+pub mod terrain;
 pub mod tracker;
 pub mod warp;
 

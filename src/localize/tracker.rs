@@ -12,6 +12,7 @@ use super::cost::{EvalTimes, MeasuredScan, Prior, ScanCost};
 use super::covariance::{axis_curvature, from_curvature};
 use super::imfil::{ImfilOptions, minimize};
 use super::rltr::{RltrConfig, RltrMap, align_se2};
+use super::terrain::{MountCalibration, TerrainFusion, TerrainPrior, fuse, vertex_mount};
 use super::warp::{with_out_of_plane, with_planar};
 use crate::dataset::radar_png::resolution_for_stamp;
 use crate::dataset::{DatasetError, LocalizationResults, Odometry, ResultRow, Sequence};
@@ -224,6 +225,9 @@ pub struct LocalizeConfig {
     /// Solve x, y, yaw on a warped prediction and z, roll, pitch on the model instead of all six on the model.
     /// Default None (the paper's 6-D solve).
     pub planar_warp: Option<PlanarWarpStage>,
+    /// Fuse the map's ground under the odometry prior into its z, roll and pitch (see [`super::terrain`]; an
+    /// extension). Default None (the paper's SE(2)-odometry prior).
+    pub terrain: Option<TerrainPrior>,
 }
 
 impl Default for LocalizeConfig {
@@ -245,6 +249,7 @@ impl Default for LocalizeConfig {
             patch_method: crate::patch::PatchMethod::default(),
             coarse: None,
             planar_warp: None,
+            terrain: None,
         }
     }
 }
@@ -285,6 +290,9 @@ impl LocalizeConfig {
                     w.out_of_plane_scale_start, self.imfil.scale_start, self.imfil.scale_depth
                 ));
             }
+        }
+        if let Some(t) = self.terrain {
+            t.validate()?;
         }
         if let Some([near, far]) = self.patch_range_m
             && !(near >= 0.0 && far > near)
@@ -599,6 +607,9 @@ pub struct MapContext {
     pub dir: PathBuf,
     tracers: HashMap<usize, Tracer>,
     rltr: HashMap<usize, RltrMap>,
+    /// Per vertex, the teach radar's pose on its submap's ground (`T_Gr`), for the terrain prior's footprint.
+    mounts: HashMap<usize, Option<DMat4>>,
+    mount_footprint: [f64; 2],
 }
 
 impl MapContext {
@@ -607,7 +618,14 @@ impl MapContext {
         if map.vertices.is_empty() {
             return Err(LocalizeError::Input { path: dir.join("map.json"), problem: "the map has no vertices".into() });
         }
-        Ok(MapContext { map, dir: dir.to_path_buf(), tracers: HashMap::new(), rltr: HashMap::new() })
+        Ok(MapContext {
+            map,
+            dir: dir.to_path_buf(),
+            tracers: HashMap::new(),
+            rltr: HashMap::new(),
+            mounts: HashMap::new(),
+            mount_footprint: [0.0; 2],
+        })
     }
 
     /// The BVH of vertex `k`'s mesh (built once).
@@ -631,6 +649,37 @@ impl MapContext {
     fn evict(&mut self, k: usize, keep: usize) {
         self.tracers.retain(|&v, _| v + keep > k && v <= k + keep);
         self.rltr.retain(|&v, _| v + keep > k && v <= k + keep);
+    }
+
+    /// The terrain pose under the prior `Ť_rv` of `vertex`, fused with it (None where the map has no ground
+    /// there). The radar's mount on the ground is the mean over the teach vertices whose tracers the tracker keeps
+    /// (two behind, three ahead): one vertex's would carry its moment's suspension pitch.
+    pub fn terrain_fusion(
+        &mut self,
+        vertex: usize,
+        prior_rv: &DMat4,
+        t_radar_lidar: &DMat4,
+        odometry_sigmas: &Vec6,
+        cfg: &TerrainPrior,
+    ) -> Result<Option<TerrainFusion>, LocalizeError> {
+        let footprint = [cfg.half_length_m, cfg.half_width_m];
+        if self.mount_footprint != footprint {
+            self.mounts.clear();
+            self.mount_footprint = footprint;
+        }
+        let mut calibration = MountCalibration::default();
+        let last = self.map.vertices.len() - 1;
+        for v in vertex.saturating_sub(2)..=(vertex + 3).min(last) {
+            if !self.mounts.contains_key(&v) {
+                let mount = vertex_mount(self.tracer(v)?, t_radar_lidar, cfg);
+                self.mounts.insert(v, mount);
+            }
+            if let Some(m) = self.mounts[&v] {
+                calibration.add(m);
+            }
+        }
+        let Some(mount) = calibration.mean() else { return Ok(None) };
+        Ok(fuse(self.tracer(vertex)?, prior_rv, &mount, odometry_sigmas, cfg))
     }
 
     /// ‖ρ‖ + 7‖φ‖ between the lidar pose and vertex k.
@@ -735,6 +784,12 @@ impl<'a> Tracker<'a> {
 
     /// The prior of frame `k` and its vertex, before alignment.
     pub fn prior(&self, maps: &MapContext, k: usize, init: InitialPose) -> Result<(usize, DMat4), LocalizeError> {
+        if k >= self.seq.radar.len() {
+            return Err(LocalizeError::Input {
+                path: self.seq.root.join("radar"),
+                problem: format!("no radar frame {k}: the sequence has {}", self.seq.radar.len()),
+            });
+        }
         let t_rl = self.seq.calib.t_radar_lidar;
         match self.last {
             Some((k_prev, v, t_rv)) => {
@@ -789,10 +844,37 @@ impl<'a> Tracker<'a> {
     pub fn step(&mut self, maps: &mut MapContext, k: usize, init: InitialPose) -> Result<FrameRecord, LocalizeError> {
         let t0 = Instant::now();
         let first = self.last.is_none();
-        let (vertex, prior) = self.prior(maps, k, init)?;
+        let (vertex, odometry_prior) = self.prior(maps, k, init)?;
         maps.evict(vertex, 3);
         let radar_us = self.seq.radar[k].timestamp_us;
         let t_rl = self.seq.calib.t_radar_lidar;
+        // This frame's prior: the odometry's, or fused with the terrain under it (σ of z, roll, pitch shrink).
+        let mut frame_prior = self.config.prior;
+        let mut terrain_reason = None;
+        let prior = match self.config.terrain {
+            Some(t) if !first => {
+                match maps.terrain_fusion(vertex, &odometry_prior, &t_rl, &frame_prior.sigmas(), &t)? {
+                    Some(f) => {
+                        frame_prior.sigma_m[2] = f.sigmas[0];
+                        frame_prior.sigma_deg[0] = f.sigmas[1].to_degrees();
+                        frame_prior.sigma_deg[1] = f.sigmas[2].to_degrees();
+                        let o = f.terrain_offset;
+                        terrain_reason = Some(format!(
+                            "terrain: z {:+.3} m, roll {:+.3}°, pitch {:+.3}° from the odometry prior",
+                            o[0],
+                            o[1].to_degrees(),
+                            o[2].to_degrees()
+                        ));
+                        f.prior
+                    }
+                    None => {
+                        terrain_reason = Some("terrain: no ground under the prior, odometry prior kept".into());
+                        odometry_prior
+                    }
+                }
+            }
+            _ => odometry_prior,
+        };
         let mut rec = FrameRecord {
             frame: k,
             radar_us,
@@ -818,6 +900,7 @@ impl<'a> Tracker<'a> {
         };
         let t_wl = maps.map.vertices[vertex].pose() * se3::inverse(&prior) * t_rl;
         let near = maps.vertex_distance(&t_wl, vertex);
+        rec.reasons.extend(terrain_reason);
         if first {
             rec.reasons.push("initial pose".into());
         } else if near > self.config.max_submap_distance_m {
@@ -825,7 +908,7 @@ impl<'a> Tracker<'a> {
             rec.reasons.push(format!("nearest vertex {vertex} is {near:.1} m away"));
         } else {
             match self.config.method {
-                Method::Drlisa => self.align_drlisa(maps, k, &prior, &mut rec)?,
+                Method::Drlisa => self.align_drlisa(maps, k, &prior, &frame_prior, &mut rec)?,
                 Method::Rltr => self.align_rltr(maps, k, &prior, &mut rec)?,
             }
         }
@@ -854,6 +937,7 @@ impl<'a> Tracker<'a> {
         maps: &mut MapContext,
         k: usize,
         prior: &DMat4,
+        frame_prior: &Prior,
         rec: &mut FrameRecord,
     ) -> Result<(), LocalizeError> {
         let loaded = self.model.expect("checked in new");
@@ -869,7 +953,7 @@ impl<'a> Tracker<'a> {
         let lambda = self.lambda();
         let stage_cost = |config: &LocalizeConfig| {
             let mut cost = ScanCost::new(tracer, loaded, &scan, *prior, config);
-            cost.prior.lambda = lambda;
+            cost.prior = Prior { lambda, ..*frame_prior };
             cost
         };
         let cost = stage_cost(&self.config);

@@ -106,7 +106,9 @@ impl Tracer {
     /// Surfaces nearer than `tmin` are passed through, as the patch renderer's minimum-range rule wants.
     #[inline]
     pub fn closest_hit(&self, origin: Vec3A, dir: Vec3A, tmin: f32, tmax: f32) -> Option<Hit> {
-        let ray = Ray::new(origin, dir, tmin, tmax);
+        // −0 → +0: obvhs' slab test misses everything along a ray with a negative-zero component (its inverse is
+        // −∞), e.g. `-Vec3A::Z` straight down.
+        let ray = Ray::new(origin, dir + Vec3A::ZERO, tmin, tmax);
         let mut hit = RayHit::none();
         if self.bvh.ray_traverse(ray, &mut hit, |r, id| intersect(&self.tris[id], r)) {
             Some(Hit { t: hit.t, triangle: self.bvh.primitive_indices[hit.primitive_id as usize] })
@@ -182,5 +184,8 @@ mod tests {
         assert!(tracer.closest_hit(o, d, 7.0, 15.0).is_none());
         assert!(tracer.closest_hit(o, -d, 0.0, 100.0).is_none());
         assert!(tracer.memory_bytes() > 0);
+        // Straight back from beyond the far square, with negative-zero components (−X = (−1, −0, −0)).
+        let back = tracer.closest_hit(Vec3A::new(30.0, 0.0, 0.0), -Vec3A::X, 0.0, 100.0).unwrap();
+        assert!((back.t - 10.0).abs() < 1e-5, "{back:?}");
     }
 }

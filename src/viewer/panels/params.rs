@@ -1,7 +1,8 @@
-//! The parameter panel: prior σ and λ, IMFIL budget and scales, azimuth stride and the coarse stage, filter σ,
+//! The parameter panel: prior σ and λ and the terrain prior, IMFIL budget and scales, azimuth stride and the coarse stage, filter σ,
 //! z_q and range crop, patch range limits and method, preview and slice sampling.
 //! Any change re-predicts the current frame; "re-localize" re-runs its alignment.
 
+use crate::localize::terrain::TerrainPrior;
 use crate::localize::{CoarseStage, PlanarWarpStage};
 use crate::patch::PatchMethod;
 use crate::viewer::{Command, Settings};
@@ -17,6 +18,26 @@ pub fn ui(settings: &mut Settings, model: &str, ui: &mut egui::Ui, cmds: &mut Ve
         }
         for (j, n) in ["σ roll (°)", "σ pitch (°)", "σ yaw (°)"].iter().enumerate() {
             ui.add(egui::Slider::new(&mut p.sigma_deg[j], 0.01..=5.0).logarithmic(true).text(*n));
+        }
+        let mut terrain = settings.localize.terrain.is_some();
+        if ui
+            .checkbox(&mut terrain, "terrain prior (z, roll, pitch from the map's ground)")
+            .on_hover_text(
+                "fuse the teach map's ground plane under the odometry prior into its z, roll and pitch, the radar \
+                 mounted on it as on the teach drive (an extension: the paper carries them over from the last \
+                 estimate)",
+            )
+            .changed()
+        {
+            settings.localize.terrain = terrain.then(TerrainPrior::default);
+        }
+        if let Some(t) = &mut settings.localize.terrain {
+            ui.add(egui::Slider::new(&mut t.sigma_z_m, 0.005..=0.5).logarithmic(true).text("terrain σ z (m)"));
+            ui.add(
+                egui::Slider::new(&mut t.sigma_tilt_deg, 0.02..=3.0)
+                    .logarithmic(true)
+                    .text("terrain σ roll, pitch (°)"),
+            );
         }
     });
     ui.collapsing("optimizer (IMFIL)", |ui| {
