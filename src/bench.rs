@@ -45,6 +45,9 @@ pub struct BenchReport {
     pub fast: Option<LocalizationTiming>,
     /// `faithful.frame_median_s / fast.frame_median_s`.
     pub fast_speedup: Option<f64>,
+    /// The fast configuration with the terrain prior and no out-of-plane solve (an extension of the paper: z,
+    /// roll, pitch from the map's ground), same frames.
+    pub terrain: Option<LocalizationTiming>,
     pub peak_memory_mb: f64,
 }
 
@@ -138,7 +141,7 @@ impl std::fmt::Display for BenchReport {
             return write!(f, "localization: skipped\npeak memory {:.0} MB", self.peak_memory_mb);
         };
         writeln!(f, "localization (fast model, frames of a simulated repeat drive; errors vs ground truth):")?;
-        for l in [faithful, fast] {
+        for l in [Some(faithful), Some(fast), self.terrain.as_ref()].into_iter().flatten() {
             let coarse = l.coarse.map_or(String::new(), |c| {
                 format!(
                     ", after IMFIL scales ≤ {} at azimuth stride {} (≤ {} evaluations)",
@@ -146,6 +149,10 @@ impl std::fmt::Display for BenchReport {
                 )
             });
             let coarse = match l.planar_warp {
+                Some(w) if w.out_of_plane_budget == 0 => format!(
+                    "{coarse}, planar warp (x, y, yaw: {:.0} warped evaluations; z, roll, pitch kept from the prior)",
+                    l.warped_evaluations_mean
+                ),
                 Some(w) => format!(
                     "{coarse}, planar warp (x, y, yaw: {:.0} warped evaluations; z, roll, pitch at azimuth stride {}, \
                      ≤ {} evaluations from scale {})",
@@ -178,13 +185,25 @@ impl std::fmt::Display for BenchReport {
                 l.rmse[5]
             )?;
         }
-        let ratio: Vec<String> = ["x", "y", "z", "roll", "pitch", "yaw"]
-            .iter()
-            .zip(fast.rmse.iter().zip(&faithful.rmse))
-            .map(|(n, (a, b))| format!("{n} {:.2}", a / b))
-            .collect();
-        writeln!(f, "  RMSE fast / faithful (same frames): {}", ratio.join(", "))?;
+        let ratio = |l: &LocalizationTiming| {
+            let r: Vec<String> = ["x", "y", "z", "roll", "pitch", "yaw"]
+                .iter()
+                .zip(l.rmse.iter().zip(&faithful.rmse))
+                .map(|(n, (a, b))| format!("{n} {:.2}", a / b))
+                .collect();
+            r.join(", ")
+        };
+        writeln!(f, "  RMSE fast / faithful (same frames): {}", ratio(fast))?;
         writeln!(f, "  fast is {:.2}× faster than faithful (same run, same frames)", speedup)?;
+        if let Some(t) = &self.terrain {
+            writeln!(f, "  RMSE terrain / faithful (same frames): {}", ratio(t))?;
+            writeln!(
+                f,
+                "  terrain is {:.2}× faster than faithful (same run, same frames; an extension: z, roll, pitch from \
+                 the map's ground)",
+                faithful.frame_median_s / t.frame_median_s
+            )?;
+        }
         write!(f, "peak memory {:.0} MB", self.peak_memory_mb)
     }
 }
@@ -380,7 +399,7 @@ pub fn run(
     drop(_guard);
 
     // Localization: the same frames of the repeat drive in both configurations, started at ground truth.
-    let (mut faithful, mut fast) = (None, None);
+    let (mut faithful, mut fast, mut terrain) = (None, None, None);
     if localization {
         progress.update("localization", 4, 5);
         let repeat = dir.join("par").join(format!("{}-repeat1", cfg.prefix()));
@@ -393,6 +412,7 @@ pub fn run(
         let (faithful_cfg, fast_cfg) = (faithful_config(), fast_config());
         faithful = Some(localization_timing("faithful", &rseq, &map, &loaded, faithful_cfg, 2..12, progress)?);
         fast = Some(localization_timing("fast", &rseq, &map, &loaded, fast_cfg, 2..12, progress)?);
+        terrain = Some(localization_timing("terrain", &rseq, &map, &loaded, terrain_config(), 2..12, progress)?);
     }
     progress.update("done", 5, 5);
     let _ = std::fs::remove_dir_all(&dir);
@@ -413,6 +433,7 @@ pub fn run(
         },
         faithful,
         fast,
+        terrain,
         peak_memory_mb: peak_memory_mb(),
     })
 }
@@ -429,6 +450,17 @@ pub fn faithful_config() -> crate::localize::LocalizeConfig {
 pub fn fast_config() -> crate::localize::LocalizeConfig {
     crate::localize::LocalizeConfig {
         planar_warp: Some(crate::localize::PlanarWarpStage::default()),
+        ..Default::default()
+    }
+}
+
+/// The fast configuration with the terrain prior (`--terrain-prior`) and no model evaluations for z, roll and
+/// pitch (`--planar-warp 8:0`): they come from the map's ground under the prior.
+pub fn terrain_config() -> crate::localize::LocalizeConfig {
+    let warp = crate::localize::PlanarWarpStage { out_of_plane_budget: 0, ..Default::default() };
+    crate::localize::LocalizeConfig {
+        planar_warp: Some(warp),
+        terrain: Some(crate::localize::terrain::TerrainPrior::default()),
         ..Default::default()
     }
 }

@@ -260,13 +260,14 @@ struct LocalizeArgs {
     coarse: Option<drlisa::localize::CoarseStage>,
     /// Predict every --azimuth-stride azimuth once at the prior and solve x, y, yaw on that prediction warped
     /// (milliseconds an evaluation), then z, roll, pitch on the model at every STRIDE-th azimuth (default 8) with
-    /// at most BUDGET evaluations (default 12); ROUNDS > 1 (default 1) re-predicts at the estimate and repeats.
+    /// at most BUDGET evaluations (default 12; 0 keeps the prior's, e.g. with --terrain-prior); ROUNDS > 1
+    /// (default 1) re-predicts at the estimate and repeats.
     #[arg(long, value_name = "STRIDE[:BUDGET[:ROUNDS]]", conflicts_with = "coarse")]
     planar_warp: Option<drlisa::localize::PlanarWarpStage>,
     /// Fuse the teach map's ground under the odometry prior into its z, roll and pitch, with σ SIGMA_Z_M
-    /// (default 0.05 m) and SIGMA_TILT_DEG (default 0.3°). An extension of the paper, whose SE(2)-odometry prior
+    /// (default 0.02 m) and SIGMA_TILT_DEG (default 0.2°). An extension of the paper, whose SE(2)-odometry prior
     /// carries them over from the last estimate.
-    #[arg(long, value_name = "SIGMA_Z_M[:SIGMA_TILT_DEG]", num_args = 0..=1, default_missing_value = "0.05:0.3")]
+    #[arg(long, value_name = "SIGMA_Z_M[:SIGMA_TILT_DEG]", num_args = 0..=1, default_missing_value = "0.02:0.2")]
     terrain_prior: Option<drlisa::localize::terrain::TerrainPrior>,
     /// Patches by tracing every pixel's ray on its own (the plain reference) instead of rasterizing them.
     #[arg(long)]

@@ -394,10 +394,10 @@ fn the_terrain_prior_puts_a_drifted_prior_back_on_the_mapped_ground() {
         let terrain_pose = drlisa::se3::se3_exp(&[0.0, 0.0, o[0], o[1], o[2], 0.0]) * drifted;
         let e = pose_error(&terrain_pose, &gt);
         assert!(e[2].abs() < 0.06 && e[3].abs() < 0.5 && e[4].abs() < 0.5, "frame {k}: terrain pose off by {e:?}");
-        // The fused prior moved most of the way (weights σ⁻²: 94 % of z, 92 % of roll and pitch).
+        // The fused prior moved most of the way (weights σ⁻²: 99 % of z, 96 % of roll and pitch).
         let ef = pose_error(&f.prior, &gt);
         assert!(ef[2].abs() < 0.08 && ef[3].abs() < 0.6 && ef[4].abs() < 0.6, "frame {k}: fused prior {ef:?}");
-        assert!(f.sigmas[0] < 0.05 && f.sigmas[2] < 0.3f64.to_radians());
+        assert!(f.sigmas[0] < terrain.sigma_z_m && f.sigmas[2] < terrain.sigma_tilt_deg.to_radians());
     }
     // In the tracker: each frame's record says what the terrain did, and the estimate stays near the truth.
     let warp = PlanarWarpStage { out_of_plane_stride: 20, out_of_plane_budget: 8, ..PlanarWarpStage::default() };
@@ -411,6 +411,19 @@ fn the_terrain_prior_puts_a_drifted_prior_back_on_the_mapped_ground() {
         localize_sequence(&seq, &mut maps, Some(&loaded), cfg, 2..5, InitialPose::GroundTruth, &Silent).unwrap();
     for r in &records[1..] {
         assert!(r.reasons.iter().any(|s| s.starts_with("terrain: z")), "{:?}", r.reasons);
+        let e = r.error.unwrap();
+        assert!(e[..3].iter().all(|v| v.abs() < 0.3) && e[3..].iter().all(|v| v.abs() < 1.0), "{e:?}");
+    }
+    // With no out-of-plane budget z, roll and pitch stay the fused prior's: one prediction, one evaluation at the
+    // estimate for the final cost and the gating's coverage.
+    let keep = PlanarWarpStage { out_of_plane_budget: 0, ..warp };
+    let cfg = LocalizeConfig { planar_warp: Some(keep), ..cfg };
+    let records =
+        localize_sequence(&seq, &mut maps, Some(&loaded), cfg, 2..5, InitialPose::GroundTruth, &Silent).unwrap();
+    for r in &records[1..] {
+        assert_eq!(r.evaluations, 2);
+        assert!(r.eps[2..5].iter().all(|v| *v == 0.0), "{:?}", r.eps);
+        assert!(r.coverage_final.active_fraction > 0.0 && r.cost_final.is_finite());
         let e = r.error.unwrap();
         assert!(e[..3].iter().all(|v| v.abs() < 0.3) && e[3..].iter().all(|v| v.abs() < 1.0), "{e:?}");
     }

@@ -20,10 +20,10 @@ use serde::{Deserialize, Serialize};
 #[serde(default)]
 pub struct TerrainPrior {
     /// σ of the terrain pose's height along the radar z axis, m: suspension travel and the ground mesh's error.
-    /// Default 0.05.
+    /// Default 0.02 (the terrain pose at the true planar pose of the simulated drives is within 0.008–0.014 m RMS).
     pub sigma_z_m: f64,
     /// σ of its roll and pitch, degrees: suspension roll and pitch (a few tenths of a degree when braking,
-    /// cornering or on rough road). Default 0.3.
+    /// cornering or on rough road). Default 0.2 (0.17–0.23° RMS on the simulated drives).
     pub sigma_tilt_deg: f64,
     /// The ground plane is fitted to the map's surface on a 3 × 3 grid under the radar, ± this far along the
     /// heading, m (about half a car's wheelbase). Default 1.5.
@@ -34,7 +34,7 @@ pub struct TerrainPrior {
 
 impl Default for TerrainPrior {
     fn default() -> Self {
-        TerrainPrior { sigma_z_m: 0.05, sigma_tilt_deg: 0.3, half_length_m: 1.5, half_width_m: 0.8 }
+        TerrainPrior { sigma_z_m: 0.02, sigma_tilt_deg: 0.2, half_length_m: 1.5, half_width_m: 0.8 }
     }
 }
 
@@ -57,9 +57,9 @@ impl TerrainPrior {
 impl std::str::FromStr for TerrainPrior {
     type Err = String;
 
-    /// `SIGMA_Z_M[:SIGMA_TILT_DEG]`, e.g. `0.05:0.3`.
+    /// `SIGMA_Z_M[:SIGMA_TILT_DEG]`, e.g. `0.02:0.2`.
     fn from_str(s: &str) -> Result<Self, String> {
-        let bad = || format!("`{s}`: expected SIGMA_Z_M[:SIGMA_TILT_DEG], e.g. 0.05:0.3");
+        let bad = || format!("`{s}`: expected SIGMA_Z_M[:SIGMA_TILT_DEG], e.g. 0.02:0.2");
         let parts: Vec<&str> = s.split(':').collect();
         if parts.len() > 2 {
             return Err(bad());
@@ -299,12 +299,12 @@ mod tests {
         assert!(err[2..5].iter().all(|e| e.abs() < 2e-3), "terrain pose off by {err:?}");
         // The fused prior moves most of the way, weighted by the two σ.
         let w = |so: f64, st: f64| st.powi(-2) / (so.powi(-2) + st.powi(-2));
-        let (wz, wp) = (w(0.2, 0.05), w(1f64.to_radians(), 0.3f64.to_radians()));
+        let (wz, wp) = (w(0.2, cfg.sigma_z_m), w(1f64.to_radians(), cfg.sigma_tilt_deg.to_radians()));
         assert!((f.shift[0] - wz * f.terrain_offset[0]).abs() < 1e-12);
         assert!((f.shift[2] - wp * f.terrain_offset[2]).abs() < 1e-12);
         assert!((f.terrain_offset[0].abs() - 0.3).abs() < 0.02, "z offset {:?}", f.terrain_offset);
         assert!((f.terrain_offset[2].abs() - g.atan()).abs() < 2e-3, "pitch offset {:?}", f.terrain_offset);
-        assert!(f.sigmas[0] < 0.05 && f.sigmas[2] < 0.3f64.to_radians());
+        assert!(f.sigmas[0] < cfg.sigma_z_m && f.sigmas[2] < cfg.sigma_tilt_deg.to_radians());
     }
 
     #[test]

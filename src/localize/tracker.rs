@@ -146,7 +146,9 @@ fn colon_fields<const N: usize>(s: &str, defaults: [Option<i64>; N]) -> Option<[
 pub struct PlanarWarpStage {
     /// Every n-th azimuth for the model evaluations of z, roll and pitch. Default 8.
     pub out_of_plane_stride: usize,
-    /// Most model evaluations of each round's z, roll, pitch solve. Default 12 (two 3-D stencils).
+    /// Most model evaluations of each round's z, roll, pitch solve. Default 12 (two 3-D stencils). 0: no solve,
+    /// z, roll and pitch stay the prior's (with the terrain prior: the map's ground); one evaluation at the
+    /// estimate then gives the final cost and the gating's coverage.
     pub out_of_plane_budget: usize,
     /// The first IMFIL scale of the z, roll, pitch solve: the prior already has them within a few σ, so it starts
     /// at stencils of 1/16 of the box (±12.5 cm, ±0.375°). Default 4 (scale 3's one-stencil moves, 0.25 m and
@@ -281,8 +283,8 @@ impl LocalizeConfig {
             if self.coarse.is_some() {
                 return Err("the coarse stage and the planar warp are alternatives: choose one".into());
             }
-            if w.out_of_plane_stride == 0 || w.out_of_plane_budget == 0 || w.planar_budget == 0 || w.rounds == 0 {
-                return Err("the planar warp's stride, budgets and rounds must be at least 1".into());
+            if w.out_of_plane_stride == 0 || w.planar_budget == 0 || w.rounds == 0 {
+                return Err("the planar warp's stride, planar budget and rounds must be at least 1".into());
             }
             if !(self.imfil.scale_start..=self.imfil.scale_depth).contains(&w.out_of_plane_scale_start) {
                 return Err(format!(
@@ -501,8 +503,21 @@ impl PlanarWarpSolve<'_, '_> {
             eps = with_planar(&eps, &planar.x);
             let base = eps;
             let oop_f = |x: &[f64]| self.out_of_plane.eval(&with_out_of_plane(&base, x));
-            let oop =
-                minimize(oop_f, &[eps[2], eps[3], eps[4]], &olo, &ohi, &oop_opt).map_err(LocalizeError::Config)?;
+            let start = [eps[2], eps[3], eps[4]];
+            let oop = if self.stage.out_of_plane_budget == 0 {
+                let f = oop_f(&start);
+                super::imfil::ImfilResult {
+                    x: start.to_vec(),
+                    f,
+                    evaluations: 1,
+                    cache_hits: 0,
+                    iterations: 0,
+                    stop: super::imfil::StopReason::Budget,
+                    history: vec![(start.to_vec(), f)],
+                }
+            } else {
+                minimize(oop_f, &start, &olo, &ohi, &oop_opt).map_err(LocalizeError::Config)?
+            };
             evaluations += oop.evaluations;
             cache_hits += oop.cache_hits;
             iterations += planar.iterations + oop.iterations;

@@ -80,7 +80,10 @@ pub fn ui(settings: &mut Settings, model: &str, ui: &mut egui::Ui, cmds: &mut Ve
         if let Some(w) = &mut settings.localize.planar_warp {
             settings.localize.coarse = None;
             ui.add(egui::Slider::new(&mut w.out_of_plane_stride, 1..=64).text("z, roll, pitch: azimuth stride"));
-            ui.add(egui::Slider::new(&mut w.out_of_plane_budget, 1..=120).text("z, roll, pitch: budget"));
+            ui.add(
+                egui::Slider::new(&mut w.out_of_plane_budget, 0..=120)
+                    .text("z, roll, pitch: budget (0: keep the prior's)"),
+            );
             ui.add(
                 egui::Slider::new(&mut w.out_of_plane_scale_start, first..=last).text("z, roll, pitch: first scale k"),
             );
