@@ -179,10 +179,19 @@ fn step_frames_select_an_azimuth_change_a_parameter_and_export() {
     let svg = std::fs::read_to_string(&cost_svg).unwrap();
     assert_eq!(svg.matches("J radar over").count(), 3, "the 2-D slices are in the exported figure");
 
+    // The terrain prior, switched on in the parameter panel, goes into the re-localization.
+    h.get_by_label("pose prior").click();
+    h.run_steps(3);
+    h.get_by_label("terrain prior (z, roll, pitch from the map's ground)").click();
+    h.run_steps(3);
+    assert!(h.state().state.settings.localize.terrain.is_some());
+    step_until(&mut h, 120, "the re-prediction after the switch", |a| !a.busy());
+
     // Re-localize this frame: its record feeds the Fig. 7 tracking plots, exported headless-style.
     h.state_mut().send(Command::Relocalize);
     step_until(&mut h, 180, "the re-localization", |a| a.state.relocalized.is_some() && !a.busy());
     let rec = h.state().state.relocalized.clone().unwrap();
+    assert!(rec.reasons.iter().any(|r| r.starts_with("terrain: z")), "{:?}", rec.reasons);
     h.state_mut().state.records.insert(rec.frame, rec);
     let rows = h.state().state.tracking_rows();
     assert_eq!(rows.len(), 1);

@@ -10,7 +10,7 @@ use crate::viewer::{Command, Settings};
 pub fn ui(settings: &mut Settings, model: &str, ui: &mut egui::Ui, cmds: &mut Vec<Command>) {
     let before = settings.clone();
     ui.heading("parameters");
-    ui.collapsing("prior", |ui| {
+    ui.collapsing("pose prior", |ui| {
         let p = &mut settings.localize.prior;
         ui.add(egui::Slider::new(&mut p.lambda, 0.0..=10.0).text("λ"));
         for (j, n) in ["σ x (m)", "σ y (m)", "σ z (m)"].iter().enumerate() {
