@@ -42,7 +42,11 @@ impl TerrainPrior {
     pub fn validate(&self) -> Result<(), String> {
         let all = [self.sigma_z_m, self.sigma_tilt_deg, self.half_length_m, self.half_width_m];
         if !all.iter().all(|v| v.is_finite() && *v > 0.0) {
-            return Err(format!("the terrain prior's σ and footprint must be positive, got {self:?}"));
+            return Err(format!(
+                "the terrain prior's σ and footprint must be positive, got σ z {} m, σ roll/pitch {}°, footprint ±{} m \
+                 × ±{} m",
+                self.sigma_z_m, self.sigma_tilt_deg, self.half_length_m, self.half_width_m
+            ));
         }
         Ok(())
     }
