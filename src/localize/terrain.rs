@@ -161,14 +161,6 @@ impl MountCalibration {
         self.samples.push(t_ground_radar);
     }
 
-    pub fn len(&self) -> usize {
-        self.samples.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.samples.is_empty()
-    }
-
     /// The mean pose (on the tangent space at the first sample), None without samples.
     pub fn mean(&self) -> Option<DMat4> {
         let first = *self.samples.first()?;

@@ -624,7 +624,8 @@ pub struct MapContext {
     rltr: HashMap<usize, RltrMap>,
     /// Per vertex, the teach radar's pose on its submap's ground (`T_Gr`), for the terrain prior's footprint.
     mounts: HashMap<usize, Option<DMat4>>,
-    mount_footprint: [f64; 2],
+    /// What the mounts were calibrated with: the footprint and the radar–lidar calibration.
+    mount_key: Option<([f64; 2], DMat4)>,
 }
 
 impl MapContext {
@@ -639,7 +640,7 @@ impl MapContext {
             tracers: HashMap::new(),
             rltr: HashMap::new(),
             mounts: HashMap::new(),
-            mount_footprint: [0.0; 2],
+            mount_key: None,
         })
     }
 
@@ -677,10 +678,10 @@ impl MapContext {
         odometry_sigmas: &Vec6,
         cfg: &TerrainPrior,
     ) -> Result<Option<TerrainFusion>, LocalizeError> {
-        let footprint = [cfg.half_length_m, cfg.half_width_m];
-        if self.mount_footprint != footprint {
+        let key = Some(([cfg.half_length_m, cfg.half_width_m], *t_radar_lidar));
+        if self.mount_key != key {
             self.mounts.clear();
-            self.mount_footprint = footprint;
+            self.mount_key = key;
         }
         let mut calibration = MountCalibration::default();
         let last = self.map.vertices.len() - 1;
