@@ -409,6 +409,9 @@ fn the_terrain_prior_puts_a_drifted_prior_back_on_the_mapped_ground() {
     };
     let records =
         localize_sequence(&seq, &mut maps, Some(&loaded), cfg, 2..5, InitialPose::GroundTruth, &Silent).unwrap();
+    let summary = drlisa::localize::tracker::Summary::new("small", &cfg, &records, 1.0);
+    assert_eq!(summary.terrain_frames, Some(2));
+    assert!(summary.to_string().contains("ground found under 2 of 2 priors"), "{summary}");
     for r in &records[1..] {
         assert!(r.reasons.iter().any(|s| s.starts_with("terrain: z")), "{:?}", r.reasons);
         let e = r.error.unwrap();

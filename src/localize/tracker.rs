@@ -876,7 +876,7 @@ impl<'a> Tracker<'a> {
                         frame_prior.sigma_deg[1] = f.sigmas[2].to_degrees();
                         let o = f.terrain_offset;
                         terrain_reason = Some(format!(
-                            "terrain: z {:+.3} m, roll {:+.3}°, pitch {:+.3}° from the odometry prior",
+                            "{TERRAIN_REASON} {:+.3} m, roll {:+.3}°, pitch {:+.3}° from the odometry prior",
                             o[0],
                             o[1].to_degrees(),
                             o[2].to_degrees()
@@ -1341,6 +1341,9 @@ pub fn frames_csv_row(r: &FrameRecord) -> String {
     s
 }
 
+/// How a frame's reasons start when the terrain prior moved its prior.
+pub const TERRAIN_REASON: &str = "terrain: z";
+
 /// Totals of a localized sequence, for the terminal and `<sequence>.summary.json`.
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
@@ -1362,6 +1365,8 @@ pub struct Summary {
     /// `drlisa eval` gives the pyboreas table.
     pub rms_error: Option<[f64; 6]>,
     pub rms_prior_error: Option<[f64; 6]>,
+    /// With the terrain prior: frames whose prior it moved (ground found under them), of those not initialized.
+    pub terrain_frames: Option<usize>,
 }
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
@@ -1400,6 +1405,9 @@ impl Summary {
             wall_s,
             rms_error: rms(&aligned.iter().filter_map(|r| r.error).collect::<Vec<_>>()),
             rms_prior_error: rms(&aligned.iter().filter_map(|r| r.prior_error).collect::<Vec<_>>()),
+            terrain_frames: config
+                .terrain
+                .map(|_| aligned.iter().filter(|r| r.reasons.iter().any(|s| s.starts_with(TERRAIN_REASON))).count()),
         }
     }
 }
@@ -1435,6 +1443,10 @@ impl std::fmt::Display for Summary {
             ),
             None => Ok(()),
         };
+        if let Some(n) = self.terrain_frames {
+            let priors = self.accepted + self.rejected + self.flagged;
+            writeln!(f, "terrain prior: ground found under {n} of {priors} priors (the first frame is placed)")?;
+        }
         line(f, "estimate", &self.rms_error)?;
         line(f, "prior   ", &self.rms_prior_error)
     }
