@@ -269,6 +269,10 @@ struct LocalizeArgs {
     /// carries them over from the last estimate.
     #[arg(long, value_name = "SIGMA_Z_M[:SIGMA_TILT_DEG]", num_args = 0..=1, default_missing_value = "0.02:0.2")]
     terrain_prior: Option<drlisa::localize::terrain::TerrainPrior>,
+    /// Grow each frame's prior σ from the last estimate's (σ² of the estimate plus the odometry's σ², capped at half
+    /// the box) instead of the fixed --sigma-m/--sigma-deg. An extension of the paper.
+    #[arg(long)]
+    propagate_prior: bool,
     /// Patches by tracing every pixel's ray on its own (the plain reference) instead of rasterizing them.
     #[arg(long)]
     ray_by_ray: bool,
@@ -910,6 +914,7 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
         cfg.coarse = args.coarse;
         cfg.planar_warp = args.planar_warp;
         cfg.terrain = args.terrain_prior;
+        cfg.propagate_prior = args.propagate_prior;
         if args.ray_by_ray {
             cfg.patch_method = drlisa::patch::PatchMethod::RayByRay;
         }

@@ -433,3 +433,48 @@ fn the_terrain_prior_puts_a_drifted_prior_back_on_the_mapped_ground() {
     assert!("0.05:x".parse::<TerrainPrior>().unwrap_err().contains("SIGMA_Z_M"));
     assert!(tracker.prior(&maps, seq.radar.len(), InitialPose::GroundTruth).is_err());
 }
+
+#[test]
+fn a_propagated_prior_grows_from_the_last_estimates_sigma() {
+    use drlisa::localize::PlanarWarpStage;
+    let (seq, mut maps, loaded) = repeat_map_model();
+    let warp = PlanarWarpStage { out_of_plane_stride: 20, out_of_plane_budget: 0, ..PlanarWarpStage::default() };
+    let cfg = LocalizeConfig {
+        azimuth_stride: 4,
+        planar_warp: Some(warp),
+        propagate_prior: true,
+        ..LocalizeConfig::default()
+    };
+    let records =
+        localize_sequence(&seq, &mut maps, Some(&loaded), cfg, 2..6, InitialPose::GroundTruth, &Silent).unwrap();
+    let odometry = cfg.prior.sigmas();
+    let (_, hi) = cfg.bounds();
+    // The first aligned frame grows from the placed frame, whose σ is the configuration's.
+    for (j, s) in records[1].prior_sigma.iter().enumerate() {
+        assert!((s - (2f64.sqrt() * odometry[j]).min(hi[j] / 2.0)).abs() < 1e-12, "axis {j}: {s}");
+    }
+    for pair in records[1..].windows(2) {
+        let (last, next) = (&pair[0], &pair[1]);
+        for j in 0..6 {
+            let last_sigma = match &last.inv_cov {
+                Some(m) => 1.0 / m.0[j][j].sqrt(),
+                None => last.prior_sigma[j],
+            };
+            let expected = (last_sigma.powi(2) + odometry[j].powi(2)).sqrt().min(hi[j] / 2.0);
+            assert!((next.prior_sigma[j] - expected).abs() < 1e-9 * expected, "frame {}: axis {j}", next.frame);
+            // Never below the odometry's own σ, never above half the box.
+            let s = next.prior_sigma[j];
+            assert!(
+                s >= odometry[j].min(hi[j] / 2.0) * (1.0 - 1e-12) && s <= hi[j] / 2.0 * (1.0 + 1e-12),
+                "axis {j}: {s}"
+            );
+        }
+        let e = next.error.unwrap();
+        assert!(e[..3].iter().all(|v| v.abs() < 0.3) && e[3..].iter().all(|v| v.abs() < 1.0), "{e:?}");
+    }
+    // Without it every frame keeps the configuration's σ.
+    let fixed = LocalizeConfig { propagate_prior: false, ..cfg };
+    let records =
+        localize_sequence(&seq, &mut maps, Some(&loaded), fixed, 2..4, InitialPose::GroundTruth, &Silent).unwrap();
+    assert!(records.iter().all(|r| r.prior_sigma == odometry));
+}

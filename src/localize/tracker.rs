@@ -230,6 +230,10 @@ pub struct LocalizeConfig {
     /// Fuse the map's ground under the odometry prior into its z, roll and pitch (see [`super::terrain`]; an
     /// extension). Default None (the paper's SE(2)-odometry prior).
     pub terrain: Option<TerrainPrior>,
+    /// Grow each frame's prior σ from the last estimate's: `σₖ² = σ̂ₖ₋₁² + σ²` per axis, σ̂ from the estimate's
+    /// inverse covariance (the prior's own where the radar gave no curvature), capped at half the box; an
+    /// extension (the paper's σ describes the odometry alone, as if each estimate were exact). Default false.
+    pub propagate_prior: bool,
 }
 
 impl Default for LocalizeConfig {
@@ -252,6 +256,7 @@ impl Default for LocalizeConfig {
             coarse: None,
             planar_warp: None,
             terrain: None,
+            propagate_prior: false,
         }
     }
 }
@@ -581,6 +586,9 @@ pub struct FrameRecord {
     /// Errors of the prior and of the estimate against ground truth when the sequence has it:
     /// `[x, y, z (m), roll, pitch, yaw (°)]` of `log(T̂ · T_gt⁻¹)` in the radar frame.
     pub prior_error: Option<[f64; 6]>,
+    /// σ of the prior the frame was aligned with, per axis of ε (m, rad): the configuration's, or grown
+    /// (`propagate_prior`), or shrunk by the terrain on z, roll, pitch.
+    pub prior_sigma: Vec6,
     pub error: Option<[f64; 6]>,
 }
 
@@ -718,6 +726,8 @@ pub struct Tracker<'a> {
     accepts: usize,
     /// Last frame's estimate and its vertex.
     last: Option<(usize, usize, DMat4)>,
+    /// σ of the last estimate per axis (for `propagate_prior`).
+    last_sigma: Option<Vec6>,
     /// Asked to stop: the optimizer's remaining evaluations return at once and the frame is flagged.
     cancel: Option<std::sync::Arc<crate::progress::CancelFlag>>,
     /// While set, the optimizer waits before each evaluation (the viewer gives its frame jobs both cores).
@@ -759,6 +769,7 @@ impl<'a> Tracker<'a> {
             rejections: 0,
             accepts: 0,
             last: None,
+            last_sigma: None,
             cancel: None,
             pause: None,
         })
@@ -866,6 +877,16 @@ impl<'a> Tracker<'a> {
         let t_rl = self.seq.calib.t_radar_lidar;
         // This frame's prior: the odometry's, or fused with the terrain under it (σ of z, roll, pitch shrink).
         let mut frame_prior = self.config.prior;
+        if self.config.propagate_prior
+            && !first
+            && let Some(last) = self.last_sigma
+        {
+            let odo = frame_prior.sigmas();
+            let (_, hi) = self.config.bounds();
+            let grown: Vec6 = std::array::from_fn(|j| (last[j].powi(2) + odo[j].powi(2)).sqrt().min(hi[j] / 2.0));
+            frame_prior.sigma_m = [grown[0], grown[1], grown[2]];
+            frame_prior.sigma_deg = [grown[3].to_degrees(), grown[4].to_degrees(), grown[5].to_degrees()];
+        }
         let mut terrain_reason = None;
         let prior = match self.config.terrain {
             Some(t) if !first => {
@@ -912,10 +933,12 @@ impl<'a> Tracker<'a> {
             coverage_final: Coverage::default(),
             inv_cov: None,
             prior_error: None,
+            prior_sigma: [0.0; 6],
             error: None,
         };
         let t_wl = maps.map.vertices[vertex].pose() * se3::inverse(&prior) * t_rl;
         let near = maps.vertex_distance(&t_wl, vertex);
+        rec.prior_sigma = frame_prior.sigmas();
         rec.reasons.extend(terrain_reason);
         if first {
             rec.reasons.push("initial pose".into());
@@ -934,6 +957,10 @@ impl<'a> Tracker<'a> {
         }
         rec.state = self.state;
         self.last = Some((k, vertex, rec.estimate_pose()));
+        self.last_sigma = Some(match &rec.inv_cov {
+            Some(m) => std::array::from_fn(|j| 1.0 / m.0[j][j].max(1e-300).sqrt()),
+            None => rec.prior_sigma,
+        });
         rec.times.frame_s = (t0.elapsed().as_secs_f64() - rec.times.paused_s).max(0.0);
         let e = &rec.times.eval;
         rec.times.optimizer_s =

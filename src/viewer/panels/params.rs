@@ -19,6 +19,10 @@ pub fn ui(settings: &mut Settings, model: &str, ui: &mut egui::Ui, cmds: &mut Ve
         for (j, n) in ["σ roll (°)", "σ pitch (°)", "σ yaw (°)"].iter().enumerate() {
             ui.add(egui::Slider::new(&mut p.sigma_deg[j], 0.01..=5.0).logarithmic(true).text(*n));
         }
+        ui.checkbox(&mut settings.localize.propagate_prior, "grow σ from the last estimate's").on_hover_text(
+            "σ² of the last estimate (from its cost curvature) plus the σ² above, capped at half the box: axes the \
+             radar does not constrain loosen frame by frame (an extension: the paper's σ is fixed)",
+        );
         let mut terrain = settings.localize.terrain.is_some();
         if ui
             .checkbox(&mut terrain, "terrain prior (z, roll, pitch from the map's ground)")
