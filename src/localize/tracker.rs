@@ -867,15 +867,15 @@ impl<'a> Tracker<'a> {
         Ok((polar, scan))
     }
 
-    /// Localizes frame `k` (frames must come in increasing order; the first one is initialized).
-    pub fn step(&mut self, maps: &mut MapContext, k: usize, init: InitialPose) -> Result<FrameRecord, LocalizeError> {
-        let t0 = Instant::now();
-        let first = self.last.is_none();
-        let (vertex, odometry_prior) = self.prior(maps, k, init)?;
-        maps.evict(vertex, 3);
-        let radar_us = self.seq.radar[k].timestamp_us;
-        let t_rl = self.seq.calib.t_radar_lidar;
-        // This frame's prior: the odometry's, or fused with the terrain under it (σ of z, roll, pitch shrink).
+    /// The prior a frame is aligned with: the odometry's pose and the configured σ, the σ grown from the last
+    /// estimate's (`propagate_prior`), the terrain fused into z, roll, pitch (`terrain`); with the terrain's reason.
+    fn frame_prior(
+        &self,
+        maps: &mut MapContext,
+        vertex: usize,
+        odometry_prior: &DMat4,
+        first: bool,
+    ) -> Result<(DMat4, Prior, Option<String>), LocalizeError> {
         let mut frame_prior = self.config.prior;
         if self.config.propagate_prior
             && !first
@@ -887,31 +887,39 @@ impl<'a> Tracker<'a> {
             frame_prior.sigma_m = [grown[0], grown[1], grown[2]];
             frame_prior.sigma_deg = [grown[3].to_degrees(), grown[4].to_degrees(), grown[5].to_degrees()];
         }
-        let mut terrain_reason = None;
-        let prior = match self.config.terrain {
-            Some(t) if !first => {
-                match maps.terrain_fusion(vertex, &odometry_prior, &t_rl, &frame_prior.sigmas(), &t)? {
-                    Some(f) => {
-                        frame_prior.sigma_m[2] = f.sigmas[0];
-                        frame_prior.sigma_deg[0] = f.sigmas[1].to_degrees();
-                        frame_prior.sigma_deg[1] = f.sigmas[2].to_degrees();
-                        let o = f.terrain_offset;
-                        terrain_reason = Some(format!(
-                            "{TERRAIN_REASON} {:+.3} m, roll {:+.3}°, pitch {:+.3}° from the odometry prior",
-                            o[0],
-                            o[1].to_degrees(),
-                            o[2].to_degrees()
-                        ));
-                        f.prior
-                    }
-                    None => {
-                        terrain_reason = Some("terrain: no ground under the prior, odometry prior kept".into());
-                        odometry_prior
-                    }
-                }
-            }
-            _ => odometry_prior,
+        let Some(t) = self.config.terrain.filter(|_| !first) else {
+            return Ok((*odometry_prior, frame_prior, None));
         };
+        let t_rl = self.seq.calib.t_radar_lidar;
+        Ok(match maps.terrain_fusion(vertex, odometry_prior, &t_rl, &frame_prior.sigmas(), &t)? {
+            Some(f) => {
+                frame_prior.sigma_m[2] = f.sigmas[0];
+                frame_prior.sigma_deg[0] = f.sigmas[1].to_degrees();
+                frame_prior.sigma_deg[1] = f.sigmas[2].to_degrees();
+                let o = f.terrain_offset;
+                let reason = format!(
+                    "{TERRAIN_REASON} {:+.3} m, roll {:+.3}°, pitch {:+.3}° from the odometry prior",
+                    o[0],
+                    o[1].to_degrees(),
+                    o[2].to_degrees()
+                );
+                (f.prior, frame_prior, Some(reason))
+            }
+            None => {
+                (*odometry_prior, frame_prior, Some("terrain: no ground under the prior, odometry prior kept".into()))
+            }
+        })
+    }
+
+    /// Localizes frame `k` (frames must come in increasing order; the first one is initialized).
+    pub fn step(&mut self, maps: &mut MapContext, k: usize, init: InitialPose) -> Result<FrameRecord, LocalizeError> {
+        let t0 = Instant::now();
+        let first = self.last.is_none();
+        let (vertex, odometry_prior) = self.prior(maps, k, init)?;
+        maps.evict(vertex, 3);
+        let radar_us = self.seq.radar[k].timestamp_us;
+        let t_rl = self.seq.calib.t_radar_lidar;
+        let (prior, frame_prior, terrain_reason) = self.frame_prior(maps, vertex, &odometry_prior, first)?;
         let mut rec = FrameRecord {
             frame: k,
             radar_us,
