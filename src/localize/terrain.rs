@@ -85,9 +85,8 @@ const RAY_LENGTH_M: f32 = 8.0;
 const OUTLIER_M: f64 = 0.05;
 
 /// The ground plane under a radar pose in a submap: `T_vG` with its origin on the plane at the foot of the
-/// perpendicular from the radar, z along
-/// the plane's upward normal and x along the radar's heading projected onto it. None where fewer than four of the
-/// nine footprint points hit a consistent surface.
+/// perpendicular from the radar, z along the plane's upward normal and x along the radar's heading projected onto
+/// it. None where fewer than four of the nine footprint points hit a consistent surface.
 ///
 /// "Down" is −z of the vertex frame v (a lidar frame, z up, within a few degrees of vertical on a road).
 pub fn ground_frame(tracer: &Tracer, t_vr: &DMat4, cfg: &TerrainPrior) -> Option<DMat4> {
@@ -305,6 +304,8 @@ mod tests {
 
     #[test]
     fn parses_settings() {
+        // `drlisa localize --terrain-prior` without a value parses this (clap's default_missing_value).
+        assert_eq!("0.02:0.2".parse::<TerrainPrior>().unwrap(), TerrainPrior::default());
         let t: TerrainPrior = "0.1:0.5".parse().unwrap();
         assert_eq!((t.sigma_z_m, t.sigma_tilt_deg), (0.1, 0.5));
         assert!("0.1:x".parse::<TerrainPrior>().is_err());

@@ -1,4 +1,5 @@
-//! The parameter panel: prior σ and λ and the terrain prior, IMFIL budget and scales, azimuth stride and the coarse stage, filter σ,
+//! The parameter panel: prior σ and λ, σ propagation and the terrain prior, IMFIL budget and scales, azimuth
+//! stride, the coarse stage and the planar warp, filter σ,
 //! z_q and range crop, patch range limits and method, preview and slice sampling.
 //! Any change re-predicts the current frame; "re-localize" re-runs its alignment.
 
