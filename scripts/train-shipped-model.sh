@@ -17,8 +17,11 @@ for pair in suburbs:101 industrial:102 regional:103 farm:104; do
     route=${pair%%:*} seed=${pair##*:}
     seq="$work/sim-$route-s$seed-teach"
     if [ ! -d "$seq" ]; then
+        # The shipped model's farm world predates the farm roads' pole and fence lines (--no-roadside).
+        # shellcheck disable=SC2046 # an optional flag
         "$bin" simulate --route "$route" --seed "$seed" --frames 48 --repeats 0 \
-            --radar-bins 2900 --lidar-columns 512 --lidar-hz 5 --out "$work"
+            --radar-bins 2900 --lidar-columns 512 --lidar-hz 5 $([ "$route" = farm ] && echo --no-roadside) \
+            --out "$work"
     fi
     if [ ! -f "$work/map-$route-s$seed/map.json" ]; then
         "$bin" map --seq "$seq" --out "$work/map-$route-s$seed"

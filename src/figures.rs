@@ -411,14 +411,16 @@ impl LinePlot {
         s
     }
 
-    /// The plot rasterized to a PNG-ready image (lines, frame and markers; labels only in the SVG).
+    /// The plot rasterized to a PNG-ready image, laid out as the SVG: title, ticks, axis labels and legend included.
     pub fn to_image(&self, w: u32, h: u32) -> RgbImage {
         let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
         let (x0, x1, y0, y1) = self.bounds();
-        let (l, r, t, b) = (20.0, 20.0, 20.0, 20.0);
-        let (pw, ph) = (w as f64 - l - r, h as f64 - t - b);
+        let (l, r, t, b) = (70.0, 20.0, 36.0, 50.0);
+        let (pw, ph) = ((w as f64 - l - r).max(1.0), (h as f64 - t - b).max(1.0));
         let sx = |x: f64| l + (x - x0) / (x1 - x0) * pw;
         let sy = |y: f64| t + (1.0 - (y - y0) / (y1 - y0)) * ph;
+        const INK: [u8; 3] = [0, 0, 0];
+        text::draw(&mut img, w as f64 / 2.0, 22.0, &self.title, 15.0, INK, 0.5, false);
         if let Some(hm) = &self.heatmap {
             let (iw, ih) = hm.image.dimensions();
             for py in t as u32..(t + ph) as u32 {
@@ -430,35 +432,111 @@ impl LinePlot {
                     }
                 }
             }
+            let range = format!("colour: {} … {}", tick(hm.range.0), tick(hm.range.1));
+            text::draw(&mut img, l + pw, t - 4.0, &range, 11.0, INK, 1.0, false);
         }
         let frame = [(l, t, l + pw, t), (l + pw, t, l + pw, t + ph), (l + pw, t + ph, l, t + ph), (l, t + ph, l, t)];
         for (a, b2, c, d) in frame {
             draw_line(&mut img, (a, b2), (c, d), [68, 68, 68], false);
         }
+        for k in 0..=4 {
+            let (xv, yv) = (x0 + (x1 - x0) * k as f64 / 4.0, y0 + (y1 - y0) * k as f64 / 4.0);
+            text::draw(&mut img, sx(xv), t + ph + 16.0, &tick(xv), 12.0, INK, 0.5, false);
+            text::draw(&mut img, l - 6.0, sy(yv) + 4.0, &tick(yv), 12.0, INK, 1.0, false);
+        }
+        text::draw(&mut img, l + pw / 2.0, h as f64 - 12.0, &self.x_label, 12.0, INK, 0.5, false);
+        text::draw(&mut img, 16.0, t + ph / 2.0, &self.y_label, 12.0, INK, 0.5, true);
         for (x, _, c) in &self.markers {
             draw_line(&mut img, (sx(*x), t), (sx(*x), t + ph), *c, true);
         }
-        for ser in &self.series {
+        for (k, ser) in self.series.iter().enumerate() {
             for w2 in ser.points.windows(2) {
                 let (p, q) = (w2[0], w2[1]);
                 if [p.0, p.1, q.0, q.1].iter().all(|v| v.is_finite()) {
                     draw_line(&mut img, (sx(p.0), sy(p.1)), (sx(q.0), sy(q.1)), ser.rgb, ser.dashed);
                 }
             }
+            text::draw(&mut img, l + 8.0, t + 14.0 + 16.0 * k as f64, &ser.name, 12.0, ser.rgb, 0.0, false);
         }
-        for (x, y, _, c) in &self.points {
+        for (k, (x, y, name, c)) in self.points.iter().enumerate() {
             let (cx, cy) = (sx(*x), sy(*y));
             for d in [-1.0, 0.0, 1.0] {
                 draw_line(&mut img, (cx - 6.0, cy + d), (cx + 6.0, cy + d), *c, false);
                 draw_line(&mut img, (cx + d, cy - 6.0), (cx + d, cy + 6.0), *c, false);
             }
+            let ly = t + 14.0 + 16.0 * (self.series.len() + k) as f64;
+            text::draw(&mut img, l + 8.0, ly, &format!("o {name}"), 12.0, *c, 0.0, false);
         }
         img
     }
 }
 
+/// Text for the PNG figures: the Ubuntu Light font egui ships, rasterized with ab_glyph.
+mod text {
+    use ab_glyph::{Font, FontRef, PxScale, ScaleFont};
+    use image::RgbImage;
+    use std::sync::OnceLock;
+
+    fn font() -> &'static FontRef<'static> {
+        static FONT: OnceLock<FontRef<'static>> = OnceLock::new();
+        FONT.get_or_init(|| FontRef::try_from_slice(epaint_default_fonts::UBUNTU_LIGHT).expect("a valid embedded font"))
+    }
+
+    /// Draws `s` at `px` pixels with its baseline at `y`, `align` of its width left of `x` (0 start, 0.5 middle,
+    /// 1 end, as SVG's text-anchor); `vertical` turns it 90° anticlockwise about (x, y), reading upwards.
+    #[allow(clippy::too_many_arguments)]
+    pub fn draw(img: &mut RgbImage, x: f64, y: f64, s: &str, px: f32, rgb: [u8; 3], align: f64, vertical: bool) {
+        let font = font().as_scaled(PxScale::from(px * 1.2));
+        let mut glyphs = Vec::new();
+        let mut pen = 0.0f32;
+        let mut last = None;
+        for c in s.chars() {
+            let id = font.glyph_id(c);
+            if let Some(prev) = last {
+                pen += font.kern(prev, id);
+            }
+            glyphs.push(id.with_scale_and_position(font.scale(), ab_glyph::point(pen, 0.0)));
+            pen += font.h_advance(id);
+            last = Some(id);
+        }
+        let start = -(pen as f64) * align;
+        let (w, h) = (img.width() as i64, img.height() as i64);
+        for g in glyphs {
+            let Some(outline) = font.outline_glyph(g) else { continue };
+            let bb = outline.px_bounds();
+            outline.draw(|gx, gy, coverage| {
+                // Glyph pixel relative to the text's origin on its baseline.
+                let (u, v) = (start + bb.min.x as f64 + gx as f64, bb.min.y as f64 + gy as f64);
+                let (qx, qy) = if vertical { (x + v, y - u) } else { (x + u, y + v) };
+                let (qx, qy) = (qx.round() as i64, qy.round() as i64);
+                if coverage > 0.0 && (0..w).contains(&qx) && (0..h).contains(&qy) {
+                    let p = img.get_pixel_mut(qx as u32, qy as u32);
+                    let a = coverage.min(1.0);
+                    for (c, ink) in p.0.iter_mut().zip(rgb) {
+                        *c = (*c as f32 * (1.0 - a) + ink as f32 * a).round() as u8;
+                    }
+                }
+            });
+        }
+    }
+}
+
 fn tick(v: f64) -> String {
-    if v != 0.0 && (v.abs() >= 1e4 || v.abs() < 1e-2) { format!("{v:.2e}") } else { format!("{v:.3}") }
+    let a = v.abs();
+    if v != 0.0 && !(1e-2..1e5).contains(&a) {
+        return format!("{v:.2e}");
+    }
+    // Five significant digits at most, so that the y ticks leave room for the axis label.
+    let decimals = if a >= 1000.0 {
+        0
+    } else if a >= 100.0 {
+        1
+    } else if a >= 10.0 {
+        2
+    } else {
+        3
+    };
+    format!("{v:.decimals$}")
 }
 
 /// A 1-px line by uniform sampling (dashed: 6 on, 4 off).
@@ -782,6 +860,32 @@ pub fn save_plot_grid(plots: &[LinePlot], cols: usize, path: &std::path::Path, w
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn png_plots_carry_their_text() {
+        use super::{LinePlot, Series};
+        let plot = |title: &str, label: &str| LinePlot {
+            title: title.into(),
+            x_label: label.into(),
+            series: vec![Series { name: String::new(), rgb: [200, 0, 0], dashed: false, points: vec![(0.0, 0.0)] }],
+            ..Default::default()
+        };
+        // Dark pixels in a band of the image: the title's (above the frame) or the x label's (below the ticks).
+        let ink = |img: &image::RgbImage, rows: std::ops::Range<u32>| {
+            rows.flat_map(|y| (0..img.width()).map(move |x| (x, y)))
+                .filter(|&(x, y)| img.get_pixel(x, y).0[0] < 128)
+                .count()
+        };
+        let bare = plot("", "").to_image(400, 300);
+        let labelled = plot("cost along x", "offset (m)").to_image(400, 300);
+        assert_eq!(ink(&bare, 0..30), 0);
+        assert!(ink(&labelled, 0..30) > 40, "title: {}", ink(&labelled, 0..30));
+        assert_eq!(ink(&bare, 275..300), 0);
+        assert!(ink(&labelled, 275..300) > 30, "x label: {}", ink(&labelled, 275..300));
+        // The y tick labels are there either way, left of the frame (x = 70).
+        let left = (36..250).flat_map(|y| (0..60).map(move |x| (x, y)));
+        assert!(left.filter(|&(x, y)| bare.get_pixel(x, y).0[0] < 128).count() > 20);
+    }
+
     #[test]
     fn base64_by_hand() {
         assert_eq!(super::base64(b"Man"), "TWFu");

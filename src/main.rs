@@ -129,6 +129,9 @@ struct SimulateArgs {
     /// Also write lidar scans for the repeat sequences (teach always has them).
     #[arg(long)]
     repeat_lidar: bool,
+    /// Farm: leave out the pole line and fence lines (the farm worlds of the generator before session 8).
+    #[arg(long)]
+    no_roadside: bool,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -166,6 +169,9 @@ enum Loss {
     Covis,
     /// The co-visibility loss with negatives also on bins the lidar sees and the radar does not (not the paper's).
     CovisLidar,
+    /// The co-visibility loss with every bin the lidar sees supervised (target 0 away from co-visible returns; not
+    /// the paper's).
+    CovisOccupied,
     /// Plain MSE over all bins (ablation).
     Mse,
 }
@@ -211,6 +217,10 @@ struct TrainArgs {
     /// Continue an interrupted run from OUT.last.safetensors and OUT.log.json.
     #[arg(long)]
     resume: bool,
+    /// Start from this model's weights (fine-tuning; same preset, skip branch and geometry) instead of a random
+    /// initialization.
+    #[arg(long, value_name = "MODEL.safetensors", conflicts_with = "resume")]
+    init: Option<PathBuf>,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -464,6 +474,7 @@ fn simulate(args: &SimulateArgs) -> Result<()> {
     cfg.radar.bins = args.radar_bins;
     cfg.lidar.columns = args.lidar_columns;
     cfg.lidar.rate_hz = args.lidar_hz;
+    cfg.world.rural_roadside = !args.no_roadside;
     let bar = Bar::new();
     let start = std::time::Instant::now();
     let out = drlisa::sim::simulate(&cfg, &args.out, &bar)?;
@@ -754,6 +765,7 @@ fn train(args: &TrainArgs) -> Result<()> {
         loss: match args.loss {
             Loss::Covis => LossKind::Covis,
             Loss::CovisLidar => LossKind::CovisLidar,
+            Loss::CovisOccupied => LossKind::CovisOccupied,
             Loss::Mse => LossKind::Mse,
         },
         skip: match (args.no_skip, args.skip) {
@@ -765,6 +777,7 @@ fn train(args: &TrainArgs) -> Result<()> {
         seed: args.seed,
         azimuth_stride: args.azimuth_stride,
         resume: args.resume,
+        init: args.init.clone(),
         ..TrainConfig::default()
     };
     let pairs: Vec<_> = args.seq.iter().cloned().zip(args.map.iter().cloned()).collect();

@@ -113,8 +113,19 @@ fn covisibility_loss_by_hand() {
     let empty = covisibility_loss(&ones, &t, &Tensor::zeros_like(&o), 1e-2, 4, 10.0).double_value(&[]);
     assert_eq!(empty, 0.0);
     // The `covis-lidar` variant's background also holds the lidar-only bin 20: all of B is 90 bins.
-    let l = model::covisibility_loss_lidar_negatives(&ones, &t, &o, 1e-2, 4, 1000.0).double_value(&[]);
+    let l =
+        model::covisibility_loss_with(model::Background::WithLidar, &ones, &t, &o, 1e-2, 4, 1000.0).double_value(&[]);
     assert!((l - (r_err + 90.0) / 99.0).abs() < 1e-6, "{l}");
+    // The `covis-occupied` variant supervises every lidar bin: with no negatives the mask is R plus bin 20 (target 0).
+    let l = model::covisibility_loss_with(model::Background::AllLidar, &ones, &t, &o, 1e-2, 4, 0.0).double_value(&[]);
+    assert!((l - (r_err + 1.0) / 10.0).abs() < 1e-6, "{l}");
+    // With all negatives it is the paper's B (89 bins) plus bin 20.
+    let l =
+        model::covisibility_loss_with(model::Background::AllLidar, &ones, &t, &o, 1e-2, 4, 1000.0).double_value(&[]);
+    assert!((l - (r_err + 90.0) / 99.0).abs() < 1e-6, "{l}");
+    // Predicting the target on R and 0 elsewhere is still exact.
+    let l = model::covisibility_loss_with(model::Background::AllLidar, &pred, &t, &o, 1e-2, 4, 10.0).double_value(&[]);
+    assert!(l.abs() < 1e-12, "{l}");
 }
 
 #[test]
@@ -210,6 +221,17 @@ fn short_training_run_learns_on_simulated_data() {
     assert_eq!(resumed.epochs.iter().map(|e| e.epoch).collect::<Vec<_>>(), vec![1, 2, 3]);
     assert_eq!(resumed.epochs[0].train_loss, interrupted.epochs[0].train_loss, "finished epochs are kept, not redone");
     assert!(resumed.epochs[2].train_loss.is_finite());
+
+    // Fine-tuning from the 4-epoch model: its first epoch starts where that model is, below a fresh first epoch.
+    let w3 = dir.path().join("f.safetensors");
+    let map_dir = dir.path().join("map");
+    let fine = TrainConfig { epochs: 1, resume: false, init: Some(weights.clone()), ..three };
+    let tuned = train(&[(out.teach.clone(), map_dir.clone())], &w3, &fine, &Silent).unwrap();
+    assert!(tuned.epochs[0].train_loss < losses[0], "{} vs a fresh start's {}", tuned.epochs[0].train_loss, losses[0]);
+    // A model of another architecture cannot start it: the error names the file.
+    let other = TrainConfig { skip: drlisa::model::SkipBranch::Gaussian, ..fine };
+    let e = train(&[(out.teach.clone(), map_dir)], &w3, &other, &Silent).err().unwrap().to_string();
+    assert!(e.contains("m.safetensors") && e.contains("cannot start"), "{e}");
 }
 
 #[test]

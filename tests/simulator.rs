@@ -236,7 +236,12 @@ fn doppler_shifts_up_and_down_chirps_by_two_beta_v_over_res() {
 
 #[test]
 fn farm_drives_have_several_degrees_of_roll_and_pitch() {
-    let world = World::generate(Route::Farm, 3, 800.0, &WorldConfig { terrain_margin_m: 30.0, terrain_step_m: 10.0 });
+    let world = World::generate(
+        Route::Farm,
+        3,
+        800.0,
+        &WorldConfig { terrain_margin_m: 30.0, terrain_step_m: 10.0, ..Default::default() },
+    );
     let d = drive::Drive::plan(&world, drive::DriveConfig::default(), 1_733_300_000_000_000, 45.0, 3);
     let (mut roll, mut pitch) = (Vec::new(), Vec::new());
     for k in 0..90 {
@@ -248,6 +253,34 @@ fn farm_drives_have_several_degrees_of_roll_and_pitch() {
     let span = |v: &[f64]| v.iter().cloned().fold(f64::MIN, f64::max) - v.iter().cloned().fold(f64::MAX, f64::min);
     println!("farm: pitch span {:.1}°, roll span {:.1}°", span(&pitch), span(&roll));
     assert!(span(&pitch) > 3.0 && span(&roll) > 2.0);
+
+    // A rural road: a pole line on one side every 35–50 m, fence lines of posts 3–4 m apart.
+    let mut poles: Vec<&drlisa::sim::world::Object> =
+        world.objects.iter().filter(|o| o.kind == "utility pole").collect();
+    poles.sort_by(|a, b| a.s.total_cmp(&b.s));
+    let len = world.road.length();
+    println!("farm: {} utility poles along {len:.0} m", poles.len());
+    assert!(poles.len() as f64 >= len / 50.0 - 3.0, "{} poles", poles.len());
+    assert!(poles.iter().all(|p| p.lateral.signum() == poles[0].lateral.signum()), "poles on one side");
+    assert!(poles.windows(2).all(|w| w[1].s - w[0].s >= 35.0 - 1e-9 && w[1].s - w[0].s <= 100.0));
+    let posts: Vec<f64> = world.objects.iter().filter(|o| o.kind == "fence post").map(|o| o.s).collect();
+    let close = posts.windows(2).filter(|w| (w[1] - w[0]).abs() <= 4.0 + 1e-9).count();
+    println!("farm: {} fence posts, {close} of them 3–4 m after the previous one", posts.len());
+    assert!(close > 50, "{close} fence posts in lines");
+    // Without them, the same world otherwise: the objects before them are the same ones.
+    let bare = World::generate(
+        Route::Farm,
+        3,
+        800.0,
+        &WorldConfig { terrain_margin_m: 30.0, terrain_step_m: 10.0, rural_roadside: false },
+    );
+    assert!(bare.objects.iter().all(|o| o.kind != "utility pole"));
+    assert_eq!(bare.objects.len(), world.objects.len() - poles.len() - (posts.len() - bare_posts(&bare)));
+    assert!(bare.objects.iter().zip(&world.objects).all(|(a, b)| a.kind == b.kind && a.position == b.position));
+}
+
+fn bare_posts(w: &World) -> usize {
+    w.objects.iter().filter(|o| o.kind == "fence post").count()
 }
 
 #[test]

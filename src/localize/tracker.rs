@@ -56,14 +56,42 @@ pub struct GatingConfig {
     pub coverage_ratio: f64,
     /// … and lower by more than this. Default 0.2.
     pub coverage_drop: f64,
-    /// Observed mismatch: more than this share of the measured evidence on inactive azimuths. Default 0.6.
+    /// Observed mismatch: more than this share of the measured evidence on inactive azimuths … Default 0.6.
     pub max_mismatch: f64,
+    /// … and more than this above the prior's share. Default 0.1. The reference tests the estimate alone (any
+    /// negative value here does the same); that rejects every frame of a model that rightly predicts no return
+    /// where the filtered radar has only unpredictable speckle (open terrain), however well the estimate aligns
+    /// what it does predict. A mismatch that the estimate did not make worse says nothing against the estimate.
+    pub max_mismatch_rise: f64,
     /// Consecutive rejections that switch tracking → recovery. Default 3.
     pub rejections_to_recover: usize,
     /// Consecutive jump-free accepts that switch recovery → tracking. Default 2.
     pub accepts_to_track: usize,
     /// λ of the prior in recovery. Default 1.
     pub recovery_lambda: f64,
+}
+
+impl GatingConfig {
+    /// Why the prediction at the estimate (coverage `c1`) is implausible against the one at the prior (`c0`):
+    /// coverage collapse and observed mismatch. Empty when it is plausible.
+    pub fn prediction_reasons(&self, c0: &Coverage, c1: &Coverage) -> Vec<String> {
+        let mut reasons = Vec::new();
+        if c1.active_fraction < self.coverage_ratio * c0.active_fraction
+            && c0.active_fraction - c1.active_fraction > self.coverage_drop
+        {
+            reasons.push(format!(
+                "coverage collapse: {:.2} of azimuths active, {:.2} at the prior",
+                c1.active_fraction, c0.active_fraction
+            ));
+        }
+        if c1.mismatch > self.max_mismatch && c1.mismatch - c0.mismatch > self.max_mismatch_rise {
+            reasons.push(format!(
+                "observed mismatch: {:.2} of the evidence unpredicted, {:.2} at the prior",
+                c1.mismatch, c0.mismatch
+            ));
+        }
+        reasons
+    }
 }
 
 impl Default for GatingConfig {
@@ -76,6 +104,7 @@ impl Default for GatingConfig {
             coverage_ratio: 0.75,
             coverage_drop: 0.2,
             max_mismatch: 0.6,
+            max_mismatch_rise: 0.1,
             rejections_to_recover: 3,
             accepts_to_track: 2,
             recovery_lambda: 1.0,
@@ -1119,19 +1148,7 @@ impl<'a> Tracker<'a> {
                 rec.reasons.push(format!("covariance: prior curvature on axes {:?}", axes(&fallback)));
             }
         }
-        let mut prediction_reasons = Vec::new();
-        let (c0, c1) = (rec.coverage_prior, rec.coverage_final);
-        if c1.active_fraction < gating.coverage_ratio * c0.active_fraction
-            && c0.active_fraction - c1.active_fraction > gating.coverage_drop
-        {
-            prediction_reasons.push(format!(
-                "coverage collapse: {:.2} of azimuths active, {:.2} at the prior",
-                c1.active_fraction, c0.active_fraction
-            ));
-        }
-        if c1.mismatch > gating.max_mismatch {
-            prediction_reasons.push(format!("observed mismatch: {:.2} of the evidence unpredicted", c1.mismatch));
-        }
+        let prediction_reasons = gating.prediction_reasons(&rec.coverage_prior, &rec.coverage_final);
         self.gate(prior, &eps, prediction_reasons, rec);
         Ok(())
     }
@@ -1311,7 +1328,7 @@ pub fn prior_information(prior: &Prior) -> Mat6 {
 /// The per-frame CSV header.
 pub const FRAMES_CSV_HEADER: &str = "frame,radar_us,ref_lidar_us,vertex,state,status,eps_x_m,eps_y_m,eps_z_m,\
 eps_roll_deg,eps_pitch_deg,eps_yaw_deg,cost_prior,cost_final,evaluations,cache_hits,warped_evaluations,preprocess_s,render_s,\
-inference_s,residual_s,optimizer_s,frame_s,active_prior,active_final,mismatch_final,\
+inference_s,residual_s,optimizer_s,frame_s,active_prior,active_final,mismatch_prior,mismatch_final,\
 err_x_m,err_y_m,err_z_m,err_roll_deg,err_pitch_deg,err_yaw_deg,\
 prior_err_x_m,prior_err_y_m,prior_err_z_m,prior_err_roll_deg,prior_err_pitch_deg,prior_err_yaw_deg,reasons";
 
@@ -1338,7 +1355,7 @@ pub fn frames_csv_row(r: &FrameRecord) -> String {
         let _ = writeln!(
             s,
             "{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{},{},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},\
-             {:.4},{:.4},{:.4},{},{},\"{}\"",
+             {:.4},{:.4},{:.4},{:.4},{},{},\"{}\"",
             r.frame,
             r.radar_us,
             r.ref_lidar_us,
@@ -1367,6 +1384,7 @@ pub fn frames_csv_row(r: &FrameRecord) -> String {
             r.times.frame_s,
             r.coverage_prior.active_fraction,
             r.coverage_final.active_fraction,
+            r.coverage_prior.mismatch,
             r.coverage_final.mismatch,
             six(&r.error),
             six(&r.prior_error),
@@ -1484,5 +1502,33 @@ impl std::fmt::Display for Summary {
         }
         line(f, "estimate", &self.rms_error)?;
         line(f, "prior   ", &self.rms_prior_error)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cov(active_fraction: f64, mismatch: f64) -> Coverage {
+        Coverage { active_fraction, mismatch }
+    }
+
+    #[test]
+    fn the_prediction_gate_blames_the_estimate_only_for_what_it_made_worse() {
+        let g = GatingConfig::default();
+        // Plausible: as much coverage as the prior, little evidence missed.
+        assert!(g.prediction_reasons(&cov(0.8, 0.1), &cov(0.8, 0.1)).is_empty());
+        // The prediction moved off the evidence: mismatch above 0.6 and 0.1 above the prior's.
+        let r = g.prediction_reasons(&cov(0.8, 0.3), &cov(0.8, 0.7));
+        assert_eq!(r, ["observed mismatch: 0.70 of the evidence unpredicted, 0.30 at the prior"]);
+        // Open terrain: the model predicts no return at the prior either; the estimate changed nothing of that.
+        assert!(g.prediction_reasons(&cov(0.1, 0.9), &cov(0.1, 0.92)).is_empty());
+        // The reference's absolute test is a negative rise.
+        let reference = GatingConfig { max_mismatch_rise: -1.0, ..g };
+        assert_eq!(reference.prediction_reasons(&cov(0.1, 0.9), &cov(0.1, 0.92)).len(), 1);
+        // Coverage collapse: below 0.75 of the prior's and more than 0.2 lower.
+        let r = g.prediction_reasons(&cov(0.9, 0.1), &cov(0.6, 0.1));
+        assert_eq!(r, ["coverage collapse: 0.60 of azimuths active, 0.90 at the prior"]);
+        assert!(g.prediction_reasons(&cov(0.3, 0.1), &cov(0.2, 0.1)).is_empty(), "a drop of 0.1 is no collapse");
     }
 }

@@ -437,14 +437,29 @@ pub fn covisibility_loss(
     window: i64,
     negatives: f64,
 ) -> Tensor {
-    covisibility(pred, target, occupancy, tau, window, negatives, false)
+    covisibility(pred, target, occupancy, tau, window, negatives, Background::Paper)
 }
 
-/// [`covisibility_loss`] with the background B = {k ∉ R, r < τ}: negatives may also fall on bins the lidar sees
-/// and the radar does not. The paper's B leaves the prediction on those bins unsupervised, so a model may predict
-/// returns wherever there is lidar geometry (open terrain, in the simulated farm worlds) and the cost then
-/// prefers poses that see less of it. A deviation from the paper, offered as `--loss covis-lidar`.
-pub fn covisibility_loss_lidar_negatives(
+/// Which bins outside the co-visible region R a co-visibility loss supervises ([`covisibility_loss_with`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Background {
+    /// The paper's B = {k ∉ R, l = 0, r < τ}: negatives sampled from bins neither sensor sees.
+    Paper,
+    /// B = {k ∉ R, r < τ}: negatives may also fall on bins the lidar sees and the radar does not. The paper's B
+    /// leaves the prediction on those bins unsupervised, so a model may predict returns wherever there is lidar
+    /// geometry (open terrain, in the simulated farm worlds) and the cost then prefers poses that see less of it.
+    /// Not the paper's; `--loss covis-lidar`.
+    WithLidar,
+    /// The paper's negatives plus every bin the lidar sees, M = R ∪ {l = 1} ∪ N, target 0 off R: the model is
+    /// trained towards the mean filtered return over all the geometry it is shown, not only near co-visible peaks
+    /// (on open terrain the filtered return is sparse speckle, and the paper's loss leaves the prediction between
+    /// the peaks free). Not the paper's; `--loss covis-occupied`.
+    AllLidar,
+}
+
+/// [`covisibility_loss`] with another choice of the supervised background.
+pub fn covisibility_loss_with(
+    background: Background,
     pred: &Tensor,
     target: &Tensor,
     occupancy: &Tensor,
@@ -452,7 +467,7 @@ pub fn covisibility_loss_lidar_negatives(
     window: i64,
     negatives: f64,
 ) -> Tensor {
-    covisibility(pred, target, occupancy, tau, window, negatives, true)
+    covisibility(pred, target, occupancy, tau, window, negatives, background)
 }
 
 fn covisibility(
@@ -462,11 +477,11 @@ fn covisibility(
     tau: f64,
     window: i64,
     negatives: f64,
-    lidar_background: bool,
+    kind: Background,
 ) -> Tensor {
     let c = occupancy.gt(0.5).logical_and(&target.gt(tau)).to_kind(Kind::Float);
     let r = c.unsqueeze(1).max_pool1d([2 * window + 1], [1], [window], [1], false).squeeze_dim(1).gt(0.5);
-    let background = if lidar_background {
+    let background = if kind == Background::WithLidar {
         r.logical_not().logical_and(&target.lt(tau))
     } else {
         r.logical_not().logical_and(&occupancy.le(0.5)).logical_and(&target.lt(tau))
@@ -476,7 +491,11 @@ fn covisibility(
     let n_b = background.to_kind(Kind::Float).sum(Kind::Float).clamp_min(1.0);
     let p_keep = (n_c * negatives / n_b).clamp_max(1.0);
     let sampled = background.logical_and(&Tensor::rand_like(pred).lt_tensor(&p_keep));
-    let mask = r.logical_or(&sampled).to_kind(Kind::Float);
+    let mut mask = r.logical_or(&sampled);
+    if kind == Background::AllLidar {
+        mask = mask.logical_or(&occupancy.gt(0.5));
+    }
+    let mask = mask.to_kind(Kind::Float);
     let y = target * r.to_kind(Kind::Float);
     let err = (pred - y).square() * &mask;
     err.sum(Kind::Float) / mask.sum(Kind::Float).clamp_min(1.0)

@@ -5,9 +5,7 @@
 //! cropped, normalized). Patches are kept in memory as u16 centimetres and targets as sparse rows, so epochs never
 //! re-trace.
 
-use super::{
-    ForwardModel, ModelConfig, ModelError, ModelSidecar, SIDECAR_FORMAT, SkipBranch, covisibility_loss, mse_loss,
-};
+use super::{ForwardModel, ModelConfig, ModelError, ModelSidecar, SIDECAR_FORMAT, SkipBranch, mse_loss};
 use crate::dataset::{DatasetError, RadarPng, Sequence, radar_png::resolution_for_stamp};
 use crate::map::{MapError, SubmapMap};
 use crate::mesh::Tracer;
@@ -26,9 +24,12 @@ pub enum LossKind {
     /// The paper's co-visibility loss.
     Covis,
     /// The co-visibility loss with negatives drawn also from bins the lidar sees and the radar does not (the
-    /// paper's B excludes them, which leaves the prediction there unsupervised; see `covisibility_loss`).
+    /// paper's B excludes them, which leaves the prediction there unsupervised; see `Background::WithLidar`).
     #[serde(rename = "covis-lidar")]
     CovisLidar,
+    /// The co-visibility loss with every bin the lidar sees supervised (see `Background::AllLidar`).
+    #[serde(rename = "covis-occupied")]
+    CovisOccupied,
     /// Plain MSE over all bins.
     Mse,
 }
@@ -57,6 +58,9 @@ pub struct TrainConfig {
     /// Continue from `<out>.last.safetensors` and `<out>.log.json` of an interrupted run with the same settings
     /// (weights and epoch count resume; AdamW's moment estimates restart from zero).
     pub resume: bool,
+    /// Start from this model's weights instead of a random initialization (fine-tuning); its preset, skip branch,
+    /// range grid and patch geometry must be the ones trained here. Ignored when `resume` continues a run.
+    pub init: Option<PathBuf>,
 }
 
 impl Default for TrainConfig {
@@ -76,6 +80,7 @@ impl Default for TrainConfig {
             seed: 0,
             azimuth_stride: 1,
             resume: false,
+            init: None,
         }
     }
 }
@@ -288,11 +293,15 @@ pub fn train(
             Tensor::from_slice(&target).view([m, n_r]).to_device(device),
         )
     };
-    let loss_of = |pred: &Tensor, target: &Tensor, patches: &Tensor| match cfg.loss {
-        LossKind::Covis => {
-            covisibility_loss(pred, target, &model.occupancy(patches), cfg.tau, cfg.window, cfg.negatives)
-        }
-        LossKind::CovisLidar => super::covisibility_loss_lidar_negatives(
+    let background = match cfg.loss {
+        LossKind::Covis => Some(super::Background::Paper),
+        LossKind::CovisLidar => Some(super::Background::WithLidar),
+        LossKind::CovisOccupied => Some(super::Background::AllLidar),
+        LossKind::Mse => None,
+    };
+    let loss_of = |pred: &Tensor, target: &Tensor, patches: &Tensor| match background {
+        Some(b) => super::covisibility_loss_with(
+            b,
             pred,
             target,
             &model.occupancy(patches),
@@ -300,11 +309,32 @@ pub fn train(
             cfg.window,
             cfg.negatives,
         ),
-        LossKind::Mse => mse_loss(pred, target),
+        None => mse_loss(pred, target),
     };
     let mut rng = crate::sim::rng::Rng::new(cfg.seed as u64);
     let mut best = f64::INFINITY;
     let mut first_epoch = 1;
+    if let Some(init) = cfg.init.as_ref().filter(|_| !cfg.resume) {
+        let loaded = super::load(init, device)?;
+        let (a, b) = (&loaded.sidecar.config, &model_cfg);
+        if a != b || loaded.sidecar.patch != patch {
+            // Name what differs: two `fast` models may differ only in the skip branch or the patch geometry.
+            let describe = |c: &ModelConfig, p: &PatchConfig| {
+                format!(
+                    "a {} model ({:?} skip, {} bins of {} m, {}-pixel patches)",
+                    c.preset, c.skip, c.n_r, c.resolution_m, p.size
+                )
+            };
+            return Err(TrainError::Data(format!(
+                "{}: {} cannot start {}",
+                init.display(),
+                describe(a, &loaded.sidecar.patch),
+                describe(b, &patch)
+            )));
+        }
+        vs.copy(&loaded.vs)
+            .map_err(|e| TrainError::Data(format!("{}: cannot copy its weights ({e})", init.display())))?;
+    }
     if cfg.resume {
         let text = std::fs::read_to_string(log_path(out)).map_err(|e| DatasetError::io(&log_path(out), e))?;
         let previous: TrainLog = serde_json::from_str(&text)

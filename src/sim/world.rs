@@ -389,11 +389,14 @@ pub struct WorldConfig {
     pub terrain_step_m: f64,
     /// Terrain extends this far from the road, m. Default 140.
     pub terrain_margin_m: f64,
+    /// Farm roads: a pole line and fence lines (see `World::place_rural_roadside`). Default true; false gives the
+    /// farm worlds of the generator before session 8 (the shipped model was trained on one).
+    pub rural_roadside: bool,
 }
 
 impl Default for WorldConfig {
     fn default() -> Self {
-        WorldConfig { terrain_step_m: 2.5, terrain_margin_m: 140.0 }
+        WorldConfig { terrain_step_m: 2.5, terrain_margin_m: 140.0, rural_roadside: true }
     }
 }
 
@@ -414,7 +417,63 @@ impl World {
         };
         world.static_mesh = world.terrain_mesh(cfg);
         world.place_objects(&mut rng);
+        if route == Route::Farm && cfg.rural_roadside {
+            // Its own stream, so the objects above stay those of earlier versions of the generator.
+            world.place_rural_roadside(&mut Rng::derive(seed, 0xF00D, route as u64));
+        }
         world
+    }
+
+    /// What lines a rural road besides fields: a pole line on one side (wooden poles every 35–50 m, 5–7 m off
+    /// the road edge, 9–12 m tall with a cross-arm) and fence lines along a third of the field edges (posts every
+    /// 3–4 m; the wire is invisible to both sensors). Without them a simulated farm road held a post every ≈ 75 m
+    /// and little else within radar range.
+    fn place_rural_roadside(&mut self, rng: &mut Rng) {
+        let len = self.road.length();
+        let hw = self.road.half_width;
+        let pole_side = if rng.chance(0.5) { 1.0 } else { -1.0 };
+        let mut s = rng.range(5.0, 40.0);
+        while s < len - 5.0 {
+            let (h, lat) = (rng.range(9.0, 12.0), hw + rng.range(5.0, 7.0));
+            let (p, yaw) = self.ground_point(s, pole_side * lat);
+            if self.clear_of_road(p, 0.5) {
+                let mut m = MaterialMesh::default();
+                m.add_cylinder(p - DVec3::Z * 0.5, 0.15, h + 0.5, 8, WOOD);
+                m.add_box(p + DVec3::Z * (h - 0.6), yaw, DVec3::new(0.12, 2.4, 0.12), WOOD);
+                self.add_rural_object("utility pole", s, pole_side * lat, p, yaw, m);
+            }
+            s += rng.range(35.0, 50.0);
+        }
+        for side in [-1.0f64, 1.0] {
+            let mut s = 3.0;
+            let lat = hw + rng.range(3.5, 5.0);
+            while s < len - 3.0 {
+                // A fence runs along this side's 150 m stretch with probability 1/3, the same for all its posts.
+                let stretch = (s / 150.0).floor() as u64;
+                let fenced = Rng::derive(self.seed, 0xFE7CE, stretch * 2 + (side > 0.0) as u64).chance(1.0 / 3.0);
+                if fenced {
+                    let (p, yaw) = self.ground_point(s, side * lat);
+                    if self.clear_of_road(p, 0.3) {
+                        let mut m = MaterialMesh::default();
+                        m.add_cylinder(p - DVec3::Z * 0.2, 0.07, 1.4, 6, WOOD);
+                        self.add_rural_object("fence post", s, side * lat, p, yaw, m);
+                    }
+                }
+                s += rng.range(3.0, 4.0);
+            }
+        }
+    }
+
+    fn add_rural_object(&mut self, kind: &str, s: f64, lateral: f64, p: DVec3, yaw: f64, mesh: MaterialMesh) {
+        let object = Object {
+            kind: kind.into(),
+            permanence: Permanence::Static,
+            position: p.to_array(),
+            heading: yaw,
+            s,
+            lateral,
+        };
+        self.add_object(object, mesh);
     }
 
     /// The terrain as a grid over the road's surroundings; cells near the centreline are asphalt.
