@@ -202,7 +202,8 @@ struct TrainArgs {
     /// Ablation: train on unfiltered radar waveforms.
     #[arg(long)]
     no_filter: bool,
-    /// Skip branch variant: the paper's binary occupancy or the reference code's Gaussian prior.
+    /// Skip branch variant: the paper's binary occupancy, the reference code's Gaussian prior, or the binary
+    /// occupancy of the beam's columns only.
     #[arg(long, value_enum, default_value_t = SkipKind::Binary)]
     skip: SkipKind,
     /// Use every n-th azimuth of each scan (1 = all 400).
@@ -227,6 +228,8 @@ struct TrainArgs {
 enum SkipKind {
     Binary,
     Gaussian,
+    /// Binary occupancy of the patch's centre third only (±1.0°: the radar's beam).
+    Beam,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -772,6 +775,7 @@ fn train(args: &TrainArgs) -> Result<()> {
             (true, _) => drlisa::model::SkipBranch::None,
             (false, SkipKind::Binary) => drlisa::model::SkipBranch::Binary,
             (false, SkipKind::Gaussian) => drlisa::model::SkipBranch::Gaussian,
+            (false, SkipKind::Beam) => drlisa::model::SkipBranch::Beam,
         },
         filter: !args.no_filter,
         seed: args.seed,

@@ -47,11 +47,34 @@ fn forward_shapes_and_occupancy() {
 }
 
 #[test]
+fn beam_skip_branch_counts_only_the_beams_columns() {
+    let vs = nn::VarStore::new(Device::Cpu);
+    let m = ForwardModel::new(&vs.root(), ModelConfig { skip: SkipBranch::Beam, ..ModelConfig::fast() }).unwrap();
+    let mut patches = vec![0f32; 61 * 61];
+    // Row 12: a target at 10 m in column 20 (−1.0°, the beam's edge) and at 30 m in column 19 (beside it); row 40:
+    // 20 m in column 40 (+1.0°) and 40 m in column 41.
+    for (row, col, r) in [(12, 20, 10.0), (12, 19, 30.0), (40, 40, 20.0), (40, 41, 40.0)] {
+        patches[row * 61 + col] = r;
+    }
+    let x = Tensor::from_slice(&patches).view([1, 1, 61, 61]);
+    let bins = |occ: Tensor| {
+        let v: Vec<f32> = Vec::try_from(occ.flatten(0, 1)).unwrap();
+        (0..2736).filter(|&j| v[j] == 1.0).collect::<Vec<_>>()
+    };
+    let bin = |r: f64| (r / 0.04381).round() as usize;
+    assert_eq!(bins(m.occupancy(&x)), vec![bin(10.0), bin(20.0)]);
+    assert_eq!(bins(occupancy(&x, 2736, 0.04381)), vec![bin(10.0), bin(20.0), bin(30.0), bin(40.0)]);
+    assert!(SkipBranch::Beam.same_weights(SkipBranch::Binary) && !SkipBranch::Beam.same_weights(SkipBranch::None));
+    let y = tch::no_grad(|| m.forward_t(&x, false));
+    assert_eq!(y.size(), vec![1, 2736]);
+}
+
+#[test]
 fn inference_forward_matches_the_training_forward() {
     // forward_inference folds BatchNorm and fuses the first convolution with pooling: it must compute the same
     // function as forward_t(.., false), including non-trivial running statistics and every skip branch.
     tch::manual_seed(7);
-    for skip in [SkipBranch::Binary, SkipBranch::Gaussian, SkipBranch::None] {
+    for skip in [SkipBranch::Binary, SkipBranch::Gaussian, SkipBranch::Beam, SkipBranch::None] {
         let mut vs = nn::VarStore::new(Device::Cpu);
         let m = ForwardModel::new(&vs.root(), ModelConfig { skip, ..ModelConfig::fast() }).unwrap();
         // In double precision the two orders of rounding cannot hide a real difference.
@@ -228,6 +251,12 @@ fn short_training_run_learns_on_simulated_data() {
     let fine = TrainConfig { epochs: 1, resume: false, init: Some(weights.clone()), ..three };
     let tuned = train(&[(out.teach.clone(), map_dir.clone())], &w3, &fine, &Silent).unwrap();
     assert!(tuned.epochs[0].train_loss < losses[0], "{} vs a fresh start's {}", tuned.epochs[0].train_loss, losses[0]);
+    // The beam's skip branch has the binary one's weights: the binary model starts it.
+    let beam = TrainConfig { skip: drlisa::model::SkipBranch::Beam, ..fine.clone() };
+    let w4 = dir.path().join("b.safetensors");
+    let tuned = train(&[(out.teach.clone(), map_dir.clone())], &w4, &beam, &Silent).unwrap();
+    assert!(tuned.epochs[0].train_loss.is_finite());
+    assert_eq!(model::load(&w4, Device::Cpu).unwrap().sidecar.config.skip, drlisa::model::SkipBranch::Beam);
     // A model of another architecture cannot start it: the error names the file.
     let other = TrainConfig { skip: drlisa::model::SkipBranch::Gaussian, ..fine };
     let e = train(&[(out.teach.clone(), map_dir)], &w3, &other, &Silent).err().unwrap().to_string();

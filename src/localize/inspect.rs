@@ -72,8 +72,7 @@ pub fn inspect_frame(
     let mc = &loaded.model.config;
     let s = patches.size as i64;
     let x = tch::Tensor::from_slice(&patches.ranges).view([patches.len() as i64, 1, s, s]);
-    let occupancy: Vec<f32> =
-        Vec::try_from(crate::model::occupancy(&x, mc.n_r, mc.resolution_m).flatten(0, 1)).unwrap_or_default();
+    let occupancy: Vec<f32> = Vec::try_from(loaded.model.occupancy(&x).flatten(0, 1)).unwrap_or_default();
     Ok(FrameInspection {
         frame: k,
         radar_us: tracker.seq.radar[k].timestamp_us,

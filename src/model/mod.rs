@@ -21,8 +21,30 @@ pub enum SkipBranch {
     /// The reference code's soft variant: a histogram of ranges smoothed by a 25-tap Gaussian (σ = 3 bins),
     /// saturated as 1 − e^(−x) and scaled by a learned scalar (init 0.4).
     Gaussian,
+    /// Binary occupancy of the beam only: the patch's centre columns, ±[`BEAM_HALF_WIDTH`] of its width (±1.0° at
+    /// the default 61 × 0.1° patch, about the radar's one-way half-power beamwidth of 1.8°). The paper's
+    /// occupancy counts every range of the ±3° patch, and its loss then leaves the bins of targets beside the beam
+    /// unsupervised (they are lidar-occupied, so not background): the prediction may show them, which blurs it
+    /// across azimuths and flattens the cost in yaw. With the beam's occupancy, such bins are background the loss
+    /// supervises too. Same weights as `Binary`, so one can start the other (`drlisa train --init`).
+    Beam,
     /// No skip branch (the `--no-skip` ablation).
     None,
+}
+
+/// Half-width of the `Beam` skip branch's columns as a fraction of the patch width (1/6: 21 of 61 columns).
+pub const BEAM_HALF_WIDTH: f64 = 1.0 / 6.0;
+
+impl SkipBranch {
+    /// Whether the two branches have the same weights (so that one model's weights can start the other).
+    pub fn same_weights(self, other: SkipBranch) -> bool {
+        let class = |s: SkipBranch| match s {
+            SkipBranch::Binary | SkipBranch::Beam => 0,
+            SkipBranch::Gaussian => 1,
+            SkipBranch::None => 2,
+        };
+        class(self) == class(other)
+    }
 }
 
 /// Model size and geometry. Serialized into the model's JSON sidecar.
@@ -259,15 +281,19 @@ impl ForwardModel {
     }
 
     /// The skip branch's waveform `[B, N_r]` for patches `[B,1,S,S]` (also the lidar occupancy of the loss).
+    /// With the `Beam` branch, only the beam's columns count.
     pub fn occupancy(&self, patches: &Tensor) -> Tensor {
-        occupancy(patches, self.config.n_r, self.config.resolution_m)
+        match self.config.skip {
+            SkipBranch::Beam => occupancy(&beam_columns(patches), self.config.n_r, self.config.resolution_m),
+            _ => occupancy(patches, self.config.n_r, self.config.resolution_m),
+        }
     }
 
     /// The decoder's channels `[B, 8, N_r]` with the skip branch's waveform appended as a channel.
     fn with_skip(&self, y: Tensor, patches: &Tensor) -> Tensor {
         match self.config.skip {
             SkipBranch::None => y,
-            SkipBranch::Binary => Tensor::cat(&[y, self.occupancy(patches).unsqueeze(1)], 1),
+            SkipBranch::Binary | SkipBranch::Beam => Tensor::cat(&[y, self.occupancy(patches).unsqueeze(1)], 1),
             SkipBranch::Gaussian => {
                 let prior = soft_prior(patches, self.config.n_r, self.config.resolution_m);
                 let scale = self.skip_scale.as_ref().expect("Gaussian skip has a scale");
@@ -396,10 +422,19 @@ impl ForwardModel {
 /// Bin index of every pixel (`n_r` for no hit or out of range) as `[B, S·S]` longs.
 fn bin_index(patches: &Tensor, n_r: i64, res: f64) -> Tensor {
     let b = patches.size()[0];
-    let r = patches.view([b, -1]);
+    let r = patches.reshape([b, -1]);
     let idx = (&r / res).round().to_kind(Kind::Int64);
     let valid = r.gt(0.0).logical_and(&idx.lt(n_r));
     idx.where_self(&valid, &Tensor::from(n_r).to_device(r.device()))
+}
+
+/// The centre columns of patches `[B,1,S,S]` that the `Beam` skip branch counts: `[B,1,S,W]`.
+pub fn beam_columns(patches: &Tensor) -> Tensor {
+    let s = patches.size()[3];
+    let half = (BEAM_HALF_WIDTH * s as f64).round() as i64;
+    let centre = s / 2;
+    let from = (centre - half).max(0);
+    patches.narrow(3, from, (centre + half + 1).min(s) - from).contiguous()
 }
 
 /// The paper's binary occupancy waveform `[B, n_r]`.

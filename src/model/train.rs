@@ -317,7 +317,9 @@ pub fn train(
     if let Some(init) = cfg.init.as_ref().filter(|_| !cfg.resume) {
         let loaded = super::load(init, device)?;
         let (a, b) = (&loaded.sidecar.config, &model_cfg);
-        if a != b || loaded.sidecar.patch != patch {
+        // A model may start one with another skip branch of the same weights (binary → beam).
+        let same = ModelConfig { skip: b.skip, ..a.clone() } == *b && a.skip.same_weights(b.skip);
+        if !same || loaded.sidecar.patch != patch {
             // Name what differs: two `fast` models may differ only in the skip branch or the patch geometry.
             let describe = |c: &ModelConfig, p: &PatchConfig| {
                 format!(
