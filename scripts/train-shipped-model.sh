@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
-# Reproduces assets/models/fast-sim4.safetensors: a `fast` forward model trained on simulated teach drives of all
-# four routes, with seeds different from the demo world's (2026).
+# Reproduces the shipped forward models, `fast` models trained on simulated teach drives of all four routes, with
+# seeds different from the demo world's (2026):
+#   MODEL=sim4  assets/models/fast-sim4.safetensors: the paper's model (binary skip branch), from scratch
+#   MODEL=beam  assets/models/fast-beam.safetensors (drlisa's default): fast-sim4 fine-tuned for 4 epochs with the
+#               skip branch and the loss's occupancy limited to the beam's columns (`--skip beam`)
 #   WORK   scratch folder for the simulated data and maps (default: $DRLISA_CACHE/shipped-model-data)
-#   EPOCHS training epochs (default 12; the shipped weights are the best of the first 8)
-#   OUT    weights file (default assets/models/fast-sim4.safetensors)
-#   EXTRA  more `drlisa train` flags, e.g. EXTRA="--loss mse" or EXTRA="--no-skip" for the ablations
+#   EPOCHS training epochs (default 12 for sim4, whose shipped weights are the best of the first 8; 4 for beam)
+#   OUT    weights file (default assets/models/fast-<MODEL>.safetensors)
+#   EXTRA  more `drlisa train` flags, e.g. EXTRA="--loss mse" or EXTRA="--no-skip" for the ablations (MODEL=sim4)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/env.sh
@@ -28,6 +31,12 @@ for pair in suburbs:101 industrial:102 regional:103 farm:104; do
     fi
     seqs+=("$seq") maps+=("$work/map-$route-s$seed")
 done
+model="${MODEL:-sim4}"
+case "$model" in
+    sim4) epochs=12 stage=() ;;
+    beam) epochs=4 stage=(--skip beam --init assets/models/fast-sim4.safetensors) ;;
+    *) echo "MODEL must be sim4 or beam, not $model" >&2; exit 2 ;;
+esac
 # shellcheck disable=SC2086 # EXTRA is a list of flags
-"$bin" train --seq "${seqs[@]}" --map "${maps[@]}" --out "${OUT:-assets/models/fast-sim4.safetensors}" \
-    --preset fast --epochs "${EPOCHS:-12}" --azimuth-stride 4 --seed 0 ${EXTRA:-}
+"$bin" train --seq "${seqs[@]}" --map "${maps[@]}" --out "${OUT:-assets/models/fast-$model.safetensors}" \
+    --preset fast --epochs "${EPOCHS:-$epochs}" --azimuth-stride 4 --seed 0 "${stage[@]}" ${EXTRA:-}
