@@ -15,7 +15,7 @@ fn drlisa() -> Command {
 }
 
 fn model_path() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/fast-sim4.safetensors")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("assets/models/{}.safetensors", drlisa::model::SHIPPED_MODEL))
 }
 
 /// The shared small world's repeat, its map and the shipped model.

@@ -264,29 +264,33 @@ fn short_training_run_learns_on_simulated_data() {
 }
 
 #[test]
-fn shipped_model_beats_the_baselines_on_an_unseen_world() {
+fn shipped_models_beat_the_baselines_on_an_unseen_world() {
+    use drlisa::localize::basin::{BasinConfig, BasinReport, cost_basins};
     use drlisa::progress::Silent;
-    let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/fast-sim4.safetensors");
-    let loaded = model::load(&weights, Device::Cpu).unwrap();
     // A world none of the training seeds (101–104) made.
     let (_dir, _, seq, map, map_dir) = teach_with_map(77);
-    let report = model::quality::evaluate(&loaded, &seq, &map, &map_dir, 4, &Silent).unwrap();
-    println!("{report}");
-    assert!(report.model.masked_mse < report.zero.masked_mse, "{report}");
-    assert!(report.model.masked_mse < report.occupancy.masked_mse, "{report}");
-    // Loose: the waveforms follow the measurement (the occupancy's correlation is reported beside it).
-    assert!(report.model.correlation > 0.2, "{report}");
-
-    // Cost basins on the same unseen frames (coarse here: 5 samples a sweep, every 8th azimuth; `drlisa basin`
-    // runs the full check): the minimum lies within one sample of the truth for the planar DoFs.
-    use drlisa::localize::basin::{BasinConfig, BasinReport, cost_basins};
     let mut maps = drlisa::localize::MapContext::open(&map_dir).unwrap();
-    let cfg = drlisa::localize::LocalizeConfig { azimuth_stride: 8, ..Default::default() };
-    let basin = BasinConfig { steps: 5, tolerance_m: 0.5, tolerance_deg: 1.0, ..BasinConfig::default() };
-    let r = cost_basins(&seq, &mut maps, &loaded, "fast-sim4", &[1, 3, 5], &cfg, &basin, &Silent).unwrap();
-    print!("{}", BasinReport::table(std::slice::from_ref(&r)));
-    assert_eq!(r.frames.len(), 3);
-    for axis in [0, 1, 5] {
-        assert!(r.within[axis] >= 0.6, "axis {axis}: {:?}", r.frames);
+    // The default (beam skip branch) and the paper's model it was fine-tuned from.
+    for name in [model::SHIPPED_MODEL, "fast-sim4"] {
+        let weights =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("assets/models/{name}.safetensors"));
+        let loaded = model::load(&weights, Device::Cpu).unwrap();
+        let report = model::quality::evaluate(&loaded, &seq, &map, &map_dir, 4, &Silent).unwrap();
+        println!("{name}\n{report}");
+        assert!(report.model.masked_mse < report.zero.masked_mse, "{name}: {report}");
+        assert!(report.model.masked_mse < report.occupancy.masked_mse, "{name}: {report}");
+        // Loose: the waveforms follow the measurement (the occupancy's correlation is reported beside it).
+        assert!(report.model.correlation > 0.2, "{name}: {report}");
+
+        // Cost basins on the same unseen frames (coarse here: 5 samples a sweep, every 8th azimuth; `drlisa
+        // basin` runs the full check): the minimum lies within one sample of the truth for the planar DoFs.
+        let cfg = drlisa::localize::LocalizeConfig { azimuth_stride: 8, ..Default::default() };
+        let basin = BasinConfig { steps: 5, tolerance_m: 0.5, tolerance_deg: 1.0, ..BasinConfig::default() };
+        let r = cost_basins(&seq, &mut maps, &loaded, name, &[1, 3, 5], &cfg, &basin, &Silent).unwrap();
+        print!("{}", BasinReport::table(std::slice::from_ref(&r)));
+        assert_eq!(r.frames.len(), 3);
+        for axis in [0, 1, 5] {
+            assert!(r.within[axis] >= 0.6, "{name}, axis {axis}: {:?}", r.frames);
+        }
     }
 }

@@ -12,7 +12,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 fn model_path() -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/models/fast-sim4.safetensors")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("assets/models/{}.safetensors", drlisa::model::SHIPPED_MODEL))
 }
 
 /// Small and quick: re-localization with 20 azimuths and a 12-evaluation budget.

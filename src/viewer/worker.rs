@@ -286,7 +286,8 @@ fn session_thread(
             return;
         }
     };
-    let model_name = sources.model.as_ref().map_or("shipped fast-sim4".to_string(), |p| p.display().to_string());
+    let model_name =
+        sources.model.as_ref().map_or(format!("shipped {}", crate::model::SHIPPED_MODEL), |p| p.display().to_string());
     setup.update("ready", 1, 1);
     let _ = replies.send(Reply::Ready(Box::new(session_info(&session, &model_name))));
     let mut tracker_handle = None;
