@@ -132,6 +132,10 @@ struct SimulateArgs {
     /// Farm: leave out the pole line and fence lines (the farm worlds of the generator before session 8).
     #[arg(long)]
     no_roadside: bool,
+    /// Moving vehicles in each repeat drive (seen by the radar, never in the map; their own random stream, so the
+    /// world and the drive do not change with it).
+    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().traffic)]
+    traffic: usize,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -478,6 +482,7 @@ fn simulate(args: &SimulateArgs) -> Result<()> {
     cfg.lidar.columns = args.lidar_columns;
     cfg.lidar.rate_hz = args.lidar_hz;
     cfg.world.rural_roadside = !args.no_roadside;
+    cfg.traffic = args.traffic;
     let bar = Bar::new();
     let start = std::time::Instant::now();
     let out = drlisa::sim::simulate(&cfg, &args.out, &bar)?;

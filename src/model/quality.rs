@@ -1,6 +1,7 @@
 //! Model quality on held-out frames: co-visibility-masked error and per-azimuth correlation of the predicted
-//! waveforms, against two baselines computed on the same data — an all-zero prediction and the skip branch's lidar
-//! occupancy alone.
+//! waveforms, against two baselines computed on the same data — an all-zero prediction and the paper's skip branch
+//! alone (the lidar occupancy of the whole patch). The mask is the paper's loss's, from that occupancy, whatever
+//! the model's skip branch, so that models with different branches are scored on the same bins.
 
 use super::train::{SequenceData, TrainConfig, TrainError, build_sequence};
 use super::{LoadedModel, occupancy};
