@@ -435,13 +435,10 @@ impl World {
         let mut s = rng.range(5.0, 40.0);
         while s < len - 5.0 {
             let (h, lat) = (rng.range(9.0, 12.0), hw + rng.range(5.0, 7.0));
-            let (p, yaw) = self.ground_point(s, pole_side * lat);
-            if self.clear_of_road(p, 0.5) {
-                let mut m = MaterialMesh::default();
+            self.place_object("utility pole", Permanence::Static, s, pole_side * lat, 0.5, &|m, p, yaw| {
                 m.add_cylinder(p - DVec3::Z * 0.5, 0.15, h + 0.5, 8, WOOD);
                 m.add_box(p + DVec3::Z * (h - 0.6), yaw, DVec3::new(0.12, 2.4, 0.12), WOOD);
-                self.add_rural_object("utility pole", s, pole_side * lat, p, yaw, m);
-            }
+            });
             s += rng.range(35.0, 50.0);
         }
         for side in [-1.0f64, 1.0] {
@@ -452,28 +449,13 @@ impl World {
                 let stretch = (s / 150.0).floor() as u64;
                 let fenced = Rng::derive(self.seed, 0xFE7CE, stretch * 2 + (side > 0.0) as u64).chance(1.0 / 3.0);
                 if fenced {
-                    let (p, yaw) = self.ground_point(s, side * lat);
-                    if self.clear_of_road(p, 0.3) {
-                        let mut m = MaterialMesh::default();
+                    self.place_object("fence post", Permanence::Static, s, side * lat, 0.3, &|m, p, _| {
                         m.add_cylinder(p - DVec3::Z * 0.2, 0.07, 1.4, 6, WOOD);
-                        self.add_rural_object("fence post", s, side * lat, p, yaw, m);
-                    }
+                    });
                 }
                 s += rng.range(3.0, 4.0);
             }
         }
-    }
-
-    fn add_rural_object(&mut self, kind: &str, s: f64, lateral: f64, p: DVec3, yaw: f64, mesh: MaterialMesh) {
-        let object = Object {
-            kind: kind.into(),
-            permanence: Permanence::Static,
-            position: p.to_array(),
-            heading: yaw,
-            s,
-            lateral,
-        };
-        self.add_object(object, mesh);
     }
 
     /// The terrain as a grid over the road's surroundings; cells near the centreline are asphalt.
@@ -601,6 +583,27 @@ impl World {
         }
     }
 
+    /// An object on the ground at (`s`, `lateral`), built by `build(mesh, point, heading)`, unless it would stand
+    /// within `radius` of the road.
+    fn place_object(
+        &mut self,
+        kind: &str,
+        permanence: Permanence,
+        s: f64,
+        lateral: f64,
+        radius: f64,
+        build: &dyn Fn(&mut MaterialMesh, DVec3, f64),
+    ) {
+        let (p, heading) = self.ground_point(s, lateral);
+        if !self.clear_of_road(p, radius) {
+            return;
+        }
+        let mut m = MaterialMesh::default();
+        build(&mut m, p, heading);
+        let object = Object { kind: kind.into(), permanence, position: p.to_array(), heading, s, lateral };
+        self.add_object(object, m);
+    }
+
     fn place_at(&mut self, rng: &mut Rng, s: f64, side: f64) {
         let hw = self.road.half_width;
         let place = |w: &mut World,
@@ -609,21 +612,7 @@ impl World {
                      lat: f64,
                      radius: f64,
                      build: &dyn Fn(&mut MaterialMesh, DVec3, f64)| {
-            let (p, yaw) = w.ground_point(s, side * lat);
-            if !w.clear_of_road(p, radius) {
-                return;
-            }
-            let mut m = MaterialMesh::default();
-            build(&mut m, p, yaw);
-            let object = Object {
-                kind: kind.into(),
-                permanence: perm,
-                position: p.to_array(),
-                heading: yaw,
-                s,
-                lateral: side * lat,
-            };
-            w.add_object(object, m);
+            w.place_object(kind, perm, s, side * lat, radius, build)
         };
         match self.route {
             Route::Suburbs => {
