@@ -1,13 +1,22 @@
 #!/usr/bin/env bash
-# Reproduces the shipped forward models, `fast` models trained on simulated teach drives of all four routes, with
-# seeds different from the demo world's (2026):
-#   MODEL=sim4  assets/models/fast-sim4.safetensors: the paper's model (binary skip branch), from scratch
-#   MODEL=beam  assets/models/fast-beam.safetensors (drlisa's default): fast-sim4 fine-tuned for 4 epochs with the
-#               skip branch and the loss's occupancy limited to the beam's columns (`--skip beam`)
-#   WORK   scratch folder for the simulated data and maps (default: $DRLISA_CACHE/shipped-model-data)
-#   EPOCHS training epochs (default 12 for sim4, whose shipped weights are the best of the first 8; 4 for beam)
-#   OUT    weights file (default assets/models/fast-<MODEL>.safetensors)
-#   EXTRA  more `drlisa train` flags, e.g. EXTRA="--loss mse" or EXTRA="--no-skip" for the ablations (MODEL=sim4)
+# Reproduces the shipped forward models, `fast` models trained on simulated teach drives with seeds different from
+# the demo world's (2026). Each stage starts from the previous one's weights:
+#   MODEL=sim4  assets/models/fast-sim4.safetensors: the paper's model (binary skip branch, the paper's loss),
+#               from scratch on four worlds (one per route, seeds 101-104)
+#   MODEL=beam  $WORK/fast-beam.safetensors: fast-sim4 fine-tuned for 4 epochs with the skip branch and the
+#               loss's occupancy limited to the beam's columns (`--skip beam`); session 9's default model
+#   MODEL=beam9 $WORK/fast-beam9.safetensors: fast-beam fine-tuned for 3 epochs on nine worlds (five more, seeds
+#               105-109, two of them farms)
+#   MODEL=occ   assets/models/fast-beam-occ.safetensors (drlisa's default): fast-beam9 fine-tuned for 2 epochs
+#               on the nine worlds with every lidar-seen bin supervised (`--loss covis-occupied`)
+# MODEL=beam9 and MODEL=occ train the stages before them that $WORK does not hold yet.
+#   WORK   scratch folder for the simulated data, maps and intermediate models
+#          (default: $DRLISA_CACHE/shipped-model-data)
+#   EPOCHS training epochs of the stage asked for (default 12 for sim4, whose shipped weights are the best of the
+#          first 8; 4, 3, 2 for beam, beam9, occ)
+#   OUT    weights file of the stage asked for (defaults above)
+#   EXTRA  more `drlisa train` flags for that stage, e.g. EXTRA="--loss mse" or EXTRA="--no-skip" for the
+#          ablations (MODEL=sim4)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/env.sh
@@ -15,28 +24,59 @@ cargo build --release
 bin=target/release/drlisa
 work="${WORK:-$DRLISA_CACHE/shipped-model-data}"
 mkdir -p "$work" assets/models
-seqs=() maps=()
-for pair in suburbs:101 industrial:102 regional:103 farm:104; do
-    route=${pair%%:*} seed=${pair##*:}
-    seq="$work/sim-$route-s$seed-teach"
+
+# Training worlds: the first four predate the farm roads' pole and fence lines (--no-roadside on their farm).
+world() {
+    local route=$1 seed=$2 roadside=$3
+    local seq="$work/sim-$route-s$seed-teach"
     if [ ! -d "$seq" ]; then
-        # The shipped model's farm world predates the farm roads' pole and fence lines (--no-roadside).
         # shellcheck disable=SC2046 # an optional flag
         "$bin" simulate --route "$route" --seed "$seed" --frames 48 --repeats 0 \
-            --radar-bins 2900 --lidar-columns 512 --lidar-hz 5 $([ "$route" = farm ] && echo --no-roadside) \
+            --radar-bins 2900 --lidar-columns 512 --lidar-hz 5 $([ "$roadside" = no ] && echo --no-roadside) \
             --out "$work"
     fi
     if [ ! -f "$work/map-$route-s$seed/map.json" ]; then
         "$bin" map --seq "$seq" --out "$work/map-$route-s$seed"
     fi
     seqs+=("$seq") maps+=("$work/map-$route-s$seed")
+}
+seqs=() maps=()
+for pair in suburbs:101 industrial:102 regional:103 farm:104; do
+    route=${pair%%:*}
+    world "$route" "${pair##*:}" "$([ "$route" = farm ] && echo no || echo yes)"
 done
-model="${MODEL:-sim4}"
+four_seqs=("${seqs[@]}") four_maps=("${maps[@]}")
+for pair in suburbs:105 industrial:106 regional:107 farm:108 farm:109; do
+    world "${pair%%:*}" "${pair##*:}" yes
+done
+nine_seqs=("${seqs[@]}") nine_maps=("${maps[@]}")
+
+# stage NAME EPOCHS OUT WORLDS(four|nine) FLAGS...: one `drlisa train` run.
+stage() {
+    local name=$1 epochs=$2 out=$3 worlds=$4
+    shift 4
+    local s m
+    if [ "$worlds" = four ]; then s=("${four_seqs[@]}") m=("${four_maps[@]}"); else s=("${nine_seqs[@]}") m=("${nine_maps[@]}"); fi
+    echo "training $name ($epochs epochs) into $out" >&2
+    "$bin" train --seq "${s[@]}" --map "${m[@]}" --out "$out" --preset fast --epochs "$epochs" \
+        --azimuth-stride 4 --seed 0 "$@"
+}
+model="${MODEL:-occ}"
+sim4=assets/models/fast-sim4.safetensors beam="$work/fast-beam.safetensors" beam9="$work/fast-beam9.safetensors"
+occ=assets/models/fast-beam-occ.safetensors
+# Stages before the one asked for, where $WORK does not hold them yet.
 case "$model" in
-    sim4) epochs=12 stage=() ;;
-    beam) epochs=4 stage=(--skip beam --init assets/models/fast-sim4.safetensors) ;;
-    *) echo "MODEL must be sim4 or beam, not $model" >&2; exit 2 ;;
+    sim4 | beam) ;;
+    beam9 | occ)
+        [ -f "$beam" ] || stage beam 4 "$beam" four --skip beam --init "$sim4"
+        if [ "$model" = occ ] && [ ! -f "$beam9" ]; then stage beam9 3 "$beam9" nine --skip beam --init "$beam"; fi
+        ;;
+    *) echo "MODEL must be sim4, beam, beam9 or occ, not $model" >&2; exit 2 ;;
 esac
 # shellcheck disable=SC2086 # EXTRA is a list of flags
-"$bin" train --seq "${seqs[@]}" --map "${maps[@]}" --out "${OUT:-assets/models/fast-$model.safetensors}" \
-    --preset fast --epochs "${EPOCHS:-$epochs}" --azimuth-stride 4 --seed 0 "${stage[@]}" ${EXTRA:-}
+case "$model" in
+    sim4) stage sim4 "${EPOCHS:-12}" "${OUT:-$sim4}" four ${EXTRA:-} ;;
+    beam) stage beam "${EPOCHS:-4}" "${OUT:-$beam}" four --skip beam --init "$sim4" ${EXTRA:-} ;;
+    beam9) stage beam9 "${EPOCHS:-3}" "${OUT:-$beam9}" nine --skip beam --init "$beam" ${EXTRA:-} ;;
+    occ) stage occ "${EPOCHS:-2}" "${OUT:-$occ}" nine --skip beam --loss covis-occupied --init "$beam9" ${EXTRA:-} ;;
+esac

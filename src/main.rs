@@ -252,7 +252,8 @@ struct LocalizeArgs {
     /// Repeat sequence folder.
     #[arg(long)]
     seq: PathBuf,
-    /// Forward-model file (.safetensors with its .json sidecar); the rltr method does not need one.
+    /// Forward-model file (.safetensors with its .json sidecar) [default: the shipped model]; the rltr method does
+    /// not use one.
     #[arg(long)]
     model: Option<PathBuf>,
     /// Output folder: <sequence>.txt (pyboreas localization file), <sequence>.frames.csv (per-frame record),
@@ -970,7 +971,10 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
     let mut maps = MapContext::open(&args.map)?;
     let loaded = match (&args.model, cfg.method) {
         (Some(p), _) => Some(drlisa::model::load(p, drlisa::runtime::device())?),
-        (None, localize::Method::Drlisa) => bail!("--model is required for --method drlisa"),
+        (None, localize::Method::Drlisa) => {
+            let shipped = drlisa::model::shipped_model().map_err(|e| anyhow::anyhow!(e))?;
+            Some(drlisa::model::load(&shipped, drlisa::runtime::device())?)
+        }
         (None, localize::Method::Rltr) => None,
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;

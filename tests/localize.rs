@@ -326,7 +326,8 @@ fn the_planar_warp_predicts_what_the_model_predicts_after_a_planar_move() {
         let (_, truth, _) = cost.predict(&cost.pose(&eps));
         // The warp reads the prediction through its smoothing; the model's output at the moved pose is compared
         // through the same smoothing (its own warp, unmoved), so that what is left is the move, not the blur (a
-        // model sharp across azimuths, such as `fast-beam`, would otherwise differ by the blur in both cases).
+        // model sharp across azimuths, such as the beam-branch models, would otherwise differ by the blur in both
+        // cases).
         let truth = PlanarWarp::new(&cost, eps, truth).unwrap().warped(&eps);
         let (w, o, b) = (
             dist(&warp.warped(&eps), &truth),
@@ -334,7 +335,8 @@ fn the_planar_warp_predicts_what_the_model_predicts_after_a_planar_move() {
             dist(&warp.warped(&base), &truth),
         );
         println!("axis {axis} step {step:+.4}: ‖model − warped‖ {w:.3}, unwarped {b:.3}, warped the other way {o:.3}");
-        // Ratios w/o printed: with `fast-beam` and the smoothed output 0.79 / 0.65 / 0.81 (session 9); with
+        // Ratios w/o printed: with `fast-beam-occ` and the smoothed output 0.64 / 0.45 / 0.77 (session 10); with
+        // `fast-beam` 0.79 / 0.65 / 0.81 (session 9); with
         // `fast-sim4` and the raw output 0.79 / 0.75 / 0.77 on session 5's submaps, 0.85 / 0.81 / 0.78 on session
         // 6's.
         assert!(w < 0.9 * o, "axis {axis}: warped {w}, unwarped {b}, opposite {o}");

@@ -15,9 +15,11 @@ fn model_path() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("assets/models/{}.safetensors", drlisa::model::SHIPPED_MODEL))
 }
 
-/// Small and quick: re-localization with 20 azimuths and a 12-evaluation budget.
+/// Small and quick: re-localization with 20 azimuths and a 12-evaluation budget; the terrain prior off, so that
+/// the parameter panel's checkbox switches it on.
 fn test_settings() -> Settings {
     let mut s = Settings::default();
+    s.localize.terrain = None;
     s.localize.azimuth_stride = 20;
     s.localize.imfil.budget = 12;
     s.slice_steps = 3;

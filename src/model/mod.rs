@@ -682,15 +682,16 @@ pub fn predict(
 }
 
 /// The name of the shipped model, `assets/models/<name>.safetensors`: the `fast` preset with the beam's skip
-/// branch ([`SkipBranch::Beam`]), fine-tuned from the paper's binary-skip `fast-sim4` beside it.
-pub const SHIPPED_MODEL: &str = "fast-beam";
+/// branch ([`SkipBranch::Beam`]), fine-tuned from the paper's binary-skip `fast-sim4` beside it on nine worlds,
+/// last with every lidar-seen bin supervised (`Background::AllLidar`; `scripts/train-shipped-model.sh`).
+pub const SHIPPED_MODEL: &str = "fast-beam-occ";
 
 /// The shipped model, written from the binary into the cache (so an installed binary needs no assets folder).
 pub fn shipped_model() -> Result<PathBuf, String> {
     let dir = crate::sim::demo::cache_dir().join("models");
     let weights = dir.join(format!("{SHIPPED_MODEL}.safetensors"));
-    let bytes: &[u8] = include_bytes!("../../assets/models/fast-beam.safetensors");
-    let sidecar: &[u8] = include_bytes!("../../assets/models/fast-beam.json");
+    let bytes: &[u8] = include_bytes!("../../assets/models/fast-beam-occ.safetensors");
+    let sidecar: &[u8] = include_bytes!("../../assets/models/fast-beam-occ.json");
     let same = std::fs::read(&weights).map(|b| b == bytes).unwrap_or(false)
         && std::fs::read(crate::model::sidecar_path(&weights)).map(|b| b == sidecar).unwrap_or(false);
     if !same {

@@ -33,14 +33,19 @@ pub struct Settings {
 
 impl Default for Settings {
     fn default() -> Self {
-        // The viewer localizes in the background while you browse: the planar warp (x, y, yaw on one prediction
-        // of all 400 azimuths, warped; z, roll, pitch on every 8th), ≈1.9–2.3 s a frame on two CPU cores, better in
-        // x, y, yaw than every 4th azimuth with a coarse stage (issue #9's and #7's notes); without it, stride 1
-        // is the paper's configuration.
-        let localize = LocalizeConfig {
-            planar_warp: Some(crate::localize::PlanarWarpStage::default()),
+        // The viewer localizes in the background while you browse, with the best configuration measured (README,
+        // "Where it stands"): x, y, yaw on one prediction of all 400 azimuths, warped; z, roll, pitch from the
+        // teach map's ground (`--planar-warp 8:0 --terrain-prior`); each prior's σ grown from the last
+        // estimate's with σ_yaw 0.2° (`--propagate-prior --sigma-deg 1,1,0.2`); ≈0.7–0.9 s a frame on two CPU
+        // cores. All of it sits in the parameter panel; the paper's configuration is every box unticked,
+        // σ_yaw 0.05° and azimuth stride 1.
+        let mut localize = LocalizeConfig {
+            planar_warp: Some(crate::localize::PlanarWarpStage { out_of_plane_budget: 0, ..Default::default() }),
+            terrain: Some(crate::localize::terrain::TerrainPrior::default()),
+            propagate_prior: true,
             ..LocalizeConfig::default()
         };
+        localize.prior.sigma_deg[2] = 0.2;
         Settings {
             localize,
             filter: FilterConfig::default(),
