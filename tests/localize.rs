@@ -223,6 +223,43 @@ fn the_planar_warp_solves_x_y_yaw_on_one_prediction_and_the_rest_on_the_model() 
     assert!("8:x".parse::<PlanarWarpStage>().unwrap_err().contains("STRIDE[:BUDGET[:ROUNDS]]"));
 }
 
+/// `drlisa localize` without `--model` uses the shipped model; the README's best configuration runs end to end:
+/// two model evaluations a frame, z, roll, pitch from the map's ground, the estimate near the truth.
+#[test]
+fn the_cli_localizes_with_the_shipped_model_and_the_best_configuration() {
+    let s = common::small_world();
+    let dir = tempfile::tempdir().unwrap();
+    let repeat = &s.out.repeats[0];
+    let printed = run_ok(
+        drlisa()
+            .args(["localize", "--frames", "0..4", "--map"])
+            .arg(&s.map_dir)
+            .arg("--seq")
+            .arg(repeat)
+            .arg("--out")
+            .arg(dir.path())
+            .args(["--planar-warp", "8:0", "--terrain-prior", "--propagate-prior", "--sigma-deg", "1,1,0.2"]),
+    );
+    println!("{printed}");
+    let name = repeat.file_name().unwrap().to_str().unwrap();
+    let csv = std::fs::read_to_string(dir.path().join(format!("{name}.frames.csv"))).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
+    // The last column, the reasons, is quoted and may hold commas.
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.splitn(header.len(), ',').collect()).collect();
+    assert_eq!(rows.len(), 4);
+    for r in &rows[1..] {
+        assert_eq!(r[col("status")], "accepted", "{r:?}");
+        assert_eq!(r[col("evaluations")], "2", "{r:?}");
+        assert!(r[col("reasons")].contains("terrain: z"), "{r:?}");
+        for (axis, limit) in [("err_x_m", 0.2), ("err_y_m", 0.2), ("err_z_m", 0.1), ("err_yaw_deg", 0.5)] {
+            let e: f64 = r[col(axis)].parse().unwrap();
+            assert!(e.abs() < limit, "{axis} {e} in {r:?}");
+        }
+    }
+}
+
 #[test]
 fn bad_cases_are_flagged_not_crashes() {
     let s = common::small_world();
