@@ -4,8 +4,9 @@
 //! moves every world point rigidly in the polar image: the bin at range r of azimuth i after the move looks at
 //! the point that, before it, lay at some other range r′ and azimuth θ′. So one prediction of all azimuths at a
 //! pose gives the prediction at nearby planar poses by resampling: bin (i, r) at ε reads the base prediction at
-//! (θ′, r′), through a Gaussian across azimuths and linearly in range (see [`KERNEL_SIGMA_ROWS`] for why not
-//! linearly in both). What the warp leaves out — how a surface's radar return changes with
+//! (θ′, r′): the prediction smoothed by a Gaussian across azimuths and one of 2 bins in range (see
+//! [`KERNEL_SIGMA_ROWS`] for why not linear interpolation), read through quadratic B-splines in both (see
+//! the comment in `RowSampler::at`). What the warp leaves out — how a surface's radar return changes with
 //! a viewing direction a few degrees different, and occlusions that open or close — is small over the ±1 m / ±3°
 //! box, and a warped evaluation costs milliseconds where a model evaluation costs most of a second.
 //!
