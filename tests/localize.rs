@@ -242,6 +242,12 @@ fn the_cli_localizes_with_the_shipped_model_and_the_best_configuration() {
     );
     println!("{printed}");
     let name = repeat.file_name().unwrap().to_str().unwrap();
+    // The flags are the viewer's default, `LocalizeConfig::best_measured`.
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join(format!("{name}.summary.json"))).unwrap())
+            .unwrap();
+    let config: LocalizeConfig = serde_json::from_value(summary["config"].clone()).unwrap();
+    assert_eq!(config, LocalizeConfig::best_measured());
     let csv = std::fs::read_to_string(dir.path().join(format!("{name}.frames.csv"))).unwrap();
     let mut lines = csv.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();

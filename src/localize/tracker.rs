@@ -291,6 +291,21 @@ impl Default for LocalizeConfig {
 }
 
 impl LocalizeConfig {
+    /// The best configuration measured (README, "Where it stands"; `drlisa localize --planar-warp 8:0
+    /// --terrain-prior --propagate-prior --sigma-deg 1,1,0.2`): x, y, yaw on one warped prediction of all 400
+    /// azimuths, z, roll, pitch from the teach map's ground, each prior's σ grown from the last estimate's with
+    /// σ_yaw 0.2° instead of the paper's 0.05°. Three departures from the paper; [`Default`] is the paper's.
+    pub fn best_measured() -> Self {
+        let mut cfg = LocalizeConfig {
+            planar_warp: Some(PlanarWarpStage { out_of_plane_budget: 0, ..PlanarWarpStage::default() }),
+            terrain: Some(TerrainPrior::default()),
+            propagate_prior: true,
+            ..LocalizeConfig::default()
+        };
+        cfg.prior.sigma_deg[2] = 0.2;
+        cfg
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         self.prior.validate()?;
         if !(self.bound_m > 0.0 && self.bound_deg > 0.0) {

@@ -33,19 +33,10 @@ pub struct Settings {
 
 impl Default for Settings {
     fn default() -> Self {
-        // The viewer localizes in the background while you browse, with the best configuration measured (README,
-        // "Where it stands"): x, y, yaw on one prediction of all 400 azimuths, warped; z, roll, pitch from the
-        // teach map's ground (`--planar-warp 8:0 --terrain-prior`); each prior's σ grown from the last
-        // estimate's with σ_yaw 0.2° (`--propagate-prior --sigma-deg 1,1,0.2`); ≈0.7–0.9 s a frame on two CPU
-        // cores. All of it sits in the parameter panel; the paper's configuration is every box unticked,
-        // σ_yaw 0.05° and azimuth stride 1.
-        let mut localize = LocalizeConfig {
-            planar_warp: Some(crate::localize::PlanarWarpStage { out_of_plane_budget: 0, ..Default::default() }),
-            terrain: Some(crate::localize::terrain::TerrainPrior::default()),
-            propagate_prior: true,
-            ..LocalizeConfig::default()
-        };
-        localize.prior.sigma_deg[2] = 0.2;
+        // The viewer localizes in the background while you browse, with the best configuration measured
+        // (≈0.7–0.9 s a frame on two CPU cores). Every part of it is a switch in the parameter panel; the paper's
+        // configuration is every box unticked, σ_yaw 0.05° and azimuth stride 1.
+        let localize = LocalizeConfig::best_measured();
         Settings {
             localize,
             filter: FilterConfig::default(),
