@@ -418,6 +418,23 @@ fn the_planar_warp_predicts_what_the_model_predicts_after_a_planar_move() {
         println!("axis {axis}: |second difference| at the base {at_base:.4}, elsewhere ≤ {elsewhere:.4}");
         assert!(at_base <= 3.0 * elsewhere + 1e-3, "axis {axis}: {v:?}");
     }
+    // The moment form differs from the bin-by-bin sum by an amount that changes smoothly with the move: no step
+    // as bins cross between the two sums' ranges (a whole-bin cut there, and moments of the raw nodes rather
+    // than of what the sampler reads, made the gap a saw-tooth with the bin's period that moved the warped minimum
+    // by up to a centimetre). 2.5 mm steps over ±2 bins (6 cm) on x and y.
+    for axis in [0, 1] {
+        let gap: Vec<f64> = (-24..=24)
+            .map(|t| {
+                let mut e = base;
+                e[axis] += t as f64 * 0.0025;
+                warp.residual(&e) - warp.residual_exact(&e)
+            })
+            .collect();
+        let step = gap.windows(3).map(|w| (w[0] - 2.0 * w[1] + w[2]).abs()).fold(0.0, f64::max);
+        let scale = warp.residual_exact(&base);
+        println!("axis {axis}: |second difference| of the moment form's gap ≤ {step:.5} (cost {scale:.1})");
+        assert!(step < 2e-5 * scale, "axis {axis}: gap {gap:?}");
+    }
     let t = std::time::Instant::now();
     for _ in 0..10 {
         std::hint::black_box(warp.residual(&base));

@@ -58,7 +58,7 @@ pub struct PlanarWarp<'c> {
     /// Angle between successive used azimuths, rad.
     spacing: f64,
     /// Per used azimuth: Σm̃², the bins with evidence `(bin, m̃)` (rows from `evidence_start[k]`), and the moments
-    /// `Σ m²/rⁿ`, n = 0, 1, 2, of the blurred prediction over bins `far_bins.0..=far_bins.1`.
+    /// `Σ m²/rⁿ`, n = 0, 1, 2, of the prediction as sampled at the base over bins `far_bins.0..=far_bins.1`.
     measured_energy: Vec<f64>,
     evidence: Vec<(u32, f32)>,
     evidence_start: Vec<usize>,
@@ -141,19 +141,6 @@ impl<'c> PlanarWarp<'c> {
         if far_bins.0 >= far_bins.1 {
             return Err(format!("the planar warp needs more than {} m of range bins", NEAR_M));
         }
-        let moments = (0..n)
-            .map(|k| {
-                let b = &blurred[(k + PAD) * PHASES * n_r..][..n_r];
-                let mut m = [0.0f64; 3];
-                for (j, v) in b.iter().enumerate().take(far_bins.1 + 1).skip(far_bins.0) {
-                    let (e, r) = ((v * v) as f64, j as f64 * res_m);
-                    m[0] += e;
-                    m[1] += e / r;
-                    m[2] += e / (r * r);
-                }
-                m
-            })
-            .collect();
         let mut evidence = Vec::new();
         let mut evidence_start = vec![0];
         let mut measured_energy = Vec::with_capacity(n);
@@ -163,7 +150,7 @@ impl<'c> PlanarWarp<'c> {
             evidence_start.push(evidence.len());
             measured_energy.push(row.iter().map(|m| (m * m) as f64).sum());
         }
-        Ok(PlanarWarp {
+        let mut warp = PlanarWarp {
             scan: cost.scan,
             azimuths: &cost.azimuths,
             base,
@@ -173,9 +160,31 @@ impl<'c> PlanarWarp<'c> {
             measured_energy,
             evidence,
             evidence_start,
-            moments,
+            moments: Vec::new(),
             far_bins,
-        })
+        };
+        // The moments of the values the sampler returns at the base pose — each node's B-spline blend of its
+        // neighbours, not the node itself, which differs by a few per cent of the energy: moments of the raw
+        // nodes made the residual jump by that difference wherever a bin crossed between the bin-by-bin sums and
+        // the moments' range, a saw-tooth over moves of a bin that pulled the warped minimum by up to a
+        // centimetre (measured against `residual_exact`).
+        let at_base = warp.rows(&base);
+        warp.moments = at_base
+            .par_iter()
+            .map(|w| {
+                let s = warp.sampler(w);
+                let mut m = [0.0f64; 3];
+                for j in far_bins.0..=far_bins.1 {
+                    let (v, _) = s.at(j);
+                    let (e, r) = ((v * v) as f64, j as f64 * res_m);
+                    m[0] += e;
+                    m[1] += e / r;
+                    m[2] += e / (r * r);
+                }
+                m
+            })
+            .collect();
+        Ok(warp)
     }
 
     /// The sampling line of every used azimuth at ε (only ε's planar part should differ from the base's).
@@ -279,17 +288,23 @@ impl<'c> PlanarWarp<'c> {
             .map(|w| {
                 let s = self.sampler(w);
                 let margin = (w.c2.sqrt() / self.res_m) as usize + 2;
+                // A bin reads the cell of one bin about the range r it samples; the part of that cell beyond the
+                // moments' range counts here, so that the two sums meet without a gap or an overlap as bins cross
+                // the edges (a whole-bin cut made the residual a saw-tooth over moves of a bin: up to ±0.2 on a
+                // cost whose minimum is a few units deep, enough to pull the minimum by a centimetre).
                 let mut exact = 0.0f32;
                 for j in 0..(j_split + margin).min(n_r) {
                     let (v, r) = s.at(j);
-                    if r < near_edge {
-                        exact += v * v;
+                    let share = (near_edge - r + 0.5).clamp(0.0, 1.0);
+                    if share > 0.0 {
+                        exact += share * v * v;
                     }
                 }
                 for j in j_end.saturating_sub(margin)..n_r {
                     let (v, r) = s.at(j);
-                    if r >= far_edge {
-                        exact += v * v;
+                    let share = (r + 0.5 - far_edge).clamp(0.0, 1.0);
+                    if share > 0.0 {
+                        exact += share * v * v;
                     }
                 }
                 let (from, to) = (self.evidence_start[w.k], self.evidence_start[w.k + 1]);
