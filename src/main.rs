@@ -108,9 +108,13 @@ struct SimulateArgs {
     /// Radar frames per sequence.
     #[arg(long, default_value_t = 40)]
     frames: usize,
-    /// Follow this Boreas applanix pose CSV instead of a generated trajectory.
+    /// Follow this Boreas applanix pose CSV (e.g. a real drive's applanix/radar_poses.csv): the road is laid
+    /// along its path and driven with its speed profile; the world around it is generated for --route.
     #[arg(long, value_name = "POSES.csv")]
     trajectory: Option<PathBuf>,
+    /// Seconds into the --trajectory recording where the simulated drive starts.
+    #[arg(long, value_name = "SECONDS", default_value_t = 0.0, requires = "trajectory")]
+    trajectory_start: f64,
     /// Output root; writes sim-<route>-s<seed>-{teach,repeat1,...,world}/ under it.
     #[arg(long)]
     out: PathBuf,
@@ -412,9 +416,23 @@ fn main() {
     let matches = Cli::command().long_version(drlisa::runtime::describe()).get_matches();
     let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     if let Err(e) = run(cli) {
-        eprintln!("error: {e:#}");
+        eprintln!("error: {}", error_chain(&e));
         std::process::exit(1);
     }
+}
+
+/// The error and its causes, each cause once: the library's errors already end with their source's text
+/// (`path: No such file…`), which `{:#}` would repeat.
+fn error_chain(e: &anyhow::Error) -> String {
+    let mut msg = e.to_string();
+    for cause in e.chain().skip(1) {
+        let c = cause.to_string();
+        if !msg.contains(&c) {
+            msg.push_str(": ");
+            msg.push_str(&c);
+        }
+    }
+    msg
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -463,9 +481,6 @@ impl drlisa::progress::Progress for Bar {
 
 fn simulate(args: &SimulateArgs) -> Result<()> {
     use drlisa::sim::{Route as R, SimConfig};
-    if args.trajectory.is_some() {
-        bail!("--trajectory (following a recorded Boreas trajectory) is not available in this build yet (issue #3)");
-    }
     let mut cfg = SimConfig {
         route: match args.route {
             Route::Suburbs => R::Suburbs,
@@ -484,6 +499,10 @@ fn simulate(args: &SimulateArgs) -> Result<()> {
     cfg.lidar.rate_hz = args.lidar_hz;
     cfg.world.rural_roadside = !args.no_roadside;
     cfg.traffic = args.traffic;
+    cfg.trajectory = args
+        .trajectory
+        .clone()
+        .map(|path| drlisa::sim::recorded::TrajectorySource { path, start_s: args.trajectory_start });
     let bar = Bar::new();
     let start = std::time::Instant::now();
     let out = drlisa::sim::simulate(&cfg, &args.out, &bar)?;

@@ -303,3 +303,83 @@ fn repeat_poses_differ_from_teach_by_a_lateral_offset() {
         assert!(d < 6.0, "repeat strays {d} m from the teach path");
     }
 }
+
+/// The real Boreas drive in the fixtures (pyboreas test data, see tests/fixtures/real-boreas/README.md).
+const REAL_RADAR_POSES: &str = "tests/fixtures/real-boreas/boreas-2021-08-05-13-34/applanix/radar_poses.csv";
+
+/// The recorded pose at `t_us` µs after its first row, linearly interpolated (heading on the circle).
+fn recorded_at(table: &PoseTable, t_us: i64) -> (f64, f64, f64) {
+    let t0 = table.rows[0].time_us;
+    let i = table.rows.partition_point(|r| r.time_us - t0 < t_us).clamp(1, table.rows.len() - 1);
+    let (a, b) = (&table.rows[i - 1], &table.rows[i]);
+    let u = ((t_us - (a.time_us - t0)) as f64 / (b.time_us - a.time_us) as f64).clamp(0.0, 1.0);
+    let dh = (b.heading - a.heading + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    (a.easting + (b.easting - a.easting) * u, a.northing + (b.northing - a.northing) * u, a.heading + dh * u)
+}
+
+#[test]
+fn a_recorded_trajectory_is_retraced_with_its_speed_profile() {
+    use drlisa::sim::recorded::TrajectorySource;
+    let real = PoseTable::read(Path::new(REAL_RADAR_POSES)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = small(Route::Suburbs, 4);
+    // 36–39 s into the drive: slowing from 6.5 to 3.3 m/s into a left turn at an intersection, 0.75 rad/s.
+    cfg.frames = 12;
+    cfg.trajectory = Some(TrajectorySource { path: REAL_RADAR_POSES.into(), start_s: 36.0 });
+    let out = simulate(&cfg, dir.path(), &Silent).unwrap();
+    let teach = Sequence::open(&out.teach).unwrap();
+    let sim: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.teach.join("sim.json")).unwrap()).unwrap();
+    let t0 = sim["sequences"][0]["t0_us"].as_i64().unwrap();
+    let poses = PoseTable::read(&out.teach.join("applanix/radar_poses.csv")).unwrap();
+    assert_eq!(poses.rows.len(), 12);
+    let (mut worst_m, mut worst_deg) = (0.0f64, 0.0f64);
+    for r in &poses.rows {
+        // Simulated time t after the drive's start is the recording's 36 s + t.
+        let (e, n, h) = recorded_at(&real, 36_000_000 + r.time_us - t0);
+        worst_m = worst_m.max(((r.easting - e).powi(2) + (r.northing - n).powi(2)).sqrt());
+        let dh = (r.heading - h + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        worst_deg = worst_deg.max(dh.abs().to_degrees());
+    }
+    println!("teach radar vs the recording: ≤ {worst_m:.3} m, heading ≤ {worst_deg:.2}°");
+    // Where the recording was (ENU), within the lane wander (±0.22 m); the heading within the two radars'
+    // mounting difference (≈ 2.5°) and the road's sampling — 8° off before the vehicle trailed its sensor.
+    assert!(worst_m < 0.3, "{worst_m} m");
+    assert!(worst_deg < 5.5, "{worst_deg}°");
+    // The speed profile: the distance between the first and the last frame is the recording's.
+    let path = |rows: &[(f64, f64)]| rows.windows(2).map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1)).sum::<f64>();
+    let sim_path: Vec<(f64, f64)> = poses.rows.iter().map(|r| (r.easting, r.northing)).collect();
+    let real_path: Vec<(f64, f64)> = poses
+        .rows
+        .iter()
+        .map(|r| {
+            let (e, n, _) = recorded_at(&real, 36_000_000 + r.time_us - t0);
+            (e, n)
+        })
+        .collect();
+    let (ds, dr) = (path(&sim_path), path(&real_path));
+    assert!((ds - dr).abs() < 0.03 * dr, "simulated {ds} m, recorded {dr} m");
+    assert_eq!(teach.radar.len(), 12);
+    assert!(!teach.lidar.is_empty());
+    // What the recording cannot give is named with the file.
+    let mut late = cfg.clone();
+    late.trajectory = Some(TrajectorySource { path: REAL_RADAR_POSES.into(), start_s: 1e4 });
+    let e = simulate(&late, dir.path(), &Silent).unwrap_err().to_string();
+    assert!(e.contains("radar_poses.csv") && e.contains("spans"), "{e}");
+    let missing = tempfile::tempdir().unwrap();
+    let mut gone = cfg.clone();
+    gone.trajectory = Some(TrajectorySource { path: missing.path().join("poses.csv"), start_s: 0.0 });
+    let e = simulate(&gone, missing.path(), &Silent).unwrap_err().to_string();
+    assert!(e.contains("poses.csv"), "{e}");
+    let nan = missing.path().join("nan.csv");
+    let mut text = std::fs::read_to_string(REAL_RADAR_POSES).unwrap();
+    let second_row = text.lines().nth(2).unwrap().to_string();
+    let broken: Vec<String> =
+        second_row.split(',').enumerate().map(|(i, f)| if i == 1 { "NaN".into() } else { f.into() }).collect();
+    text = text.replacen(&second_row, &broken.join(","), 1);
+    std::fs::write(&nan, text).unwrap();
+    let mut bad = cfg.clone();
+    bad.trajectory = Some(TrajectorySource { path: nan.clone(), start_s: 36.0 });
+    let e = simulate(&bad, missing.path(), &Silent).unwrap_err().to_string();
+    assert!(e.contains("nan.csv") && e.contains("line 3") && e.contains("NaN"), "{e}");
+}

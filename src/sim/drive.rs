@@ -44,6 +44,9 @@ pub struct Drive {
     s: Vec<f64>,
     cfg: DriveConfig,
     phases: [f64; 6],
+    /// The lane wander runs on arc length (10 m of road a "second") rather than time: a followed recording
+    /// stops, and a stopped vehicle does not drift sideways.
+    wander_on_arc: bool,
 }
 
 impl Drive {
@@ -73,7 +76,18 @@ impl Drive {
             v = (v + a * dt).clamp(4.0, 25.0);
             pos += v * dt;
         }
-        Drive { t0_us, dt_s: dt, s, cfg, phases }
+        Drive { t0_us, dt_s: dt, s, cfg, phases, wander_on_arc: false }
+    }
+
+    /// A drive whose arc length over time is `profile(t s)` (a recorded speed profile), plus `cfg.start_s_m`;
+    /// lateral offset, wander and suspension as [`Drive::plan`]'s.
+    pub fn follow(cfg: DriveConfig, t0_us: i64, duration_s: f64, seed: u64, profile: &dyn Fn(f64) -> f64) -> Drive {
+        let mut rng = Rng::derive(seed, 0xD21E, t0_us as u64);
+        let phases = std::array::from_fn(|_| rng.range(0.0, std::f64::consts::TAU));
+        let dt = 0.01;
+        let n = (duration_s / dt).ceil() as usize + 2;
+        let s = (0..n).map(|i| cfg.start_s_m + profile(i as f64 * dt)).collect();
+        Drive { t0_us, dt_s: dt, s, cfg, phases, wander_on_arc: true }
     }
 
     /// Road arc length needed for a drive of `duration_s` on `route` (upper bound).
@@ -102,13 +116,18 @@ impl Drive {
     pub fn vehicle_pose(&self, world: &World, t_us: i64) -> DMat4 {
         let t = self.t_s(t_us);
         let s = self.arc_length(t_us);
-        let lat = self.lateral(t);
+        let on_arc = |t_us: i64| 0.1 * self.arc_length(t_us);
+        let lat = self.lateral(if self.wander_on_arc { on_arc(t_us) } else { t });
         let (p2, tan) = world.road.at(s);
         let normal2 = DVec2::new(-tan.y, tan.x);
         let xy = p2 + normal2 * lat;
         // Heading follows the road plus the lane drift.
         let ds = (self.arc_length(t_us + 10_000) - self.arc_length(t_us - 10_000)).max(1e-3);
-        let dlat = self.lateral(t + 0.01) - self.lateral(t - 0.01);
+        let dlat = if self.wander_on_arc {
+            self.lateral(on_arc(t_us + 10_000)) - self.lateral(on_arc(t_us - 10_000))
+        } else {
+            self.lateral(t + 0.01) - self.lateral(t - 0.01)
+        };
         let yaw = tan.y.atan2(tan.x) + (dlat / ds).atan();
         // Attitude: the terrain plane under the vehicle, then suspension.
         let up = world.terrain.normal(xy.x, xy.y);

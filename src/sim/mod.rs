@@ -13,6 +13,7 @@ pub mod drive;
 pub mod lidar;
 pub mod odometry;
 pub mod radar;
+pub mod recorded;
 pub mod rng;
 pub mod scene;
 pub mod world;
@@ -65,6 +66,9 @@ pub struct SimConfig {
     pub radar: radar::RadarConfig,
     pub lidar: lidar::LidarConfig,
     pub odometry: odometry::OdometryConfig,
+    /// Drive a recorded trajectory instead of a generated road (`--trajectory`); the world around it is still
+    /// generated for `route`, and `enu_origin` becomes the recording's position where the road starts.
+    pub trajectory: Option<recorded::TrajectorySource>,
 }
 
 impl Default for SimConfig {
@@ -87,6 +91,7 @@ impl Default for SimConfig {
             radar: radar::RadarConfig::default(),
             lidar: lidar::LidarConfig::default(),
             odometry: odometry::OdometryConfig::default(),
+            trajectory: None,
         }
     }
 }
@@ -174,9 +179,38 @@ pub fn simulate(cfg: &SimConfig, out: &Path, progress: &dyn Progress) -> Result<
     cfg.validate()?;
     let scan_us = cfg.radar.scan_period_us();
     let duration_s = (cfg.frames as i64 * scan_us) as f64 * 1e-6 + 0.5;
-    let road = Drive::road_needed(cfg.route, &cfg.drive, duration_s) + 2.0 * cfg.drive.start_s_m;
     progress.update("generating world", 0, 1);
-    let world = World::generate(cfg.route, cfg.seed, road, &cfg.world);
+    let recorded = match &cfg.trajectory {
+        None => None,
+        Some(src) => {
+            let table = crate::dataset::PoseTable::read(&src.path)?;
+            let forward = crate::se3::translation(&Rig::default().t_vehicle_radar()).x;
+            let half_width = world::Road::half_width_for(cfg.route);
+            let path = recorded::RecordedPath::from_table(
+                &table,
+                src.start_s,
+                duration_s + 1.0,
+                cfg.drive.lane_offset_m,
+                half_width,
+                forward,
+            )
+            .map_err(|e| SimError::Config(format!("{}: {e}", src.path.display())))?;
+            Some(path)
+        }
+    };
+    let world = match &recorded {
+        None => {
+            let road = Drive::road_needed(cfg.route, &cfg.drive, duration_s) + 2.0 * cfg.drive.start_s_m;
+            World::generate(cfg.route, cfg.seed, road, &cfg.world)
+        }
+        Some(path) => World::generate_along(cfg.route, cfg.seed, path.road.clone(), &cfg.world),
+    };
+    // A recorded drive is written where it was recorded.
+    let mut cfg = cfg.clone();
+    if let Some(path) = &recorded {
+        cfg.enu_origin = path.enu_origin;
+    }
+    let cfg = &cfg;
     let rig = Rig::default();
     let prefix = cfg.prefix();
     let world_dir = out.join(format!("{prefix}-world"));
@@ -208,7 +242,14 @@ pub fn simulate(cfg: &SimConfig, out: &Path, progress: &dyn Progress) -> Result<
             dcfg.lane_offset_m += rng.range(-cfg.max_lateral_offset_m, cfg.max_lateral_offset_m);
             dcfg.start_s_m += rng.range(-3.0, 3.0);
         }
-        let drive = Drive::plan(&world, dcfg, t0, duration_s + 1.0, cfg.seed);
+        let drive = match &recorded {
+            None => Drive::plan(&world, dcfg, t0, duration_s + 1.0, cfg.seed),
+            Some(path) => {
+                // The recording's own start, jittered like a generated drive's for repeats.
+                dcfg.start_s_m -= cfg.drive.start_s_m;
+                Drive::follow(dcfg, t0, duration_s + 1.0, cfg.seed, &|t| path.arc_length(t))
+            }
+        };
         let changeable = world.changeable_mesh(&|i| keep[i]);
         let mut full = world.static_mesh.clone();
         full.append(&changeable);

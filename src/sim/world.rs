@@ -329,8 +329,12 @@ impl Road {
             travelled += step;
             left_in_segment -= step;
         }
-        let half_width = if route == Route::Regional { 5.5 } else { 4.0 };
-        Road { points: pts, step, half_width }
+        Road { points: pts, step, half_width: Road::half_width_for(route) }
+    }
+
+    /// Half-width of the paved road on `route`, m.
+    pub fn half_width_for(route: Route) -> f64 {
+        if route == Route::Regional { 5.5 } else { 4.0 }
     }
 
     pub fn length(&self) -> f64 {
@@ -406,6 +410,17 @@ impl World {
         let mut rng = Rng::derive(seed, 0x5EED, route as u64);
         let terrain = Terrain::generate(route, &mut rng);
         let road = Road::generate(route, road_length, &mut rng);
+        World::build(route, seed, terrain, road, rng, cfg)
+    }
+
+    /// Generates a world of `route`'s kind around a given road (a recorded path, see [`super::recorded`]).
+    pub fn generate_along(route: Route, seed: u64, road: Road, cfg: &WorldConfig) -> World {
+        let mut rng = Rng::derive(seed, 0x5EED, route as u64);
+        let terrain = Terrain::generate(route, &mut rng);
+        World::build(route, seed, terrain, road, rng, cfg)
+    }
+
+    fn build(route: Route, seed: u64, terrain: Terrain, road: Road, mut rng: Rng, cfg: &WorldConfig) -> World {
         let mut world = World {
             route,
             seed,
