@@ -346,6 +346,41 @@ fn a_recorded_trajectory_is_retraced_with_its_speed_profile() {
     // mounting difference (≈ 2.5°) and the road's sampling — 8° off before the vehicle trailed its sensor.
     assert!(worst_m < 0.3, "{worst_m} m");
     assert!(worst_deg < 5.5, "{worst_deg}°");
+    // The turn's yaw rate is the recording's (both radars' z points down): 0.05 rad/s RMS at the frames with a
+    // smooth (Catmull–Rom) path between the rows; straight lines between the 4 Hz rows turned the body in steps,
+    // 0.19 rad/s RMS.
+    let rate_rms = (poses
+        .rows
+        .iter()
+        .map(|r| {
+            let t = 36_000_000 + r.time_us - t0;
+            let i = real.rows.partition_point(|q| q.time_us - real.rows[0].time_us < t).clamp(1, real.rows.len() - 1);
+            let (a, b) = (&real.rows[i - 1], &real.rows[i]);
+            let u = (t - (a.time_us - real.rows[0].time_us)) as f64 / (b.time_us - a.time_us) as f64;
+            (r.angvel.z - (a.angvel.z + (b.angvel.z - a.angvel.z) * u)).powi(2)
+        })
+        .sum::<f64>()
+        / poses.rows.len() as f64)
+        .sqrt();
+    println!("yaw rate against the recording: {rate_rms:.3} rad/s RMS");
+    assert!(rate_rms < 0.12, "{rate_rms} rad/s");
+    // … and changes smoothly in between the frames: every 50 ms along the road, by < 0.2 rad/s (0.115 here; the
+    // recorded positions alone wiggle the path's direction by ±0.1 rad/s at this turn's 0.85 m row spacing).
+    // Straight lines between the 4 Hz rows fail the check above instead (0.19 rad/s RMS).
+    let path = drlisa::sim::recorded::RecordedPath::from_table(&real, 36.0, 4.0, -1.9, 4.0, 0.6).unwrap();
+    let rates: Vec<f64> = (0..60)
+        .map(|k| {
+            let (a, b) = (k as f64 * 0.05, (k + 1) as f64 * 0.05);
+            let (ha, hb) = (path.road.heading(path.arc_length(a)), path.road.heading(path.arc_length(b)));
+            ((hb - ha + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI) / 0.05
+        })
+        .collect();
+    let jump = rates.windows(2).map(|w| (w[1] - w[0]).abs()).fold(0.0, f64::max);
+    println!(
+        "yaw rate steps every 50 ms ≤ {jump:.3} rad/s (rate up to {:.2})",
+        rates.iter().fold(0.0f64, |m, r| m.max(r.abs()))
+    );
+    assert!(jump < 0.2, "{rates:?}");
     // The speed profile: the distance between the first and the last frame is the recording's.
     let path = |rows: &[(f64, f64)]| rows.windows(2).map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1)).sum::<f64>();
     let sim_path: Vec<(f64, f64)> = poses.rows.iter().map(|r| (r.easting, r.northing)).collect();

@@ -9,7 +9,7 @@
 
 use super::world::Road;
 use crate::dataset::PoseTable;
-use glam::DVec2;
+use glam::{DVec2, DVec3};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -29,6 +29,8 @@ const LEAD_M: f64 = 60.0;
 /// leads the position by half a sample, a heading error of step/(2R) that a generated road's radii (≥ 20 m) keep
 /// below 1.5° but a recording's intersection turns (R ≈ 4 m) made 7°.
 const STEP_M: f64 = 0.1;
+/// Spacing in time of the densified recording, µs.
+const DENSE_US: i64 = 20_000;
 /// Shortest road worth generating a world along, m.
 const MIN_ROAD_M: f64 = 10.0;
 
@@ -82,23 +84,53 @@ impl RecordedPath {
                 start_s + duration_s - span_s
             ));
         }
-        let t_of = |i: usize| (rows[i].time_us - t_first) as f64 * 1e-6 - start_s;
-        // The sensor's positions, then the vehicle's: the file's heading may carry the sensor's mounting yaw
-        // (Boreas' radar is turned ≈ 2° and has z down), so the direction of travel is taken from the path.
-        let sensor: Vec<DVec2> = rows.iter().map(|r| DVec2::new(r.easting, r.northing)).collect();
-        let mut arc = vec![0.0; rows.len()];
-        for i in 1..rows.len() {
+        // Between rows the path is a cubic Hermite curve whose tangents are the central differences of the rows'
+        // positions (Catmull–Rom): straight lines between 4 Hz rows turn the heading in steps at every row, and
+        // the rows' own velocities do not fit their positions closely enough (Boreas' are not the sensor's: a
+        // Hermite curve on them swings the yaw rate by ±0.2 rad/s at the row rate in a turn).
+        let t_last = rows[rows.len() - 1].time_us;
+        let mut times: Vec<i64> = (0..).map(|k| t_first + k * DENSE_US).take_while(|&t| t < t_last).collect();
+        times.push(t_last);
+        let t_of = |i: usize| (times[i] - t_first) as f64 * 1e-6 - start_s;
+        let at_row = |i: usize| DVec3::new(rows[i].easting, rows[i].northing, rows[i].altitude);
+        let secs = |i: usize| (rows[i].time_us - t_first) as f64 * 1e-6;
+        let slope = |i: usize| {
+            let (a, b) = (i.saturating_sub(1), (i + 1).min(rows.len() - 1));
+            (at_row(b) - at_row(a)) / (secs(b) - secs(a))
+        };
+        let positions: Vec<DVec3> = times
+            .iter()
+            .map(|&t| {
+                let ts = (t - t_first) as f64 * 1e-6;
+                let i = rows.partition_point(|r| r.time_us <= t).clamp(1, rows.len() - 1);
+                let h = secs(i) - secs(i - 1);
+                let u = ((ts - secs(i - 1)) / h).clamp(0.0, 1.0);
+                let (h00, h10, h01, h11) = (
+                    2.0 * u.powi(3) - 3.0 * u * u + 1.0,
+                    u.powi(3) - 2.0 * u * u + u,
+                    -2.0 * u.powi(3) + 3.0 * u * u,
+                    u.powi(3) - u * u,
+                );
+                at_row(i - 1) * h00 + slope(i - 1) * (h10 * h) + at_row(i) * h01 + slope(i) * (h11 * h)
+            })
+            .collect();
+        let sensor: Vec<DVec2> = positions.iter().map(|p| p.truncate()).collect();
+        let count = times.len();
+        let mut arc = vec![0.0; count];
+        for i in 1..count {
             arc[i] = arc[i - 1] + sensor[i].distance(sensor[i - 1]);
         }
+        // Index of the first sample at or after t s from the drive's start.
+        let index_at = |t: f64| times.partition_point(|&u| ((u - t_first) as f64 * 1e-6 - start_s) < t);
         let arc_at = |t: f64| -> f64 {
-            let i = (1..rows.len()).find(|&i| t_of(i) >= t).unwrap_or(rows.len() - 1);
+            let i = index_at(t).clamp(1, count - 1);
             let (t0, t1) = (t_of(i - 1), t_of(i));
             let u = if t1 > t0 { ((t - t0) / (t1 - t0)).clamp(0.0, 1.0) } else { 1.0 };
             arc[i - 1] + (arc[i] - arc[i - 1]) * u
         };
         let (s_start, s_end) = (arc_at(0.0), arc_at(duration_s));
         let distance_m = s_end - s_start;
-        let (s_lo, s_hi) = ((s_start - LEAD_M).max(0.0), (s_end + LEAD_M).min(arc[rows.len() - 1]));
+        let (s_lo, s_hi) = ((s_start - LEAD_M).max(0.0), (s_end + LEAD_M).min(arc[count - 1]));
         if s_hi - s_lo < MIN_ROAD_M {
             return Err(format!(
                 "the recording moves {:.1} m around the simulated span; a road needs at least {MIN_ROAD_M} m",
@@ -107,7 +139,7 @@ impl RecordedPath {
         }
         // Position at arc length s (linear between rows; rows where the vehicle stood share one arc length).
         let at_arc = |s: f64| -> DVec2 {
-            let i = arc.partition_point(|&a| a < s).clamp(1, rows.len() - 1);
+            let i = arc.partition_point(|&a| a < s).clamp(1, count - 1);
             let (a0, a1) = (arc[i - 1], arc[i]);
             let u = if a1 > a0 { ((s - a0) / (a1 - a0)).clamp(0.0, 1.0) } else { 1.0 };
             sensor[i - 1] + (sensor[i] - sensor[i - 1]) * u
@@ -143,8 +175,10 @@ impl RecordedPath {
                 vehicle[k - 1] + (vehicle[k] - vehicle[k - 1]) * u
             })
             .collect();
-        // Direction of travel over ±3 m, so that GNSS jitter does not turn the road.
-        let w = (3.0 / STEP_M) as usize;
+        // Direction of travel over ±0.5 m: the path is smooth already, and a wide chord would tilt the lane
+        // offset's normal where the curvature changes (±3 m swung the yaw rate by 0.15 rad/s in 50 ms in the
+        // fixture's intersection turn).
+        let w = (0.5 / STEP_M) as usize;
         let tangent = |k: usize| -> DVec2 {
             let (a, b) = (k.saturating_sub(w), (k + w).min(n - 1));
             (samples[b] - samples[a]).try_normalize().unwrap_or(DVec2::X)
@@ -157,11 +191,11 @@ impl RecordedPath {
             .collect();
         let origin = DVec2::from(points[0]);
         let points = points.iter().map(|p| (DVec2::from(*p) - origin).to_array()).collect();
-        let first = rows.partition_point(|r| ((r.time_us - t_first) as f64 * 1e-6) < start_s);
-        let altitude = rows[first.min(rows.len() - 1)].altitude;
-        // Rows from one before the start to one after the end, so that interpolation covers the whole span.
+        let first = index_at(0.0).min(count - 1);
+        let altitude = positions[first].z;
+        // Samples from one before the start to one after the end, so that interpolation covers the whole span.
         let from = first.saturating_sub(1);
-        let to = (1..rows.len()).find(|&i| t_of(i) >= duration_s).unwrap_or(rows.len() - 1);
+        let to = index_at(duration_s).min(count - 1);
         // The recording's arc length is the sensor's; the road's is the vehicle's (they differ in turns).
         let vehicle_arc = |sensor_arc: f64| {
             let f = ((sensor_arc - s_lo) / fine).clamp(0.0, (m - 1) as f64);
