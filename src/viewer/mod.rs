@@ -808,6 +808,26 @@ pub fn run(options: ViewerOptions) -> Result<(), String> {
     };
     let screenshot = options.screenshot.clone();
     let result: Arc<Mutex<Option<Result<(), String>>>> = Arc::new(Mutex::new(None));
+    if let Some(path) = &screenshot {
+        // A headless run must end: a stalled display server (seen once under Xvfb, the event loop blocked in an
+        // X11 reply) would otherwise hold a CI job until its own limit.
+        let limit_s: u64 =
+            std::env::var("DRLISA_SCREENSHOT_TIMEOUT_S").ok().and_then(|v| v.parse().ok()).unwrap_or(600);
+        let (path, watched) = (path.clone(), result.clone());
+        std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_secs(limit_s));
+            if watched.lock().map(|r| r.is_none()).unwrap_or(true) {
+                eprintln!(
+                    "error: {}: no screenshot after {limit_s} s (DRLISA_SCREENSHOT_TIMEOUT_S); giving up",
+                    path.display()
+                );
+                // SAFETY: `_exit` ends the process at once without running destructors or atexit handlers,
+                // which is the point: `exit` ran the Vulkan driver's teardown under the live render thread and
+                // crashed (SIGSEGV) instead of reporting this error's status.
+                unsafe { libc::_exit(2) };
+            }
+        });
+    }
     let r2 = result.clone();
     eframe::run_native(
         "drlisa",
