@@ -264,6 +264,8 @@ fn view_screenshot_opens_the_real_window_under_xvfb() {
         .arg(&shot)
         .env("DRLISA_CACHE", &cache)
         .env("XDG_RUNTIME_DIR", &runtime)
+        // ≈ 20 s normally; a stalled display fails the test instead of holding CI.
+        .env("DRLISA_SCREENSHOT_TIMEOUT_S", "300")
         .output()
         .unwrap();
     assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
