@@ -512,6 +512,9 @@ fn simulate(args: &SimulateArgs) -> Result<()> {
     for r in &out.repeats {
         println!("repeat  {}", r.display());
     }
+    if let (Some(src), Some(m)) = (&cfg.trajectory, out.recorded_distance_m) {
+        println!("followed {m:.1} m of {} from {:.1} s into it", src.path.display(), src.start_s);
+    }
     println!("simulated {} radar frames per sequence in {:.1} s", cfg.frames, start.elapsed().as_secs_f64());
     Ok(())
 }

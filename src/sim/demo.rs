@@ -48,6 +48,7 @@ pub fn ensure(progress: &dyn Progress) -> Result<SimOutput, SimError> {
         world_dir: root.join(format!("{}-world", cfg.prefix())),
         teach: root.join(format!("{}-teach", cfg.prefix())),
         repeats: (1..=cfg.repeats).map(|k| root.join(format!("{}-repeat{k}", cfg.prefix()))).collect(),
+        recorded_distance_m: None,
     };
     if dir.join("COMPLETE").exists() {
         return Ok(paths(&dir));

@@ -146,6 +146,8 @@ pub struct SimOutput {
     pub world_dir: PathBuf,
     pub teach: PathBuf,
     pub repeats: Vec<PathBuf>,
+    /// With `--trajectory`: the distance the recording drove over the simulated span, m.
+    pub recorded_distance_m: Option<f64>,
 }
 
 /// One drive of the world: its plan, the mesh it sees, traffic.
@@ -288,7 +290,7 @@ pub fn simulate(cfg: &SimConfig, out: &Path, progress: &dyn Progress) -> Result<
     }
     progress.update("done", total, total);
     let teach = paths.remove(0);
-    Ok(SimOutput { world_dir, teach, repeats: paths })
+    Ok(SimOutput { world_dir, teach, repeats: paths, recorded_distance_m: recorded.map(|p| p.distance_m) })
 }
 
 #[allow(clippy::too_many_arguments)]

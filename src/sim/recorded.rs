@@ -39,8 +39,8 @@ const MIN_ROAD_M: f64 = 10.0;
 pub struct RecordedPath {
     /// Centreline: the vehicle's recorded path moved left by the lane offset; its arc length is the path's.
     pub road: Road,
-    /// `(t s from the drive's start, arc length m)`, one per recorded row from just before the start to just
-    /// after the end.
+    /// `(t s from the drive's start, arc length m)` every 20 ms of the recording, from just before the start
+    /// to just after the end.
     profile: Vec<(f64, f64)>,
     /// ENU position (easting, northing, altitude) of the recording where the road starts: the simulated
     /// world's local origin, so that simulated poses lie where the recording's did.
