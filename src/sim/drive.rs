@@ -52,8 +52,7 @@ pub struct Drive {
 impl Drive {
     /// Plans a drive of `duration_s` starting at `t0_us`.
     pub fn plan(world: &World, cfg: DriveConfig, t0_us: i64, duration_s: f64, seed: u64) -> Drive {
-        let mut rng = Rng::derive(seed, 0xD21E, t0_us as u64);
-        let phases = std::array::from_fn(|_| rng.range(0.0, std::f64::consts::TAU));
+        let phases = Drive::phases(seed, t0_us);
         let (vmin, vmax) = world.route.speed_range();
         let cruise = |s: f64| vmin + (vmax - vmin) * (0.5 + 0.5 * (s / 180.0 + phases[0]).sin());
         let curvature = |s: f64| {
@@ -82,12 +81,17 @@ impl Drive {
     /// A drive whose arc length over time is `profile(t s)` (a recorded speed profile), plus `cfg.start_s_m`;
     /// lateral offset, wander and suspension as [`Drive::plan`]'s.
     pub fn follow(cfg: DriveConfig, t0_us: i64, duration_s: f64, seed: u64, profile: &dyn Fn(f64) -> f64) -> Drive {
-        let mut rng = Rng::derive(seed, 0xD21E, t0_us as u64);
-        let phases = std::array::from_fn(|_| rng.range(0.0, std::f64::consts::TAU));
+        let phases = Drive::phases(seed, t0_us);
         let dt = 0.01;
         let n = (duration_s / dt).ceil() as usize + 2;
         let s = (0..n).map(|i| cfg.start_s_m + profile(i as f64 * dt)).collect();
         Drive { t0_us, dt_s: dt, s, cfg, phases, wander_on_arc: true }
+    }
+
+    /// Phases of the drive's cruise speed, lane wander and suspension, from its seed and start.
+    fn phases(seed: u64, t0_us: i64) -> [f64; 6] {
+        let mut rng = Rng::derive(seed, 0xD21E, t0_us as u64);
+        std::array::from_fn(|_| rng.range(0.0, std::f64::consts::TAU))
     }
 
     /// Road arc length needed for a drive of `duration_s` on `route` (upper bound).
