@@ -307,14 +307,16 @@ fn repeat_poses_differ_from_teach_by_a_lateral_offset() {
 /// The real Boreas drive in the fixtures (pyboreas test data, see tests/fixtures/real-boreas/README.md).
 const REAL_RADAR_POSES: &str = "tests/fixtures/real-boreas/boreas-2021-08-05-13-34/applanix/radar_poses.csv";
 
-/// The recorded pose at `t_us` µs after its first row, linearly interpolated (heading on the circle).
-fn recorded_at(table: &PoseTable, t_us: i64) -> (f64, f64, f64) {
+/// The recorded (easting, northing, heading, yaw rate) at `t_us` µs after its first row, linearly interpolated
+/// (heading on the circle).
+fn recorded_at(table: &PoseTable, t_us: i64) -> (f64, f64, f64, f64) {
     let t0 = table.rows[0].time_us;
     let i = table.rows.partition_point(|r| r.time_us - t0 < t_us).clamp(1, table.rows.len() - 1);
     let (a, b) = (&table.rows[i - 1], &table.rows[i]);
     let u = ((t_us - (a.time_us - t0)) as f64 / (b.time_us - a.time_us) as f64).clamp(0.0, 1.0);
     let dh = (b.heading - a.heading + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
-    (a.easting + (b.easting - a.easting) * u, a.northing + (b.northing - a.northing) * u, a.heading + dh * u)
+    let lerp = |x: f64, y: f64| x + (y - x) * u;
+    (lerp(a.easting, b.easting), lerp(a.northing, b.northing), a.heading + dh * u, lerp(a.angvel.z, b.angvel.z))
 }
 
 #[test]
@@ -336,7 +338,7 @@ fn a_recorded_trajectory_is_retraced_with_its_speed_profile() {
     let (mut worst_m, mut worst_deg) = (0.0f64, 0.0f64);
     for r in &poses.rows {
         // Simulated time t after the drive's start is the recording's 36 s + t.
-        let (e, n, h) = recorded_at(&real, 36_000_000 + r.time_us - t0);
+        let (e, n, h, _) = recorded_at(&real, 36_000_000 + r.time_us - t0);
         worst_m = worst_m.max(((r.easting - e).powi(2) + (r.northing - n).powi(2)).sqrt());
         let dh = (r.heading - h + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
         worst_deg = worst_deg.max(dh.abs().to_degrees());
@@ -352,13 +354,7 @@ fn a_recorded_trajectory_is_retraced_with_its_speed_profile() {
     let rate_rms = (poses
         .rows
         .iter()
-        .map(|r| {
-            let t = 36_000_000 + r.time_us - t0;
-            let i = real.rows.partition_point(|q| q.time_us - real.rows[0].time_us < t).clamp(1, real.rows.len() - 1);
-            let (a, b) = (&real.rows[i - 1], &real.rows[i]);
-            let u = (t - (a.time_us - real.rows[0].time_us)) as f64 / (b.time_us - a.time_us) as f64;
-            (r.angvel.z - (a.angvel.z + (b.angvel.z - a.angvel.z) * u)).powi(2)
-        })
+        .map(|r| (r.angvel.z - recorded_at(&real, 36_000_000 + r.time_us - t0).3).powi(2))
         .sum::<f64>()
         / poses.rows.len() as f64)
         .sqrt();
@@ -388,7 +384,7 @@ fn a_recorded_trajectory_is_retraced_with_its_speed_profile() {
         .rows
         .iter()
         .map(|r| {
-            let (e, n, _) = recorded_at(&real, 36_000_000 + r.time_us - t0);
+            let (e, n, _, _) = recorded_at(&real, 36_000_000 + r.time_us - t0);
             (e, n)
         })
         .collect();

@@ -89,6 +89,17 @@ pub struct PoseTable {
     pub rows: Vec<PoseRecord>,
 }
 
+/// Cubic Hermite basis at `s` ∈ [0, 1]: weights of the start value, start slope·h, end value, end slope·h.
+pub fn hermite_basis(s: f64) -> [f64; 4] {
+    // Written as the callers always had it, so that results stay bit-identical.
+    [
+        2.0 * s.powi(3) - 3.0 * s * s + 1.0,
+        s.powi(3) - 2.0 * s * s + s,
+        -2.0 * s.powi(3) + 3.0 * s * s,
+        s.powi(3) - s * s,
+    ]
+}
+
 impl PoseTable {
     /// Parses the CSV text; rows must be strictly increasing in time.
     pub fn parse(text: &str) -> Result<PoseTable, FormatError> {
@@ -198,12 +209,7 @@ impl PoseTable {
         }
         let h = (b.time_us - a.time_us) as f64 * 1e-6;
         let s = (time_us - a.time_us) as f64 * 1e-6 / h;
-        let (h00, h10, h01, h11) = (
-            2.0 * s.powi(3) - 3.0 * s * s + 1.0,
-            s.powi(3) - 2.0 * s * s + s,
-            -2.0 * s.powi(3) + 3.0 * s * s,
-            s.powi(3) - s * s,
-        );
+        let [h00, h10, h01, h11] = hermite_basis(s);
         let (pa, pb) = (a.pose(), b.pose());
         let position =
             se3::translation(&pa) * h00 + a.vel_enu * (h10 * h) + se3::translation(&pb) * h01 + b.vel_enu * (h11 * h);

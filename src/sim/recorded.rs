@@ -105,12 +105,7 @@ impl RecordedPath {
                 let i = rows.partition_point(|r| r.time_us <= t).clamp(1, rows.len() - 1);
                 let h = secs(i) - secs(i - 1);
                 let u = ((ts - secs(i - 1)) / h).clamp(0.0, 1.0);
-                let (h00, h10, h01, h11) = (
-                    2.0 * u.powi(3) - 3.0 * u * u + 1.0,
-                    u.powi(3) - 2.0 * u * u + u,
-                    -2.0 * u.powi(3) + 3.0 * u * u,
-                    u.powi(3) - u * u,
-                );
+                let [h00, h10, h01, h11] = crate::dataset::poses::hermite_basis(u);
                 at_row(i - 1) * h00 + slope(i - 1) * (h10 * h) + at_row(i) * h01 + slope(i) * (h11 * h)
             })
             .collect();
