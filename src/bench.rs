@@ -48,7 +48,28 @@ pub struct BenchReport {
     /// The fast configuration with the terrain prior and no out-of-plane solve (an extension of the paper: z,
     /// roll, pitch from the map's ground), same frames.
     pub terrain: Option<LocalizationTiming>,
+    /// The worlds the localization section ran on (`--worlds N`), each configuration's RMSE on each; the three
+    /// entries above pool their frames.
+    pub worlds: Vec<WorldAccuracy>,
     pub peak_memory_mb: f64,
+}
+
+/// RMSE of each configuration on one world's frames (radar frame: x, y, z m; roll, pitch, yaw °).
+#[derive(Clone, Debug, Serialize)]
+pub struct WorldAccuracy {
+    /// The simulated repeat drive, e.g. `sim-suburbs-s7-repeat1`.
+    pub name: String,
+    pub frames: usize,
+    pub faithful_rmse: [f64; 6],
+    pub fast_rmse: [f64; 6],
+    pub terrain_rmse: [f64; 6],
+}
+
+/// The worlds `drlisa bench --worlds N` localizes in: the first is the bench's own sequence (suburbs, seed 7);
+/// the others cycle through the routes with the next seeds, so a bigger comparison is not one kind of drive.
+pub fn bench_world(k: usize) -> (Route, u64) {
+    const ROUTES: [Route; 4] = [Route::Suburbs, Route::Industrial, Route::Regional, Route::Farm];
+    (ROUTES[k % 4], 7 + k as u64)
 }
 
 /// Per-frame localization timings of one configuration.
@@ -185,14 +206,32 @@ impl std::fmt::Display for BenchReport {
                 l.rmse[5]
             )?;
         }
-        let ratio = |l: &LocalizationTiming| {
+        let ratios = |a: &[f64; 6], b: &[f64; 6]| {
             let r: Vec<String> = ["x", "y", "z", "roll", "pitch", "yaw"]
                 .iter()
-                .zip(l.rmse.iter().zip(&faithful.rmse))
+                .zip(a.iter().zip(b))
                 .map(|(n, (a, b))| format!("{n} {:.2}", a / b))
                 .collect();
             r.join(", ")
         };
+        let ratio = |l: &LocalizationTiming| ratios(&l.rmse, &faithful.rmse);
+        if self.worlds.len() > 1 {
+            let rmse =
+                |r: &[f64; 6]| format!("{:.3} {:.3} {:.3} m, {:.3} {:.3} {:.3}°", r[0], r[1], r[2], r[3], r[4], r[5]);
+            writeln!(f, "  per world (RMSE x y z, roll pitch yaw; the lines above pool these frames):")?;
+            for w in &self.worlds {
+                writeln!(
+                    f,
+                    "    {} ({} frames): faithful {}; fast {} (ratios {}); terrain {}",
+                    w.name,
+                    w.frames,
+                    rmse(&w.faithful_rmse),
+                    rmse(&w.fast_rmse),
+                    ratios(&w.fast_rmse, &w.faithful_rmse),
+                    rmse(&w.terrain_rmse)
+                )?;
+            }
+        }
         writeln!(f, "  RMSE fast / faithful (same frames): {}", ratio(fast))?;
         writeln!(f, "  fast is {:.2}× faster than faithful (same run, same frames)", speedup)?;
         if let Some(t) = &self.terrain {
@@ -204,7 +243,36 @@ impl std::fmt::Display for BenchReport {
                 faithful.frame_median_s / t.frame_median_s
             )?;
         }
+        for l in [Some(fast), self.terrain.as_ref()].into_iter().flatten() {
+            writeln!(f, "  {}", target_check(l, faithful))?;
+        }
         write!(f, "peak memory {:.0} MB", self.peak_memory_mb)
+    }
+}
+
+/// SPEC §11's speed target with the accuracy condition of issue #9: median frame ≤ 2.3 s, ≥ 10× faster than the
+/// faithful configuration, every RMSE within 10 % of the faithful one's on the same frames. Says which part fails.
+pub fn target_check(l: &LocalizationTiming, faithful: &LocalizationTiming) -> String {
+    // NaN (no frames, or no ground truth) counts as a miss.
+    let exceeds = |a: f64, limit: f64| a.is_nan() || a > limit;
+    let mut misses = Vec::new();
+    if exceeds(l.frame_median_s, 2.3) {
+        misses.push(format!("median {:.2} s > 2.3 s", l.frame_median_s));
+    }
+    let speedup = faithful.frame_median_s / l.frame_median_s;
+    if speedup.is_nan() || speedup < 10.0 {
+        misses.push(format!("{speedup:.1}× < 10×"));
+    }
+    for (n, (a, b)) in ["x", "y", "z", "roll", "pitch", "yaw"].iter().zip(l.rmse.iter().zip(&faithful.rmse)) {
+        if exceeds(*a, 1.1 * b) {
+            misses.push(format!("{n} RMSE {:.2}× faithful's", a / b));
+        }
+    }
+    let what = "target (median ≤ 2.3 s, ≥ 10× faithful, every RMSE ≤ 1.1× faithful's)";
+    if misses.is_empty() {
+        format!("{}: {what} met", l.name)
+    } else {
+        format!("{}: {what} missed: {}", l.name, misses.join(", "))
     }
 }
 
@@ -236,12 +304,9 @@ pub fn peak_memory_mb() -> f64 {
         .map_or(0.0, |kb| kb / 1024.0)
 }
 
-/// Runs every benchmark in a temporary folder.
-/// Runs every section; `localization: false` skips the localization section (most of the run time).
-pub fn run(
-    progress: &dyn Progress,
-    localization: bool,
-) -> Result<BenchReport, Box<dyn std::error::Error + Send + Sync>> {
+/// Runs every benchmark in a temporary folder. `worlds` is how many simulated worlds the localization section
+/// runs in ([`bench_world`]; 0 skips the section, which is most of the run time: ≈ 5 min a world here).
+pub fn run(progress: &dyn Progress, worlds: usize) -> Result<BenchReport, Box<dyn std::error::Error + Send + Sync>> {
     let dir = std::env::temp_dir().join(format!("drlisa-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut cfg = SimConfig { route: Route::Suburbs, seed: 7, frames: 12, repeats: 1, ..SimConfig::default() };
@@ -398,21 +463,52 @@ pub fn run(
     }
     drop(_guard);
 
-    // Localization: the same frames of the repeat drive in both configurations, started at ground truth.
+    // Localization: the same frames of each world's repeat drive in every configuration, started at ground truth.
+    // Frame 2 starts at ground truth; 3..=11 are aligned (the faithful configuration is ≈ 41 s a frame here, so
+    // ≈ 6 min a world; fewer frames make the RMSE comparison a coin toss).
     let (mut faithful, mut fast, mut terrain) = (None, None, None);
-    if localization {
-        progress.update("localization", 4, 5);
-        let repeat = dir.join("par").join(format!("{}-repeat1", cfg.prefix()));
-        let rseq = Sequence::open(&repeat)?;
+    let mut accuracy = Vec::new();
+    if worlds > 0 {
         let weights = crate::model::shipped_model()?;
         let loaded = crate::model::load(&weights, device)?;
-        let map = dir.join("map");
-        // Frame 2 starts at ground truth; 3..=11 are aligned (the faithful configuration is ≈47 s a frame here, so
-        // ≈7 min of the run; fewer frames make the RMSE comparison a coin toss).
-        let (faithful_cfg, fast_cfg) = (faithful_config(), fast_config());
-        faithful = Some(localization_timing("faithful", &rseq, &map, &loaded, faithful_cfg, 2..12, progress)?);
-        fast = Some(localization_timing("fast", &rseq, &map, &loaded, fast_cfg, 2..12, progress)?);
-        terrain = Some(localization_timing("terrain", &rseq, &map, &loaded, terrain_config(), 2..12, progress)?);
+        let configs = [("faithful", faithful_config()), ("fast", fast_config()), ("terrain", terrain_config())];
+        let mut records: [Vec<crate::localize::FrameRecord>; 3] = Default::default();
+        for k in 0..worlds {
+            progress.update(&format!("localization, world {} of {worlds}", k + 1), 4, 5);
+            let (route, seed) = bench_world(k);
+            let wcfg = SimConfig { route, seed, ..cfg.clone() };
+            let (sim_dir, map_dir) = if k == 0 {
+                (dir.join("par"), dir.join("map"))
+            } else {
+                let sim_dir = dir.join(format!("world{k}"));
+                simulate(&wcfg, &sim_dir, &Silent)?;
+                let teach = Sequence::open(&sim_dir.join(format!("{}-teach", wcfg.prefix())))?;
+                let map_dir = dir.join(format!("map{k}"));
+                build_map(&teach, PoseSource::Gt, &MapConfig::default(), &map_dir, &Silent)?;
+                (sim_dir, map_dir)
+            };
+            let name = format!("{}-repeat1", wcfg.prefix());
+            let rseq = Sequence::open(&sim_dir.join(&name))?;
+            let mut rmse = [[0.0; 6]; 3];
+            let mut frames = 0;
+            for (j, (_, c)) in configs.iter().enumerate() {
+                let r = localization_records(&rseq, &map_dir, &loaded, *c, 2..12, progress)?;
+                rmse[j] = rmse_of(&r);
+                frames = r.len();
+                records[j].extend(r);
+            }
+            accuracy.push(WorldAccuracy {
+                name,
+                frames,
+                faithful_rmse: rmse[0],
+                fast_rmse: rmse[1],
+                terrain_rmse: rmse[2],
+            });
+        }
+        let [a, b, c] = records;
+        faithful = Some(LocalizationTiming::of(configs[0].0, &configs[0].1, &a));
+        fast = Some(LocalizationTiming::of(configs[1].0, &configs[1].1, &b));
+        terrain = Some(LocalizationTiming::of(configs[2].0, &configs[2].1, &c));
     }
     progress.update("done", 5, 5);
     let _ = std::fs::remove_dir_all(&dir);
@@ -434,6 +530,7 @@ pub fn run(
         faithful,
         fast,
         terrain,
+        worlds: accuracy,
         peak_memory_mb: peak_memory_mb(),
     })
 }
@@ -484,43 +581,56 @@ fn training_step_s(
     Ok(time_median(3, step))
 }
 
-fn localization_timing(
-    name: &str,
+/// The aligned frames (the first, started at ground truth, left out) of localizing `frames` of `seq`.
+fn localization_records(
     seq: &Sequence,
     map_dir: &std::path::Path,
     loaded: &crate::model::LoadedModel,
     cfg: crate::localize::LocalizeConfig,
     frames: std::ops::Range<usize>,
     progress: &dyn Progress,
-) -> Result<LocalizationTiming, Box<dyn std::error::Error + Send + Sync>> {
+) -> Result<Vec<crate::localize::FrameRecord>, Box<dyn std::error::Error + Send + Sync>> {
     use crate::localize::{FrameStatus, InitialPose, MapContext, localize_sequence};
     let mut maps = MapContext::open(map_dir)?;
     let records = localize_sequence(seq, &mut maps, Some(loaded), cfg, frames, InitialPose::GroundTruth, progress)?;
-    let aligned: Vec<_> = records.iter().filter(|r| r.status != FrameStatus::Initialized).collect();
-    let n = aligned.len().max(1) as f64;
-    let mean = |f: &dyn Fn(&crate::localize::FrameRecord) -> f64| aligned.iter().map(|r| f(r)).sum::<f64>() / n;
-    let mut times: Vec<f64> = aligned.iter().map(|r| r.times.frame_s).collect();
-    times.sort_by(f64::total_cmp);
-    let errors: Vec<[f64; 6]> = aligned.iter().filter_map(|r| r.error).collect();
+    Ok(records.into_iter().filter(|r| r.status != FrameStatus::Initialized).collect())
+}
+
+/// RMS of the radar-frame errors of the frames that have ground truth.
+fn rmse_of(records: &[crate::localize::FrameRecord]) -> [f64; 6] {
+    let errors: Vec<[f64; 6]> = records.iter().filter_map(|r| r.error).collect();
     let m = errors.len().max(1) as f64;
-    Ok(LocalizationTiming {
-        name: name.into(),
-        azimuth_stride: cfg.azimuth_stride,
-        coarse: cfg.coarse,
-        planar_warp: cfg.planar_warp,
-        patch_method: cfg.patch_method,
-        budget: cfg.imfil.budget,
-        frames: aligned.len(),
-        frame_median_s: median(times.clone()),
-        frame_p90_s: times.get(((times.len().max(1) - 1) as f64 * 0.9).round() as usize).copied().unwrap_or(f64::NAN),
-        evaluations_mean: mean(&|r| r.evaluations as f64),
-        warped_evaluations_mean: mean(&|r| r.warped_evaluations as f64),
-        render_s: mean(&|r| r.times.eval.render_s),
-        inference_s: mean(&|r| r.times.eval.inference_s),
-        residual_s: mean(&|r| r.times.eval.residual_s),
-        optimizer_s: mean(&|r| r.times.optimizer_s),
-        rmse: std::array::from_fn(|j| (errors.iter().map(|e| e[j] * e[j]).sum::<f64>() / m).sqrt()),
-    })
+    std::array::from_fn(|j| (errors.iter().map(|e| e[j] * e[j]).sum::<f64>() / m).sqrt())
+}
+
+impl LocalizationTiming {
+    fn of(name: &str, cfg: &crate::localize::LocalizeConfig, aligned: &[crate::localize::FrameRecord]) -> Self {
+        let n = aligned.len().max(1) as f64;
+        let mean = |f: &dyn Fn(&crate::localize::FrameRecord) -> f64| aligned.iter().map(f).sum::<f64>() / n;
+        let mut times: Vec<f64> = aligned.iter().map(|r| r.times.frame_s).collect();
+        times.sort_by(f64::total_cmp);
+        LocalizationTiming {
+            name: name.into(),
+            azimuth_stride: cfg.azimuth_stride,
+            coarse: cfg.coarse,
+            planar_warp: cfg.planar_warp,
+            patch_method: cfg.patch_method,
+            budget: cfg.imfil.budget,
+            frames: aligned.len(),
+            frame_median_s: if times.is_empty() { f64::NAN } else { median(times.clone()) },
+            frame_p90_s: times
+                .get(((times.len().max(1) - 1) as f64 * 0.9).round() as usize)
+                .copied()
+                .unwrap_or(f64::NAN),
+            evaluations_mean: mean(&|r| r.evaluations as f64),
+            warped_evaluations_mean: mean(&|r| r.warped_evaluations as f64),
+            render_s: mean(&|r| r.times.eval.render_s),
+            inference_s: mean(&|r| r.times.eval.inference_s),
+            residual_s: mean(&|r| r.times.eval.residual_s),
+            optimizer_s: mean(&|r| r.times.optimizer_s),
+            rmse: rmse_of(aligned),
+        }
+    }
 }
 
 /// The baseline smoothing: a direct per-output-bin convolution with per-tap reflection (no padding, no
@@ -545,4 +655,47 @@ fn naive_smooth(row: &[f32], kernel: &[f32], width: usize) -> Vec<f32> {
             acc
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn timing(name: &str, median_s: f64, rmse: [f64; 6]) -> LocalizationTiming {
+        LocalizationTiming {
+            name: name.into(),
+            azimuth_stride: 1,
+            coarse: None,
+            planar_warp: None,
+            patch_method: PatchMethod::Raster,
+            budget: 60,
+            frames: 9,
+            frame_median_s: median_s,
+            frame_p90_s: median_s,
+            evaluations_mean: 1.0,
+            warped_evaluations_mean: 0.0,
+            render_s: 0.0,
+            inference_s: 0.0,
+            residual_s: 0.0,
+            optimizer_s: 0.0,
+            rmse,
+        }
+    }
+
+    #[test]
+    fn the_target_check_names_each_part_that_fails() {
+        let faithful = timing("faithful", 40.0, [0.02, 0.02, 0.1, 0.4, 0.4, 0.1]);
+        let met = timing("fast", 1.5, [0.022, 0.01, 0.1, 0.44, 0.3, 0.1]);
+        assert_eq!(
+            target_check(&met, &faithful),
+            "fast: target (median ≤ 2.3 s, ≥ 10× faithful, every RMSE ≤ 1.1× faithful's) met"
+        );
+        let slow = timing("fast", 4.5, [0.03, 0.01, 0.1, 0.4, 0.4, f64::NAN]);
+        let text = target_check(&slow, &faithful);
+        assert!(
+            text.contains("missed: median 4.50 s > 2.3 s, 8.9× < 10×, x RMSE 1.50× faithful's, yaw RMSE NaN×"),
+            "{text}"
+        );
+        assert!(!text.contains("pitch"), "{text}");
+    }
 }

@@ -340,6 +340,10 @@ struct BenchArgs {
     /// Skip the localization section (the faithful and fast configurations; most of the run time).
     #[arg(long)]
     no_localization: bool,
+    /// Localize in this many simulated worlds (suburbs seed 7, then industrial 8, regional 9, farm 10, suburbs
+    /// 11, …): ≈ 5 min each here, most of it the faithful configuration; the RMSE comparison pools their frames.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=32))]
+    worlds: u64,
 }
 
 #[derive(Args, Debug)]
@@ -829,7 +833,8 @@ fn train(args: &TrainArgs) -> Result<()> {
 
 fn bench(args: &BenchArgs) -> Result<()> {
     let bar = Bar::new();
-    let report = drlisa::bench::run(&bar, !args.no_localization).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let report = drlisa::bench::run(&bar, if args.no_localization { 0 } else { args.worlds as usize })
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     bar.0.finish_and_clear();
     println!("{report}");
     if let Some(path) = &args.json {
