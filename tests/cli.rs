@@ -78,7 +78,7 @@ fn every_command_has_help_with_defaults() {
         ("train", vec!["--preset", "default: fast", "--epochs", "default: 50", "--loss", "--no-skip", "--no-filter"]),
         ("localize", vec!["--map", "--model", "--frames", "--method", "rltr"]),
         ("eval", vec!["--pred", "--gt", "--ref"]),
-        ("bench", vec!["--json"]),
+        ("bench", vec!["--json", "--worlds", "default: 1"]),
         ("info", vec!["--seq"]),
         ("export", vec!["--figure", "polar", "waveform", "--out"]),
     ] {
