@@ -2,6 +2,7 @@
 //! baseline measured in the same run (these machines are noisy) and the ratio between them.
 
 use crate::dataset::Sequence;
+use crate::localize::slices::AXIS_NAMES;
 use crate::map::{MapConfig, PoseSource, build_map};
 use crate::mesh::Tracer;
 use crate::patch::{PatchConfig, PatchMethod, PatchRenderer};
@@ -207,11 +208,8 @@ impl std::fmt::Display for BenchReport {
             )?;
         }
         let ratios = |a: &[f64; 6], b: &[f64; 6]| {
-            let r: Vec<String> = ["x", "y", "z", "roll", "pitch", "yaw"]
-                .iter()
-                .zip(a.iter().zip(b))
-                .map(|(n, (a, b))| format!("{n} {:.2}", a / b))
-                .collect();
+            let r: Vec<String> =
+                AXIS_NAMES.iter().zip(a.iter().zip(b)).map(|(n, (a, b))| format!("{n} {:.2}", a / b)).collect();
             r.join(", ")
         };
         let ratio = |l: &LocalizationTiming| ratios(&l.rmse, &faithful.rmse);
@@ -263,7 +261,7 @@ pub fn target_check(l: &LocalizationTiming, faithful: &LocalizationTiming) -> St
     if speedup.is_nan() || speedup < 10.0 {
         misses.push(format!("{speedup:.1}× < 10×"));
     }
-    for (n, (a, b)) in ["x", "y", "z", "roll", "pitch", "yaw"].iter().zip(l.rmse.iter().zip(&faithful.rmse)) {
+    for (n, (a, b)) in AXIS_NAMES.iter().zip(l.rmse.iter().zip(&faithful.rmse)) {
         if exceeds(*a, 1.1 * b) {
             misses.push(format!("{n} RMSE {:.2}× faithful's", a / b));
         }
@@ -465,7 +463,7 @@ pub fn run(progress: &dyn Progress, worlds: usize) -> Result<BenchReport, Box<dy
 
     // Localization: the same frames of each world's repeat drive in every configuration, started at ground truth.
     // Frame 2 starts at ground truth; 3..=11 are aligned (the faithful configuration is ≈ 41 s a frame here, so
-    // ≈ 6 min a world; fewer frames make the RMSE comparison a coin toss).
+    // ≈ 5–6 min a world; fewer frames make the RMSE comparison a coin toss).
     let (mut faithful, mut fast, mut terrain) = (None, None, None);
     let mut accuracy = Vec::new();
     if worlds > 0 {
@@ -596,11 +594,10 @@ fn localization_records(
     Ok(records.into_iter().filter(|r| r.status != FrameStatus::Initialized).collect())
 }
 
-/// RMS of the radar-frame errors of the frames that have ground truth.
+/// RMS of the radar-frame errors of the frames that have ground truth (NaN without any).
 fn rmse_of(records: &[crate::localize::FrameRecord]) -> [f64; 6] {
     let errors: Vec<[f64; 6]> = records.iter().filter_map(|r| r.error).collect();
-    let m = errors.len().max(1) as f64;
-    std::array::from_fn(|j| (errors.iter().map(|e| e[j] * e[j]).sum::<f64>() / m).sqrt())
+    crate::localize::tracker::rms(&errors).unwrap_or([f64::NAN; 6])
 }
 
 impl LocalizationTiming {
@@ -618,10 +615,7 @@ impl LocalizationTiming {
             budget: cfg.imfil.budget,
             frames: aligned.len(),
             frame_median_s: if times.is_empty() { f64::NAN } else { median(times.clone()) },
-            frame_p90_s: times
-                .get(((times.len().max(1) - 1) as f64 * 0.9).round() as usize)
-                .copied()
-                .unwrap_or(f64::NAN),
+            frame_p90_s: crate::localize::tracker::percentile(&times, 0.9),
             evaluations_mean: mean(&|r| r.evaluations as f64),
             warped_evaluations_mean: mean(&|r| r.warped_evaluations as f64),
             render_s: mean(&|r| r.times.eval.render_s),

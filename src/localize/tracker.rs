@@ -1437,14 +1437,16 @@ pub struct Summary {
     pub terrain_frames: Option<usize>,
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
+/// The `q` quantile of sorted values (nearest rank); NaN for none.
+pub(crate) fn percentile(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
     }
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
-fn rms(errors: &[[f64; 6]]) -> Option<[f64; 6]> {
+/// Per-axis RMS of 6-DoF errors; None for none.
+pub(crate) fn rms(errors: &[[f64; 6]]) -> Option<[f64; 6]> {
     (!errors.is_empty()).then(|| {
         std::array::from_fn(|j| (errors.iter().map(|e| e[j] * e[j]).sum::<f64>() / errors.len() as f64).sqrt())
     })
