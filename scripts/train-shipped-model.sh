@@ -16,7 +16,10 @@
 #          first 8; 4, 3, 2 for beam, beam9, occ)
 #   OUT    weights file of the stage asked for (defaults above)
 #   EXTRA  more `drlisa train` flags for that stage, e.g. EXTRA="--loss mse" or EXTRA="--no-skip" for the
-#          ablations (MODEL=sim4)
+#          ablations of the paper's model (MODEL=sim4)
+#   ABLATE mse | no-skip: train the whole lineage up to MODEL with that ablation in every stage (`--loss mse`
+#          instead of each stage's loss, or `--no-skip`), into $WORK/ablate-$ABLATE/ (the same file names; sim4
+#          there is 8 epochs, the shipped one's best-of); e.g. ABLATE=mse MODEL=occ for the default model's ablation
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/env.sh
@@ -51,11 +54,29 @@ for pair in suburbs:105 industrial:106 regional:107 farm:108 farm:109; do
 done
 nine_seqs=("${seqs[@]}") nine_maps=("${maps[@]}")
 
-# stage NAME EPOCHS OUT WORLDS(four|nine) FLAGS...: one `drlisa train` run.
+ablate="${ABLATE:-}"
+case "$ablate" in
+    "" | mse | no-skip) ;;
+    *) echo "ABLATE must be mse or no-skip, not $ablate" >&2; exit 2 ;;
+esac
+
+# stage NAME EPOCHS OUT WORLDS(four|nine) FLAGS...: one `drlisa train` run (with the ablation's flags in place of
+# the stage's own loss / skip branch).
 stage() {
     local name=$1 epochs=$2 out=$3 worlds=$4
     shift 4
-    local s m
+    local s m flags=()
+    while [ $# -gt 0 ]; do
+        case "$ablate:$1" in
+            mse:--loss | no-skip:--skip) shift 2 ;;
+            *) flags+=("$1"); shift ;;
+        esac
+    done
+    case "$ablate" in
+        mse) flags+=(--loss mse) ;;
+        no-skip) flags+=(--no-skip) ;;
+    esac
+    set -- "${flags[@]}"
     if [ "$worlds" = four ]; then s=("${four_seqs[@]}") m=("${four_maps[@]}"); else s=("${nine_seqs[@]}") m=("${nine_maps[@]}"); fi
     echo "training $name ($epochs epochs) into $out" >&2
     "$bin" train --seq "${s[@]}" --map "${m[@]}" --out "$out" --preset fast --epochs "$epochs" \
@@ -64,10 +85,18 @@ stage() {
 model="${MODEL:-occ}"
 sim4=assets/models/fast-sim4.safetensors beam="$work/fast-beam.safetensors" beam9="$work/fast-beam9.safetensors"
 occ=assets/models/fast-beam-occ.safetensors
+if [ -n "$ablate" ]; then
+    dir="$work/ablate-$ablate"
+    mkdir -p "$dir"
+    sim4="$dir/fast-sim4.safetensors" beam="$dir/fast-beam.safetensors" beam9="$dir/fast-beam9.safetensors"
+    occ="$dir/fast-beam-occ.safetensors"
+fi
 # Stages before the one asked for, where $WORK does not hold them yet.
 case "$model" in
-    sim4 | beam) ;;
+    sim4) ;;
+    beam) [ -z "$ablate" ] || [ -f "$sim4" ] || stage sim4 8 "$sim4" four ;;
     beam9 | occ)
+        [ -z "$ablate" ] || [ -f "$sim4" ] || stage sim4 8 "$sim4" four
         [ -f "$beam" ] || stage beam 4 "$beam" four --skip beam --init "$sim4"
         if [ "$model" = occ ] && [ ! -f "$beam9" ]; then stage beam9 3 "$beam9" nine --skip beam --init "$beam"; fi
         ;;

@@ -68,6 +68,11 @@ struct BasinArgs {
     /// Also write the reports (every frame's minima) as JSON to this file.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Also sweep with the simulator as the forward model (simulated sequences only): the scan re-rendered at
+    /// each swept pose, the mean of N speckle draws. What the scan itself says about each DoF, the bound for any
+    /// model.
+    #[arg(long, value_name = "N", num_args = 0..=1, default_missing_value = "8")]
+    oracle: Option<usize>,
 }
 
 #[derive(Args, Debug)]
@@ -868,6 +873,17 @@ fn basin(args: &BasinArgs) -> Result<()> {
         let name = path.file_stem().map_or("model".into(), |s| s.to_string_lossy().to_string());
         let bar = Bar::new();
         let r = cost_basins(&seq, &mut maps, &loaded, &name, &frames, &cfg, &basin, &bar)?;
+        bar.0.finish_and_clear();
+        reports.push(r);
+    }
+    if let Some(draws) = args.oracle {
+        let oracle = drlisa::sim::oracle::Oracle::open(&args.seq)
+            .with_context(|| format!("--oracle needs a simulated sequence ({})", args.seq.display()))?;
+        // The first model's preprocessing (normalization, output bins); its network is not used.
+        let loaded = drlisa::model::load(&models[0], drlisa::runtime::device())?;
+        let bar = Bar::new();
+        let basin = BasinConfig { oracle_draws: draws.max(1), ..basin };
+        let r = drlisa::localize::basin::oracle_basins(&seq, &oracle, &loaded, &frames, &cfg, &basin, &bar)?;
         bar.0.finish_and_clear();
         reports.push(r);
     }

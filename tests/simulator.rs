@@ -414,3 +414,65 @@ fn a_recorded_trajectory_is_retraced_with_its_speed_profile() {
     let e = simulate(&bad, missing.path(), &Silent).unwrap_err().to_string();
     assert!(e.contains("nan.csv") && e.contains("line 3") && e.contains("NaN"), "{e}");
 }
+
+/// The lag (bins) that best aligns `b`'s rows with `a`'s over rows `rows`, within ±`max` bins.
+fn best_lag(a: &[f32], b: &[f32], bins: usize, rows: impl Iterator<Item = usize> + Clone, max: i64) -> i64 {
+    // Square roots: strong returns matter, the empty bins add nothing.
+    let ln = |p: f32| (p as f64).sqrt();
+    (-max..=max)
+        .max_by(|&l1, &l2| {
+            let score = |l: i64| {
+                let mut s = 0.0;
+                for i in rows.clone() {
+                    for j in 0..bins as i64 {
+                        let jb = j + l;
+                        if (0..bins as i64).contains(&jb) {
+                            s += ln(a[i * bins + j as usize]) * ln(b[i * bins + jb as usize]);
+                        }
+                    }
+                }
+                s
+            };
+            score(l1).total_cmp(&score(l2))
+        })
+        .unwrap()
+}
+
+#[test]
+fn the_oracle_re_renders_recorded_scans_and_moves_them_with_the_pose() {
+    use drlisa::sim::oracle::Oracle;
+    let dir = tempfile::tempdir().unwrap();
+    let out = simulate(&small(Route::Suburbs, 9), dir.path(), &Silent).unwrap();
+    let seq_dir = &out.repeats[0];
+    let seq = Sequence::open(seq_dir).unwrap();
+    let oracle = Oracle::open(seq_dir).unwrap();
+    let zero = [0.0; 6];
+    for k in 0..seq.radar.len() {
+        assert_eq!(oracle.stamp(k), seq.radar[k].timestamp_us);
+        assert!(oracle.scan(k, &zero).power == seq.radar_scan(k).unwrap().power, "frame {k} differs");
+    }
+    // ε = +0.5 m in x moves map points 0.5 m ahead in the radar frame: ranges grow ahead and shrink behind.
+    let (at, moved) = (oracle.render(1, &zero), oracle.render(1, &[0.5, 0.0, 0.0, 0.0, 0.0, 0.0]));
+    let bins = at.png.bins;
+    let shift = 0.5 / 0.04381;
+    let ahead = (0..400).filter(|i| !(12..388).contains(i));
+    let behind = 188..212;
+    let (la, lb) =
+        (best_lag(&at.clean, &moved.clean, bins, ahead, 20), best_lag(&at.clean, &moved.clean, bins, behind, 20));
+    // Within 3 bins: surfaces that run along x (curbs, the road's edges) keep their ranges and pull the lag
+    // towards 0 (10 and −9 bins here).
+    assert!((la as f64 - shift).abs() <= 3.0, "ahead: lag {la} bins, expected ≈ {shift:.1}");
+    assert!((lb as f64 + shift).abs() <= 3.0, "behind: lag {lb} bins, expected ≈ −{shift:.1}");
+    // Fresh speckle draws differ from each other and from the recording.
+    let draws = oracle.draws(1, &zero, 2);
+    let recorded = seq.radar_scan(1).unwrap();
+    assert!(draws[0].power != draws[1].power && draws[0].power != recorded.power);
+    assert_eq!(draws[0].timestamps_us, recorded.timestamps_us);
+    // Not a simulated drive, or one the configuration does not name: clear errors.
+    let err = Oracle::open(dir.path()).err().unwrap().to_string();
+    assert!(err.contains("sim.json"), "{err}");
+    let renamed = dir.path().join("renamed");
+    std::fs::rename(seq_dir, &renamed).unwrap();
+    let err = Oracle::open(&renamed).err().unwrap().to_string();
+    assert!(err.contains("no drive named `renamed`"), "{err}");
+}

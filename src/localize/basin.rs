@@ -21,11 +21,19 @@ pub struct BasinConfig {
     pub steps: usize,
     pub tolerance_m: f64,
     pub tolerance_deg: f64,
+    /// Speckle draws the oracle's prediction averages ([`oracle_basins`]). Default 8.
+    pub oracle_draws: usize,
 }
 
 impl Default for BasinConfig {
     fn default() -> Self {
-        BasinConfig { half: [1.0, 1.0, 0.5, 2.0, 2.0, 2.0], steps: 21, tolerance_m: 0.1, tolerance_deg: 0.2 }
+        BasinConfig {
+            half: [1.0, 1.0, 0.5, 2.0, 2.0, 2.0],
+            steps: 21,
+            tolerance_m: 0.1,
+            tolerance_deg: 0.2,
+            oracle_draws: 8,
+        }
     }
 }
 
@@ -166,4 +174,92 @@ pub fn cost_basins(
         )));
     }
     Ok(BasinReport::from_frames(name.to_string(), *basin, out))
+}
+
+/// The same sweeps with the simulator as the forward model ([`crate::sim::oracle`]): J_radar between the
+/// recorded scan and the mean of `draws` re-renderings at each swept pose (fresh speckle each), all prepared as
+/// the localizer prepares a scan (with `loaded`'s normalization; `loaded`'s network is not used). Frame by frame it says whether
+/// the scan itself puts its minimum at ground truth. Checks first that the oracle re-renders the recorded scan
+/// byte for byte, so that it is the world the sequence was recorded in.
+pub fn oracle_basins(
+    seq: &Sequence,
+    oracle: &crate::sim::oracle::Oracle,
+    loaded: &LoadedModel,
+    frames: &[usize],
+    config: &LocalizeConfig,
+    basin: &BasinConfig,
+    progress: &dyn Progress,
+) -> Result<BasinReport, LocalizeError> {
+    let draws = basin.oracle_draws.max(1);
+    let tracker = Tracker::new(seq, Some(loaded), *config)?;
+    let half = basin.half_si();
+    let steps = basin.steps.max(2) | 1;
+    let mut out = Vec::new();
+    for (n, &k) in frames.iter().enumerate() {
+        if k >= seq.radar.len() || k >= oracle.frames() {
+            return Err(LocalizeError::Config(format!(
+                "frame {k} is beyond the sequence's {} frames",
+                seq.radar.len().min(oracle.frames())
+            )));
+        }
+        if oracle.stamp(k) != seq.radar[k].timestamp_us {
+            return Err(LocalizeError::Input {
+                path: seq.root.clone(),
+                problem: format!(
+                    "frame {k} is stamped {}, the simulation's configuration says {}",
+                    seq.radar[k].timestamp_us,
+                    oracle.stamp(k)
+                ),
+            });
+        }
+        let recorded = seq.radar_scan(k)?;
+        if n == 0 && oracle.scan(k, &[0.0; 6]).power != recorded.power {
+            return Err(LocalizeError::Input {
+                path: seq.root.clone(),
+                problem: format!(
+                    "the simulator no longer renders frame {k} as recorded (the generator changed since the \
+                     sequence was written); simulate it again for an oracle"
+                ),
+            });
+        }
+        let (_, measured) = tracker.prepare_scan(k, &recorded)?;
+        let used = super::cost::strided_azimuths(measured.azimuths(), config.azimuth_stride);
+        let n_r = measured.n_r;
+        let part = FramePart { inner: progress, frame: k, index: n as u64, of: frames.len() as u64 };
+        let mut argmin = [0.0; 6];
+        for (j, a) in argmin.iter_mut().enumerate() {
+            let offs = offsets(half[j], steps);
+            let mut best = (f64::INFINITY, 0.0);
+            for (s, &o) in offs.iter().enumerate() {
+                if part.cancelled() {
+                    return Err(crate::progress::Cancelled.into());
+                }
+                let mut eps = [0.0; 6];
+                eps[j] = o;
+                // The prediction: the mean prepared waveform over fresh speckle draws at ε.
+                let mut pred = vec![0f32; measured.waveforms.len()];
+                for png in oracle.draws(k, &eps, draws) {
+                    let (_, m) = tracker.prepare_scan(k, &png)?;
+                    pred.iter_mut().zip(&m.waveforms).for_each(|(p, w)| *p += w / draws as f32);
+                }
+                let j_radar: f64 = used
+                    .iter()
+                    .map(|&i| {
+                        let (m, p) = (measured.row(i), &pred[i * n_r..(i + 1) * n_r]);
+                        0.5 * m.iter().zip(p).map(|(a, b)| ((a - b) * (a - b)) as f64).sum::<f64>()
+                    })
+                    .sum();
+                if j_radar < best.0 {
+                    best = (j_radar, o);
+                }
+                part.update(&format!("oracle sweep {}", AXIS_NAMES[j]), (j * steps + s + 1) as u64, 6 * steps as u64);
+            }
+            *a = best.1;
+        }
+        out.push(BasinFrame { frame: k, argmin });
+    }
+    if out.is_empty() {
+        return Err(LocalizeError::Config(format!("{}: no frames asked for", seq.root.display())));
+    }
+    Ok(BasinReport::from_frames("oracle (simulator)".into(), *basin, out))
 }

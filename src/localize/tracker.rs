@@ -894,7 +894,16 @@ impl<'a> Tracker<'a> {
     /// Reads and prepares frame k's scan (range offset, Doppler from the odometry velocity, filter, ΔTᵢ).
     pub fn measured_scan(&self, k: usize) -> Result<(PolarScan, MeasuredScan), LocalizeError> {
         let png = self.seq.radar_scan(k)?;
-        let polar = PolarScan::from_png(&png, resolution_for_stamp(self.seq.radar[k].timestamp_us));
+        self.prepare_scan(k, &png)
+    }
+
+    /// Frame `k`'s scan from `png` instead of its file (an oracle's rendering), prepared as the file's would be.
+    pub fn prepare_scan(
+        &self,
+        k: usize,
+        png: &crate::dataset::RadarPng,
+    ) -> Result<(PolarScan, MeasuredScan), LocalizeError> {
+        let polar = PolarScan::from_png(png, resolution_for_stamp(self.seq.radar[k].timestamp_us));
         let vel = self.odometry.rows[self.odometry_index(k)?].body_velocity();
         let base = match self.model {
             Some(m) => m.sidecar.filter,

@@ -12,6 +12,7 @@ pub mod demo;
 pub mod drive;
 pub mod lidar;
 pub mod odometry;
+pub mod oracle;
 pub mod radar;
 pub mod recorded;
 pub mod rng;
@@ -176,12 +177,20 @@ impl radar::RadarMotion for Motion<'_> {
     }
 }
 
-/// Generates the world and every sequence of `cfg` under `out`.
-pub fn simulate(cfg: &SimConfig, out: &Path, progress: &dyn Progress) -> Result<SimOutput, SimError> {
+/// The world and its drives, everything a simulation's sensors look at; regenerated the same from the same
+/// configuration (the oracle relies on it).
+struct Plan {
+    /// The configuration, with a recorded drive's ENU origin.
+    cfg: SimConfig,
+    world: World,
+    setups: Vec<DriveSetup>,
+    recorded_distance_m: Option<f64>,
+}
+
+fn plan(cfg: &SimConfig) -> Result<Plan, SimError> {
     cfg.validate()?;
     let scan_us = cfg.radar.scan_period_us();
     let duration_s = (cfg.frames as i64 * scan_us) as f64 * 1e-6 + 0.5;
-    progress.update("generating world", 0, 1);
     let recorded = match &cfg.trajectory {
         None => None,
         Some(src) => {
@@ -212,10 +221,7 @@ pub fn simulate(cfg: &SimConfig, out: &Path, progress: &dyn Progress) -> Result<
     if let Some(path) = &recorded {
         cfg.enu_origin = path.enu_origin;
     }
-    let cfg = &cfg;
-    let rig = Rig::default();
     let prefix = cfg.prefix();
-    let world_dir = out.join(format!("{prefix}-world"));
 
     // The drives: teach sees every changeable object where it was placed; each repeat removes and moves some,
     // drives another lateral offset and meets traffic.
@@ -267,6 +273,17 @@ pub fn simulate(cfg: &SimConfig, out: &Path, progress: &dyn Progress) -> Result<
             t0_us: t0,
         });
     }
+    Ok(Plan { recorded_distance_m: recorded.map(|p| p.distance_m), cfg, world, setups })
+}
+
+/// Generates the world and every sequence of `cfg` under `out`.
+pub fn simulate(cfg: &SimConfig, out: &Path, progress: &dyn Progress) -> Result<SimOutput, SimError> {
+    progress.update("generating world", 0, 1);
+    let Plan { cfg, world, setups, recorded_distance_m } = plan(cfg)?;
+    let cfg = &cfg;
+    let rig = Rig::default();
+    let scan_us = cfg.radar.scan_period_us();
+    let world_dir = out.join(format!("{}-world", cfg.prefix()));
 
     // Ground-truth meshes.
     world.static_mesh.mesh.save_obj(&world_dir.join("static.obj"))?;
@@ -290,7 +307,37 @@ pub fn simulate(cfg: &SimConfig, out: &Path, progress: &dyn Progress) -> Result<
     }
     progress.update("done", total, total);
     let teach = paths.remove(0);
-    Ok(SimOutput { world_dir, teach, repeats: paths, recorded_distance_m: recorded.map(|p| p.distance_m) })
+    Ok(SimOutput { world_dir, teach, repeats: paths, recorded_distance_m })
+}
+
+/// The stamp of drive `s`'s scan `k` (its file name): the time of its middle azimuth.
+fn scan_stamp(cfg: &SimConfig, s: &DriveSetup, k: usize) -> i64 {
+    let mid_index = (cfg.radar.azimuths / 2).saturating_sub(1) as i64;
+    s.t0_us + k as i64 * cfg.radar.scan_period_us() + mid_index * cfg.radar.azimuth_period_us()
+}
+
+/// Drive `s`'s radar scan `k` as `radar` sees it from `motion`: the static scene and the traffic of mid-scan,
+/// with the drive's random streams (the same scan for the same inputs).
+fn radar_scan(
+    cfg: &SimConfig,
+    radar: &radar::RadarConfig,
+    world: &World,
+    s: &DriveSetup,
+    static_scene: &Scene,
+    motion: &dyn radar::RadarMotion,
+    k: usize,
+) -> radar::SimulatedScan {
+    let scan_us = cfg.radar.scan_period_us();
+    let t_start = s.t0_us + k as i64 * scan_us;
+    let traffic_scene = s.traffic.as_ref().map(|tr| {
+        let (mesh, vel) = tr.at(world, t_start + scan_us / 2);
+        Scene::default().with(&mesh, vel)
+    });
+    let mut scenes = vec![static_scene];
+    if let Some(t) = &traffic_scene {
+        scenes.push(t);
+    }
+    radar::simulate_scan(radar, &scenes, motion, t_start, k as u64, cfg.seed ^ s.t0_us as u64)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -315,8 +362,6 @@ fn write_drive(
         let vel_enu = se3::rotation(&t_local_sensor) * v;
         PoseRecord::from_pose(t_us, &(t_enu_local * t_local_sensor), vel_enu, w)
     };
-    let scan_us = cfg.radar.scan_period_us();
-    let mid_index = (cfg.radar.azimuths / 2).saturating_sub(1) as i64;
     let mut radar_rows = Vec::new();
     let mut odo_times = Vec::new();
     let mut odo_poses = Vec::new();
@@ -325,17 +370,8 @@ fn write_drive(
         if progress.cancelled() {
             return Err(Cancelled.into());
         }
-        let t_start = s.t0_us + k as i64 * scan_us;
-        let traffic_scene = s.traffic.as_ref().map(|tr| {
-            let (mesh, vel) = tr.at(world, t_start + scan_us / 2);
-            Scene::default().with(&mesh, vel)
-        });
-        let mut scenes = vec![&static_scene];
-        if let Some(t) = &traffic_scene {
-            scenes.push(t);
-        }
-        let scan = radar::simulate_scan(&cfg.radar, &scenes, &motion, t_start, k as u64, cfg.seed ^ s.t0_us as u64);
-        let stamp = t_start + mid_index * cfg.radar.azimuth_period_us();
+        let scan = radar_scan(cfg, &cfg.radar, world, s, &static_scene, &motion, k);
+        let stamp = scan_stamp(cfg, s, k);
         scan.png.write(&dir.join("radar").join(format!("{stamp}.png")))?;
         radar_rows.push(record(stamp, &t_vehicle_radar));
         odo_times.push(stamp);

@@ -149,6 +149,8 @@ pub struct SimulatedScan {
     pub png: RadarPng,
     /// Noise- and speckle-free received power per `[azimuth][bin]` (linear), for tests and truth.
     pub clean: Vec<f32>,
+    /// `clean` with the azimuth sidelobes: the power arriving at the receiver, before speckle and noise.
+    pub total: Vec<f32>,
     /// Per-azimuth pose `T_local_radar` used.
     pub poses: Vec<DMat4>,
 }
@@ -281,8 +283,19 @@ pub fn simulate_scan(
         }
     }
 
-    // Speckle, noise and quantization, per row with its own stream.
-    let mut power = vec![0u8; n * bins];
+    let power = receive(cfg, &total, bins, seed, scan_index);
+    SimulatedScan {
+        png: RadarPng { timestamps_us: timestamps, encoders, chirp, power, bins },
+        clean: clean.into_iter().map(|p| p as f32).collect(),
+        total: total.into_iter().map(|p| p as f32).collect(),
+        poses,
+    }
+}
+
+/// What the receiver records of the power arriving at it (`[azimuth][bin]`, linear): speckle, the noise floor
+/// and quantization, per row with its own stream of (`seed`, `scan_index`).
+pub fn receive(cfg: &RadarConfig, total: &[f64], bins: usize, seed: u64, scan_index: u64) -> Vec<u8> {
+    let mut power = vec![0u8; total.len()];
     power.par_chunks_mut(bins).enumerate().for_each(|(i, out)| {
         let mut rng = Rng::derive(seed ^ 0x5BEC_C1E5, scan_index, i as u64);
         for (j, o) in out.iter_mut().enumerate() {
@@ -292,9 +305,5 @@ pub fn simulate_scan(
             *o = cfg.byte(p);
         }
     });
-    SimulatedScan {
-        png: RadarPng { timestamps_us: timestamps, encoders, chirp, power, bins },
-        clean: clean.into_iter().map(|p| p as f32).collect(),
-        poses,
-    }
+    power
 }

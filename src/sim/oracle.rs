@@ -1,0 +1,128 @@
+//! The simulator as a perfect forward model. For a simulated drive it re-renders scan k with the radar's whole
+//! trajectory moved by a pose perturbation ε, from the same world, traffic and random streams that made the
+//! recorded scan, with or without its speckle and noise. Its cost basins (`drlisa basin --oracle`) say how much a
+//! scan itself tells about each DoF: a bound no learned model can beat.
+
+use super::radar::RadarMotion;
+use super::scene::Scene;
+use super::{DriveSetup, Motion, SimConfig, SimError, World, plan};
+use crate::dataset::RadarPng;
+use crate::se3::{self, Vec6};
+use glam::{DMat4, DVec3};
+use std::path::{Path, PathBuf};
+
+/// One simulated drive, regenerated from its `sim.json`.
+pub struct Oracle {
+    cfg: SimConfig,
+    world: World,
+    setup: DriveSetup,
+    static_scene: Scene,
+    t_vehicle_radar: DMat4,
+    /// The sequence folder it was opened from.
+    pub root: PathBuf,
+}
+
+/// The drive's motion with a constant correction applied on the left (`C·T_local_radar(t)`).
+struct Moved<'a> {
+    base: Motion<'a>,
+    c: DMat4,
+}
+
+impl RadarMotion for Moved<'_> {
+    fn pose(&self, t_us: i64) -> DMat4 {
+        self.c * self.base.pose(t_us)
+    }
+    fn velocity(&self, t_us: i64) -> DVec3 {
+        // A radar-frame velocity: the rigid correction leaves it as it is.
+        self.base.velocity(t_us)
+    }
+}
+
+impl Oracle {
+    /// The drive of sequence folder `seq` (a simulated one: its `sim.json` names the configuration and the
+    /// drive is the one named like the folder).
+    pub fn open(seq: &Path) -> Result<Oracle, SimError> {
+        let path = seq.join("sim.json");
+        let text = std::fs::read_to_string(&path).map_err(|source| SimError::Io { path: path.clone(), source })?;
+        let json: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| SimError::Config(format!("{}: not JSON ({e})", path.display())))?;
+        let cfg: SimConfig = json
+            .get("config")
+            .cloned()
+            .ok_or_else(|| {
+                SimError::Config(format!("{}: no `config` (not written by drlisa simulate)", path.display()))
+            })
+            .and_then(|c| {
+                serde_json::from_value(c)
+                    .map_err(|e| SimError::Config(format!("{}: bad `config` ({e})", path.display())))
+            })?;
+        let name = seq.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+        let plan = plan(&cfg)?;
+        let Some(setup) = plan.setups.into_iter().find(|s| s.name == name) else {
+            return Err(SimError::Config(format!(
+                "{}: the configuration has no drive named `{name}` (was the folder renamed?)",
+                path.display()
+            )));
+        };
+        let static_scene = Scene::default().with(&setup.mesh, Vec::new());
+        Ok(Oracle {
+            t_vehicle_radar: super::Rig::default().t_vehicle_radar(),
+            cfg: plan.cfg,
+            world: plan.world,
+            setup,
+            static_scene,
+            root: seq.to_path_buf(),
+        })
+    }
+
+    /// Radar frames of the drive.
+    pub fn frames(&self) -> usize {
+        self.cfg.frames
+    }
+
+    /// The stamp of scan `k` (its file name).
+    pub fn stamp(&self, k: usize) -> i64 {
+        super::scan_stamp(&self.cfg, &self.setup, k)
+    }
+
+    /// Scan `k` rendered with `T_radar←world` perturbed on the left by ε at the scan's reference (file) time, the
+    /// localizer's convention (`exp(ε^)·T_rm`), every azimuth's pose moved with it, and received with the
+    /// recorded scan's speckle stream: at ε = 0 it is the recorded scan byte for byte.
+    pub fn scan(&self, k: usize, eps: &Vec6) -> RadarPng {
+        self.render(k, eps).png
+    }
+
+    /// Scan `k` at ε received `draws` times, each with its own speckle stream (none of them the recorded one):
+    /// samples of what the radar could have recorded there, whose mean after preprocessing is the best
+    /// prediction of the recorded scan in the least-squares sense.
+    pub fn draws(&self, k: usize, eps: &Vec6, draws: usize) -> Vec<RadarPng> {
+        let scan = self.render(k, eps);
+        let total: Vec<f64> = scan.total.iter().map(|&p| p as f64).collect();
+        let seed = self.cfg.seed ^ self.setup.t0_us as u64;
+        (1..=draws as u64)
+            .map(|d| RadarPng {
+                power: super::radar::receive(
+                    &self.cfg.radar,
+                    &total,
+                    scan.png.bins,
+                    seed ^ d.wrapping_mul(DRAW_SALT),
+                    k as u64,
+                ),
+                ..scan.png.clone()
+            })
+            .collect()
+    }
+
+    /// [`Oracle::scan`] with what produced it (the clean power, the per-azimuth poses).
+    pub fn render(&self, k: usize, eps: &Vec6) -> super::radar::SimulatedScan {
+        let base = Motion { world: &self.world, drive: &self.setup.drive, t_vehicle_radar: self.t_vehicle_radar };
+        let t_ref = base.pose(self.stamp(k));
+        // T_local←radar' = T_local←radar · exp(−ε): the same as C·T_local←radar with C = T·exp(−ε)·T⁻¹.
+        let c = t_ref * se3::se3_exp(&eps.map(|v| -v)) * t_ref.inverse();
+        let moved = Moved { base, c };
+        super::radar_scan(&self.cfg, &self.cfg.radar, &self.world, &self.setup, &self.static_scene, &moved, k)
+    }
+}
+
+/// Spreads the draw number over the seed's bits.
+const DRAW_SALT: u64 = 0x9E37_79B9_7F4A_7C15;
