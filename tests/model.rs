@@ -294,3 +294,28 @@ fn shipped_models_beat_the_baselines_on_an_unseen_world() {
         }
     }
 }
+
+#[test]
+fn the_simulator_as_forward_model_has_its_minimum_at_the_truth() {
+    use drlisa::localize::basin::{BasinConfig, BasinReport, oracle_basins};
+    use drlisa::progress::Silent;
+    use drlisa::sim::{Route, SimConfig, oracle::Oracle, simulate};
+    // A radar-only drive: the oracle needs no map, the model only for its preprocessing.
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = SimConfig { route: Route::Suburbs, seed: 78, frames: 3, repeats: 0, ..SimConfig::default() };
+    sim.radar.bins = 2900;
+    sim.lidar.rate_hz = 1.0;
+    sim.lidar.columns = 64;
+    let out = simulate(&sim, dir.path(), &Silent).unwrap();
+    let seq = drlisa::Sequence::open(&out.teach).unwrap();
+    let oracle = Oracle::open(&out.teach).unwrap();
+    let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join(format!("assets/models/{}.safetensors", model::SHIPPED_MODEL));
+    let loaded = model::load(&weights, Device::Cpu).unwrap();
+    let cfg = drlisa::localize::LocalizeConfig { azimuth_stride: 8, ..Default::default() };
+    // 5 samples a sweep (±1, ±0.5 m; ±0.5, ±0.25 m in z; ±2, ±1°): the minimum must be the centre itself.
+    let basin = BasinConfig { steps: 5, tolerance_m: 0.01, tolerance_deg: 0.01, oracle_draws: 4, ..Default::default() };
+    let r = oracle_basins(&seq, &oracle, &loaded, &[1, 2], &cfg, &basin, &Silent).unwrap();
+    print!("{}", BasinReport::table(std::slice::from_ref(&r)));
+    assert_eq!(r.within, [1.0; 6], "{:?}", r.frames);
+}
