@@ -859,6 +859,14 @@ fn basin(args: &BasinArgs) -> Result<()> {
     let range = parse_frames(range)?;
     let frames: Vec<usize> = range.step_by(step.max(1)).collect();
     let seq = drlisa::Sequence::open(&args.seq).with_context(|| format!("opening sequence {}", args.seq.display()))?;
+    // Before the models' sweeps: a sequence the simulator did not write fails now, not after them.
+    let oracle = match args.oracle {
+        Some(_) => Some(
+            drlisa::sim::oracle::Oracle::open(&args.seq)
+                .with_context(|| format!("--oracle needs a simulated sequence ({})", args.seq.display()))?,
+        ),
+        None => None,
+    };
     let mut maps = drlisa::localize::MapContext::open(&args.map)?;
     let models = if args.model.is_empty() {
         vec![drlisa::model::shipped_model().map_err(|e| anyhow::anyhow!(e))?]
@@ -876,14 +884,12 @@ fn basin(args: &BasinArgs) -> Result<()> {
         bar.0.finish_and_clear();
         reports.push(r);
     }
-    if let Some(draws) = args.oracle {
-        let oracle = drlisa::sim::oracle::Oracle::open(&args.seq)
-            .with_context(|| format!("--oracle needs a simulated sequence ({})", args.seq.display()))?;
+    if let (Some(draws), Some(oracle)) = (args.oracle, &oracle) {
         // The first model's preprocessing (normalization, output bins); its network is not used.
         let loaded = drlisa::model::load(&models[0], drlisa::runtime::device())?;
         let bar = Bar::new();
         let basin = BasinConfig { oracle_draws: draws.max(1), ..basin };
-        let r = drlisa::localize::basin::oracle_basins(&seq, &oracle, &loaded, &frames, &cfg, &basin, &bar)?;
+        let r = drlisa::localize::basin::oracle_basins(&seq, oracle, &loaded, &frames, &cfg, &basin, &bar)?;
         bar.0.finish_and_clear();
         reports.push(r);
     }

@@ -67,6 +67,13 @@ fn bad_input_exits_nonzero_naming_the_file() {
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains(&png.display().to_string()) && err.contains("PNG"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
+
+    // The oracle needs a drive the simulator wrote: a recorded one is refused, naming what is missing.
+    let out = drlisa().args(["basin", "--oracle", "--map", "none", "--seq"]).arg(real_boreas()).output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("--oracle needs a simulated sequence") && err.contains("sim.json"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
 }
 
 #[test]
@@ -80,6 +87,7 @@ fn every_command_has_help_with_defaults() {
         ("eval", vec!["--pred", "--gt", "--ref"]),
         ("bench", vec!["--json", "--worlds", "default: 1"]),
         ("info", vec!["--seq"]),
+        ("basin", vec!["--seq", "--map", "--model", "--steps", "default: 21", "--oracle"]),
         ("export", vec!["--figure", "polar", "waveform", "--out"]),
     ] {
         let out = drlisa().args([cmd, "--help"]).output().unwrap();
