@@ -251,24 +251,38 @@ fn view_screenshot_opens_the_real_window_under_xvfb() {
     let runtime = dir.path().join("xdg");
     std::fs::create_dir_all(&runtime).unwrap();
     let shot = dir.path().join("shot.png");
-    let out = std::process::Command::new("xvfb-run")
-        .args(["-a", "-s", "-screen 0 1600x1000x24"])
-        .arg(env!("CARGO_BIN_EXE_drlisa"))
-        .args(["view", "--frame", "3", "--data"])
-        .arg(&w.out.repeats[0])
-        .arg("--map")
-        .arg(&w.map_dir)
-        .arg("--model")
-        .arg(model_path())
-        .arg("--screenshot")
-        .arg(&shot)
-        .env("DRLISA_CACHE", &cache)
-        .env("XDG_RUNTIME_DIR", &runtime)
-        // ≈ 20 s normally; a stalled display fails the test instead of holding CI.
-        .env("DRLISA_SCREENSHOT_TIMEOUT_S", "300")
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let run = || {
+        std::process::Command::new("xvfb-run")
+            .args(["-a", "-s", "-screen 0 1600x1000x24"])
+            .arg(env!("CARGO_BIN_EXE_drlisa"))
+            .args(["view", "--frame", "3", "--data"])
+            .arg(&w.out.repeats[0])
+            .arg("--map")
+            .arg(&w.map_dir)
+            .arg("--model")
+            .arg(model_path())
+            .arg("--screenshot")
+            .arg(&shot)
+            .env("DRLISA_CACHE", &cache)
+            .env("XDG_RUNTIME_DIR", &runtime)
+            // ≈ 10–20 s normally; a stalled display fails the try instead of holding CI.
+            .env("DRLISA_SCREENSHOT_TIMEOUT_S", "150")
+            .output()
+            .unwrap()
+    };
+    // Beside the other viewer tests the window has once in a while made no screenshot at all (session 13: 300 s
+    // in `make test`, the same run alone 9 s): a second try, and both outputs if both fail.
+    let first = run();
+    if !first.status.success() {
+        let second = run();
+        assert!(
+            second.status.success(),
+            "first try:\n{}\nsecond try:\n{}\n{}",
+            String::from_utf8_lossy(&first.stderr),
+            String::from_utf8_lossy(&second.stdout),
+            String::from_utf8_lossy(&second.stderr)
+        );
+    }
     let img = image::open(&shot).unwrap().to_rgb8();
     assert_eq!((img.width(), img.height()), (1440, 960), "the window's size");
     // Not blank: many distinct colours (images, plots, text), and the predicted scan's intensity colours.

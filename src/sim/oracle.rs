@@ -1,7 +1,7 @@
 //! The simulator as a perfect forward model. For a simulated drive it re-renders scan k with the radar's whole
 //! trajectory moved by a pose perturbation ε, from the same world, traffic and random streams that made the
-//! recorded scan, with or without its speckle and noise. Its cost basins (`drlisa basin --oracle`) say how much a
-//! scan itself tells about each DoF: a bound no learned model can beat.
+//! recorded scan, received with the recorded speckle or with fresh draws of it. Its cost basins (`drlisa basin
+//! --oracle`) say how much a scan itself tells about each DoF: what a forward model could at best find.
 
 use super::radar::RadarMotion;
 use super::scene::Scene;
