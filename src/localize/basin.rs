@@ -177,10 +177,10 @@ pub fn cost_basins(
 }
 
 /// The same sweeps with the simulator as the forward model ([`crate::sim::oracle`]): J_radar between the
-/// recorded scan and the mean of `draws` re-renderings at each swept pose (fresh speckle each), all prepared as
-/// the localizer prepares a scan (with `loaded`'s normalization; `loaded`'s network is not used). Frame by frame it says whether
-/// the scan itself puts its minimum at ground truth. Checks first that the oracle re-renders the recorded scan
-/// byte for byte, so that it is the world the sequence was recorded in.
+/// recorded scan and the mean of `basin.oracle_draws` re-renderings at each swept pose (fresh speckle each), all
+/// prepared as the localizer prepares a scan (with `loaded`'s normalization; `loaded`'s network is not used).
+/// Frame by frame it says whether the scan itself puts its minimum at ground truth. Checks first that the oracle
+/// re-renders the recorded scan byte for byte, so that it is the world the sequence was recorded in.
 pub fn oracle_basins(
     seq: &Sequence,
     oracle: &crate::sim::oracle::Oracle,
