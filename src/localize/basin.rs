@@ -2,7 +2,7 @@
 //! photometric cost J_radar has its minimum there. The check of a forward model that matters for localization
 //! (issue "Forward model", cost basin), run by `drlisa basin` for one or more models on the same frames.
 
-use super::cost::ScanCost;
+use super::cost::{ScanCost, half_squared_error};
 use super::slices::{AXIS_NAMES, offsets, slices_1d};
 use super::tracker::{InitialPose, LocalizeConfig, LocalizeError, MapContext, Tracker};
 use crate::dataset::Sequence;
@@ -242,13 +242,7 @@ pub fn oracle_basins(
                     let (_, m) = tracker.prepare_scan(k, &png)?;
                     pred.iter_mut().zip(&m.waveforms).for_each(|(p, w)| *p += w / draws as f32);
                 }
-                let j_radar: f64 = used
-                    .iter()
-                    .map(|&i| {
-                        let (m, p) = (measured.row(i), &pred[i * n_r..(i + 1) * n_r]);
-                        0.5 * m.iter().zip(p).map(|(a, b)| ((a - b) * (a - b)) as f64).sum::<f64>()
-                    })
-                    .sum();
+                let j_radar = half_squared_error(&measured, &used, |_, i| &pred[i * n_r..(i + 1) * n_r]);
                 if j_radar < best.0 {
                     best = (j_radar, o);
                 }

@@ -219,13 +219,8 @@ impl<'a> ScanCost<'a> {
     /// `½ Σ‖m̃ − m‖²` of predictions for the used azimuths, scaled up to the whole scan.
     pub fn residual(&self, pred: &[f32]) -> f64 {
         let n_r = self.scan.n_r;
-        let mut sum = 0f64;
-        for (k, &i) in self.azimuths.iter().enumerate() {
-            let m = self.scan.row(i);
-            let p = &pred[k * n_r..(k + 1) * n_r];
-            sum += m.iter().zip(p).map(|(a, b)| ((a - b) * (a - b)) as f64).sum::<f64>();
-        }
-        0.5 * sum * self.scan.azimuths() as f64 / self.azimuths.len().max(1) as f64
+        let sum = half_squared_error(self.scan, &self.azimuths, |k, _| &pred[k * n_r..(k + 1) * n_r]);
+        sum * self.scan.azimuths() as f64 / self.azimuths.len().max(1) as f64
     }
 
     /// J(ε).
@@ -236,6 +231,20 @@ impl<'a> ScanCost<'a> {
         times.residual_s = t.elapsed().as_secs_f64();
         Evaluation { radar, prior: self.prior.cost(eps), times }
     }
+}
+
+/// `½ Σᵢ ‖m̃ᵢ − mᵢ‖²` over `azimuths` of `scan`; `pred(k, i)` is the prediction of the k-th of them, azimuth i.
+pub fn half_squared_error<'p>(
+    scan: &MeasuredScan,
+    azimuths: &[usize],
+    pred: impl Fn(usize, usize) -> &'p [f32],
+) -> f64 {
+    let sum: f64 = azimuths
+        .iter()
+        .enumerate()
+        .map(|(k, &i)| scan.row(i).iter().zip(pred(k, i)).map(|(a, b)| ((a - b) * (a - b)) as f64).sum::<f64>())
+        .sum();
+    0.5 * sum
 }
 
 /// Every `stride`-th azimuth starting at the reference-friendly offset 0.
