@@ -9,7 +9,7 @@ use super::{DriveSetup, Motion, SimConfig, SimError, World, plan};
 use crate::dataset::RadarPng;
 use crate::se3::{self, Vec6};
 use glam::{DMat4, DVec3};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// One simulated drive, regenerated from its `sim.json`.
 pub struct Oracle {
@@ -18,8 +18,6 @@ pub struct Oracle {
     setup: DriveSetup,
     static_scene: Scene,
     t_vehicle_radar: DMat4,
-    /// The sequence folder it was opened from.
-    pub root: PathBuf,
 }
 
 /// The drive's motion with a constant correction applied on the left (`C·T_local_radar(t)`).
@@ -71,7 +69,6 @@ impl Oracle {
             world: plan.world,
             setup,
             static_scene,
-            root: seq.to_path_buf(),
         })
     }
 
