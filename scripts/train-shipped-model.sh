@@ -7,19 +7,23 @@
 #               loss's occupancy limited to the beam's columns (`--skip beam`); session 9's default model
 #   MODEL=beam9 $WORK/fast-beam9.safetensors: fast-beam fine-tuned for 3 epochs on nine worlds (five more, seeds
 #               105-109, two of them farms)
-#   MODEL=occ   assets/models/fast-beam-occ.safetensors (drlisa's default): fast-beam9 fine-tuned for 2 epochs
-#               on the nine worlds with every lidar-seen bin supervised (`--loss covis-occupied`)
-# MODEL=beam9 and MODEL=occ train the stages before them that $WORK does not hold yet.
+#   MODEL=occ   assets/models/fast-beam-occ.safetensors (the default of sessions 10-13): fast-beam9 fine-tuned
+#               for 2 epochs on the nine worlds with every lidar-seen bin supervised (`--loss covis-occupied`)
+#   MODEL=pattern assets/models/fast-pattern.safetensors (drlisa's default since session 14): fast-beam-occ
+#               fine-tuned for 3 epochs on the nine worlds with the beam pattern's skip branch (`--skip pattern`)
+# MODEL=beam9, occ and pattern train the stages before them that $WORK does not hold yet (occ and pattern start
+# from the shipped assets/models/fast-beam-occ unless ABLATE is set).
 #   WORK   scratch folder for the simulated data, maps and intermediate models
 #          (default: $DRLISA_CACHE/shipped-model-data)
 #   EPOCHS training epochs of the stage asked for (default 12 for sim4, whose shipped weights are the best of the
-#          first 8; 4, 3, 2 for beam, beam9, occ)
+#          first 8; 4, 3, 2, 3 for beam, beam9, occ, pattern)
 #   OUT    weights file of the stage asked for (defaults above)
 #   EXTRA  more `drlisa train` flags for that stage, e.g. EXTRA="--loss mse" or EXTRA="--no-skip" for the
 #          ablations of the paper's model (MODEL=sim4)
 #   ABLATE mse | no-skip: train the whole lineage up to MODEL with that ablation in every stage (`--loss mse`
 #          instead of each stage's loss, or `--no-skip`), into $WORK/ablate-$ABLATE/ (the same file names; sim4
-#          there is 8 epochs, the shipped one's best-of); e.g. ABLATE=mse MODEL=occ for the default model's ablation
+#          there is 8 epochs, the shipped one's best-of); e.g. ABLATE=mse MODEL=pattern for the default model's
+#          ablation (`--skip pattern` is the skip branch ABLATE=no-skip drops)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/env.sh
@@ -82,25 +86,30 @@ stage() {
     "$bin" train --seq "${s[@]}" --map "${m[@]}" --out "$out" --preset fast --epochs "$epochs" \
         --azimuth-stride 4 --seed 0 "$@"
 }
-model="${MODEL:-occ}"
+model="${MODEL:-pattern}"
 sim4=assets/models/fast-sim4.safetensors beam="$work/fast-beam.safetensors" beam9="$work/fast-beam9.safetensors"
-occ=assets/models/fast-beam-occ.safetensors
+occ=assets/models/fast-beam-occ.safetensors pattern=assets/models/fast-pattern.safetensors
 if [ -n "$ablate" ]; then
     dir="$work/ablate-$ablate"
     mkdir -p "$dir"
     sim4="$dir/fast-sim4.safetensors" beam="$dir/fast-beam.safetensors" beam9="$dir/fast-beam9.safetensors"
-    occ="$dir/fast-beam-occ.safetensors"
+    occ="$dir/fast-beam-occ.safetensors" pattern="$dir/fast-pattern.safetensors"
 fi
 # Stages before the one asked for, where $WORK does not hold them yet.
 case "$model" in
     sim4) ;;
     beam) [ -z "$ablate" ] || [ -f "$sim4" ] || stage sim4 8 "$sim4" four ;;
-    beam9 | occ)
-        [ -z "$ablate" ] || [ -f "$sim4" ] || stage sim4 8 "$sim4" four
-        [ -f "$beam" ] || stage beam 4 "$beam" four --skip beam --init "$sim4"
-        if [ "$model" = occ ] && [ ! -f "$beam9" ]; then stage beam9 3 "$beam9" nine --skip beam --init "$beam"; fi
+    beam9 | occ | pattern)
+        if [ "$model" != pattern ] || [ ! -f "$occ" ]; then
+            [ -z "$ablate" ] || [ -f "$sim4" ] || stage sim4 8 "$sim4" four
+            [ -f "$beam" ] || stage beam 4 "$beam" four --skip beam --init "$sim4"
+            if [ "$model" != beam9 ] && [ ! -f "$beam9" ]; then stage beam9 3 "$beam9" nine --skip beam --init "$beam"; fi
+        fi
+        if [ "$model" = pattern ] && [ ! -f "$occ" ]; then
+            stage occ 2 "$occ" nine --skip beam --loss covis-occupied --init "$beam9"
+        fi
         ;;
-    *) echo "MODEL must be sim4, beam, beam9 or occ, not $model" >&2; exit 2 ;;
+    *) echo "MODEL must be sim4, beam, beam9, occ or pattern, not $model" >&2; exit 2 ;;
 esac
 # shellcheck disable=SC2086 # EXTRA is a list of flags
 case "$model" in
@@ -108,4 +117,8 @@ case "$model" in
     beam) stage beam "${EPOCHS:-4}" "${OUT:-$beam}" four --skip beam --init "$sim4" ${EXTRA:-} ;;
     beam9) stage beam9 "${EPOCHS:-3}" "${OUT:-$beam9}" nine --skip beam --init "$beam" ${EXTRA:-} ;;
     occ) stage occ "${EPOCHS:-2}" "${OUT:-$occ}" nine --skip beam --loss covis-occupied --init "$beam9" ${EXTRA:-} ;;
+    pattern)
+        stage pattern "${EPOCHS:-3}" "${OUT:-$pattern}" nine --skip pattern --loss covis-occupied --init "$occ" \
+            ${EXTRA:-}
+        ;;
 esac

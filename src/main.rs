@@ -145,6 +145,13 @@ struct SimulateArgs {
     /// world and the drive do not change with it).
     #[arg(long, default_value_t = drlisa::sim::SimConfig::default().traffic)]
     traffic: usize,
+    /// Suspension roll and pitch amplitude, degrees (the vehicle's attitude beside the terrain's; more gives
+    /// training drives more out-of-plane variety).
+    #[arg(long, default_value_t = drlisa::sim::DriveConfig::default().suspension_deg)]
+    suspension_deg: f64,
+    /// Suspension heave amplitude, m.
+    #[arg(long, default_value_t = drlisa::sim::DriveConfig::default().heave_m)]
+    heave_m: f64,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -215,10 +222,13 @@ struct TrainArgs {
     /// Ablation: train on unfiltered radar waveforms.
     #[arg(long)]
     no_filter: bool,
-    /// Skip branch variant: the paper's binary occupancy, the reference code's Gaussian prior, or the binary
-    /// occupancy of the beam's columns only.
+    /// Skip branch variant: the paper's binary occupancy, the reference code's Gaussian prior, the binary
+    /// occupancy of the beam's columns only, or the beam's two-way gain of each bin's hits.
     #[arg(long, value_enum, default_value_t = SkipKind::Binary)]
     skip: SkipKind,
+    /// One-way half-power beamwidths in azimuth and elevation, degrees, of `--skip pattern` (Gaussian beams).
+    #[arg(long, value_name = "AZ,EL", value_delimiter = ',', num_args = 2, default_values_t = [1.8, 3.0])]
+    beam_deg: Vec<f64>,
     /// Use every n-th azimuth of each scan (1 = all 400).
     #[arg(long, default_value_t = 1)]
     azimuth_stride: usize,
@@ -243,6 +253,9 @@ enum SkipKind {
     Gaussian,
     /// Binary occupancy of the patch's centre third only (±1.0°: the radar's beam).
     Beam,
+    /// The beam's two-way gain (Gaussian, 1.8° × 3° one-way half-power) of each bin's hits: follows a hit's
+    /// elevation, so z, roll and pitch reach the skip branch.
+    Pattern,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -508,6 +521,13 @@ fn simulate(args: &SimulateArgs) -> Result<()> {
     cfg.lidar.rate_hz = args.lidar_hz;
     cfg.world.rural_roadside = !args.no_roadside;
     cfg.traffic = args.traffic;
+    for (flag, v, most) in [("--suspension-deg", args.suspension_deg, 10.0), ("--heave-m", args.heave_m, 1.0)] {
+        if !(v.is_finite() && (0.0..=most).contains(&v)) {
+            anyhow::bail!("{flag} {v}: needs a value from 0 to {most}");
+        }
+    }
+    cfg.drive.suspension_deg = args.suspension_deg;
+    cfg.drive.heave_m = args.heave_m;
     cfg.trajectory = args
         .trajectory
         .clone()
@@ -813,6 +833,12 @@ fn train(args: &TrainArgs) -> Result<()> {
             (false, SkipKind::Binary) => drlisa::model::SkipBranch::Binary,
             (false, SkipKind::Gaussian) => drlisa::model::SkipBranch::Gaussian,
             (false, SkipKind::Beam) => drlisa::model::SkipBranch::Beam,
+            (false, SkipKind::Pattern) => drlisa::model::SkipBranch::Pattern,
+        },
+        beam: drlisa::model::BeamPattern {
+            azimuth_deg: args.beam_deg[0],
+            elevation_deg: args.beam_deg[1],
+            ..Default::default()
         },
         filter: !args.no_filter,
         seed: args.seed,

@@ -74,15 +74,42 @@ fn bad_input_exits_nonzero_naming_the_file() {
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains("--oracle needs a simulated sequence") && err.contains("sim.json"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
+
+    // A suspension amplitude out of range is refused before anything is written.
+    let root = dir.path().join("sim");
+    let out = drlisa()
+        .args(["simulate", "--route", "farm", "--seed", "1", "--suspension-deg", "NaN", "--out"])
+        .arg(&root)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("--suspension-deg NaN") && !err.contains("panicked"), "{err}");
+    assert!(!root.exists());
 }
 
 #[test]
 fn every_command_has_help_with_defaults() {
     for (cmd, must) in [
         ("view", vec!["--data", "--screenshot", "--frame"]),
-        ("simulate", vec!["--route", "suburbs", "farm", "--seed", "--frames", "default: 40", "--trajectory"]),
+        (
+            "simulate",
+            vec!["--route", "suburbs", "farm", "--seed", "--frames", "default: 40", "--trajectory", "--heave-m"],
+        ),
         ("map", vec!["--seq", "--out", "--poses", "default: gt"]),
-        ("train", vec!["--preset", "default: fast", "--epochs", "default: 50", "--loss", "--no-skip", "--no-filter"]),
+        (
+            "train",
+            vec![
+                "--preset",
+                "default: fast",
+                "--epochs",
+                "default: 50",
+                "--loss",
+                "--no-skip",
+                "--no-filter",
+                "pattern",
+            ],
+        ),
         ("localize", vec!["--map", "--model", "--frames", "--method", "rltr"]),
         ("eval", vec!["--pred", "--gt", "--ref"]),
         ("bench", vec!["--json", "--worlds", "default: 1"]),

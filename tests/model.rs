@@ -70,11 +70,48 @@ fn beam_skip_branch_counts_only_the_beams_columns() {
 }
 
 #[test]
+fn pattern_skip_branch_follows_a_hits_elevation() {
+    let cfg = ModelConfig { skip: SkipBranch::Pattern, ..ModelConfig::fast() };
+    let gain = cfg.beam.two_way_gain(61);
+    // Centre pixel 1; 1.5° up or down (half the 3° one-way elevation width) one-way ½, two-way ¼; 0.9° aside ¼ too.
+    let at = |row: usize, col: usize| gain[row * 61 + col] as f64;
+    assert!((at(30, 30) - 1.0).abs() < 1e-6);
+    assert!((at(15, 30) - 0.25).abs() < 1e-6 && (at(45, 30) - 0.25).abs() < 1e-6);
+    assert!((at(30, 21) - 0.25).abs() < 1e-6 && (at(30, 39) - 0.25).abs() < 1e-6);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let m = ForwardModel::new(&vs.root(), cfg).unwrap();
+    // A hit on the axis at 10 m; at 20 m, one 1.5° up and a weaker one in the same bin further up; at 30 m, one
+    // beside the beam's columns (in the gain, not in the loss's occupancy).
+    let mut patches = vec![0f32; 61 * 61];
+    for (row, col, r) in [(30, 30, 10.0), (15, 30, 20.0), (5, 30, 20.0), (30, 55, 30.0)] {
+        patches[row * 61 + col] = r;
+    }
+    let x = Tensor::from_slice(&patches).view([1, 1, 61, 61]);
+    let v: Vec<f32> = Vec::try_from(m.beam_gain(&x).flatten(0, 1)).unwrap();
+    let bin = |r: f64| (r / 0.04381).round() as usize;
+    let nonzero: Vec<usize> = (0..2736).filter(|&j| v[j] > 0.0).collect();
+    assert_eq!(nonzero, vec![bin(10.0), bin(20.0), bin(30.0)]);
+    assert!((v[bin(10.0)] - 1.0).abs() < 1e-6);
+    assert!((v[bin(20.0)] - 0.25).abs() < 1e-6, "the bin keeps its strongest hit: {}", v[bin(20.0)]);
+    assert!((v[bin(30.0)] as f64 - at(30, 55)).abs() < 1e-9 && v[bin(30.0)] < 1e-4);
+    let occ: Vec<f32> = Vec::try_from(m.occupancy(&x).flatten(0, 1)).unwrap();
+    assert_eq!((0..2736).filter(|&j| occ[j] == 1.0).collect::<Vec<_>>(), vec![bin(10.0), bin(20.0)]);
+    // Moving the 10 m hit 0.5° up lowers its bin's gain: the branch sees pitch.
+    let mut moved = patches.clone();
+    moved[30 * 61 + 30] = 0.0;
+    moved[25 * 61 + 30] = 10.0;
+    let x = Tensor::from_slice(&moved).view([1, 1, 61, 61]);
+    let w: Vec<f32> = Vec::try_from(m.beam_gain(&x).flatten(0, 1)).unwrap();
+    assert!((w[bin(10.0)] as f64 - at(25, 30)).abs() < 1e-6 && w[bin(10.0)] < 0.9);
+    assert!(SkipBranch::Pattern.same_weights(SkipBranch::Beam));
+}
+
+#[test]
 fn inference_forward_matches_the_training_forward() {
     // forward_inference folds BatchNorm and fuses the first convolution with pooling: it must compute the same
     // function as forward_t(.., false), including non-trivial running statistics and every skip branch.
     tch::manual_seed(7);
-    for skip in [SkipBranch::Binary, SkipBranch::Gaussian, SkipBranch::Beam, SkipBranch::None] {
+    for skip in [SkipBranch::Binary, SkipBranch::Gaussian, SkipBranch::Beam, SkipBranch::Pattern, SkipBranch::None] {
         let mut vs = nn::VarStore::new(Device::Cpu);
         let m = ForwardModel::new(&vs.root(), ModelConfig { skip, ..ModelConfig::fast() }).unwrap();
         // In double precision the two orders of rounding cannot hide a real difference.
@@ -185,6 +222,13 @@ fn model_files_round_trip_and_refuse_mismatches() {
     std::fs::write(&side, serde_json::to_string(&wrong).unwrap()).unwrap();
     let e = model::load(&path, Device::Cpu).err().unwrap().to_string();
     assert!(e.contains("m.safetensors") && e.contains("wrong shape") && e.contains("missing"), "{e}");
+    // A beam-pattern model whose pixels are not the patches' pixels.
+    let mut pattern = sidecar.clone();
+    pattern.config.skip = SkipBranch::Pattern;
+    pattern.config.beam.pixel_deg = 0.2;
+    std::fs::write(&side, serde_json::to_string(&pattern).unwrap()).unwrap();
+    let e = model::load(&path, Device::Cpu).err().unwrap().to_string();
+    assert!(e.contains("m.json") && e.contains("0.2°") && e.contains("0.1°"), "{e}");
     std::fs::remove_file(&side).unwrap();
     let e = model::load(&path, Device::Cpu).err().unwrap().to_string();
     assert!(e.contains("m.json") && e.contains("sidecar"), "{e}");

@@ -28,8 +28,50 @@ pub enum SkipBranch {
     /// across azimuths and flattens the cost in yaw. With the beam's occupancy, such bins are background the loss
     /// supervises too. Same weights as `Binary`, so one can start the other (`drlisa train --init`).
     Beam,
+    /// The beam's two-way gain: each bin holds the largest (G_a·G_e)² of the lidar hits that map to it, with
+    /// Gaussian azimuth and elevation patterns ([`BeamPattern`]) about the patch's centre pixel. The binary
+    /// branches do not change while a hit moves inside the ±3° patch, so z, roll and pitch reach the cost only
+    /// through the CNN; this branch changes with a hit's elevation, strongest at the beam's flanks where the ground
+    /// enters it. The loss's occupancy stays the `Beam` branch's. Same weights as `Binary` and `Beam`.
+    Pattern,
     /// No skip branch (the `--no-skip` ablation).
     None,
+}
+
+/// The radar beam the `Pattern` skip branch weighs a patch's pixels by: one-way half-power widths, Gaussian.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct BeamPattern {
+    /// One-way half-power azimuth beamwidth, degrees. Default 1.8 (Navtech's nominal figure).
+    pub azimuth_deg: f64,
+    /// One-way half-power elevation beamwidth, degrees. Default 3 (no vendor pattern is public; the simulator's
+    /// main lobe).
+    pub elevation_deg: f64,
+    /// Angular size of a patch pixel, degrees: the patch's resolution. Default 0.1.
+    pub pixel_deg: f64,
+}
+
+impl Default for BeamPattern {
+    fn default() -> Self {
+        BeamPattern { azimuth_deg: 1.8, elevation_deg: 3.0, pixel_deg: 0.1 }
+    }
+}
+
+impl BeamPattern {
+    /// Two-way power gain `[S·S]` of an S×S patch's pixels, row-major, 1 on the centre pixel.
+    pub fn two_way_gain(&self, size: usize) -> Vec<f32> {
+        let c = (size / 2) as f64;
+        let g = |x: f64, w: f64| (-4.0 * std::f64::consts::LN_2 * (x / w).powi(2)).exp();
+        let mut out = Vec::with_capacity(size * size);
+        for row in 0..size {
+            let e = (row as f64 - c) * self.pixel_deg;
+            for col in 0..size {
+                let a = (col as f64 - c) * self.pixel_deg;
+                out.push((g(a, self.azimuth_deg) * g(e, self.elevation_deg)).powi(2) as f32);
+            }
+        }
+        out
+    }
 }
 
 /// Half-width of the `Beam` skip branch's columns as a fraction of the patch width (1/6: 21 of 61 columns).
@@ -39,7 +81,7 @@ impl SkipBranch {
     /// Whether the two branches have the same weights (so that one model's weights can start the other).
     pub fn same_weights(self, other: SkipBranch) -> bool {
         let class = |s: SkipBranch| match s {
-            SkipBranch::Binary | SkipBranch::Beam => 0,
+            SkipBranch::Binary | SkipBranch::Beam | SkipBranch::Pattern => 0,
             SkipBranch::Gaussian => 1,
             SkipBranch::None => 2,
         };
@@ -64,6 +106,9 @@ pub struct ModelConfig {
     /// Input patch side.
     pub patch_size: i64,
     pub skip: SkipBranch,
+    /// The beam of the `Pattern` skip branch (unused by the others).
+    #[serde(default)]
+    pub beam: BeamPattern,
 }
 
 impl ModelConfig {
@@ -80,6 +125,7 @@ impl ModelConfig {
             resolution_m: 0.04381,
             patch_size: 61,
             skip: SkipBranch::Binary,
+            beam: BeamPattern::default(),
         }
     }
 
@@ -140,6 +186,13 @@ impl ModelConfig {
     /// Checks the geometry adds up to N_r bins.
     pub fn validate(&self) -> Result<(), ModelError> {
         let bad = |m: String| Err(ModelError::Config(m));
+        let b = &self.beam;
+        if !(b.azimuth_deg > 0.0 && b.elevation_deg > 0.0 && b.pixel_deg > 0.0) {
+            return bad(format!(
+                "beam pattern widths and pixel size must be positive (azimuth {}°, elevation {}°, pixel {}°)",
+                b.azimuth_deg, b.elevation_deg, b.pixel_deg
+            ));
+        }
         if self.dim != self.channels[2] {
             return bad(format!(
                 "token dimension {} must equal the last CNN channel count {}",
@@ -281,12 +334,22 @@ impl ForwardModel {
     }
 
     /// The skip branch's waveform `[B, N_r]` for patches `[B,1,S,S]` (also the lidar occupancy of the loss).
-    /// With the `Beam` branch, only the beam's columns count.
+    /// With the `Beam` and `Pattern` branches, only the beam's columns count.
     pub fn occupancy(&self, patches: &Tensor) -> Tensor {
         match self.config.skip {
-            SkipBranch::Beam => occupancy(&beam_columns(patches), self.config.n_r, self.config.resolution_m),
+            SkipBranch::Beam | SkipBranch::Pattern => {
+                occupancy(&beam_columns(patches), self.config.n_r, self.config.resolution_m)
+            }
             _ => occupancy(patches, self.config.n_r, self.config.resolution_m),
         }
+    }
+
+    /// The `Pattern` skip branch's waveform `[B, N_r]`: per bin, the largest two-way beam gain of its hits.
+    pub fn beam_gain(&self, patches: &Tensor) -> Tensor {
+        let c = &self.config;
+        let s = patches.size()[3];
+        let gain = Tensor::from_slice(&c.beam.two_way_gain(s as usize)).to_device(patches.device());
+        beam_gain(patches, &gain, c.n_r, c.resolution_m)
     }
 
     /// The decoder's channels `[B, 8, N_r]` with the skip branch's waveform appended as a channel.
@@ -294,6 +357,7 @@ impl ForwardModel {
         match self.config.skip {
             SkipBranch::None => y,
             SkipBranch::Binary | SkipBranch::Beam => Tensor::cat(&[y, self.occupancy(patches).unsqueeze(1)], 1),
+            SkipBranch::Pattern => Tensor::cat(&[y, self.beam_gain(patches).unsqueeze(1)], 1),
             SkipBranch::Gaussian => {
                 let prior = soft_prior(patches, self.config.n_r, self.config.resolution_m);
                 let scale = self.skip_scale.as_ref().expect("Gaussian skip has a scale");
@@ -444,6 +508,16 @@ pub fn occupancy(patches: &Tensor, n_r: i64, res: f64) -> Tensor {
     let ones = Tensor::ones_like(&idx).to_kind(Kind::Float);
     let hist = Tensor::zeros([b, n_r + 1], (Kind::Float, patches.device())).scatter_add(1, &idx, &ones);
     hist.narrow(1, 0, n_r).gt(0.0).to_kind(Kind::Float)
+}
+
+/// Per bin, the largest `gain[pixel]` (`[S·S]`) of the hits of patches `[B,1,S,S]` that map to it: `[B, n_r]`.
+pub fn beam_gain(patches: &Tensor, gain: &Tensor, n_r: i64, res: f64) -> Tensor {
+    let b = patches.size()[0];
+    let idx = bin_index(patches, n_r, res);
+    let src = gain.to_kind(patches.kind()).unsqueeze(0).expand_as(&idx).contiguous();
+    let out = Tensor::zeros([b, n_r + 1], (patches.kind(), patches.device()));
+    // `scatter_reduce.two` (tch names it internal_): amax, keeping the zeros of bins without hits.
+    out.internal_scatter_reduce(1, &idx, &src, "amax", true).narrow(1, 0, n_r)
 }
 
 /// The reference's soft prior: counts smoothed by a peak-normalized Gaussian (σ = 3 bins, 25 taps), 1 − e^(−x).
@@ -612,6 +686,13 @@ pub fn load(weights: &Path, device: tch::Device) -> Result<LoadedModel, ModelErr
     if !(sidecar.normalization_scale.is_finite() && sidecar.normalization_scale > 0.0) {
         return Err(err(&side, format!("normalization scale {} is not positive", sidecar.normalization_scale)));
     }
+    let beam_pixel = sidecar.config.beam.pixel_deg;
+    if sidecar.config.skip == SkipBranch::Pattern && (beam_pixel - sidecar.patch.resolution_deg).abs() > 1e-9 {
+        return Err(err(
+            &side,
+            format!("the beam pattern's pixel is {beam_pixel}°, the patches' {}°", sidecar.patch.resolution_deg),
+        ));
+    }
     let mut vs = nn::VarStore::new(device);
     let model = ForwardModel::new(&vs.root(), sidecar.config.clone())?;
     // Compare names and shapes before loading, so a mismatch says what differs.
@@ -681,17 +762,18 @@ pub fn predict(
     out
 }
 
-/// The name of the shipped model, `assets/models/<name>.safetensors`: the `fast` preset with the beam's skip
-/// branch ([`SkipBranch::Beam`]), fine-tuned from the paper's binary-skip `fast-sim4` beside it on nine worlds,
-/// last with every lidar-seen bin supervised (`Background::AllLidar`; `scripts/train-shipped-model.sh`).
-pub const SHIPPED_MODEL: &str = "fast-beam-occ";
+/// The name of the shipped model, `assets/models/<name>.safetensors`: the `fast` preset with the beam-pattern
+/// skip branch ([`SkipBranch::Pattern`]), fine-tuned from `fast-beam-occ` beside it (the beam's binary skip
+/// branch, itself fine-tuned from the paper's binary-skip `fast-sim4` on nine worlds, last with every lidar-seen
+/// bin supervised: `Background::AllLidar`; `scripts/train-shipped-model.sh`).
+pub const SHIPPED_MODEL: &str = "fast-pattern";
 
 /// The shipped model, written from the binary into the cache (so an installed binary needs no assets folder).
 pub fn shipped_model() -> Result<PathBuf, String> {
     let dir = crate::sim::demo::cache_dir().join("models");
     let weights = dir.join(format!("{SHIPPED_MODEL}.safetensors"));
-    let bytes: &[u8] = include_bytes!("../../assets/models/fast-beam-occ.safetensors");
-    let sidecar: &[u8] = include_bytes!("../../assets/models/fast-beam-occ.json");
+    let bytes: &[u8] = include_bytes!("../../assets/models/fast-pattern.safetensors");
+    let sidecar: &[u8] = include_bytes!("../../assets/models/fast-pattern.json");
     let same = std::fs::read(&weights).map(|b| b == bytes).unwrap_or(false)
         && std::fs::read(crate::model::sidecar_path(&weights)).map(|b| b == sidecar).unwrap_or(false);
     if !same {

@@ -44,6 +44,8 @@ pub struct TrainConfig {
     pub learning_rate: f64,
     pub loss: LossKind,
     pub skip: SkipBranch,
+    /// The beam of the `Pattern` skip branch (its pixel size is the patches'; the rest is read from here).
+    pub beam: crate::model::BeamPattern,
     /// Train on filtered waveforms (off: the `--no-filter` ablation).
     pub filter: bool,
     /// Fraction of each sequence's last frames held out for validation.
@@ -72,6 +74,7 @@ impl Default for TrainConfig {
             learning_rate: 5e-4,
             loss: LossKind::Covis,
             skip: SkipBranch::Binary,
+            beam: Default::default(),
             filter: true,
             val_fraction: 0.2,
             tau: 1e-2,
@@ -222,6 +225,7 @@ pub fn train(
         .ok_or_else(|| ModelError::Config(format!("unknown preset {:?}", cfg.preset)))?;
     model_cfg.skip = cfg.skip;
     let patch = PatchConfig::default();
+    model_cfg.beam = crate::model::BeamPattern { pixel_deg: patch.resolution_deg, ..cfg.beam.clone() };
     let filter = FilterConfig { output_bins: model_cfg.n_r as usize, ..FilterConfig::default() };
     let mut data = Vec::new();
     for (seq_dir, map_dir) in pairs {
@@ -318,7 +322,8 @@ pub fn train(
         let loaded = super::load(init, device)?;
         let (a, b) = (&loaded.sidecar.config, &model_cfg);
         // A model may start one with another skip branch of the same weights (binary → beam).
-        let same = ModelConfig { skip: b.skip, ..a.clone() } == *b && a.skip.same_weights(b.skip);
+        // The beam pattern shapes the skip branch's input only, never a weight.
+        let same = ModelConfig { skip: b.skip, beam: b.beam.clone(), ..a.clone() } == *b && a.skip.same_weights(b.skip);
         if !same || loaded.sidecar.patch != patch {
             // Name what differs: two `fast` models may differ only in the skip branch or the patch geometry.
             let describe = |c: &ModelConfig, p: &PatchConfig| {

@@ -21,6 +21,8 @@ pub struct DriveConfig {
     pub max_lateral_accel: f64,
     /// Suspension roll and pitch amplitudes, degrees.
     pub suspension_deg: f64,
+    /// Suspension heave amplitude, m.
+    pub heave_m: f64,
 }
 
 impl Default for DriveConfig {
@@ -31,6 +33,7 @@ impl Default for DriveConfig {
             start_s_m: 20.0,
             max_lateral_accel: 2.0,
             suspension_deg: 0.25,
+            heave_m: 0.01,
         }
     }
 }
@@ -144,7 +147,7 @@ impl Drive {
         let roll = a * (std::f64::consts::TAU * 1.1 * t + p[3]).sin();
         let pitch = 0.8 * a * (std::f64::consts::TAU * 1.4 * t + p[4]).sin();
         let c = c_terrain * DMat3::from_rotation_x(roll) * DMat3::from_rotation_y(pitch);
-        let z = world.terrain.height(xy.x, xy.y) + 0.01 * (std::f64::consts::TAU * 2.0 * t + p[5]).sin();
+        let z = world.terrain.height(xy.x, xy.y) + self.cfg.heave_m * (std::f64::consts::TAU * 2.0 * t + p[5]).sin();
         se3::from_rt(c, DVec3::new(xy.x, xy.y, z))
     }
 

@@ -25,7 +25,8 @@ use crate::dataset::{Calibration, DatasetError, MiscCalibration, PoseRecord, Pos
 use crate::mesh::MeshError;
 use crate::progress::{Cancelled, Progress};
 use crate::se3;
-use drive::{Drive, DriveConfig, Rig, Traffic};
+pub use drive::DriveConfig;
+use drive::{Drive, Rig, Traffic};
 use glam::{DMat4, DVec3};
 use rng::Rng;
 use scene::Scene;
