@@ -641,7 +641,7 @@ pub mod panels {
         x.max(1e-3)
     }
 
-    /// Measured vs predicted waveform and the occupancy of one azimuth over range.
+    /// Measured vs predicted waveform and the skip branch's input of one azimuth over range.
     pub fn waveform_plot(fi: &FrameInspection, azimuth: usize) -> LinePlot {
         let a = azimuth.min(fi.azimuths().saturating_sub(1));
         let line = |v: &[f32], name: &str, rgb, dashed| Series {
@@ -657,7 +657,7 @@ pub mod panels {
             series: vec![
                 line(&fi.measured, "measured", MEASURED_RGB, false),
                 line(&fi.predicted, "predicted", PREDICTED_RGB, false),
-                line(&fi.occupancy, "occupancy (skip branch)", OCCUPANCY_RGB, true),
+                line(&fi.occupancy, "skip branch (occupancy or beam gain)", OCCUPANCY_RGB, true),
             ],
             ..Default::default()
         }

@@ -20,7 +20,8 @@ pub struct FrameInspection {
     pub azimuths_rad: Vec<f64>,
     pub n_r: usize,
     pub resolution_m: f64,
-    /// `[azimuth][n_r]`: preprocessed measurement (normalized), prediction, occupancy of the patch.
+    /// `[azimuth][n_r]`: preprocessed measurement (normalized), prediction, and what the skip branch feeds the
+    /// fusion (the patch's occupancy, or the beam's gain of a `Pattern` model).
     pub measured: Vec<f32>,
     pub predicted: Vec<f32>,
     pub occupancy: Vec<f32>,
@@ -72,7 +73,9 @@ pub fn inspect_frame(
     let mc = &loaded.model.config;
     let s = patches.size as i64;
     let x = tch::Tensor::from_slice(&patches.ranges).view([patches.len() as i64, 1, s, s]);
-    let occupancy: Vec<f32> = Vec::try_from(loaded.model.occupancy(&x).flatten(0, 1)).unwrap_or_default();
+    // What the skip branch feeds the fusion: the beam's gain for a `Pattern` model, else the occupancy.
+    let occupancy: Vec<f32> =
+        Vec::try_from(tch::no_grad(|| loaded.model.skip_waveform(&x)).flatten(0, 1)).unwrap_or_default();
     Ok(FrameInspection {
         frame: k,
         radar_us: tracker.seq.radar[k].timestamp_us,

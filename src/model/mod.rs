@@ -344,6 +344,18 @@ impl ForwardModel {
         }
     }
 
+    /// What the skip branch feeds the fusion `[B, N_r]` (for display; without a skip branch, the occupancy).
+    pub fn skip_waveform(&self, patches: &Tensor) -> Tensor {
+        match self.config.skip {
+            SkipBranch::Pattern => self.beam_gain(patches),
+            SkipBranch::Gaussian => {
+                let prior = soft_prior(patches, self.config.n_r, self.config.resolution_m);
+                prior * self.skip_scale.as_ref().expect("Gaussian skip has a scale")
+            }
+            _ => self.occupancy(patches),
+        }
+    }
+
     /// The `Pattern` skip branch's waveform `[B, N_r]`: per bin, the largest two-way beam gain of its hits.
     pub fn beam_gain(&self, patches: &Tensor) -> Tensor {
         let c = &self.config;

@@ -17,6 +17,6 @@ pub fn ui(state: &AppState, ui: &mut egui::Ui) {
         .show(ui, |p| {
             p.line(line("measured", MEASURED_RGB, pts(&fi.measured)));
             p.line(line("predicted", PREDICTED_RGB, pts(&fi.predicted)));
-            p.line(line("occupancy", OCCUPANCY_RGB, pts(&fi.occupancy)).style(egui_plot::LineStyle::dashed_loose()));
+            p.line(line("skip branch", OCCUPANCY_RGB, pts(&fi.occupancy)).style(egui_plot::LineStyle::dashed_loose()));
         });
 }
