@@ -42,7 +42,7 @@ pub enum SkipBranch {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct BeamPattern {
-    /// One-way half-power azimuth beamwidth, degrees. Default 1.8 (Navtech's nominal figure).
+    /// One-way half-power azimuth beamwidth, degrees. Default 1.8 (the figure usually quoted for Navtech radars).
     pub azimuth_deg: f64,
     /// One-way half-power elevation beamwidth, degrees. Default 3 (no vendor pattern is public; the simulator's
     /// main lobe).
