@@ -227,7 +227,7 @@ struct TrainArgs {
     #[arg(long, value_enum, default_value_t = SkipKind::Binary)]
     skip: SkipKind,
     /// One-way half-power beamwidths in azimuth and elevation, degrees, of `--skip pattern` (Gaussian beams).
-    #[arg(long, value_name = "AZ,EL", value_delimiter = ',', num_args = 2, default_values_t = [1.8, 3.0])]
+    #[arg(long, value_name = "AZ,EL", value_delimiter = ',', default_values_t = [1.8, 3.0])]
     beam_deg: Vec<f64>,
     /// Use every n-th azimuth of each scan (1 = all 400).
     #[arg(long, default_value_t = 1)]
@@ -523,7 +523,7 @@ fn simulate(args: &SimulateArgs) -> Result<()> {
     cfg.traffic = args.traffic;
     for (flag, v, most) in [("--suspension-deg", args.suspension_deg, 10.0), ("--heave-m", args.heave_m, 1.0)] {
         if !(v.is_finite() && (0.0..=most).contains(&v)) {
-            anyhow::bail!("{flag} {v}: needs a value from 0 to {most}");
+            bail!("{flag} {v}: needs a value from 0 to {most}");
         }
     }
     cfg.drive.suspension_deg = args.suspension_deg;
@@ -814,6 +814,9 @@ fn train(args: &TrainArgs) -> Result<()> {
     use drlisa::model::train::{LossKind, TrainConfig};
     if args.seq.len() != args.map.len() {
         bail!("--seq and --map must pair up: {} sequences, {} maps", args.seq.len(), args.map.len());
+    }
+    if args.beam_deg.len() != 2 || !args.beam_deg.iter().all(|w| w.is_finite() && *w > 0.0) {
+        bail!("--beam-deg needs two positive widths in degrees, AZ,EL (e.g. 1.8,3), not {:?}", args.beam_deg);
     }
     let cfg = TrainConfig {
         preset: match args.preset {

@@ -86,6 +86,27 @@ fn bad_input_exits_nonzero_naming_the_file() {
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains("--suspension-deg NaN") && !err.contains("panicked"), "{err}");
     assert!(!root.exists());
+
+    // Beam widths come as one AZ,EL pair; a third value is refused before any data is read.
+    let out = drlisa()
+        .args([
+            "train",
+            "--seq",
+            "s",
+            "--map",
+            "m",
+            "--out",
+            "x.safetensors",
+            "--skip",
+            "pattern",
+            "--beam-deg",
+            "1.8,3,4",
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("--beam-deg needs two positive widths") && !err.contains("panicked"), "{err}");
 }
 
 #[test]
