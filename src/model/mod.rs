@@ -279,6 +279,8 @@ pub struct ForwardModel {
     fuse1: (nn::Conv1D, nn::BatchNorm),
     fuse2: nn::Conv1D,
     skip_scale: Option<Tensor>,
+    /// The `Pattern` branch's two-way gain `[S·S]` of the patch's pixels (computed once, not per batch).
+    pattern_gain: Option<Tensor>,
 }
 
 impl ForwardModel {
@@ -330,7 +332,9 @@ impl ForwardModel {
         let fuse2 = nn::conv1d(p / "fusion" / "3", 8, 1, 5, c1);
         let skip_scale =
             (config.skip == SkipBranch::Gaussian).then(|| p.var("depth_skip_scale", &[1], nn::Init::Const(0.4)));
-        Ok(ForwardModel { config, convs, pos, layers, translator, decoder, fuse1, fuse2, skip_scale })
+        let pattern_gain = (config.skip == SkipBranch::Pattern)
+            .then(|| Tensor::from_slice(&config.beam.two_way_gain(config.patch_size as usize)).to_device(p.device()));
+        Ok(ForwardModel { config, convs, pos, layers, translator, decoder, fuse1, fuse2, skip_scale, pattern_gain })
     }
 
     /// The skip branch's waveform `[B, N_r]` for patches `[B,1,S,S]` (also the lidar occupancy of the loss).
@@ -360,7 +364,10 @@ impl ForwardModel {
     pub fn beam_gain(&self, patches: &Tensor) -> Tensor {
         let c = &self.config;
         let s = patches.size()[3];
-        let gain = Tensor::from_slice(&c.beam.two_way_gain(s as usize)).to_device(patches.device());
+        let gain = match &self.pattern_gain {
+            Some(g) if s == c.patch_size => g.to_device(patches.device()),
+            _ => Tensor::from_slice(&c.beam.two_way_gain(s as usize)).to_device(patches.device()),
+        };
         beam_gain(patches, &gain, c.n_r, c.resolution_m)
     }
 
