@@ -348,7 +348,7 @@ impl ForwardModel {
         }
     }
 
-    /// What the skip branch feeds the fusion `[B, N_r]` (for display; without a skip branch, the occupancy).
+    /// What the skip branch feeds the fusion `[B, N_r]` (without a skip branch, the occupancy, for display).
     pub fn skip_waveform(&self, patches: &Tensor) -> Tensor {
         match self.config.skip {
             SkipBranch::Pattern => self.beam_gain(patches),
@@ -375,13 +375,7 @@ impl ForwardModel {
     fn with_skip(&self, y: Tensor, patches: &Tensor) -> Tensor {
         match self.config.skip {
             SkipBranch::None => y,
-            SkipBranch::Binary | SkipBranch::Beam => Tensor::cat(&[y, self.occupancy(patches).unsqueeze(1)], 1),
-            SkipBranch::Pattern => Tensor::cat(&[y, self.beam_gain(patches).unsqueeze(1)], 1),
-            SkipBranch::Gaussian => {
-                let prior = soft_prior(patches, self.config.n_r, self.config.resolution_m);
-                let scale = self.skip_scale.as_ref().expect("Gaussian skip has a scale");
-                Tensor::cat(&[y, (prior * scale).unsqueeze(1)], 1)
-            }
+            _ => Tensor::cat(&[y, self.skip_waveform(patches).unsqueeze(1)], 1),
         }
     }
 
