@@ -245,6 +245,14 @@ struct TrainArgs {
     /// initialization.
     #[arg(long, value_name = "MODEL.safetensors", conflicts_with = "resume")]
     init: Option<PathBuf>,
+    /// Training targets: the recorded scans, or (simulated sequences) the simulator's mean prepared waveform over
+    /// DRAWS fresh speckle receptions of each scan (default 8), a noise-free target.
+    #[arg(long, value_name = "measured|oracle[:DRAWS]", default_value = "measured")]
+    targets: drlisa::model::train::TargetSource,
+    /// With oracle targets: COPIES more examples per frame (default 1) at poses moved uniformly within ±HALF_M on
+    /// x, y, z and ±HALF_DEG on roll, pitch, yaw, the oracle's waveform rendered at each.
+    #[arg(long, value_name = "HALF_M,HALF_DEG[,COPIES]")]
+    augment: Option<drlisa::model::train::Augment>,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -848,6 +856,8 @@ fn train(args: &TrainArgs) -> Result<()> {
         azimuth_stride: args.azimuth_stride,
         resume: args.resume,
         init: args.init.clone(),
+        targets: args.targets,
+        augment: args.augment,
         ..TrainConfig::default()
     };
     let pairs: Vec<_> = args.seq.iter().cloned().zip(args.map.iter().cloned()).collect();

@@ -107,6 +107,15 @@ fn bad_input_exits_nonzero_naming_the_file() {
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains("--beam-deg needs two positive widths") && !err.contains("panicked"), "{err}");
+
+    // Oracle targets need at least one reception.
+    let out = drlisa()
+        .args(["train", "--seq", "s", "--map", "m", "--out", "x.safetensors", "--targets", "oracle:0"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("oracle[:DRAWS]") && !err.contains("panicked"), "{err}");
 }
 
 #[test]
@@ -129,6 +138,8 @@ fn every_command_has_help_with_defaults() {
                 "--no-skip",
                 "--no-filter",
                 "pattern",
+                "--targets",
+                "default: measured",
             ],
         ),
         ("localize", vec!["--map", "--model", "--frames", "--method", "rltr"]),

@@ -201,6 +201,7 @@ fn model_files_round_trip_and_refuse_mismatches() {
         patch: Default::default(),
         filter: Default::default(),
         loss: "covis".into(),
+        targets: Default::default(),
         training_sequences: vec!["x".into()],
         epochs: 0,
         best_epoch: 0,
@@ -257,6 +258,105 @@ fn teach_with_map(
     let map_dir = dir.path().join("map");
     let map = build_map(&seq, PoseSource::Gt, &MapConfig::default(), &map_dir, &Silent).unwrap();
     (dir, out, seq, map, map_dir)
+}
+
+#[test]
+fn oracle_targets_are_the_mean_of_fresh_receptions_and_check_the_drive() {
+    use drlisa::model::train::{TargetSource, TrainConfig, build_sequence};
+    use drlisa::patch::PatchConfig;
+    use drlisa::progress::Silent;
+    use drlisa::radar::FilterConfig;
+    let (dir, out, seq, map, map_dir) = teach_with_map(23);
+    let filter = FilterConfig { output_bins: 700, ..FilterConfig::default() };
+    let patch = PatchConfig::default();
+    let measured = TrainConfig { azimuth_stride: 16, ..TrainConfig::default() };
+    let oracle = TrainConfig { targets: TargetSource::Oracle { draws: 8 }, ..measured.clone() };
+    let a = build_sequence(&seq, &map, &map_dir, &patch, &filter, &measured, &Silent).unwrap();
+    let b = build_sequence(&seq, &map, &map_dir, &patch, &filter, &oracle, &Silent).unwrap();
+    // Same patches, same recorded values for the normalization; other targets.
+    assert_eq!(a.measured, b.measured);
+    let dense = |t: &[(u16, f32)]| {
+        let mut row = vec![0f32; 700];
+        for &(j, v) in t {
+            row[j as usize] = v;
+        }
+        row
+    };
+    // Speckle makes one reception jump from bin to bin; the mean of 8 independent ones is smoother.
+    let (mut rough_a, mut rough_b, mut differ) = (0.0, 0.0, 0);
+    for (fa, fb) in a.frames.iter().zip(&b.frames) {
+        for (ea, eb) in fa.iter().zip(fb) {
+            assert_eq!(ea.patch, eb.patch);
+            let (ra, rb) = (dense(&ea.target), dense(&eb.target));
+            let measured_positive: Vec<f32> = ra.iter().copied().filter(|v| *v > 0.0).collect();
+            assert_eq!(measured_positive, ea.target.iter().map(|t| t.1).collect::<Vec<_>>());
+            differ += (ra != rb) as usize;
+            rough_a += ra.windows(2).map(|w| ((w[1] - w[0]) as f64).powi(2)).sum::<f64>();
+            rough_b += rb.windows(2).map(|w| ((w[1] - w[0]) as f64).powi(2)).sum::<f64>();
+        }
+    }
+    let examples: usize = a.frames.iter().map(|f| f.len()).sum();
+    println!("oracle targets: {differ} of {examples} rows differ; bin-to-bin roughness {rough_b:.3} vs {rough_a:.3}");
+    assert!(differ * 10 > examples * 9, "{differ} of {examples}");
+    assert!(rough_b < 0.7 * rough_a, "mean of 8 receptions {rough_b} vs one {rough_a}");
+
+    // Augmented copies: the ground-truth copy first, then one at a moved pose whose patches and targets move.
+    use drlisa::model::train::Augment;
+    let moved = TrainConfig {
+        augment: Some(Augment { half_m: 0.3, half_deg: 1.0, copies: 1 }),
+        targets: TargetSource::Oracle { draws: 2 },
+        ..measured.clone()
+    };
+    let c = build_sequence(&seq, &map, &map_dir, &patch, &filter, &moved, &Silent).unwrap();
+    assert_eq!(c.measured, a.measured, "the normalization stays the recorded scans'");
+    let (mut patches_moved, mut rows_moved, mut n, mut nonempty) = (0, 0, 0, 0);
+    for (fa, fc) in a.frames.iter().zip(&c.frames) {
+        assert_eq!(fc.len(), 2 * fa.len());
+        for (i, ea) in fa.iter().enumerate() {
+            assert_eq!(ea.patch, fc[i].patch, "the first copy is the ground truth's");
+            let m = &fc[fa.len() + i];
+            patches_moved += (m.patch != ea.patch) as usize;
+            // Rows with no return at either pose (open sky) stay empty.
+            if !(m.target.is_empty() && fc[i].target.is_empty()) {
+                rows_moved += (dense(&m.target) != dense(&fc[i].target)) as usize;
+                nonempty += 1;
+            }
+            n += 1;
+        }
+    }
+    assert!(patches_moved * 10 > n * 9, "{patches_moved} of {n} patches moved");
+    assert!(nonempty * 2 > n && rows_moved * 10 > nonempty * 9, "{rows_moved} of {nonempty} rows moved");
+    // A zero box moves nothing: the copy is the ground truth's, patches and (same draws) targets.
+    let still = TrainConfig { augment: Some(Augment { half_m: 0.0, half_deg: 0.0, copies: 1 }), ..moved.clone() };
+    let d = build_sequence(&seq, &map, &map_dir, &patch, &filter, &still, &Silent).unwrap();
+    for f in &d.frames {
+        let h = f.len() / 2;
+        assert!((0..h).all(|i| f[i].patch == f[h + i].patch && f[i].target == f[h + i].target));
+    }
+    // No scan was recorded at a moved pose: augmenting recorded targets is refused.
+    let e = drlisa::model::train::train(
+        &[(out.teach.clone(), map_dir.clone())],
+        &dir.path().join("x.safetensors"),
+        &TrainConfig { targets: TargetSource::Measured, ..moved },
+        &Silent,
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(e.contains("--targets oracle"), "{e}");
+
+    // A sequence the simulator did not write this way is refused, naming the file and why.
+    let sim_json = out.teach.join("sim.json");
+    let text = std::fs::read_to_string(&sim_json).unwrap();
+    let mut json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    json["config"]["radar"]["ground_reflectance"] = serde_json::json!(0.6);
+    std::fs::write(&sim_json, serde_json::to_string(&json).unwrap()).unwrap();
+    let e = build_sequence(&seq, &map, &map_dir, &patch, &filter, &oracle, &Silent).err().unwrap().to_string();
+    assert!(e.contains(".png") && e.contains("byte for byte"), "{e}");
+    std::fs::remove_file(&sim_json).unwrap();
+    let e = build_sequence(&seq, &map, &map_dir, &patch, &filter, &oracle, &Silent).err().unwrap().to_string();
+    assert!(e.contains("sim.json"), "{e}");
+    drop(dir);
 }
 
 #[test]

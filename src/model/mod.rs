@@ -638,6 +638,9 @@ pub struct ModelSidecar {
     pub patch: crate::patch::PatchConfig,
     pub filter: crate::radar::FilterConfig,
     pub loss: String,
+    /// What the targets were: the recorded scans, or the simulator's mean waveform (older sidecars: recorded).
+    #[serde(default)]
+    pub targets: train::TargetSource,
     pub training_sequences: Vec<String>,
     pub epochs: usize,
     pub best_epoch: usize,

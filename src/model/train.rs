@@ -34,6 +34,38 @@ pub enum LossKind {
     Mse,
 }
 
+/// Where the training targets come from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TargetSource {
+    /// The recorded scans (the paper's; the only source real data has).
+    #[default]
+    Measured,
+    /// Simulated sequences only: the mean prepared waveform of `draws` receptions of each scan's clean power,
+    /// each with fresh speckle ([`crate::sim::oracle::Oracle::draws`]), in place of the one recorded reception.
+    /// The least-squares target the recorded scan is one noisy sample of; the normalization scale stays the
+    /// recorded scans', so the model predicts on their scale.
+    Oracle { draws: usize },
+}
+
+impl std::str::FromStr for TargetSource {
+    type Err = String;
+
+    /// `measured` or `oracle[:DRAWS]` (default 8 draws).
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("`{s}`: expected `measured` or `oracle[:DRAWS]` with DRAWS ≥ 1, e.g. oracle:8");
+        match s.split_once(':') {
+            None if s == "measured" => Ok(TargetSource::Measured),
+            None if s == "oracle" => Ok(TargetSource::Oracle { draws: 8 }),
+            Some(("oracle", n)) => match n.parse::<usize>() {
+                Ok(draws) if draws >= 1 => Ok(TargetSource::Oracle { draws }),
+                _ => Err(bad()),
+            },
+            _ => Err(bad()),
+        }
+    }
+}
+
 /// Training settings (defaults are the paper's).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(default)]
@@ -63,6 +95,10 @@ pub struct TrainConfig {
     /// Start from this model's weights instead of a random initialization (fine-tuning); its preset, skip branch,
     /// range grid and patch geometry must be the ones trained here. Ignored when `resume` continues a run.
     pub init: Option<PathBuf>,
+    /// The recorded scans (default) or the simulator's mean waveform (simulated sequences only).
+    pub targets: TargetSource,
+    /// Examples at moved poses too (needs the oracle's targets). Default None.
+    pub augment: Option<Augment>,
 }
 
 impl Default for TrainConfig {
@@ -84,6 +120,8 @@ impl Default for TrainConfig {
             azimuth_stride: 1,
             resume: false,
             init: None,
+            targets: TargetSource::Measured,
+            augment: None,
         }
     }
 }
@@ -96,6 +134,8 @@ pub enum TrainError {
     Map(#[from] MapError),
     #[error(transparent)]
     Model(#[from] ModelError),
+    #[error(transparent)]
+    Sim(#[from] crate::sim::SimError),
     #[error("training data: {0}")]
     Data(String),
     #[error("training cancelled")]
@@ -108,10 +148,51 @@ pub struct Example {
     pub target: Vec<(u16, f32)>,
 }
 
+/// Spreads a frame's augmentation stream over the seed's bits.
+const AUGMENT_SALT: u64 = 0xA5A5_0F0F_3C3C_9696;
+
+/// Extra examples at poses moved off the ground truth, with the oracle's targets rendered there (simulated
+/// sequences only): what the waveform does when the radar moves out of the plane, on the scene it was
+/// recorded in, which recorded scans at ground truth cannot show.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Augment {
+    /// ε drawn uniformly within ±this on x, y, z, m …
+    pub half_m: f64,
+    /// … and on roll, pitch, yaw, degrees.
+    pub half_deg: f64,
+    /// Moved copies per frame, each with its own ε (beside the frame at ground truth).
+    pub copies: usize,
+}
+
+impl std::str::FromStr for Augment {
+    type Err = String;
+
+    /// `HALF_M,HALF_DEG[,COPIES]`, e.g. `0.3,1` (one copy).
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("`{s}`: expected HALF_M,HALF_DEG[,COPIES], e.g. 0.3,1 or 0.3,1,2 (COPIES ≥ 1)");
+        let f: Vec<&str> = s.split(',').collect();
+        if !(2..=3).contains(&f.len()) {
+            return Err(bad());
+        }
+        let (Ok(half_m), Ok(half_deg)) = (f[0].parse::<f64>(), f[1].parse::<f64>()) else { return Err(bad()) };
+        let copies = match f.get(2) {
+            None => 1,
+            Some(c) => c.parse::<usize>().map_err(|_| bad())?,
+        };
+        if !(half_m.is_finite() && half_deg.is_finite() && half_m >= 0.0 && half_deg >= 0.0 && copies >= 1) {
+            return Err(bad());
+        }
+        Ok(Augment { half_m, half_deg, copies })
+    }
+}
+
 /// The examples of one sequence, in frame order.
 pub struct SequenceData {
     pub name: String,
     pub frames: Vec<Vec<Example>>,
+    /// Per frame, the positive prepared values of the recorded scan at the examples' azimuths (what the
+    /// normalization scale is taken from, whatever the targets are).
+    pub measured: Vec<Vec<f32>>,
 }
 
 /// Renders the patches and preprocesses the targets of every radar frame of `seq` against `map`.
@@ -128,8 +209,13 @@ pub fn build_sequence(
         path: seq.root.join("applanix/radar_poses.csv"),
         what: "radar ground-truth poses (training needs them)",
     })?;
+    let oracle = match cfg.targets {
+        TargetSource::Measured => None,
+        TargetSource::Oracle { draws } => Some((crate::sim::oracle::Oracle::open(&seq.root)?, draws.max(1))),
+    };
     let mut tracers: Vec<Option<Tracer>> = (0..map.vertices.len()).map(|_| None).collect();
     let mut frames = Vec::new();
+    let mut measured = Vec::new();
     let mut vertex = 0;
     for (k, frame) in seq.radar.iter().enumerate() {
         if progress.cancelled() {
@@ -145,43 +231,115 @@ pub fn build_sequence(
         let png = RadarPng::read(&frame.path)?;
         let azimuths: Vec<usize> = (0..png.azimuths()).step_by(cfg.azimuth_stride.max(1)).collect();
         let t_wv = map.vertices[vertex].pose();
-        let poses: Vec<DMat4> = azimuths
-            .iter()
-            .map(|&i| {
-                se3::inverse(&radar_poses.pose_at_or_extrapolate(png.timestamps_us[i]).unwrap_or(stamp_pose)) * t_wv
-            })
-            .collect();
         let az_rad: Vec<f64> = azimuths.iter().map(|&i| png.azimuth_rad(i)).collect();
-        let stack = PatchRenderer::new(tracer, *patch).render_scan(&poses, &az_rad);
         // Targets: ground-truth radar velocity (sensor frame) for the Doppler correction.
         let v = radar_poses.find(frame.timestamp_us).map(|r| r.body_velocity()).unwrap_or([0.0; 6]);
         let velocity = DVec3::new(v[0], v[1], v[2]);
-        let polar = PolarScan::from_png(&png, resolution_for_stamp(frame.timestamp_us));
         let vel = |_: usize| velocity;
-        let corrected =
-            correct_ranges(&polar, seq.calib.misc.radar_offset, seq.calib.misc.radar_doppler_beta, Some(&vel));
         let fcfg = FilterConfig { enabled: cfg.filter, normalization: 1.0, ..*filter };
-        let filtered = preprocess(&corrected, &fcfg);
+        let prepare = |png: &RadarPng| {
+            let polar = PolarScan::from_png(png, resolution_for_stamp(frame.timestamp_us));
+            let corrected =
+                correct_ranges(&polar, seq.calib.misc.radar_offset, seq.calib.misc.radar_doppler_beta, Some(&vel));
+            preprocess(&corrected, &fcfg)
+        };
+        let recorded = prepare(&png);
         let n_r = fcfg.output_bins;
-        let examples = azimuths
-            .iter()
-            .enumerate()
-            .map(|(a, &i)| Example {
-                patch: stack.patch(a).iter().map(|r| (r * 100.0).round().clamp(0.0, 65535.0) as u16).collect(),
-                target: filtered[i * n_r..(i + 1) * n_r]
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, v)| **v > 0.0)
-                    .map(|(j, v)| (j as u16, *v))
-                    .collect(),
-            })
-            .collect();
+        measured.push(
+            azimuths
+                .iter()
+                .flat_map(|&i| recorded[i * n_r..(i + 1) * n_r].iter().copied().filter(|v| *v > 0.0))
+                .collect(),
+        );
+        // The ground truth, then (oracle targets) the augmented poses: exp(ε^)·T_rm at the scan's stamp, each
+        // azimuth moved with it, as the localizer and the oracle move a scan.
+        let mut rng = crate::sim::rng::Rng::derive(cfg.seed as u64, frame.timestamp_us as u64, AUGMENT_SALT);
+        let copies = cfg.augment.map_or(0, |a| a.copies);
+        let mut examples = Vec::new();
+        for copy in 0..=copies {
+            let eps: se3::Vec6 = match cfg.augment.filter(|_| copy > 0) {
+                None => [0.0; 6],
+                Some(a) => std::array::from_fn(|j| {
+                    let half = if j < 3 { a.half_m } else { a.half_deg.to_radians() };
+                    rng.range(-half, half)
+                }),
+            };
+            let moved = stamp_pose * se3::se3_exp(&eps) * se3::inverse(&stamp_pose);
+            let poses: Vec<DMat4> = azimuths
+                .iter()
+                .map(|&i| {
+                    let t_wr = radar_poses.pose_at_or_extrapolate(png.timestamps_us[i]).unwrap_or(stamp_pose);
+                    se3::inverse(&t_wr) * moved * t_wv
+                })
+                .collect();
+            let stack = PatchRenderer::new(tracer, *patch).render_scan(&poses, &az_rad);
+            let filtered = match &oracle {
+                None => recorded.clone(),
+                Some((oracle, draws)) => {
+                    progress.update(&format!("{}: oracle targets", seq.name), k as u64, seq.radar.len() as u64);
+                    oracle_targets(oracle, k, frame.timestamp_us, &eps, *draws, &png, &frame.path, &prepare)?
+                }
+            };
+            examples.extend(azimuths.iter().enumerate().map(|(a, &i)| {
+                Example {
+                    patch: stack.patch(a).iter().map(|r| (r * 100.0).round().clamp(0.0, 65535.0) as u16).collect(),
+                    target: filtered[i * n_r..(i + 1) * n_r]
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, v)| **v > 0.0)
+                        .map(|(j, v)| (j as u16, *v))
+                        .collect(),
+                }
+            }));
+        }
         frames.push(examples);
     }
     if frames.is_empty() {
         return Err(TrainError::Data(format!("{}: no radar frame has a ground-truth pose", seq.root.display())));
     }
-    Ok(SequenceData { name: seq.name.clone(), frames })
+    Ok(SequenceData { name: seq.name.clone(), frames, measured })
+}
+
+/// The mean prepared waveform of `draws` fresh receptions of scan `k` moved by `eps`; at ε = 0 after checking
+/// that the simulator re-renders the recorded scan (`recorded`, read from `path`) byte for byte.
+fn oracle_targets(
+    oracle: &crate::sim::oracle::Oracle,
+    k: usize,
+    stamp_us: i64,
+    eps: &se3::Vec6,
+    draws: usize,
+    recorded: &RadarPng,
+    path: &Path,
+    prepare: &dyn Fn(&RadarPng) -> Vec<f32>,
+) -> Result<Vec<f32>, TrainError> {
+    let stale = |why: &str| {
+        TrainError::Data(format!(
+            "{}: {why}; the oracle targets need the drive its sim.json describes (simulate it again)",
+            path.display()
+        ))
+    };
+    if k >= oracle.frames() || oracle.stamp(k) != stamp_us {
+        return Err(stale("this scan is not the simulated drive's scan of the same number and stamp"));
+    }
+    // Every frame's ground-truth copy (ε = 0) comes first and checks the render against the recorded scan.
+    let receptions = if *eps == [0.0; 6] {
+        oracle.draws_checked(k, eps, draws, &recorded.power).ok_or_else(|| {
+            stale("the simulator does not re-render it byte for byte (written by another version of drlisa?)")
+        })?
+    } else {
+        oracle.draws(k, eps, draws)
+    };
+    let mut mean = vec![0f32; 0];
+    for png in &receptions {
+        let p = prepare(png);
+        if mean.is_empty() {
+            mean = vec![0.0; p.len()];
+        }
+        for (m, v) in mean.iter_mut().zip(&p) {
+            *m += v / receptions.len() as f32;
+        }
+    }
+    Ok(mean)
 }
 
 /// One epoch's losses.
@@ -223,6 +381,11 @@ pub fn train(
 ) -> Result<TrainLog, TrainError> {
     let mut model_cfg = ModelConfig::preset(&cfg.preset)
         .ok_or_else(|| ModelError::Config(format!("unknown preset {:?}", cfg.preset)))?;
+    if cfg.augment.is_some() && cfg.targets == TargetSource::Measured {
+        return Err(TrainError::Data(
+            "augmented poses need the oracle's targets (--targets oracle): no scan was recorded there".into(),
+        ));
+    }
     model_cfg.skip = cfg.skip;
     let patch = PatchConfig::default();
     model_cfg.beam = crate::model::BeamPattern { pixel_deg: patch.resolution_deg, ..cfg.beam.clone() };
@@ -258,7 +421,12 @@ pub fn train(
         val_set = train_set.clone();
     }
     // Normalization: the 99.9th percentile of the positive filtered values, so targets fill [0, 1].
-    let mut values: Vec<f32> = train_set.iter().flat_map(|e| e.target.iter().map(|t| t.1)).collect();
+    // Taken from the recorded scans also when the targets are the oracle's: inference sees recorded scans.
+    let mut values: Vec<f32> = Vec::new();
+    for d in &data {
+        let n_train = (((d.frames.len() as f64) * (1.0 - cfg.val_fraction)).round() as usize).clamp(1, d.frames.len());
+        values.extend(d.measured[..n_train].iter().flatten());
+    }
     if values.is_empty() {
         return Err(TrainError::Data("the filtered radar targets are all zero".into()));
     }
@@ -346,7 +514,11 @@ pub fn train(
         let text = std::fs::read_to_string(log_path(out)).map_err(|e| DatasetError::io(&log_path(out), e))?;
         let previous: TrainLog = serde_json::from_str(&text)
             .map_err(|e| TrainError::Data(format!("{}: not a training log ({e})", log_path(out).display())))?;
-        if previous.config.preset != cfg.preset || previous.config.skip != cfg.skip || previous.config.loss != cfg.loss
+        if previous.config.preset != cfg.preset
+            || previous.config.skip != cfg.skip
+            || previous.config.loss != cfg.loss
+            || previous.config.targets != cfg.targets
+            || previous.config.augment != cfg.augment
         {
             return Err(TrainError::Data(format!(
                 "{}: the interrupted run used other settings",
@@ -419,6 +591,7 @@ pub fn train(
                     .ok()
                     .and_then(|v| v.as_str().map(String::from))
                     .unwrap_or_default(),
+                targets: cfg.targets,
                 training_sequences: data.iter().map(|d| d.name.clone()).collect(),
                 epochs: cfg.epochs,
                 best_epoch: epoch,
@@ -443,4 +616,24 @@ pub fn train(
         let _ = std::fs::write(&side, serde_json::to_string_pretty(&sc).expect("plain data"));
     }
     Ok(log)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn target_and_augment_flags_parse_and_refuse_nonsense() {
+        assert_eq!("measured".parse(), Ok(TargetSource::Measured));
+        assert_eq!("oracle".parse(), Ok(TargetSource::Oracle { draws: 8 }));
+        assert_eq!("oracle:16".parse(), Ok(TargetSource::Oracle { draws: 16 }));
+        for bad in ["oracle:0", "oracle:x", "recorded", "oracle:"] {
+            assert!(bad.parse::<TargetSource>().is_err(), "{bad}");
+        }
+        assert_eq!("0.3,1".parse(), Ok(Augment { half_m: 0.3, half_deg: 1.0, copies: 1 }));
+        assert_eq!("0.3,1,2".parse(), Ok(Augment { half_m: 0.3, half_deg: 1.0, copies: 2 }));
+        for bad in ["0.3", "0.3,1,0", "-1,1", "NaN,1", "0.3,inf", "0.3,1,2,3", "a,b"] {
+            assert!(bad.parse::<Augment>().is_err(), "{bad}");
+        }
+    }
 }

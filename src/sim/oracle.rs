@@ -93,7 +93,20 @@ impl Oracle {
     /// samples of what the radar could have recorded there, whose mean after preprocessing is the best
     /// prediction of the recorded scan in the least-squares sense.
     pub fn draws(&self, k: usize, eps: &Vec6, draws: usize) -> Vec<RadarPng> {
+        self.receive_draws(k, &self.render(k, eps), draws)
+    }
+
+    /// [`Oracle::draws`] at one render, or None when that render's recorded reception is not `recorded` byte for
+    /// byte (the sequence was not written from this `sim.json` by this simulator).
+    pub fn draws_checked(&self, k: usize, eps: &Vec6, draws: usize, recorded: &[u8]) -> Option<Vec<RadarPng>> {
         let scan = self.render(k, eps);
+        if scan.png.power != recorded {
+            return None;
+        }
+        Some(self.receive_draws(k, &scan, draws))
+    }
+
+    fn receive_draws(&self, k: usize, scan: &super::radar::SimulatedScan, draws: usize) -> Vec<RadarPng> {
         let total: Vec<f64> = scan.total.iter().map(|&p| p as f64).collect();
         let seed = self.cfg.seed ^ self.setup.t0_us as u64;
         (1..=draws as u64)
