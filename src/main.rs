@@ -73,6 +73,14 @@ struct BasinArgs {
     /// model.
     #[arg(long, value_name = "N", num_args = 0..=1, default_missing_value = "8")]
     oracle: Option<usize>,
+    /// The bins the oracle's cost sums over: all, only those within ±4 of a range of the ground-truth lidar
+    /// patch (what a model fed with the map's patches can know about), or only the others.
+    #[arg(long, value_enum, default_value_t = OracleBinsArg::All, requires = "oracle")]
+    oracle_bins: OracleBinsArg,
+    /// The oracle with the world's materials reduced to two (ground grass, everything else wood): a forward
+    /// model that knows the geometry exactly and not the reflectivity.
+    #[arg(long, requires = "oracle")]
+    oracle_two_materials: bool,
 }
 
 #[derive(Args, Debug)]
@@ -253,6 +261,13 @@ struct TrainArgs {
     /// x, y, z and ±HALF_DEG on roll, pitch, yaw, the oracle's waveform rendered at each.
     #[arg(long, value_name = "HALF_M,HALF_DEG[,COPIES]")]
     augment: Option<drlisa::model::train::Augment>,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum OracleBinsArg {
+    All,
+    Lidar,
+    NoLidar,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -900,10 +915,11 @@ fn basin(args: &BasinArgs) -> Result<()> {
     let seq = drlisa::Sequence::open(&args.seq).with_context(|| format!("opening sequence {}", args.seq.display()))?;
     // Before the models' sweeps: a sequence the simulator did not write fails now, not after them.
     let oracle = match args.oracle {
-        Some(_) => Some(
-            drlisa::sim::oracle::Oracle::open(&args.seq)
-                .with_context(|| format!("--oracle needs a simulated sequence ({})", args.seq.display()))?,
-        ),
+        Some(_) => {
+            let o = drlisa::sim::oracle::Oracle::open(&args.seq)
+                .with_context(|| format!("--oracle needs a simulated sequence ({})", args.seq.display()))?;
+            Some(if args.oracle_two_materials { o.with_two_materials() } else { o })
+        }
         None => None,
     };
     let mut maps = drlisa::localize::MapContext::open(&args.map)?;
@@ -927,8 +943,28 @@ fn basin(args: &BasinArgs) -> Result<()> {
         // The first model's preprocessing (normalization, output bins); its network is not used.
         let loaded = drlisa::model::load(&models[0], drlisa::runtime::device())?;
         let bar = Bar::new();
-        let basin = BasinConfig { oracle_draws: draws.max(1), ..basin };
-        let r = drlisa::localize::basin::oracle_basins(&seq, oracle, &loaded, &frames, &cfg, &basin, &bar)?;
+        use drlisa::localize::basin::OracleBins;
+        let oracle_bins = match args.oracle_bins {
+            OracleBinsArg::All => OracleBins::All,
+            OracleBinsArg::Lidar => OracleBins::Lidar,
+            OracleBinsArg::NoLidar => OracleBins::NoLidar,
+        };
+        let basin = BasinConfig {
+            oracle_draws: draws.max(1),
+            oracle_bins,
+            oracle_two_materials: args.oracle_two_materials,
+            ..basin
+        };
+        let r = drlisa::localize::basin::oracle_basins(
+            &seq,
+            oracle,
+            Some(&mut maps),
+            &loaded,
+            &frames,
+            &cfg,
+            &basin,
+            &bar,
+        )?;
         bar.0.finish_and_clear();
         reports.push(r);
     }

@@ -459,7 +459,18 @@ fn the_simulator_as_forward_model_has_its_minimum_at_the_truth() {
     let cfg = drlisa::localize::LocalizeConfig { azimuth_stride: 8, ..Default::default() };
     // 5 samples a sweep (±1, ±0.5 m; ±0.5, ±0.25 m in z; ±2, ±1°): the minimum must be the centre itself.
     let basin = BasinConfig { steps: 5, tolerance_m: 0.01, tolerance_deg: 0.01, oracle_draws: 4, ..Default::default() };
-    let r = oracle_basins(&seq, &oracle, &loaded, &[1, 2], &cfg, &basin, &Silent).unwrap();
+    let r = oracle_basins(&seq, &oracle, None, &loaded, &[1, 2], &cfg, &basin, &Silent).unwrap();
     print!("{}", BasinReport::table(std::slice::from_ref(&r)));
     assert_eq!(r.within, [1.0; 6], "{:?}", r.frames);
+
+    // With two materials the oracle is another world: the check against the recorded scan refuses it unless
+    // told, and its rows say so.
+    let two = Oracle::open(&out.teach).unwrap().with_two_materials();
+    assert_ne!(two.scan(1, &[0.0; 6]).power, seq.radar_scan(1).unwrap().power);
+    let err = oracle_basins(&seq, &two, None, &loaded, &[1], &cfg, &basin, &Silent).unwrap_err();
+    assert!(err.to_string().contains("no longer renders"), "{err}");
+    // The lidar's bins need the map to render the patch at.
+    let lidar = BasinConfig { oracle_bins: drlisa::localize::basin::OracleBins::Lidar, ..basin };
+    let err = oracle_basins(&seq, &oracle, None, &loaded, &[1], &cfg, &lidar, &Silent).unwrap_err();
+    assert!(err.to_string().contains("map"), "{err}");
 }

@@ -23,6 +23,25 @@ pub struct BasinConfig {
     pub tolerance_deg: f64,
     /// Speckle draws the oracle's prediction averages ([`oracle_basins`]). Default 8.
     pub oracle_draws: usize,
+    /// The range bins the oracle's J_radar sums over. Default all.
+    pub oracle_bins: OracleBins,
+    /// The oracle was opened with two materials ([`crate::sim::oracle::Oracle::with_two_materials`]), so its
+    /// render is not checked against the recorded scan. Default false.
+    pub oracle_two_materials: bool,
+}
+
+/// Which bins of a scan the oracle's cost looks at: all of them (as the learned models' cost does), or only the
+/// bins the lidar map can tell anything about, or only the others. A diagnostic: where a scan's information on
+/// each DoF lies, and whether a forward model fed with the map's range patches could reach it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OracleBins {
+    #[default]
+    All,
+    /// Bins within ±4 (the co-visibility window) of a range of the ground-truth patch (any of its pixels).
+    Lidar,
+    /// The other bins.
+    NoLidar,
 }
 
 impl Default for BasinConfig {
@@ -33,6 +52,8 @@ impl Default for BasinConfig {
             tolerance_m: 0.1,
             tolerance_deg: 0.2,
             oracle_draws: 8,
+            oracle_bins: OracleBins::All,
+            oracle_two_materials: false,
         }
     }
 }
@@ -181,9 +202,11 @@ pub fn cost_basins(
 /// prepared as the localizer prepares a scan (with `loaded`'s normalization; `loaded`'s network is not used).
 /// Frame by frame it says whether the scan itself puts its minimum at ground truth. Checks first that the oracle
 /// re-renders the recorded scan byte for byte, so that it is the world the sequence was recorded in.
+#[allow(clippy::too_many_arguments)]
 pub fn oracle_basins(
     seq: &Sequence,
     oracle: &crate::sim::oracle::Oracle,
+    mut maps: Option<&mut MapContext>,
     loaded: &LoadedModel,
     frames: &[usize],
     config: &LocalizeConfig,
@@ -213,7 +236,7 @@ pub fn oracle_basins(
             });
         }
         let recorded = seq.radar_scan(k)?;
-        if n == 0 && oracle.scan(k, &[0.0; 6]).power != recorded.power {
+        if n == 0 && !basin.oracle_two_materials && oracle.scan(k, &[0.0; 6]).power != recorded.power {
             return Err(LocalizeError::Input {
                 path: seq.root.clone(),
                 problem: format!(
@@ -225,6 +248,16 @@ pub fn oracle_basins(
         let (_, measured) = tracker.prepare_scan(k, &recorded)?;
         let used = super::cost::strided_azimuths(measured.azimuths(), config.azimuth_stride);
         let n_r = measured.n_r;
+        let mask = match basin.oracle_bins {
+            OracleBins::All => None,
+            bins => {
+                let maps = maps.as_deref_mut().ok_or_else(|| {
+                    LocalizeError::Config("the oracle's lidar bins need the map (none was given)".into())
+                })?;
+                let seen = lidar_bins(&tracker, maps, loaded, &measured, k, config)?;
+                Some(seen.into_iter().map(|s| s == (bins == OracleBins::Lidar)).collect::<Vec<bool>>())
+            }
+        };
         let part = FramePart { inner: progress, frame: k, index: n as u64, of: frames.len() as u64 };
         let mut argmin = [0.0; 6];
         for (j, a) in argmin.iter_mut().enumerate() {
@@ -242,6 +275,16 @@ pub fn oracle_basins(
                     let (_, m) = tracker.prepare_scan(k, &png)?;
                     pred.iter_mut().zip(&m.waveforms).for_each(|(p, w)| *p += w / draws as f32);
                 }
+                if let Some(mask) = &mask {
+                    // Bins outside the mask cost nothing: the prediction there is the measurement.
+                    for (u, &i) in used.iter().enumerate() {
+                        for b in 0..n_r {
+                            if !mask[u * n_r + b] {
+                                pred[i * n_r + b] = measured.row(i)[b];
+                            }
+                        }
+                    }
+                }
                 let j_radar = half_squared_error(&measured, &used, |_, i| &pred[i * n_r..(i + 1) * n_r]);
                 if j_radar < best.0 {
                     best = (j_radar, o);
@@ -255,5 +298,70 @@ pub fn oracle_basins(
     if out.is_empty() {
         return Err(LocalizeError::Config(format!("{}: no frames asked for", seq.root.display())));
     }
-    Ok(BasinReport::from_frames("oracle (simulator)".into(), *basin, out))
+    let mut name = match basin.oracle_bins {
+        OracleBins::All => "oracle (simulator)",
+        OracleBins::Lidar => "oracle, lidar bins",
+        OracleBins::NoLidar => "oracle, other bins",
+    }
+    .to_string();
+    if basin.oracle_two_materials {
+        name += ", 2 materials";
+    }
+    Ok(BasinReport::from_frames(name, *basin, out))
+}
+
+/// Per used azimuth of frame `k` and range bin (`[azimuth][n_r]`): whether the bin lies within the co-visibility
+/// window (±4 bins) of a range of the frame's ground-truth patch.
+fn lidar_bins(
+    tracker: &Tracker,
+    maps: &mut MapContext,
+    loaded: &LoadedModel,
+    measured: &super::cost::MeasuredScan,
+    k: usize,
+    config: &LocalizeConfig,
+) -> Result<Vec<bool>, LocalizeError> {
+    let (vertex, _) = tracker.prior(maps, k, InitialPose::GroundTruth)?;
+    let gt = tracker.ground_truth(maps, k, vertex).ok_or_else(|| {
+        LocalizeError::Config(format!("frame {k} has no ground-truth pose to take the lidar's bins at"))
+    })?;
+    let tracer = maps.tracer(vertex)?;
+    let stack = ScanCost::new(tracer, loaded, measured, gt, config).render(&gt);
+    let (n_r, res) = (loaded.model.config.n_r, loaded.model.config.resolution_m);
+    let s = stack.size as i64;
+    let x = tch::Tensor::from_slice(&stack.ranges).view([stack.len() as i64, 1, s, s]);
+    let occ = crate::model::occupancy(&x, n_r, res);
+    let occ = Vec::<f32>::try_from(occ.flatten(0, 1)).expect("float tensor");
+    Ok(widened(&occ, n_r as usize, 4))
+}
+
+/// Rows of `n` bins: whether each bin lies within `window` bins of an occupied one (the paper's region R, C
+/// widened).
+fn widened(occupancy: &[f32], n: usize, window: usize) -> Vec<bool> {
+    (0..occupancy.len())
+        .map(|i| {
+            let (row, b) = (i / n, i % n);
+            (b.saturating_sub(window)..(b + window + 1).min(n)).any(|c| occupancy[row * n + c] > 0.0)
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::widened;
+
+    #[test]
+    fn the_lidar_window_widens_each_row_on_its_own() {
+        // Two rows of 12 bins; row 0 occupied at bin 5, row 1 at bin 0 and 11.
+        let mut occ = vec![0.0f32; 24];
+        occ[5] = 1.0;
+        occ[12] = 1.0;
+        occ[23] = 0.5;
+        let w = widened(&occ, 12, 2);
+        let row0: Vec<usize> = (0..12).filter(|&b| w[b]).collect();
+        let row1: Vec<usize> = (0..12).filter(|&b| w[12 + b]).collect();
+        assert_eq!(row0, [3, 4, 5, 6, 7]);
+        // Row 0's window does not spill into row 1, nor row 1's edges past the row.
+        assert_eq!(row1, [0, 1, 2, 9, 10, 11]);
+        assert!(widened(&[0.0; 12], 12, 4).iter().all(|&b| !b));
+    }
 }

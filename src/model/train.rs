@@ -277,7 +277,7 @@ pub fn build_sequence(
                 None => recorded.clone(),
                 Some((oracle, draws)) => {
                     progress.update(&format!("{}: oracle targets", seq.name), k as u64, seq.radar.len() as u64);
-                    oracle_targets(oracle, k, frame.timestamp_us, &eps, *draws, &png, &frame.path, &prepare)?
+                    oracle_targets(oracle, k, frame, &eps, *draws, &png, &prepare)?
                 }
             };
             examples.extend(azimuths.iter().enumerate().map(|(a, &i)| {
@@ -301,24 +301,23 @@ pub fn build_sequence(
 }
 
 /// The mean prepared waveform of `draws` fresh receptions of scan `k` moved by `eps`; at ε = 0 after checking
-/// that the simulator re-renders the recorded scan (`recorded`, read from `path`) byte for byte.
+/// that the simulator re-renders the recorded scan (`recorded`, read from `frame`'s file) byte for byte.
 fn oracle_targets(
     oracle: &crate::sim::oracle::Oracle,
     k: usize,
-    stamp_us: i64,
+    frame: &crate::dataset::sequence::Frame,
     eps: &se3::Vec6,
     draws: usize,
     recorded: &RadarPng,
-    path: &Path,
     prepare: &dyn Fn(&RadarPng) -> Vec<f32>,
 ) -> Result<Vec<f32>, TrainError> {
     let stale = |why: &str| {
         TrainError::Data(format!(
             "{}: {why}; the oracle targets need the drive its sim.json describes (simulate it again)",
-            path.display()
+            frame.path.display()
         ))
     };
-    if k >= oracle.frames() || oracle.stamp(k) != stamp_us {
+    if k >= oracle.frames() || oracle.stamp(k) != frame.timestamp_us {
         return Err(stale("this scan is not the simulated drive's scan of the same number and stamp"));
     }
     // Every frame's ground-truth copy (ε = 0) comes first and checks the render against the recorded scan.

@@ -72,6 +72,19 @@ impl Oracle {
         })
     }
 
+    /// The same drive with the static world's materials reduced to two, every ground triangle grass and every
+    /// other one wood: what a forward model could predict that knows the map's geometry exactly but not what
+    /// its surfaces are made of (a lidar range patch carries no reflectivity). The traffic keeps its own.
+    /// Its renders are no longer the recorded scans, so nothing checks them against those.
+    pub fn with_two_materials(mut self) -> Oracle {
+        use super::world::{GRASS, MATERIALS, WOOD};
+        for m in self.setup.mesh.material.iter_mut() {
+            *m = if MATERIALS[*m as usize].is_ground { GRASS } else { WOOD };
+        }
+        self.static_scene = Scene::default().with(&self.setup.mesh, Vec::new());
+        self
+    }
+
     /// Radar frames of the drive.
     pub fn frames(&self) -> usize {
         self.cfg.frames
