@@ -81,6 +81,10 @@ struct BasinArgs {
     /// model that knows the geometry exactly and not the reflectivity.
     #[arg(long, requires = "oracle")]
     oracle_two_materials: bool,
+    /// The oracle's radar in the lidar map instead of the simulated world: each frame's submap, ground grass
+    /// and everything else wood, no traffic. A forward model made of nothing but the map and the radar's physics.
+    #[arg(long, requires = "oracle", conflicts_with = "oracle_two_materials")]
+    oracle_on_map: bool,
 }
 
 #[derive(Args, Debug)]
@@ -953,6 +957,7 @@ fn basin(args: &BasinArgs) -> Result<()> {
             oracle_draws: draws.max(1),
             oracle_bins,
             oracle_two_materials: args.oracle_two_materials,
+            oracle_on_map: args.oracle_on_map,
             ..basin
         };
         let r = drlisa::localize::basin::oracle_basins(

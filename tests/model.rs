@@ -473,4 +473,22 @@ fn the_simulator_as_forward_model_has_its_minimum_at_the_truth() {
     let lidar = BasinConfig { oracle_bins: drlisa::localize::basin::OracleBins::Lidar, ..basin };
     let err = oracle_basins(&seq, &oracle, None, &loaded, &[1], &cfg, &lidar, &Silent).unwrap_err();
     assert!(err.to_string().contains("map"), "{err}");
+
+    // The radar in another world: a wall 20 m ahead of the radar's pose when it fires its first azimuth (40 m
+    // wide, 20 m tall) is where that azimuth, which looks ahead, ranges it (up to the Doppler shift, β·v ≈ 0.5 m
+    // at 10 m/s), and behind the radar there is nothing.
+    let t_first = seq.radar_scan(1).unwrap().timestamps_us[0];
+    let t_wr = seq.radar_poses.as_ref().unwrap().pose_at(t_first).unwrap();
+    let p = |y: f32, z: f32| glam::Vec3::new(20.0, y, z);
+    let wall = drlisa::mesh::TriangleMesh {
+        vertices: vec![p(-20.0, -10.0), p(20.0, -10.0), p(20.0, 10.0), p(-20.0, 10.0)],
+        triangles: vec![[0, 1, 2], [0, 2, 3]],
+    };
+    let png = oracle.on_mesh(&wall, &t_wr).draws(1, &[0.0; 6], 1).remove(0);
+    let row = |i: usize| &png.power[i * png.bins..(i + 1) * png.bins];
+    let peak = (200..png.bins).max_by_key(|&b| row(0)[b]).unwrap();
+    let range = peak as f64 * 0.04381 - 0.31;
+    assert!((range - 20.0).abs() < 1.0, "the wall's return at {range:.2} m");
+    let behind = row(200)[200..].iter().max().copied().unwrap();
+    assert!(row(0)[peak] > behind + 40, "ahead {} behind {behind}", row(0)[peak]);
 }

@@ -28,6 +28,10 @@ pub struct BasinConfig {
     /// The oracle was opened with two materials ([`crate::sim::oracle::Oracle::with_two_materials`]), so its
     /// render is not checked against the recorded scan. Default false.
     pub oracle_two_materials: bool,
+    /// The oracle's radar ray-traces the frame's submap of the lidar map instead of the simulated world
+    /// ([`crate::sim::oracle::Oracle::on_mesh`]): a forward model made of the map and the radar's physics.
+    /// Default false.
+    pub oracle_on_map: bool,
 }
 
 /// Which bins of a scan the oracle's cost looks at: all of them (as the learned models' cost does), or only the
@@ -54,6 +58,7 @@ impl Default for BasinConfig {
             oracle_draws: 8,
             oracle_bins: OracleBins::All,
             oracle_two_materials: false,
+            oracle_on_map: false,
         }
     }
 }
@@ -236,7 +241,8 @@ pub fn oracle_basins(
             });
         }
         let recorded = seq.radar_scan(k)?;
-        if n == 0 && !basin.oracle_two_materials && oracle.scan(k, &[0.0; 6]).power != recorded.power {
+        let same_world = !basin.oracle_two_materials && !basin.oracle_on_map;
+        if n == 0 && same_world && oracle.scan(k, &[0.0; 6]).power != recorded.power {
             return Err(LocalizeError::Input {
                 path: seq.root.clone(),
                 problem: format!(
@@ -258,6 +264,17 @@ pub fn oracle_basins(
                 Some(seen.into_iter().map(|s| s == (bins == OracleBins::Lidar)).collect::<Vec<bool>>())
             }
         };
+        let on_map = match basin.oracle_on_map {
+            false => None,
+            true => {
+                let maps = maps.as_deref_mut().ok_or_else(|| {
+                    LocalizeError::Config("the oracle on the map needs the map (none was given)".into())
+                })?;
+                let (vertex, _) = tracker.prior(maps, k, InitialPose::GroundTruth)?;
+                let mesh = maps.map.load_mesh(&maps.dir, vertex)?;
+                Some(oracle.on_mesh(&mesh, &maps.map.vertices[vertex].pose()))
+            }
+        };
         let part = FramePart { inner: progress, frame: k, index: n as u64, of: frames.len() as u64 };
         let mut argmin = [0.0; 6];
         for (j, a) in argmin.iter_mut().enumerate() {
@@ -271,7 +288,11 @@ pub fn oracle_basins(
                 eps[j] = o;
                 // The prediction: the mean prepared waveform over fresh speckle draws at ε.
                 let mut pred = vec![0f32; measured.waveforms.len()];
-                for png in oracle.draws(k, &eps, draws) {
+                let receptions = match &on_map {
+                    Some(o) => o.draws(k, &eps, draws),
+                    None => oracle.draws(k, &eps, draws),
+                };
+                for png in receptions {
                     let (_, m) = tracker.prepare_scan(k, &png)?;
                     pred.iter_mut().zip(&m.waveforms).for_each(|(p, w)| *p += w / draws as f32);
                 }
@@ -304,7 +325,9 @@ pub fn oracle_basins(
         OracleBins::NoLidar => "oracle, other bins",
     }
     .to_string();
-    if basin.oracle_two_materials {
+    if basin.oracle_on_map {
+        name += ", on the map (2 materials)";
+    } else if basin.oracle_two_materials {
         name += ", 2 materials";
     }
     Ok(BasinReport::from_frames(name, *basin, out))

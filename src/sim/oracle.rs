@@ -7,6 +7,7 @@ use super::radar::RadarMotion;
 use super::scene::Scene;
 use super::{DriveSetup, Motion, SimConfig, SimError, World, plan};
 use crate::dataset::RadarPng;
+use crate::mesh::TriangleMesh;
 use crate::se3::{self, Vec6};
 use glam::{DMat4, DVec3};
 use std::path::Path;
@@ -85,6 +86,28 @@ impl Oracle {
         self
     }
 
+    /// The drive's radar in another static world: `mesh` (in the frame `t_world_mesh` places in the dataset's
+    /// world frame, as a teach map's submap and its vertex pose), every triangle whose normal is within 35° of
+    /// vertical grass and every other one wood, and no traffic. With a lidar map's submap it is a forward model
+    /// built from nothing but what the localizer has (the map's geometry, the radar's physics), and no training.
+    pub fn on_mesh(&self, mesh: &TriangleMesh, t_world_mesh: &DMat4) -> OnMesh<'_> {
+        use super::world::{GRASS, MaterialMesh, WOOD};
+        let t_local_world = se3::from_rt(glam::DMat3::IDENTITY, -DVec3::from_array(self.cfg.enu_origin));
+        let t = (t_local_world * *t_world_mesh).as_mat4();
+        let vertices: Vec<glam::Vec3> = mesh.vertices.iter().map(|v| t.transform_point3(*v)).collect();
+        let material = mesh
+            .triangles
+            .iter()
+            .map(|&[a, b, c]| {
+                let [a, b, c] = [a, b, c].map(|i| vertices[i as usize]);
+                let n = (b - a).cross(c - a).normalize_or_zero();
+                if n.z.abs() > 35f32.to_radians().cos() { GRASS } else { WOOD }
+            })
+            .collect();
+        let mesh = MaterialMesh { mesh: TriangleMesh { vertices, triangles: mesh.triangles.clone() }, material };
+        OnMesh { oracle: self, scene: Scene::default().with(&mesh, Vec::new()) }
+    }
+
     /// Radar frames of the drive.
     pub fn frames(&self) -> usize {
         self.cfg.frames
@@ -144,6 +167,34 @@ impl Oracle {
         let c = t_ref * se3::se3_exp(&eps.map(|v| -v)) * t_ref.inverse();
         let moved = Moved { base, c };
         super::radar_scan(&self.cfg, &self.cfg.radar, &self.world, &self.setup, &self.static_scene, &moved, k)
+    }
+}
+
+/// The drive's radar in another static world ([`Oracle::on_mesh`]).
+pub struct OnMesh<'a> {
+    oracle: &'a Oracle,
+    scene: Scene,
+}
+
+impl OnMesh<'_> {
+    /// Scan `k` at ε in this world received `draws` times, as [`Oracle::draws`].
+    pub fn draws(&self, k: usize, eps: &Vec6, draws: usize) -> Vec<RadarPng> {
+        let o = self.oracle;
+        let base = Motion { world: &o.world, drive: &o.setup.drive, t_vehicle_radar: o.t_vehicle_radar };
+        let t_ref = base.pose(o.stamp(k));
+        let c = t_ref * se3::se3_exp(&eps.map(|v| -v)) * t_ref.inverse();
+        let moved = Moved { base, c };
+        let radar = &o.cfg.radar;
+        let t_start = o.setup.t0_us + k as i64 * radar.scan_period_us();
+        let scan = super::radar::simulate_scan(
+            radar,
+            &[&self.scene],
+            &moved,
+            t_start,
+            k as u64,
+            o.cfg.seed ^ o.setup.t0_us as u64,
+        );
+        o.receive_draws(k, &scan, draws)
     }
 }
 
