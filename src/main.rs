@@ -85,6 +85,10 @@ struct BasinArgs {
     /// and everything else wood, no traffic. A forward model made of nothing but the map and the radar's physics.
     #[arg(long, requires = "oracle", conflicts_with = "oracle_two_materials")]
     oracle_on_map: bool,
+    /// Each oracle draw renders the beam with fresh sub-rays as well as fresh speckle: the prediction is the
+    /// beam's integral, not the recorded scan's own sub-ray sample (DRAWS times slower).
+    #[arg(long, requires = "oracle")]
+    oracle_resample_beam: bool,
 }
 
 #[derive(Args, Debug)]
@@ -958,6 +962,7 @@ fn basin(args: &BasinArgs) -> Result<()> {
             oracle_bins,
             oracle_two_materials: args.oracle_two_materials,
             oracle_on_map: args.oracle_on_map,
+            oracle_resample_beam: args.oracle_resample_beam,
             ..basin
         };
         let r = drlisa::localize::basin::oracle_basins(

@@ -484,11 +484,39 @@ fn the_simulator_as_forward_model_has_its_minimum_at_the_truth() {
         vertices: vec![p(-20.0, -10.0), p(20.0, -10.0), p(20.0, 10.0), p(-20.0, 10.0)],
         triangles: vec![[0, 1, 2], [0, 2, 3]],
     };
-    let png = oracle.on_mesh(&wall, &t_wr).draws(1, &[0.0; 6], 1).remove(0);
+    let png = oracle.on_mesh(&wall, &t_wr).draws(1, &[0.0; 6], 1, false).remove(0);
     let row = |i: usize| &png.power[i * png.bins..(i + 1) * png.bins];
     let peak = (200..png.bins).max_by_key(|&b| row(0)[b]).unwrap();
     let range = peak as f64 * 0.04381 - 0.31;
     assert!((range - 20.0).abs() < 1.0, "the wall's return at {range:.2} m");
     let behind = row(200)[200..].iter().max().copied().unwrap();
     assert!(row(0)[peak] > behind + 40, "ahead {} behind {behind}", row(0)[peak]);
+
+    // Fresh sub-rays as well as fresh speckle: other samples of the same scene, as like the recorded scan as the
+    // draws on its own sub-rays (raw bytes, dominated by speckle: r ≈ 0.31 either way when written).
+    let recorded: Vec<f64> = seq.radar_scan(1).unwrap().power.iter().map(|&b| b as f64).collect();
+    let mean = |draws: Vec<drlisa::dataset::RadarPng>| {
+        let n = draws.len() as f64;
+        let mut m = vec![0.0; recorded.len()];
+        for d in &draws {
+            m.iter_mut().zip(&d.power).for_each(|(m, &b)| *m += b as f64 / n);
+        }
+        m
+    };
+    let shared = correlation(&mean(oracle.draws(1, &[0.0; 6], 4)), &recorded);
+    let resampled_draws = oracle.draws_resampled(1, &[0.0; 6], 4);
+    assert_ne!(resampled_draws[0].power, resampled_draws[1].power);
+    assert_ne!(resampled_draws[0].power, oracle.draws(1, &[0.0; 6], 1)[0].power);
+    let resampled = correlation(&mean(resampled_draws), &recorded);
+    println!("recorded scan vs mean of 4 draws: shared sub-rays r = {shared:.4}, resampled r = {resampled:.4}");
+    assert!(resampled > 0.9 * shared && shared > 0.2, "{shared} {resampled}");
+}
+
+fn correlation(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let cov: f64 = a.iter().zip(b).map(|(x, y)| (x - ma) * (y - mb)).sum();
+    let va: f64 = a.iter().map(|x| (x - ma).powi(2)).sum();
+    let vb: f64 = b.iter().map(|y| (y - mb).powi(2)).sum();
+    cov / (va * vb).sqrt()
 }

@@ -32,6 +32,9 @@ pub struct BasinConfig {
     /// ([`crate::sim::oracle::Oracle::on_mesh`]): a forward model made of the map and the radar's physics.
     /// Default false.
     pub oracle_on_map: bool,
+    /// Each of the oracle's draws renders the beam with fresh sub-rays, not only fresh speckle
+    /// ([`crate::sim::oracle::Oracle::draws_resampled`]). Default false.
+    pub oracle_resample_beam: bool,
 }
 
 /// Which bins of a scan the oracle's cost looks at: all of them (as the learned models' cost does), or only the
@@ -59,6 +62,7 @@ impl Default for BasinConfig {
             oracle_bins: OracleBins::All,
             oracle_two_materials: false,
             oracle_on_map: false,
+            oracle_resample_beam: false,
         }
     }
 }
@@ -289,7 +293,8 @@ pub fn oracle_basins(
                 // The prediction: the mean prepared waveform over fresh speckle draws at ε.
                 let mut pred = vec![0f32; measured.waveforms.len()];
                 let receptions = match &on_map {
-                    Some(o) => o.draws(k, &eps, draws),
+                    Some(o) => o.draws(k, &eps, draws, basin.oracle_resample_beam),
+                    None if basin.oracle_resample_beam => oracle.draws_resampled(k, &eps, draws),
                     None => oracle.draws(k, &eps, draws),
                 };
                 for png in receptions {
@@ -325,6 +330,9 @@ pub fn oracle_basins(
         OracleBins::NoLidar => "oracle, other bins",
     }
     .to_string();
+    if basin.oracle_resample_beam {
+        name += ", beam resampled";
+    }
     if basin.oracle_on_map {
         name += ", on the map (2 materials)";
     } else if basin.oracle_two_materials {

@@ -318,7 +318,9 @@ fn scan_stamp(cfg: &SimConfig, s: &DriveSetup, k: usize) -> i64 {
 }
 
 /// Drive `s`'s radar scan `k` as `radar` sees it from `motion`: the static scene and the traffic of mid-scan,
-/// with the drive's random streams (the same scan for the same inputs).
+/// with the drive's random streams (the same scan for the same inputs; `salt` 0 is the recorded scan's, another
+/// draws the beam's sub-rays and the speckle anew).
+#[allow(clippy::too_many_arguments)]
 fn radar_scan(
     cfg: &SimConfig,
     radar: &radar::RadarConfig,
@@ -327,6 +329,7 @@ fn radar_scan(
     static_scene: &Scene,
     motion: &dyn radar::RadarMotion,
     k: usize,
+    salt: u64,
 ) -> radar::SimulatedScan {
     let scan_us = cfg.radar.scan_period_us();
     let t_start = s.t0_us + k as i64 * scan_us;
@@ -338,7 +341,7 @@ fn radar_scan(
     if let Some(t) = &traffic_scene {
         scenes.push(t);
     }
-    radar::simulate_scan(radar, &scenes, motion, t_start, k as u64, cfg.seed ^ s.t0_us as u64)
+    radar::simulate_scan(radar, &scenes, motion, t_start, k as u64, cfg.seed ^ s.t0_us as u64 ^ salt)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -371,7 +374,7 @@ fn write_drive(
         if progress.cancelled() {
             return Err(Cancelled.into());
         }
-        let scan = radar_scan(cfg, &cfg.radar, world, s, &static_scene, &motion, k);
+        let scan = radar_scan(cfg, &cfg.radar, world, s, &static_scene, &motion, k, 0);
         let stamp = scan_stamp(cfg, s, k);
         scan.png.write(&dir.join("radar").join(format!("{stamp}.png")))?;
         radar_rows.push(record(stamp, &t_vehicle_radar));

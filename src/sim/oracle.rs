@@ -166,7 +166,26 @@ impl Oracle {
         // T_local←radar' = T_local←radar · exp(−ε): the same as C·T_local←radar with C = T·exp(−ε)·T⁻¹.
         let c = t_ref * se3::se3_exp(&eps.map(|v| -v)) * t_ref.inverse();
         let moved = Moved { base, c };
-        super::radar_scan(&self.cfg, &self.cfg.radar, &self.world, &self.setup, &self.static_scene, &moved, k)
+        super::radar_scan(&self.cfg, &self.cfg.radar, &self.world, &self.setup, &self.static_scene, &moved, k, 0)
+    }
+
+    /// [`Oracle::draws`] with the beam's sub-rays drawn anew for every draw, not only the speckle. The recorded
+    /// scan integrates the beam with 9 × 22 jittered sub-rays an azimuth, so its ground return is a few dozen
+    /// range-spread bumps at the sub-rays' hits; [`Oracle::draws`] shares those sub-rays, and its prediction at
+    /// ε = 0 has the bumps where the scan has them, which no forward model of the physics could know. The mean
+    /// of these draws is the beam's integral instead (slower: one ray-traced render a draw).
+    pub fn draws_resampled(&self, k: usize, eps: &Vec6, draws: usize) -> Vec<RadarPng> {
+        let base = Motion { world: &self.world, drive: &self.setup.drive, t_vehicle_radar: self.t_vehicle_radar };
+        let t_ref = base.pose(self.stamp(k));
+        let c = t_ref * se3::se3_exp(&eps.map(|v| -v)) * t_ref.inverse();
+        let moved = Moved { base, c };
+        (1..=draws as u64)
+            .map(|d| {
+                let salt = d.wrapping_mul(JITTER_SALT);
+                let (cfg, world, setup) = (&self.cfg, &self.world, &self.setup);
+                super::radar_scan(cfg, &cfg.radar, world, setup, &self.static_scene, &moved, k, salt).png
+            })
+            .collect()
     }
 }
 
@@ -177,8 +196,9 @@ pub struct OnMesh<'a> {
 }
 
 impl OnMesh<'_> {
-    /// Scan `k` at ε in this world received `draws` times, as [`Oracle::draws`].
-    pub fn draws(&self, k: usize, eps: &Vec6, draws: usize) -> Vec<RadarPng> {
+    /// Scan `k` at ε in this world received `draws` times, as [`Oracle::draws`] (`resampled`: as
+    /// [`Oracle::draws_resampled`]).
+    pub fn draws(&self, k: usize, eps: &Vec6, draws: usize, resampled: bool) -> Vec<RadarPng> {
         let o = self.oracle;
         let base = Motion { world: &o.world, drive: &o.setup.drive, t_vehicle_radar: o.t_vehicle_radar };
         let t_ref = base.pose(o.stamp(k));
@@ -186,17 +206,17 @@ impl OnMesh<'_> {
         let moved = Moved { base, c };
         let radar = &o.cfg.radar;
         let t_start = o.setup.t0_us + k as i64 * radar.scan_period_us();
-        let scan = super::radar::simulate_scan(
-            radar,
-            &[&self.scene],
-            &moved,
-            t_start,
-            k as u64,
-            o.cfg.seed ^ o.setup.t0_us as u64,
-        );
-        o.receive_draws(k, &scan, draws)
+        let seed = o.cfg.seed ^ o.setup.t0_us as u64;
+        let render =
+            |salt: u64| super::radar::simulate_scan(radar, &[&self.scene], &moved, t_start, k as u64, seed ^ salt);
+        match resampled {
+            false => o.receive_draws(k, &render(0), draws),
+            true => (1..=draws as u64).map(|d| render(d.wrapping_mul(JITTER_SALT)).png).collect(),
+        }
     }
 }
 
 /// Spreads the draw number over the seed's bits.
 const DRAW_SALT: u64 = 0x9E37_79B9_7F4A_7C15;
+/// The same for the sub-rays' draws ([`Oracle::draws_resampled`]).
+const JITTER_SALT: u64 = 0xC2B2_AE3D_27D4_EB4F;
