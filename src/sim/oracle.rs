@@ -159,13 +159,18 @@ impl Oracle {
             .collect()
     }
 
-    /// [`Oracle::scan`] with what produced it (the clean power, the per-azimuth poses).
-    pub fn render(&self, k: usize, eps: &Vec6) -> super::radar::SimulatedScan {
+    /// The drive's radar motion with scan `k`'s pose moved by ε at its reference time.
+    fn moved(&self, k: usize, eps: &Vec6) -> Moved<'_> {
         let base = Motion { world: &self.world, drive: &self.setup.drive, t_vehicle_radar: self.t_vehicle_radar };
         let t_ref = base.pose(self.stamp(k));
         // T_local←radar' = T_local←radar · exp(−ε): the same as C·T_local←radar with C = T·exp(−ε)·T⁻¹.
         let c = t_ref * se3::se3_exp(&eps.map(|v| -v)) * t_ref.inverse();
-        let moved = Moved { base, c };
+        Moved { base, c }
+    }
+
+    /// [`Oracle::scan`] with what produced it (the clean power, the per-azimuth poses).
+    pub fn render(&self, k: usize, eps: &Vec6) -> super::radar::SimulatedScan {
+        let moved = self.moved(k, eps);
         super::radar_scan(&self.cfg, &self.cfg.radar, &self.world, &self.setup, &self.static_scene, &moved, k, 0)
     }
 
@@ -175,10 +180,7 @@ impl Oracle {
     /// ε = 0 has the bumps where the scan has them, which no forward model of the physics could know. The mean
     /// of these draws is the beam's integral instead (slower: one ray-traced render a draw).
     pub fn draws_resampled(&self, k: usize, eps: &Vec6, draws: usize) -> Vec<RadarPng> {
-        let base = Motion { world: &self.world, drive: &self.setup.drive, t_vehicle_radar: self.t_vehicle_radar };
-        let t_ref = base.pose(self.stamp(k));
-        let c = t_ref * se3::se3_exp(&eps.map(|v| -v)) * t_ref.inverse();
-        let moved = Moved { base, c };
+        let moved = self.moved(k, eps);
         (1..=draws as u64)
             .map(|d| {
                 let salt = d.wrapping_mul(JITTER_SALT);
@@ -200,10 +202,7 @@ impl OnMesh<'_> {
     /// [`Oracle::draws_resampled`]).
     pub fn draws(&self, k: usize, eps: &Vec6, draws: usize, resampled: bool) -> Vec<RadarPng> {
         let o = self.oracle;
-        let base = Motion { world: &o.world, drive: &o.setup.drive, t_vehicle_radar: o.t_vehicle_radar };
-        let t_ref = base.pose(o.stamp(k));
-        let c = t_ref * se3::se3_exp(&eps.map(|v| -v)) * t_ref.inverse();
-        let moved = Moved { base, c };
+        let moved = o.moved(k, eps);
         let radar = &o.cfg.radar;
         let t_start = o.setup.t0_us + k as i64 * radar.scan_period_us();
         let seed = o.cfg.seed ^ o.setup.t0_us as u64;
