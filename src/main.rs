@@ -960,7 +960,6 @@ fn basin(args: &BasinArgs) -> Result<()> {
         let basin = BasinConfig {
             oracle_draws: draws.max(1),
             oracle_bins,
-            oracle_two_materials: args.oracle_two_materials,
             oracle_on_map: args.oracle_on_map,
             oracle_resample_beam: args.oracle_resample_beam,
             ..basin

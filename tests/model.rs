@@ -463,12 +463,10 @@ fn the_simulator_as_forward_model_has_its_minimum_at_the_truth() {
     print!("{}", BasinReport::table(std::slice::from_ref(&r)));
     assert_eq!(r.within, [1.0; 6], "{:?}", r.frames);
 
-    // With two materials the oracle is another world: the check against the recorded scan refuses it unless
-    // told, and its rows say so.
+    // With two materials the oracle is another world and knows it (the basins skip the byte check for it).
     let two = Oracle::open(&out.teach).unwrap().with_two_materials();
     assert_ne!(two.scan(1, &[0.0; 6]).power, seq.radar_scan(1).unwrap().power);
-    let err = oracle_basins(&seq, &two, None, &loaded, &[1], &cfg, &basin, &Silent).unwrap_err();
-    assert!(err.to_string().contains("no longer renders"), "{err}");
+    assert!(oracle.materials_recorded() && !two.materials_recorded());
     // The lidar's bins need the map to render the patch at.
     let lidar = BasinConfig { oracle_bins: drlisa::localize::basin::OracleBins::Lidar, ..basin };
     let err = oracle_basins(&seq, &oracle, None, &loaded, &[1], &cfg, &lidar, &Silent).unwrap_err();

@@ -25,9 +25,6 @@ pub struct BasinConfig {
     pub oracle_draws: usize,
     /// The range bins the oracle's J_radar sums over. Default all.
     pub oracle_bins: OracleBins,
-    /// The oracle was opened with two materials ([`crate::sim::oracle::Oracle::with_two_materials`]), so its
-    /// render is not checked against the recorded scan. Default false.
-    pub oracle_two_materials: bool,
     /// The oracle's radar ray-traces the frame's submap of the lidar map instead of the simulated world
     /// ([`crate::sim::oracle::Oracle::on_mesh`]): a forward model made of the map and the radar's physics.
     /// Default false.
@@ -60,7 +57,6 @@ impl Default for BasinConfig {
             tolerance_deg: 0.2,
             oracle_draws: 8,
             oracle_bins: OracleBins::All,
-            oracle_two_materials: false,
             oracle_on_map: false,
             oracle_resample_beam: false,
         }
@@ -245,7 +241,7 @@ pub fn oracle_basins(
             });
         }
         let recorded = seq.radar_scan(k)?;
-        let same_world = !basin.oracle_two_materials && !basin.oracle_on_map;
+        let same_world = oracle.materials_recorded() && !basin.oracle_on_map;
         if n == 0 && same_world && oracle.scan(k, &[0.0; 6]).power != recorded.power {
             return Err(LocalizeError::Input {
                 path: seq.root.clone(),
@@ -335,7 +331,7 @@ pub fn oracle_basins(
     }
     if basin.oracle_on_map {
         name += ", on the map (2 materials)";
-    } else if basin.oracle_two_materials {
+    } else if !oracle.materials_recorded() {
         name += ", 2 materials";
     }
     Ok(BasinReport::from_frames(name, *basin, out))

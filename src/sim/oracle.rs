@@ -19,6 +19,8 @@ pub struct Oracle {
     setup: DriveSetup,
     static_scene: Scene,
     t_vehicle_radar: DMat4,
+    /// False after [`Oracle::with_two_materials`]: its renders are no longer the recorded scans.
+    materials_recorded: bool,
 }
 
 /// The drive's motion with a constant correction applied on the left (`C·T_local_radar(t)`).
@@ -70,6 +72,7 @@ impl Oracle {
             world: plan.world,
             setup,
             static_scene,
+            materials_recorded: true,
         })
     }
 
@@ -83,7 +86,13 @@ impl Oracle {
             *m = if MATERIALS[*m as usize].is_ground { GRASS } else { WOOD };
         }
         self.static_scene = Scene::default().with(&self.setup.mesh, Vec::new());
+        self.materials_recorded = false;
         self
+    }
+
+    /// Whether the static world keeps the materials the drive was recorded with (not [`Oracle::with_two_materials`]).
+    pub fn materials_recorded(&self) -> bool {
+        self.materials_recorded
     }
 
     /// The drive's radar in another static world: `mesh` (in the frame `t_world_mesh` places in the dataset's
