@@ -328,17 +328,17 @@ fn oracle_targets(
     } else {
         oracle.draws(k, eps, draws)
     };
-    let mut mean = vec![0f32; 0];
-    for png in &receptions {
-        let p = prepare(png);
-        if mean.is_empty() {
-            mean = vec![0.0; p.len()];
-        }
-        for (m, v) in mean.iter_mut().zip(&p) {
-            *m += v / receptions.len() as f32;
-        }
-    }
-    Ok(mean)
+    let n = receptions.len() as f32;
+    let mut prepared = receptions.iter().map(prepare);
+    let first = prepared.next().unwrap_or_default();
+    Ok(prepared
+        .fold(first, |mut mean, p| {
+            mean.iter_mut().zip(&p).for_each(|(m, v)| *m += v);
+            mean
+        })
+        .into_iter()
+        .map(|m| m / n)
+        .collect())
 }
 
 /// One epoch's losses.
