@@ -269,6 +269,11 @@ struct TrainArgs {
     /// x, y, z and ±HALF_DEG on roll, pitch, yaw, the oracle's waveform rendered at each.
     #[arg(long, value_name = "HALF_M,HALF_DEG[,COPIES]")]
     augment: Option<drlisa::model::train::Augment>,
+    /// A pose-ranking term beside the waveform loss (not the paper's): patches also at the truth moved by ±δ on z,
+    /// roll and pitch (|δ| in [HALF/4, HALF], default 0.3 m and 1°), and every step AZIMUTHS (default 16) of one
+    /// frame's azimuths must cost less at the truth than at its moves, weighted by WEIGHT.
+    #[arg(long, value_name = "WEIGHT[,HALF_M,HALF_DEG[,AZIMUTHS]]")]
+    pose_contrast: Option<drlisa::model::train::PoseContrast>,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -881,6 +886,7 @@ fn train(args: &TrainArgs) -> Result<()> {
         init: args.init.clone(),
         targets: args.targets,
         augment: args.augment,
+        pose_contrast: args.pose_contrast,
         ..TrainConfig::default()
     };
     let pairs: Vec<_> = args.seq.iter().cloned().zip(args.map.iter().cloned()).collect();
@@ -891,8 +897,27 @@ fn train(args: &TrainArgs) -> Result<()> {
         "{} parameters, {} training / {} validation examples, normalization scale {:.4}, on {}",
         log.parameters, log.train_examples, log.val_examples, log.normalization_scale, log.device
     );
+    if let Some(t) = log.pose_temperature {
+        println!("pose-ranking term: temperature {t:.3e} (the starting model's median |D|)");
+    }
+    if let Some(i) = &log.initial {
+        println!(
+            "starting model: val {:.6}  pose: val {:.4}, {:.1} % of validation moves cost more than the truth",
+            i.val_loss,
+            i.val_pose_loss,
+            100.0 * i.val_pose_ranked
+        );
+    }
     for e in &log.epochs {
-        println!("epoch {:3}: train {:.6}  val {:.6}  ({:.1} s)", e.epoch, e.train_loss, e.val_loss, e.seconds);
+        let pose = match (e.val_pose_loss, e.val_pose_ranked) {
+            (Some(l), Some(r)) => format!(
+                "  pose: train {}  val {l:.4}, {:.1} % of validation moves cost more than the truth",
+                e.train_pose_loss.map_or("-".into(), |t| format!("{t:.4}")),
+                100.0 * r
+            ),
+            _ => String::new(),
+        };
+        println!("epoch {:3}: train {:.6}  val {:.6}  ({:.1} s){pose}", e.epoch, e.train_loss, e.val_loss, e.seconds);
     }
     println!("best weights: {} (sidecar {})", args.out.display(), drlisa::model::sidecar_path(&args.out).display());
     Ok(())

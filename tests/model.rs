@@ -202,6 +202,7 @@ fn model_files_round_trip_and_refuse_mismatches() {
         filter: Default::default(),
         loss: "covis".into(),
         targets: Default::default(),
+        pose_contrast: None,
         training_sequences: vec!["x".into()],
         epochs: 0,
         best_epoch: 0,
@@ -363,7 +364,7 @@ fn oracle_targets_are_the_mean_of_fresh_receptions_and_check_the_drive() {
 fn short_training_run_learns_on_simulated_data() {
     use drlisa::model::train::{TrainConfig, train};
     use drlisa::progress::Silent;
-    let (dir, out, seq, _, map_dir) = teach_with_map(21);
+    let (dir, out, seq, map, map_dir) = teach_with_map(21);
     let weights = dir.path().join("m.safetensors");
     let cfg = TrainConfig { epochs: 4, azimuth_stride: 8, batch: 32, ..TrainConfig::default() };
     let log = train(&[(out.teach.clone(), map_dir)], &weights, &cfg, &Silent).unwrap();
@@ -395,6 +396,56 @@ fn short_training_run_learns_on_simulated_data() {
     let fine = TrainConfig { epochs: 1, resume: false, init: Some(weights.clone()), ..three };
     let tuned = train(&[(out.teach.clone(), map_dir.clone())], &w3, &fine, &Silent).unwrap();
     assert!(tuned.epochs[0].train_loss < losses[0], "{} vs a fresh start's {}", tuned.epochs[0].train_loss, losses[0]);
+    // The pose-ranking term: each frame's patches at ±δ along z, roll and pitch, |δ| within [half/4, half] ...
+    use drlisa::model::train::{CONTRAST_AXES, PoseContrast, build_sequence};
+    let pc = PoseContrast { weight: 1.0, half_m: 0.3, half_deg: 1.0, azimuths: 8 };
+    let ranking = TrainConfig { epochs: 1, pose_contrast: Some(pc), ..fine.clone() };
+    let filter = drlisa::radar::FilterConfig { output_bins: ModelConfig::fast().n_r as usize, ..Default::default() };
+    let data = build_sequence(&seq, &map, &map_dir, &Default::default(), &filter, &ranking, &Silent).unwrap();
+    let (mut differ, mut n) = (0, 0);
+    for (frame, moved) in data.frames.iter().zip(&data.contrast) {
+        let moved = moved.as_ref().expect("every frame has its moves");
+        assert_eq!(moved.eps.len(), 6);
+        for (m, eps) in moved.eps.iter().enumerate() {
+            let axis = CONTRAST_AXES[m / 2];
+            let half = if axis < 3 { 0.3 } else { 1f64.to_radians() };
+            assert!((0..6).all(|j| (j == axis) == (eps[j] != 0.0)), "{eps:?} moves axis {axis} only");
+            assert!(eps[axis].abs() >= 0.25 * half && eps[axis].abs() <= half, "{eps:?}");
+            assert_eq!(eps[axis], if m % 2 == 0 { 1.0 } else { -1.0 } * moved.eps[m & !1][axis], "±δ pairs");
+            assert_eq!(moved.patches[m].len(), frame.len());
+            for (p, e) in moved.patches[m].iter().zip(frame) {
+                differ += (*p != e.patch) as usize;
+                n += 1;
+            }
+        }
+    }
+    assert!(differ * 10 > n * 9, "{differ} of {n} moved patches differ from the truth's");
+    // ... and in training: its temperature, the starting model's ranking as epoch 0, each epoch's figures, and the
+    // sidecar records it.
+    let w5 = dir.path().join("p.safetensors");
+    let log = train(&[(out.teach.clone(), map_dir.clone())], &w5, &ranking, &Silent).unwrap();
+    let t = log.pose_temperature.expect("a temperature");
+    assert!(t.is_finite() && t > 0.0, "{t}");
+    let initial = log.initial.as_ref().expect("the starting model's validation");
+    let figures = std::iter::once((initial.val_pose_loss, initial.val_pose_ranked))
+        .chain(log.epochs.iter().map(|e| (e.val_pose_loss.unwrap(), e.val_pose_ranked.unwrap())));
+    for (loss, ranked) in figures.clone() {
+        assert!(loss.is_finite() && loss > 0.0 && (0.0..=1.0).contains(&ranked), "{loss} {ranked}");
+    }
+    assert!(log.epochs.iter().all(|e| e.train_pose_loss.is_some_and(f64::is_finite)));
+    println!("pose term: T {t:.3e}, validation (loss, ranked) {:?}", figures.collect::<Vec<_>>());
+    assert_eq!(model::load(&w5, Device::Cpu).unwrap().sidecar.pose_contrast, Some(pc));
+    // A resumed run must have the same term.
+    std::fs::copy(&w5, drlisa::model::train::last_path(&w5)).unwrap();
+    let other_term = TrainConfig {
+        epochs: 2,
+        resume: true,
+        init: None,
+        pose_contrast: Some(PoseContrast { weight: 2.0, ..pc }),
+        ..ranking
+    };
+    let e = train(&[(out.teach.clone(), map_dir.clone())], &w5, &other_term, &Silent).err().unwrap().to_string();
+    assert!(e.contains("other settings"), "{e}");
     // The beam's skip branch has the binary one's weights: the binary model starts it.
     let beam = TrainConfig { skip: drlisa::model::SkipBranch::Beam, ..fine.clone() };
     let w4 = dir.path().join("b.safetensors");

@@ -99,6 +99,8 @@ pub struct TrainConfig {
     pub targets: TargetSource,
     /// Examples at moved poses too (needs the oracle's targets). Default None.
     pub augment: Option<Augment>,
+    /// The pose-ranking term beside the waveform loss. Default None (the paper's training).
+    pub pose_contrast: Option<PoseContrast>,
 }
 
 impl Default for TrainConfig {
@@ -122,6 +124,7 @@ impl Default for TrainConfig {
             init: None,
             targets: TargetSource::Measured,
             augment: None,
+            pose_contrast: None,
         }
     }
 }
@@ -186,10 +189,69 @@ impl std::str::FromStr for Augment {
     }
 }
 
+/// Spreads a frame's pose-contrast moves over the seed's bits.
+const CONTRAST_SALT: u64 = 0x5EED_C0DE_0BAD_F00D;
+
+/// The out-of-plane components of ε the pose-ranking term moves: z, roll, pitch.
+pub const CONTRAST_AXES: [usize; 3] = [2, 3, 4];
+
+/// A pose-ranking term beside the waveform loss (an addition to the paper's training, which fits waveforms only):
+/// the localizer minimizes J_radar over poses, so a model is only as good as the basin its predictions make. Each
+/// training frame also gets its patches rendered at the ground truth moved by ±δ along z, roll and pitch (one |δ|
+/// per frame and axis, drawn uniformly in [HALF/4, HALF], moved as the localizer moves a scan); every step, the
+/// model predicts AZIMUTHS random azimuths of one frame at the truth and at the six moves, and
+/// [`crate::model::pose_ranking_loss`] asks the recorded scan's cost to be lowest at the truth. The targets stay
+/// the recorded scans, so this works on real data too.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PoseContrast {
+    /// Weight of the ranking term against the waveform loss.
+    pub weight: f64,
+    /// Largest |δ| on z, m …
+    pub half_m: f64,
+    /// … and on roll and pitch, degrees.
+    pub half_deg: f64,
+    /// Azimuths of a frame per step.
+    pub azimuths: usize,
+}
+
+impl std::str::FromStr for PoseContrast {
+    type Err = String;
+
+    /// `WEIGHT[,HALF_M,HALF_DEG[,AZIMUTHS]]`, e.g. `0.01` (0.3 m, 1°, 16 azimuths).
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad =
+            || format!("`{s}`: expected WEIGHT[,HALF_M,HALF_DEG[,AZIMUTHS]], e.g. 0.01 or 0.01,0.3,1,16 (all > 0)");
+        let f: Vec<&str> = s.split(',').collect();
+        if ![1, 3, 4].contains(&f.len()) {
+            return Err(bad());
+        }
+        let num = |i: usize, default: f64| f.get(i).map_or(Ok(default), |v| v.parse::<f64>().map_err(|_| bad()));
+        let (weight, half_m, half_deg) = (num(0, 0.0)?, num(1, 0.3)?, num(2, 1.0)?);
+        let azimuths = match f.get(3) {
+            None => 16,
+            Some(a) => a.parse::<usize>().map_err(|_| bad())?,
+        };
+        if !([weight, half_m, half_deg].iter().all(|v| v.is_finite() && *v > 0.0) && azimuths >= 1) {
+            return Err(bad());
+        }
+        Ok(PoseContrast { weight, half_m, half_deg, azimuths })
+    }
+}
+
+/// One frame's patches at the pose-contrast moves.
+pub struct FrameContrast {
+    /// The moves ε, `+δ` then `−δ` for each of [`CONTRAST_AXES`].
+    pub eps: Vec<se3::Vec6>,
+    /// `[move][azimuth]` patches (cm), azimuths as the frame's first examples (those at the ground truth).
+    pub patches: Vec<Vec<Vec<u16>>>,
+}
+
 /// The examples of one sequence, in frame order.
 pub struct SequenceData {
     pub name: String,
     pub frames: Vec<Vec<Example>>,
+    /// Per frame, its patches at the pose-contrast moves (with `TrainConfig::pose_contrast`).
+    pub contrast: Vec<Option<FrameContrast>>,
     /// Per frame, the positive prepared values of the recorded scan at the examples' azimuths (what the
     /// normalization scale is taken from, whatever the targets are).
     pub measured: Vec<Vec<f32>>,
@@ -215,6 +277,7 @@ pub fn build_sequence(
     };
     let mut tracers: Vec<Option<Tracer>> = (0..map.vertices.len()).map(|_| None).collect();
     let mut frames = Vec::new();
+    let mut contrast = Vec::new();
     let mut measured = Vec::new();
     let mut vertex = 0;
     for (k, frame) in seq.radar.iter().enumerate() {
@@ -253,6 +316,16 @@ pub fn build_sequence(
         );
         // The ground truth, then (oracle targets) the augmented poses: exp(ε^)·T_rm at the scan's stamp, each
         // azimuth moved with it, as the localizer and the oracle move a scan.
+        let moved_poses = |eps: &se3::Vec6| -> Vec<DMat4> {
+            let moved = stamp_pose * se3::se3_exp(eps) * se3::inverse(&stamp_pose);
+            azimuths
+                .iter()
+                .map(|&i| {
+                    let t_wr = radar_poses.pose_at_or_extrapolate(png.timestamps_us[i]).unwrap_or(stamp_pose);
+                    se3::inverse(&t_wr) * moved * t_wv
+                })
+                .collect()
+        };
         let mut rng = crate::sim::rng::Rng::derive(cfg.seed as u64, frame.timestamp_us as u64, AUGMENT_SALT);
         let copies = cfg.augment.map_or(0, |a| a.copies);
         let mut examples = Vec::new();
@@ -264,15 +337,7 @@ pub fn build_sequence(
                     rng.range(-half, half)
                 }),
             };
-            let moved = stamp_pose * se3::se3_exp(&eps) * se3::inverse(&stamp_pose);
-            let poses: Vec<DMat4> = azimuths
-                .iter()
-                .map(|&i| {
-                    let t_wr = radar_poses.pose_at_or_extrapolate(png.timestamps_us[i]).unwrap_or(stamp_pose);
-                    se3::inverse(&t_wr) * moved * t_wv
-                })
-                .collect();
-            let stack = PatchRenderer::new(tracer, *patch).render_scan(&poses, &az_rad);
+            let stack = PatchRenderer::new(tracer, *patch).render_scan(&moved_poses(&eps), &az_rad);
             let filtered = match &oracle {
                 None => recorded.clone(),
                 Some((oracle, draws)) => {
@@ -282,7 +347,7 @@ pub fn build_sequence(
             };
             examples.extend(azimuths.iter().enumerate().map(|(a, &i)| {
                 Example {
-                    patch: stack.patch(a).iter().map(|r| (r * 100.0).round().clamp(0.0, 65535.0) as u16).collect(),
+                    patch: to_centimetres(stack.patch(a)),
                     target: filtered[i * n_r..(i + 1) * n_r]
                         .iter()
                         .enumerate()
@@ -293,11 +358,35 @@ pub fn build_sequence(
             }));
         }
         frames.push(examples);
+        contrast.push(cfg.pose_contrast.map(|pc| {
+            let mut rng = crate::sim::rng::Rng::derive(cfg.seed as u64, frame.timestamp_us as u64, CONTRAST_SALT);
+            let eps: Vec<se3::Vec6> = CONTRAST_AXES
+                .iter()
+                .flat_map(|&j| {
+                    let half = if j < 3 { pc.half_m } else { pc.half_deg.to_radians() };
+                    let delta = rng.range(0.25 * half, half);
+                    [1.0, -1.0].map(|sign| std::array::from_fn(|k| if k == j { sign * delta } else { 0.0 }))
+                })
+                .collect();
+            let patches = eps
+                .iter()
+                .map(|e| {
+                    let stack = PatchRenderer::new(tracer, *patch).render_scan(&moved_poses(e), &az_rad);
+                    (0..azimuths.len()).map(|a| to_centimetres(stack.patch(a))).collect()
+                })
+                .collect();
+            FrameContrast { eps, patches }
+        }));
     }
     if frames.is_empty() {
         return Err(TrainError::Data(format!("{}: no radar frame has a ground-truth pose", seq.root.display())));
     }
-    Ok(SequenceData { name: seq.name.clone(), frames, measured })
+    Ok(SequenceData { name: seq.name.clone(), frames, contrast, measured })
+}
+
+/// A patch's ranges (m) as the cache keeps them, u16 centimetres.
+fn to_centimetres(patch: &[f32]) -> Vec<u16> {
+    patch.iter().map(|r| (r * 100.0).round().clamp(0.0, 65535.0) as u16).collect()
 }
 
 /// The mean prepared waveform of `draws` fresh receptions of scan `k` moved by `eps`; at ε = 0 after checking
@@ -348,6 +437,22 @@ pub struct EpochLog {
     pub train_loss: f64,
     pub val_loss: f64,
     pub seconds: f64,
+    /// With a pose-ranking term: its training and validation values (the waveform losses above exclude it) …
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_pose_loss: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub val_pose_loss: Option<f64>,
+    /// … and the fraction of validation moves whose cost exceeds the ground truth's (D > 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub val_pose_ranked: Option<f64>,
+}
+
+/// The starting model's validation figures (before the first epoch).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct InitialValidation {
+    pub val_loss: f64,
+    pub val_pose_loss: f64,
+    pub val_pose_ranked: f64,
 }
 
 /// What `train` returns and writes as `<out>.log.json`.
@@ -359,6 +464,12 @@ pub struct TrainLog {
     pub normalization_scale: f64,
     pub parameters: i64,
     pub device: String,
+    /// The pose-ranking term's temperature T: the median |D| of the starting model on training frames.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_temperature: Option<f64>,
+    /// With a pose-ranking term, the starting model's validation, the baseline the epochs compare with.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub initial: Option<InitialValidation>,
     pub epochs: Vec<EpochLog>,
 }
 
@@ -419,6 +530,20 @@ pub fn train(
     if val_set.is_empty() {
         val_set = train_set.clone();
     }
+    // Pose-contrast groups, split as their frames are: (the frame's examples at the truth, its moved patches).
+    let mut train_groups: Vec<(&[Example], &FrameContrast)> = Vec::new();
+    let mut val_groups: Vec<(&[Example], &FrameContrast)> = Vec::new();
+    for d in &data {
+        let n_train = (((d.frames.len() as f64) * (1.0 - cfg.val_fraction)).round() as usize).clamp(1, d.frames.len());
+        for (k, (f, c)) in d.frames.iter().zip(&d.contrast).enumerate() {
+            let Some(c) = c else { continue };
+            let group = (&f[..c.patches[0].len()], c);
+            if k < n_train { train_groups.push(group) } else { val_groups.push(group) }
+        }
+    }
+    if val_groups.is_empty() {
+        val_groups = train_groups.clone();
+    }
     // Normalization: the 99.9th percentile of the positive filtered values, so targets fill [0, 1].
     // Taken from the recorded scans also when the targets are the oracle's: inference sees recorded scans.
     let mut values: Vec<f32> = Vec::new();
@@ -446,6 +571,8 @@ pub fn train(
         normalization_scale: scale,
         parameters,
         device: crate::runtime::describe(),
+        pose_temperature: None,
+        initial: None,
         epochs: Vec::new(),
     };
     let n_r = model_cfg.n_r;
@@ -482,6 +609,27 @@ pub fn train(
         ),
         None => mse_loss(pred, target),
     };
+    // The pose-ranking term of one frame's azimuths `picks`: the truth's patches, then each move's.
+    let pose_term = |group: &(&[Example], &FrameContrast), picks: &[usize], train: bool, temperature: f64| {
+        let (truth, moved) = group;
+        let patches: Vec<f32> = picks
+            .iter()
+            .map(|&a| &truth[a].patch)
+            .chain(moved.patches.iter().flat_map(|m| picks.iter().map(move |&a| &m[a])))
+            .flat_map(|p| p.iter().map(|&c| c as f32 * 0.01))
+            .collect();
+        let (a, moves) = (picks.len() as i64, moved.patches.len() as i64);
+        let x = Tensor::from_slice(&patches).view([(moves + 1) * a, 1, s, s]).to_device(device);
+        let targets: Vec<&Example> = picks.iter().map(|&k| &truth[k]).collect();
+        let (_, y) = batch_tensors(&targets);
+        let pred = model.forward_t(&x, train).sigmoid().view([moves + 1, a, n_r]);
+        super::pose_ranking_loss(&pred, &y, temperature)
+    };
+    // Validation's azimuths of a frame: evenly spread, the same every epoch.
+    let spread = |n: usize, k: usize| -> Vec<usize> { (0..k.min(n)).map(|i| i * n / k.min(n)).collect() };
+    // What the selection compares: the waveform loss plus the weighted pose term.
+    let selected =
+        |e: &EpochLog| e.val_loss + cfg.pose_contrast.map_or(0.0, |pc| pc.weight * e.val_pose_loss.unwrap_or(0.0));
     let mut rng = crate::sim::rng::Rng::new(cfg.seed as u64);
     let mut best = f64::INFINITY;
     let mut first_epoch = 1;
@@ -518,6 +666,7 @@ pub fn train(
             || previous.config.loss != cfg.loss
             || previous.config.targets != cfg.targets
             || previous.config.augment != cfg.augment
+            || previous.config.pose_contrast != cfg.pose_contrast
         {
             return Err(TrainError::Data(format!(
                 "{}: the interrupted run used other settings",
@@ -525,7 +674,8 @@ pub fn train(
             )));
         }
         vs.load(&last).map_err(|e| TrainError::Data(format!("{}: cannot resume from it ({e})", last.display())))?;
-        best = previous.epochs.iter().map(|e| e.val_loss).fold(f64::INFINITY, f64::min);
+        best = previous.epochs.iter().map(selected).fold(f64::INFINITY, f64::min);
+        (log.pose_temperature, log.initial) = (previous.pose_temperature, previous.initial);
         first_epoch = previous.epochs.len() + 1;
         // Replay the shuffles of the finished epochs so the data order continues where it stopped.
         for _ in 1..first_epoch {
@@ -534,6 +684,62 @@ pub fn train(
             }
         }
         log.epochs = previous.epochs;
+    }
+    // The pose term's temperature: the starting model's median |D| on (up to 32 of) the training frames, so
+    // the term starts near ln 2 whatever the scale of the cost.
+    let temperature = match (&cfg.pose_contrast, cfg.resume) {
+        (None, _) => None,
+        (Some(_), true) => log.pose_temperature,
+        (Some(pc), false) => {
+            if train_groups.is_empty() {
+                return Err(TrainError::Data("the pose-contrast term has no training frame".into()));
+            }
+            let step = train_groups.len().div_ceil(32);
+            let mut d: Vec<f64> = tch::no_grad(|| {
+                train_groups
+                    .iter()
+                    .step_by(step)
+                    .flat_map(|g| {
+                        let (_, d) = pose_term(g, &spread(g.0.len(), pc.azimuths), false, 1.0);
+                        Vec::<f64>::try_from(d.to_kind(tch::Kind::Double)).unwrap_or_default()
+                    })
+                    .map(f64::abs)
+                    .collect()
+            });
+            d.sort_by(f64::total_cmp);
+            Some(d.get(d.len() / 2).copied().unwrap_or(1.0).max(1e-9))
+        }
+    };
+    log.pose_temperature = temperature;
+    let validate = || {
+        // Fixed negative samples, so epochs compare.
+        tch::manual_seed(cfg.seed + 1);
+        tch::no_grad(|| {
+            let (mut s2, mut c2) = (0.0, 0usize);
+            for chunk in val_set.chunks(cfg.batch.max(1) * 4) {
+                let (x, y) = batch_tensors(chunk);
+                let pred = model.forward_t(&x, false).sigmoid();
+                s2 += loss_of(&pred, &y, &x).double_value(&[]) * chunk.len() as f64;
+                c2 += chunk.len();
+            }
+            let pose = cfg.pose_contrast.zip(temperature).map(|(pc, t)| {
+                let (mut loss, mut ranked, mut moves) = (0.0, 0usize, 0usize);
+                for g in &val_groups {
+                    let (l, d) = pose_term(g, &spread(g.0.len(), pc.azimuths), false, t);
+                    let d = Vec::<f64>::try_from(d.to_kind(tch::Kind::Double)).unwrap_or_default();
+                    loss += l.double_value(&[]);
+                    ranked += d.iter().filter(|v| **v > 0.0).count();
+                    moves += d.len();
+                }
+                (loss / val_groups.len().max(1) as f64, ranked as f64 / moves.max(1) as f64)
+            });
+            (s2 / c2.max(1) as f64, pose)
+        })
+    };
+    if cfg.pose_contrast.is_some() && !cfg.resume {
+        if let (val_loss, Some((val_pose_loss, val_pose_ranked))) = validate() {
+            log.initial = Some(InitialValidation { val_loss, val_pose_loss, val_pose_ranked });
+        }
     }
     let total_batches = (cfg.epochs * train_set.len().div_ceil(cfg.batch)) as u64;
     let mut done_batches = (first_epoch as u64 - 1) * train_set.len().div_ceil(cfg.batch) as u64;
@@ -546,6 +752,9 @@ pub fn train(
             order.swap(i, j.min(i));
         }
         let (mut sum, mut count) = (0.0, 0usize);
+        let (mut pose_sum, mut pose_steps) = (0.0, 0usize);
+        // The pose term's frames and azimuths, from a stream of their own (the shuffles replay on resume).
+        let mut pick_rng = crate::sim::rng::Rng::derive(cfg.seed as u64, epoch as u64, CONTRAST_SALT);
         for chunk in order.chunks(cfg.batch) {
             if progress.cancelled() {
                 return Err(Cancelled.into());
@@ -553,9 +762,24 @@ pub fn train(
             let examples: Vec<&Example> = chunk.iter().map(|&i| train_set[i]).collect();
             let (x, y) = batch_tensors(&examples);
             let pred = model.forward_t(&x, true).sigmoid();
-            let loss = loss_of(&pred, &y, &x);
-            opt.backward_step(&loss);
+            let mut loss = loss_of(&pred, &y, &x);
             sum += loss.double_value(&[]) * examples.len() as f64;
+            if let (Some(pc), Some(t)) = (cfg.pose_contrast, temperature) {
+                let g = &train_groups
+                    [((pick_rng.uniform() * train_groups.len() as f64) as usize).min(train_groups.len() - 1)];
+                // A partial Fisher–Yates draw of the frame's azimuths.
+                let mut all: Vec<usize> = (0..g.0.len()).collect();
+                let k = pc.azimuths.min(all.len());
+                for i in 0..k {
+                    let j = i + ((pick_rng.uniform() * (all.len() - i) as f64) as usize).min(all.len() - i - 1);
+                    all.swap(i, j);
+                }
+                let (pose_loss, _) = pose_term(g, &all[..k], true, t);
+                pose_sum += pose_loss.double_value(&[]);
+                pose_steps += 1;
+                loss = loss + pose_loss * pc.weight;
+            }
+            opt.backward_step(&loss);
             count += examples.len();
             done_batches += 1;
             progress.update(
@@ -565,21 +789,20 @@ pub fn train(
             );
         }
         let train_loss = sum / count.max(1) as f64;
-        // Validation with fixed negative samples, so epochs compare.
-        tch::manual_seed(cfg.seed + 1);
-        let val_loss = tch::no_grad(|| {
-            let (mut s2, mut c2) = (0.0, 0usize);
-            for chunk in val_set.chunks(cfg.batch.max(1) * 4) {
-                let (x, y) = batch_tensors(chunk);
-                let pred = model.forward_t(&x, false).sigmoid();
-                s2 += loss_of(&pred, &y, &x).double_value(&[]) * chunk.len() as f64;
-                c2 += chunk.len();
-            }
-            s2 / c2.max(1) as f64
-        });
-        log.epochs.push(EpochLog { epoch, train_loss, val_loss, seconds: start.elapsed().as_secs_f64() });
-        if val_loss < best {
-            best = val_loss;
+        let (val_loss, pose) = validate();
+        let entry = EpochLog {
+            epoch,
+            train_loss,
+            val_loss,
+            seconds: start.elapsed().as_secs_f64(),
+            train_pose_loss: (pose_steps > 0).then(|| pose_sum / pose_steps as f64),
+            val_pose_loss: pose.map(|p| p.0),
+            val_pose_ranked: pose.map(|p| p.1),
+        };
+        let value = selected(&entry);
+        log.epochs.push(entry);
+        if value < best {
+            best = value;
             let sidecar = ModelSidecar {
                 format: SIDECAR_FORMAT.into(),
                 config: model_cfg.clone(),
@@ -591,6 +814,7 @@ pub fn train(
                     .and_then(|v| v.as_str().map(String::from))
                     .unwrap_or_default(),
                 targets: cfg.targets,
+                pose_contrast: cfg.pose_contrast,
                 training_sequences: data.iter().map(|d| d.name.clone()).collect(),
                 epochs: cfg.epochs,
                 best_epoch: epoch,
@@ -634,5 +858,40 @@ mod tests {
         for bad in ["0.3", "0.3,1,0", "-1,1", "NaN,1", "0.3,inf", "0.3,1,2,3", "a,b"] {
             assert!(bad.parse::<Augment>().is_err(), "{bad}");
         }
+        let pc = |weight, half_m, half_deg, azimuths| PoseContrast { weight, half_m, half_deg, azimuths };
+        assert_eq!("0.01".parse(), Ok(pc(0.01, 0.3, 1.0, 16)));
+        assert_eq!("0.1,0.2,0.5".parse(), Ok(pc(0.1, 0.2, 0.5, 16)));
+        assert_eq!("0.1,0.2,0.5,32".parse(), Ok(pc(0.1, 0.2, 0.5, 32)));
+        for bad in ["0", "-0.1", "0.1,0.2", "0.1,0.2,0.5,0", "0.1,0,1", "NaN", "0.1,0.2,0.5,8,1", "x"] {
+            assert!(bad.parse::<PoseContrast>().is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn pose_ranking_loss_on_hand_made_waveforms() {
+        use crate::model::pose_ranking_loss;
+        // Two azimuths of four bins; the truth's prediction fits, the moves' are off by 0.1 and 0.2 everywhere.
+        let target = Tensor::from_slice(&[0.0f32, 0.5, 1.0, 0.2, 0.1, 0.0, 0.7, 0.3]).view([2, 4]);
+        let off = |e: f64| &target + e;
+        let pred = Tensor::stack(&[target.shallow_clone(), off(0.1), off(-0.2)], 0);
+        let (loss, d) = pose_ranking_loss(&pred, &target, 0.02);
+        // D = ½·Σ e² / A = ½·8·e² / 2: 0.02 and 0.08.
+        let d = Vec::<f32>::try_from(d).unwrap();
+        assert!((d[0] - 0.02).abs() < 1e-6 && (d[1] - 0.08).abs() < 1e-6, "{d:?}");
+        let softplus = |x: f64| (1.0 + x.exp()).ln();
+        let expected = 0.5 * (softplus(-1.0) + softplus(-4.0));
+        assert!((loss.double_value(&[]) - expected).abs() < 1e-6, "{} vs {expected}", loss.double_value(&[]));
+        // A truth that costs more than its moves is penalized beyond ln 2, and the gradient pulls the truth's
+        // prediction towards the measurement and the moves' away from it.
+        let pred = Tensor::stack(&[off(0.2), off(0.1), target.shallow_clone()], 0).set_requires_grad(true);
+        let (loss, _) = pose_ranking_loss(&pred, &target, 0.02);
+        assert!(loss.double_value(&[]) > 2f64.ln());
+        loss.backward();
+        let g = pred.grad();
+        assert!(g.get(0).sum(tch::Kind::Float).double_value(&[]) > 0.0, "descent lowers the truth's +0.2 error");
+        assert!(g.get(1).sum(tch::Kind::Float).double_value(&[]) < 0.0, "and raises the moves' error");
+        // Equal costs: ln 2 exactly.
+        let pred = Tensor::stack(&[off(0.1), off(-0.1)], 0);
+        assert!((pose_ranking_loss(&pred, &target, 1.0).0.double_value(&[]) - 2f64.ln()).abs() < 1e-6);
     }
 }
