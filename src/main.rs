@@ -59,6 +59,10 @@ struct BasinArgs {
     /// Radar frames as A..B or A..B:STEP (half-open).
     #[arg(long, default_value = "1..41:4")]
     frames: String,
+    /// Also report each model's minima of the scale-free cost 1 − ⟨m̃, m⟩ / (‖m̃‖‖m‖) on the same sweeps (a
+    /// diagnostic: whether the prediction's shape has its best fit at the truth whatever its overall level).
+    #[arg(long)]
+    correlation: bool,
     /// Use every n-th azimuth in the cost.
     #[arg(long, default_value_t = 4)]
     azimuth_stride: usize,
@@ -970,7 +974,9 @@ fn basin(args: &BasinArgs) -> Result<()> {
         let bar = Bar::new();
         let r = cost_basins(&seq, &mut maps, &loaded, &name, &frames, &cfg, &basin, &bar)?;
         bar.0.finish_and_clear();
+        let correlation = r.correlation().filter(|_| args.correlation);
         reports.push(r);
+        reports.extend(correlation);
     }
     if let (Some(draws), Some(oracle)) = (args.oracle, &oracle) {
         // The first model's preprocessing (normalization, output bins); its network is not used.

@@ -487,6 +487,10 @@ fn shipped_models_beat_the_baselines_on_an_unseen_world() {
         for axis in [0, 1, 5] {
             assert!(r.within[axis] >= 0.6, "{name}, axis {axis}: {:?}", r.frames);
         }
+        // The scale-free cost's minima were taken on the same sweeps.
+        let c = r.correlation().expect("the models' sweeps compute them");
+        assert_eq!((c.frames.len(), c.model.as_str()), (3, format!("{name} (correlation)").as_str()));
+        assert!(c.within.iter().all(|w| (0.0..=1.0).contains(w)));
     }
 }
 

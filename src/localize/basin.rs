@@ -3,7 +3,7 @@
 //! (issue "Forward model", cost basin), run by `drlisa basin` for one or more models on the same frames.
 
 use super::cost::{ScanCost, half_squared_error};
-use super::slices::{AXIS_NAMES, offsets, slices_1d};
+use super::slices::{AXIS_NAMES, offsets};
 use super::tracker::{InitialPose, LocalizeConfig, LocalizeError, MapContext, Tracker};
 use crate::dataset::Sequence;
 use crate::model::LoadedModel;
@@ -81,6 +81,10 @@ impl BasinConfig {
 pub struct BasinFrame {
     pub frame: usize,
     pub argmin: Vec6,
+    /// The minimum of the scale-free cost `1 − ⟨m̃, m⟩ / (‖m̃‖‖m‖)` over the same samples (a diagnostic: where the
+    /// prediction's shape fits best whatever its overall level). None for the oracle.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub argmin_correlation: Option<Vec6>,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -95,6 +99,16 @@ pub struct BasinReport {
 }
 
 impl BasinReport {
+    /// The same sweeps judged by the scale-free correlation cost's minima, where they were computed.
+    pub fn correlation(&self) -> Option<BasinReport> {
+        let frames: Option<Vec<BasinFrame>> = self
+            .frames
+            .iter()
+            .map(|f| f.argmin_correlation.map(|a| BasinFrame { frame: f.frame, argmin: a, argmin_correlation: None }))
+            .collect();
+        Some(BasinReport::from_frames(format!("{} (correlation)", self.model), self.config, frames?))
+    }
+
     fn from_frames(model: String, config: BasinConfig, frames: Vec<BasinFrame>) -> BasinReport {
         let n = frames.len().max(1) as f64;
         let within =
@@ -182,15 +196,31 @@ pub fn cost_basins(
         let tracer = maps.tracer(vertex)?;
         let cost = ScanCost::new(tracer, loaded, &scan, gt, config);
         let part = FramePart { inner: progress, frame: k, index: n as u64, of: frames.len() as u64 };
-        let slices = slices_1d(&cost, &[0.0; 6], &[0, 1, 2, 3, 4, 5], &half, basin.steps, &part)?;
         // The radar term only: the prior is centred on the sweep's centre and would pull every minimum there.
-        let argmin = std::array::from_fn(|j| {
-            let s = &slices[j];
-            let offs = offsets(half[j], basin.steps);
-            let i = (0..s.radar.len()).min_by(|&a, &b| s.radar[a].total_cmp(&s.radar[b])).unwrap_or(0);
-            offs.get(i).copied().unwrap_or(0.0)
-        });
-        out.push(BasinFrame { frame: k, argmin });
+        let (mut argmin, mut argmin_correlation) = ([0.0; 6], [0.0; 6]);
+        let steps = basin.steps.max(2) | 1;
+        for j in 0..6 {
+            let (mut best, mut best_c) = ((f64::INFINITY, 0.0), (f64::INFINITY, 0.0));
+            for (i, o) in offsets(half[j], steps).into_iter().enumerate() {
+                if part.cancelled() {
+                    return Err(crate::progress::Cancelled.into());
+                }
+                let mut eps = [0.0; 6];
+                eps[j] = o;
+                let (_, pred, _) = cost.predict(&cost.pose(&eps));
+                let radar = cost.residual(&pred);
+                let c = 1.0 - correlation(&scan, &cost.azimuths, &pred);
+                if radar < best.0 {
+                    best = (radar, o);
+                }
+                if c < best_c.0 {
+                    best_c = (c, o);
+                }
+                part.update(&format!("cost slice {}", AXIS_NAMES[j]), (j * steps + i + 1) as u64, 6 * steps as u64);
+            }
+            (argmin[j], argmin_correlation[j]) = (best.1, best_c.1);
+        }
+        out.push(BasinFrame { frame: k, argmin, argmin_correlation: Some(argmin_correlation) });
     }
     if out.is_empty() {
         return Err(LocalizeError::Config(format!(
@@ -200,6 +230,19 @@ pub fn cost_basins(
         )));
     }
     Ok(BasinReport::from_frames(name.to_string(), *basin, out))
+}
+
+/// `⟨m̃, m⟩ / (‖m̃‖‖m‖)` over `azimuths` of `scan` (predictions in their order), 0 where either is empty.
+fn correlation(scan: &super::cost::MeasuredScan, azimuths: &[usize], pred: &[f32]) -> f64 {
+    let n_r = scan.n_r;
+    let (mut mf, mut mm, mut ff) = (0.0, 0.0, 0.0);
+    for (k, &i) in azimuths.iter().enumerate() {
+        for (a, b) in scan.row(i).iter().zip(&pred[k * n_r..(k + 1) * n_r]) {
+            let (a, b) = (*a as f64, *b as f64);
+            (mf, mm, ff) = (mf + a * b, mm + a * a, ff + b * b);
+        }
+    }
+    if mm > 0.0 && ff > 0.0 { mf / (mm * ff).sqrt() } else { 0.0 }
 }
 
 /// The same sweeps with the simulator as the forward model ([`crate::sim::oracle`]): J_radar between the
@@ -315,7 +358,7 @@ pub fn oracle_basins(
             }
             *a = best.1;
         }
-        out.push(BasinFrame { frame: k, argmin });
+        out.push(BasinFrame { frame: k, argmin, argmin_correlation: None });
     }
     if out.is_empty() {
         return Err(LocalizeError::Config(format!("{}: no frames asked for", seq.root.display())));
@@ -374,7 +417,28 @@ fn widened(occupancy: &[f32], n: usize, window: usize) -> Vec<bool> {
 
 #[cfg(test)]
 mod tests {
-    use super::widened;
+    use super::{correlation, widened};
+
+    #[test]
+    fn correlation_is_scale_free_and_zero_without_energy() {
+        let scan = crate::localize::cost::MeasuredScan {
+            time_us: 0,
+            azimuths_rad: vec![0.0, 1.0, 2.0],
+            waveforms: vec![0.0, 0.5, 1.0, 0.0, 0.2, 0.0, 0.3, 0.0, 0.0],
+            n_r: 3,
+            delta: Vec::new(),
+            evidence_bins: 5,
+        };
+        // Azimuths 0 and 2; the prediction twice the measurement: a perfect shape, whatever its level.
+        let twice = [0.0, 1.0, 2.0, 0.6, 0.0, 0.0];
+        assert!((correlation(&scan, &[0, 2], &twice) - 1.0).abs() < 1e-12);
+        // Energy only where the measurement has none: orthogonal.
+        assert_eq!(correlation(&scan, &[0, 2], &[1.0, 0.0, 0.0, 0.0, 0.4, 0.7]), 0.0);
+        // Only the stronger of azimuth 0's two returns predicted: 1 / √(0.5² + 1²).
+        let m = correlation(&scan, &[0], &[0.0, 0.0, 1.0]);
+        assert!((m - 1.0 / 1.25f64.sqrt()).abs() < 1e-12, "{m}");
+        assert_eq!(correlation(&scan, &[0, 2], &[0.0; 6]), 0.0, "no prediction: no fit");
+    }
 
     #[test]
     fn the_lidar_window_widens_each_row_on_its_own() {
