@@ -93,6 +93,9 @@ struct BasinArgs {
     /// beam's integral, not the recorded scan's own sub-ray sample (DRAWS times slower).
     #[arg(long, requires = "oracle")]
     oracle_resample_beam: bool,
+    /// Sweep the oracle only, not the models (the first model still gives the scans' preprocessing).
+    #[arg(long, requires = "oracle", conflicts_with = "correlation")]
+    oracle_only: bool,
 }
 
 #[derive(Args, Debug)]
@@ -278,6 +281,9 @@ struct TrainArgs {
     /// frame's azimuths must cost less at the truth than at its moves, weighted by WEIGHT.
     #[arg(long, value_name = "WEIGHT[,HALF_M,HALF_DEG[,AZIMUTHS]]")]
     pose_contrast: Option<drlisa::model::train::PoseContrast>,
+    /// Angular pixel spacing of the 61 × 61 patches, degrees (0.1: ±3°, the paper's; 0.2: ±6°).
+    #[arg(long, default_value_t = 0.1)]
+    patch_deg: f64,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -891,6 +897,7 @@ fn train(args: &TrainArgs) -> Result<()> {
         targets: args.targets,
         augment: args.augment,
         pose_contrast: args.pose_contrast,
+        patch_deg: args.patch_deg,
         ..TrainConfig::default()
     };
     let pairs: Vec<_> = args.seq.iter().cloned().zip(args.map.iter().cloned()).collect();
@@ -968,7 +975,7 @@ fn basin(args: &BasinArgs) -> Result<()> {
     let cfg = drlisa::localize::LocalizeConfig { azimuth_stride: args.azimuth_stride.max(1), ..Default::default() };
     let basin = BasinConfig { steps: args.steps.max(3) | 1, ..BasinConfig::default() };
     let mut reports = Vec::new();
-    for path in &models {
+    for path in models.iter().filter(|_| !args.oracle_only) {
         let loaded = drlisa::model::load(path, drlisa::runtime::device())?;
         let name = path.file_stem().map_or("model".into(), |s| s.to_string_lossy().to_string());
         let bar = Bar::new();

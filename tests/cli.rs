@@ -75,6 +75,11 @@ fn bad_input_exits_nonzero_naming_the_file() {
     assert!(err.contains("--oracle needs a simulated sequence") && err.contains("sim.json"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
 
+    // The oracle alone needs the oracle.
+    let out = drlisa().args(["basin", "--oracle-only", "--map", "none", "--seq"]).arg(real_boreas()).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8(out.stderr).unwrap().contains("--oracle"));
+
     // A suspension amplitude out of range is refused before anything is written.
     let root = dir.path().join("sim");
     let out = drlisa()
@@ -140,13 +145,17 @@ fn every_command_has_help_with_defaults() {
                 "pattern",
                 "--targets",
                 "default: measured",
+                "--pose-contrast",
             ],
         ),
         ("localize", vec!["--map", "--model", "--frames", "--method", "rltr"]),
         ("eval", vec!["--pred", "--gt", "--ref"]),
         ("bench", vec!["--json", "--worlds", "default: 1"]),
         ("info", vec!["--seq"]),
-        ("basin", vec!["--seq", "--map", "--model", "--steps", "default: 21", "--oracle"]),
+        (
+            "basin",
+            vec!["--seq", "--map", "--model", "--steps", "default: 21", "--oracle", "--oracle-only", "--correlation"],
+        ),
         ("export", vec!["--figure", "polar", "waveform", "--out"]),
     ] {
         let out = drlisa().args([cmd, "--help"]).output().unwrap();

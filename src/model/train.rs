@@ -101,6 +101,8 @@ pub struct TrainConfig {
     pub augment: Option<Augment>,
     /// The pose-ranking term beside the waveform loss. Default None (the paper's training).
     pub pose_contrast: Option<PoseContrast>,
+    /// Angular pixel spacing of the patches, degrees. Default 0.1 (the paper's: 61 pixels span ±3°).
+    pub patch_deg: f64,
 }
 
 impl Default for TrainConfig {
@@ -125,6 +127,7 @@ impl Default for TrainConfig {
             targets: TargetSource::Measured,
             augment: None,
             pose_contrast: None,
+            patch_deg: 0.1,
         }
     }
 }
@@ -497,7 +500,10 @@ pub fn train(
         ));
     }
     model_cfg.skip = cfg.skip;
-    let patch = PatchConfig::default();
+    if !(cfg.patch_deg.is_finite() && cfg.patch_deg > 0.0 && cfg.patch_deg <= 1.0) {
+        return Err(TrainError::Data(format!("patch pixel spacing {}° is not within (0, 1]", cfg.patch_deg)));
+    }
+    let patch = PatchConfig { resolution_deg: cfg.patch_deg, ..PatchConfig::default() };
     model_cfg.beam = crate::model::BeamPattern { pixel_deg: patch.resolution_deg, ..cfg.beam.clone() };
     let filter = FilterConfig { output_bins: model_cfg.n_r as usize, ..FilterConfig::default() };
     let mut data = Vec::new();
@@ -639,7 +645,9 @@ pub fn train(
         // A model may start one with another skip branch of the same weights (binary → beam).
         // The beam pattern shapes the skip branch's input only, never a weight.
         let same = ModelConfig { skip: b.skip, beam: b.beam.clone(), ..a.clone() } == *b && a.skip.same_weights(b.skip);
-        if !same || loaded.sidecar.patch != patch {
+        // The weights fit patches of any pixel spacing of the same size: a model may start one with a wider view.
+        let same_patch = PatchConfig { resolution_deg: patch.resolution_deg, ..loaded.sidecar.patch } == patch;
+        if !same || !same_patch {
             // Name what differs: two `fast` models may differ only in the skip branch or the patch geometry.
             let describe = |c: &ModelConfig, p: &PatchConfig| {
                 format!(
@@ -667,6 +675,7 @@ pub fn train(
             || previous.config.targets != cfg.targets
             || previous.config.augment != cfg.augment
             || previous.config.pose_contrast != cfg.pose_contrast
+            || previous.config.patch_deg != cfg.patch_deg
         {
             return Err(TrainError::Data(format!(
                 "{}: the interrupted run used other settings",
@@ -736,10 +745,11 @@ pub fn train(
             (s2 / c2.max(1) as f64, pose)
         })
     };
-    if cfg.pose_contrast.is_some() && !cfg.resume {
-        if let (val_loss, Some((val_pose_loss, val_pose_ranked))) = validate() {
-            log.initial = Some(InitialValidation { val_loss, val_pose_loss, val_pose_ranked });
-        }
+    if cfg.pose_contrast.is_some()
+        && !cfg.resume
+        && let (val_loss, Some((val_pose_loss, val_pose_ranked))) = validate()
+    {
+        log.initial = Some(InitialValidation { val_loss, val_pose_loss, val_pose_ranked });
     }
     let total_batches = (cfg.epochs * train_set.len().div_ceil(cfg.batch)) as u64;
     let mut done_batches = (first_epoch as u64 - 1) * train_set.len().div_ceil(cfg.batch) as u64;
@@ -777,7 +787,7 @@ pub fn train(
                 let (pose_loss, _) = pose_term(g, &all[..k], true, t);
                 pose_sum += pose_loss.double_value(&[]);
                 pose_steps += 1;
-                loss = loss + pose_loss * pc.weight;
+                loss += pose_loss * pc.weight;
             }
             opt.backward_step(&loss);
             count += examples.len();
