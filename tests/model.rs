@@ -446,6 +446,17 @@ fn short_training_run_learns_on_simulated_data() {
     };
     let e = train(&[(out.teach.clone(), map_dir.clone())], &w5, &other_term, &Silent).err().unwrap().to_string();
     assert!(e.contains("other settings"), "{e}");
+    // Patches of another pixel spacing: the same weights start them, the sidecar records the spacing the
+    // localizer must render; a spacing out of range is refused.
+    let wide = TrainConfig { patch_deg: 0.2, ..fine.clone() };
+    let w6 = dir.path().join("w.safetensors");
+    train(&[(out.teach.clone(), map_dir.clone())], &w6, &wide, &Silent).unwrap();
+    assert_eq!(model::load(&w6, Device::Cpu).unwrap().sidecar.patch.resolution_deg, 0.2);
+    let e = train(&[(out.teach.clone(), map_dir.clone())], &w6, &TrainConfig { patch_deg: 0.0, ..wide }, &Silent)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("pixel spacing"), "{e}");
     // The beam's skip branch has the binary one's weights: the binary model starts it.
     let beam = TrainConfig { skip: drlisa::model::SkipBranch::Beam, ..fine.clone() };
     let w4 = dir.path().join("b.safetensors");
