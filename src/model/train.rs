@@ -523,12 +523,14 @@ pub fn train(
         }
         data.push(build_sequence(&seq, &map, map_dir, &patch, &filter, cfg, progress)?);
     }
-    // Temporal split per sequence: first (1 − val) of the frames train, the rest validate.
+    // Temporal split per sequence: the first (1 − val) of the frames train, the rest validate.
+    let training_frames = |d: &SequenceData| {
+        (((d.frames.len() as f64) * (1.0 - cfg.val_fraction)).round() as usize).clamp(1, d.frames.len())
+    };
     let mut train_set: Vec<&Example> = Vec::new();
     let mut val_set: Vec<&Example> = Vec::new();
     for d in &data {
-        let n_train = ((d.frames.len() as f64) * (1.0 - cfg.val_fraction)).round() as usize;
-        let n_train = n_train.clamp(1, d.frames.len());
+        let n_train = training_frames(d);
         for (k, f) in d.frames.iter().enumerate() {
             if k < n_train { train_set.extend(f.iter()) } else { val_set.extend(f.iter()) }
         }
@@ -540,7 +542,7 @@ pub fn train(
     let mut train_groups: Vec<(&[Example], &FrameContrast)> = Vec::new();
     let mut val_groups: Vec<(&[Example], &FrameContrast)> = Vec::new();
     for d in &data {
-        let n_train = (((d.frames.len() as f64) * (1.0 - cfg.val_fraction)).round() as usize).clamp(1, d.frames.len());
+        let n_train = training_frames(d);
         for (k, (f, c)) in d.frames.iter().zip(&d.contrast).enumerate() {
             let Some(c) = c else { continue };
             let group = (&f[..c.patches[0].len()], c);
@@ -554,7 +556,7 @@ pub fn train(
     // Taken from the recorded scans also when the targets are the oracle's: inference sees recorded scans.
     let mut values: Vec<f32> = Vec::new();
     for d in &data {
-        let n_train = (((d.frames.len() as f64) * (1.0 - cfg.val_fraction)).round() as usize).clamp(1, d.frames.len());
+        let n_train = training_frames(d);
         values.extend(d.measured[..n_train].iter().flatten());
     }
     if values.is_empty() {
@@ -618,16 +620,16 @@ pub fn train(
     // The pose-ranking term of one frame's azimuths `picks`: the truth's patches, then each move's.
     let pose_term = |group: &(&[Example], &FrameContrast), picks: &[usize], train: bool, temperature: f64| {
         let (truth, moved) = group;
-        let patches: Vec<f32> = picks
+        let targets: Vec<&Example> = picks.iter().map(|&k| &truth[k]).collect();
+        let (at_truth, y) = batch_tensors(&targets);
+        let patches: Vec<f32> = moved
+            .patches
             .iter()
-            .map(|&a| &truth[a].patch)
-            .chain(moved.patches.iter().flat_map(|m| picks.iter().map(move |&a| &m[a])))
+            .flat_map(|m| picks.iter().map(move |&a| &m[a]))
             .flat_map(|p| p.iter().map(|&c| c as f32 * 0.01))
             .collect();
         let (a, moves) = (picks.len() as i64, moved.patches.len() as i64);
-        let x = Tensor::from_slice(&patches).view([(moves + 1) * a, 1, s, s]).to_device(device);
-        let targets: Vec<&Example> = picks.iter().map(|&k| &truth[k]).collect();
-        let (_, y) = batch_tensors(&targets);
+        let x = Tensor::cat(&[at_truth, Tensor::from_slice(&patches).view([moves * a, 1, s, s]).to_device(device)], 0);
         let pred = model.forward_t(&x, train).sigmoid().view([moves + 1, a, n_r]);
         super::pose_ranking_loss(&pred, &y, temperature)
     };
