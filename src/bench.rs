@@ -49,6 +49,8 @@ pub struct BenchReport {
     /// The fast configuration with the terrain prior and no out-of-plane solve (an extension of the paper: z,
     /// roll, pitch from the map's ground), same frames.
     pub terrain: Option<LocalizationTiming>,
+    /// The forward model the localization section ran with (`--model`; the shipped one by default).
+    pub localization_model: Option<String>,
     /// The worlds the localization section ran on (`--worlds N`), each configuration's RMSE on each; the three
     /// entries above pool their frames.
     pub worlds: Vec<WorldAccuracy>,
@@ -162,7 +164,11 @@ impl std::fmt::Display for BenchReport {
         let (Some(faithful), Some(fast), Some(speedup)) = (&self.faithful, &self.fast, self.fast_speedup) else {
             return write!(f, "localization: skipped\npeak memory {:.0} MB", self.peak_memory_mb);
         };
-        writeln!(f, "localization (fast model, frames of a simulated repeat drive; errors vs ground truth):")?;
+        writeln!(
+            f,
+            "localization (model {}, frames of a simulated repeat drive; errors vs ground truth):",
+            self.localization_model.as_deref().unwrap_or("?")
+        )?;
         for l in [Some(faithful), Some(fast), self.terrain.as_ref()].into_iter().flatten() {
             let coarse = l.coarse.map_or(String::new(), |c| {
                 format!(
@@ -303,8 +309,13 @@ pub fn peak_memory_mb() -> f64 {
 }
 
 /// Runs every benchmark in a temporary folder. `worlds` is how many simulated worlds the localization section
-/// runs in ([`bench_world`]; 0 skips the section, which is most of the run time: ≈ 5 min a world here).
-pub fn run(progress: &dyn Progress, worlds: usize) -> Result<BenchReport, Box<dyn std::error::Error + Send + Sync>> {
+/// runs in ([`bench_world`]; 0 skips the section, which is most of the run time: ≈ 5 min a world here);
+/// `model` the forward model it localizes with (None: the shipped one).
+pub fn run(
+    progress: &dyn Progress,
+    worlds: usize,
+    model: Option<&std::path::Path>,
+) -> Result<BenchReport, Box<dyn std::error::Error + Send + Sync>> {
     let dir = std::env::temp_dir().join(format!("drlisa-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut cfg = SimConfig { route: Route::Suburbs, seed: 7, frames: 12, repeats: 1, ..SimConfig::default() };
@@ -465,10 +476,15 @@ pub fn run(progress: &dyn Progress, worlds: usize) -> Result<BenchReport, Box<dy
     // Frame 2 starts at ground truth; 3..=11 are aligned (the faithful configuration is ≈ 41 s a frame here, so
     // ≈ 5–6 min a world; fewer frames make the RMSE comparison a coin toss).
     let (mut faithful, mut fast, mut terrain) = (None, None, None);
+    let mut localization_model = None;
     let mut accuracy = Vec::new();
     if worlds > 0 {
-        let weights = crate::model::shipped_model()?;
+        let weights = match model {
+            Some(path) => path.to_path_buf(),
+            None => crate::model::shipped_model()?,
+        };
         let loaded = crate::model::load(&weights, device)?;
+        localization_model = Some(weights.display().to_string());
         let configs = [("faithful", faithful_config()), ("fast", fast_config()), ("terrain", terrain_config())];
         let mut records: [Vec<crate::localize::FrameRecord>; 3] = Default::default();
         for k in 0..worlds {
@@ -528,6 +544,7 @@ pub fn run(progress: &dyn Progress, worlds: usize) -> Result<BenchReport, Box<dy
         faithful,
         fast,
         terrain,
+        localization_model,
         worlds: accuracy,
         peak_memory_mb: peak_memory_mb(),
     })

@@ -408,6 +408,9 @@ struct BenchArgs {
     /// 11, …): ≈ 5 min each here, most of it the faithful configuration; the RMSE comparison pools their frames.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=32))]
     worlds: u64,
+    /// Forward model the localization section runs with (default: the shipped model).
+    #[arg(long, value_name = "MODEL.safetensors")]
+    model: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -936,8 +939,9 @@ fn train(args: &TrainArgs) -> Result<()> {
 
 fn bench(args: &BenchArgs) -> Result<()> {
     let bar = Bar::new();
-    let report = drlisa::bench::run(&bar, if args.no_localization { 0 } else { args.worlds as usize })
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let report =
+        drlisa::bench::run(&bar, if args.no_localization { 0 } else { args.worlds as usize }, args.model.as_deref())
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
     bar.0.finish_and_clear();
     println!("{report}");
     if let Some(path) = &args.json {

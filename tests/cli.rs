@@ -150,7 +150,7 @@ fn every_command_has_help_with_defaults() {
         ),
         ("localize", vec!["--map", "--model", "--frames", "--method", "rltr"]),
         ("eval", vec!["--pred", "--gt", "--ref"]),
-        ("bench", vec!["--json", "--worlds", "default: 1"]),
+        ("bench", vec!["--json", "--worlds", "default: 1", "--model"]),
         ("info", vec!["--seq"]),
         (
             "basin",
