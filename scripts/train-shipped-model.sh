@@ -11,12 +11,14 @@
 #               for 2 epochs on the nine worlds with every lidar-seen bin supervised (`--loss covis-occupied`)
 #   MODEL=pattern assets/models/fast-pattern.safetensors (drlisa's default since session 14): fast-beam-occ
 #               fine-tuned for 3 epochs on the nine worlds with the beam pattern's skip branch (`--skip pattern`)
+#   MODEL=wide  assets/models/fast-wide.safetensors: fast-pattern fine-tuned for 3 epochs on the nine worlds on
+#               patches of 0.2° pixels (`--patch-deg 0.2`: ±6°, so the ground from 19 m out instead of 38 m)
 # MODEL=beam9, occ and pattern train the stages before them that $WORK does not hold yet (occ and pattern start
-# from the shipped assets/models/fast-beam-occ unless ABLATE is set).
+# from the shipped assets/models/fast-beam-occ unless ABLATE is set; wide from the shipped fast-pattern).
 #   WORK   scratch folder for the simulated data, maps and intermediate models
 #          (default: $DRLISA_CACHE/shipped-model-data)
 #   EPOCHS training epochs of the stage asked for (default 12 for sim4, whose shipped weights are the best of the
-#          first 8; 4, 3, 2, 3 for beam, beam9, occ, pattern)
+#          first 8; 4, 3, 2, 3, 3 for beam, beam9, occ, pattern, wide)
 #   OUT    weights file of the stage asked for (defaults above)
 #   EXTRA  more `drlisa train` flags for that stage, e.g. EXTRA="--loss mse" or EXTRA="--no-skip" for the
 #          ablations of the paper's model (MODEL=sim4)
@@ -89,15 +91,16 @@ stage() {
 model="${MODEL:-pattern}"
 sim4=assets/models/fast-sim4.safetensors beam="$work/fast-beam.safetensors" beam9="$work/fast-beam9.safetensors"
 occ=assets/models/fast-beam-occ.safetensors pattern=assets/models/fast-pattern.safetensors
+wide=assets/models/fast-wide.safetensors
 if [ -n "$ablate" ]; then
     dir="$work/ablate-$ablate"
     mkdir -p "$dir"
     sim4="$dir/fast-sim4.safetensors" beam="$dir/fast-beam.safetensors" beam9="$dir/fast-beam9.safetensors"
-    occ="$dir/fast-beam-occ.safetensors" pattern="$dir/fast-pattern.safetensors"
+    occ="$dir/fast-beam-occ.safetensors" pattern="$dir/fast-pattern.safetensors" wide="$dir/fast-wide.safetensors"
 fi
 # Stages before the one asked for, where $WORK does not hold them yet.
 case "$model" in
-    sim4) ;;
+    sim4 | wide) ;;
     beam) [ -z "$ablate" ] || [ -f "$sim4" ] || stage sim4 8 "$sim4" four ;;
     beam9 | occ | pattern)
         if [ "$model" != pattern ] || [ ! -f "$occ" ]; then
@@ -109,7 +112,7 @@ case "$model" in
             stage occ 2 "$occ" nine --skip beam --loss covis-occupied --init "$beam9"
         fi
         ;;
-    *) echo "MODEL must be sim4, beam, beam9, occ or pattern, not $model" >&2; exit 2 ;;
+    *) echo "MODEL must be sim4, beam, beam9, occ, pattern or wide, not $model" >&2; exit 2 ;;
 esac
 # shellcheck disable=SC2086 # EXTRA is a list of flags
 case "$model" in
@@ -120,5 +123,10 @@ case "$model" in
     pattern)
         stage pattern "${EPOCHS:-3}" "${OUT:-$pattern}" nine --skip pattern --loss covis-occupied --init "$occ" \
             ${EXTRA:-}
+        ;;
+    wide)
+        [ -f "$pattern" ] || { echo "MODEL=wide starts from $pattern: train MODEL=pattern first" >&2; exit 2; }
+        stage wide "${EPOCHS:-3}" "${OUT:-$wide}" nine --skip pattern --loss covis-occupied --patch-deg 0.2 \
+            --init "$pattern" ${EXTRA:-}
         ;;
 esac

@@ -476,8 +476,9 @@ fn shipped_models_beat_the_baselines_on_an_unseen_world() {
     // A world none of the training seeds (101–104) made.
     let (_dir, _, seq, map, map_dir) = teach_with_map(77);
     let mut maps = drlisa::localize::MapContext::open(&map_dir).unwrap();
-    // The default (beam skip branch) and the paper's model it was fine-tuned from.
-    for name in [model::SHIPPED_MODEL, "fast-sim4"] {
+    // The default (beam pattern skip branch), its fine-tune on patches of 0.2° pixels, and the paper's model the
+    // lineage started from.
+    for name in [model::SHIPPED_MODEL, "fast-wide", "fast-sim4"] {
         let weights =
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("assets/models/{name}.safetensors"));
         let loaded = model::load(&weights, Device::Cpu).unwrap();
