@@ -316,6 +316,13 @@ pub fn run(
     worlds: usize,
     model: Option<&std::path::Path>,
 ) -> Result<BenchReport, Box<dyn std::error::Error + Send + Sync>> {
+    // The localization section's model is loaded now, so that a bad `--model` fails before minutes of benchmarks.
+    let localization_model = match (worlds, model) {
+        (0, _) => None,
+        (_, Some(path)) => Some(path.to_path_buf()),
+        (_, None) => Some(crate::model::shipped_model()?),
+    };
+    let loaded = localization_model.as_ref().map(|w| crate::model::load(w, crate::runtime::device())).transpose()?;
     let dir = std::env::temp_dir().join(format!("drlisa-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut cfg = SimConfig { route: Route::Suburbs, seed: 7, frames: 12, repeats: 1, ..SimConfig::default() };
@@ -476,15 +483,8 @@ pub fn run(
     // Frame 2 starts at ground truth; 3..=11 are aligned (the faithful configuration is ≈ 41 s a frame here, so
     // ≈ 5–6 min a world; fewer frames make the RMSE comparison a coin toss).
     let (mut faithful, mut fast, mut terrain) = (None, None, None);
-    let mut localization_model = None;
     let mut accuracy = Vec::new();
-    if worlds > 0 {
-        let weights = match model {
-            Some(path) => path.to_path_buf(),
-            None => crate::model::shipped_model()?,
-        };
-        let loaded = crate::model::load(&weights, device)?;
-        localization_model = Some(weights.display().to_string());
+    if let Some(loaded) = &loaded {
         let configs = [("faithful", faithful_config()), ("fast", fast_config()), ("terrain", terrain_config())];
         let mut records: [Vec<crate::localize::FrameRecord>; 3] = Default::default();
         for k in 0..worlds {
@@ -506,7 +506,7 @@ pub fn run(
             let mut rmse = [[0.0; 6]; 3];
             let mut frames = 0;
             for (j, (_, c)) in configs.iter().enumerate() {
-                let r = localization_records(&rseq, &map_dir, &loaded, *c, 2..12, progress)?;
+                let r = localization_records(&rseq, &map_dir, loaded, *c, 2..12, progress)?;
                 rmse[j] = rmse_of(&r);
                 frames = r.len();
                 records[j].extend(r);
@@ -544,7 +544,7 @@ pub fn run(
         faithful,
         fast,
         terrain,
-        localization_model,
+        localization_model: localization_model.map(|w| w.display().to_string()),
         worlds: accuracy,
         peak_memory_mb: peak_memory_mb(),
     })

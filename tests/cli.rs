@@ -121,6 +121,16 @@ fn bad_input_exits_nonzero_naming_the_file() {
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains("oracle[:DRAWS]") && !err.contains("panicked"), "{err}");
+
+    // The bench loads its model before any benchmark runs: a missing one fails at once, naming the file.
+    let weights = dir.path().join("none.safetensors");
+    let out = drlisa().args(["bench", "--model"]).arg(&weights).output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(
+        err.contains(&weights.display().to_string()) && err.contains("missing") && !err.contains("panicked"),
+        "{err}"
+    );
 }
 
 #[test]
