@@ -409,7 +409,7 @@ struct BenchArgs {
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=32))]
     worlds: u64,
     /// Forward model the localization section runs with (default: the shipped model).
-    #[arg(long, value_name = "MODEL.safetensors")]
+    #[arg(long, value_name = "MODEL.safetensors", conflicts_with = "no_localization")]
     model: Option<PathBuf>,
 }
 

@@ -500,10 +500,8 @@ pub fn train(
         ));
     }
     model_cfg.skip = cfg.skip;
-    if !(cfg.patch_deg.is_finite() && cfg.patch_deg > 0.0 && cfg.patch_deg <= 1.0) {
-        return Err(TrainError::Data(format!("patch pixel spacing {}° is not within (0, 1]", cfg.patch_deg)));
-    }
     let patch = PatchConfig { resolution_deg: cfg.patch_deg, ..PatchConfig::default() };
+    patch.validate().map_err(|e| TrainError::Data(format!("patch pixel spacing {}°: {e}", cfg.patch_deg)))?;
     model_cfg.beam = crate::model::BeamPattern { pixel_deg: patch.resolution_deg, ..cfg.beam.clone() };
     let filter = FilterConfig { output_bins: model_cfg.n_r as usize, ..FilterConfig::default() };
     let mut data = Vec::new();
