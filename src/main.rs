@@ -284,6 +284,10 @@ struct TrainArgs {
     /// Angular pixel spacing of the 61 × 61 patches, degrees (0.1: ±3°, the paper's; 0.2: ±6°).
     #[arg(long, default_value_t = 0.1)]
     patch_deg: f64,
+    /// Elevation of the patches' centre row, degrees; negative looks down, towards the ground nearer the radar
+    /// (e.g. −4 with --patch-deg 0.2: rows from +2° to −10°). Within half the field of view. Default 0 (the paper's).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    patch_elevation: f64,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -350,6 +354,10 @@ struct LocalizeArgs {
     /// (default 1) re-predicts at the estimate and repeats.
     #[arg(long, value_name = "STRIDE[:BUDGET[:ROUNDS]]", conflicts_with = "coarse")]
     planar_warp: Option<drlisa::localize::PlanarWarpStage>,
+    /// Keep every z, roll, pitch move of --planar-warp's solve, instead of only those the azimuths between its own
+    /// (every STRIDE-th from STRIDE/2) also prefer.
+    #[arg(long, requires = "planar_warp")]
+    no_cross_check: bool,
     /// Fuse the teach map's ground under the odometry prior into its z, roll and pitch, with σ SIGMA_Z_M
     /// (default 0.02 m) and SIGMA_TILT_DEG (default 0.2°). An extension of the paper, whose SE(2)-odometry prior
     /// carries them over from the last estimate.
@@ -901,6 +909,7 @@ fn train(args: &TrainArgs) -> Result<()> {
         augment: args.augment,
         pose_contrast: args.pose_contrast,
         patch_deg: args.patch_deg,
+        patch_elevation_deg: args.patch_elevation,
         ..TrainConfig::default()
     };
     let pairs: Vec<_> = args.seq.iter().cloned().zip(args.map.iter().cloned()).collect();
@@ -1110,7 +1119,8 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
         cfg.imfil.budget = args.budget;
         cfg.azimuth_stride = args.azimuth_stride;
         cfg.coarse = args.coarse;
-        cfg.planar_warp = args.planar_warp;
+        cfg.planar_warp =
+            args.planar_warp.map(|w| drlisa::localize::PlanarWarpStage { cross_check: !args.no_cross_check, ..w });
         cfg.terrain = args.terrain_prior;
         cfg.propagate_prior = args.propagate_prior;
         if args.ray_by_ray {

@@ -52,6 +52,8 @@ fn reconstructed_submaps_match_the_ground_truth_world() {
 
     let radar_poses = seq.radar_poses.as_ref().unwrap();
     let pcfg = PatchConfig::default();
+    // A lowered, wider patch (rows +2° … −10°, columns ±6°) must rasterize as exactly.
+    let low = PatchConfig { resolution_deg: 0.2, elevation_deg: -4.0, ..pcfg };
     let (mut within, mut valid, mut spurious, mut empty_gt, mut holes) = (0usize, 0usize, 0usize, 0usize, 0usize);
     let mut radial = Vec::new();
     // The rasterizing renderer against tracing every ray, on both meshes: (pixels compared, pixels off by > 1 mm).
@@ -62,6 +64,7 @@ fn reconstructed_submaps_match_the_ground_truth_world() {
         let gt = gt_mesh_in_vertex(&out, &cfg, &t_wv);
         let (tr, tg) = (Tracer::new(&recon), Tracer::new(&gt));
         let (rr, rg) = (PatchRenderer::new(&tr, pcfg), PatchRenderer::new(&tg, pcfg));
+        let rl = PatchRenderer::new(&tr, low);
         // Radar scans whose pose selects this vertex.
         for row in &radar_poses.rows {
             let t_world_lidar = row.pose() * seq.calib.t_radar_lidar;
@@ -73,7 +76,13 @@ fn reconstructed_submaps_match_the_ground_truth_world() {
                 let az = i as f64 / 400.0 * std::f64::consts::TAU;
                 let (a, b) = (rr.render(&t_rm, az), rg.render(&t_rm, az));
                 if i % 40 == 0 {
-                    for (fast, by_rays) in [(&a, rr.render_by_rays(&t_rm, az)), (&b, rg.render_by_rays(&t_rm, az))] {
+                    let l = rl.render(&t_rm, az);
+                    let pairs = [
+                        (&a, rr.render_by_rays(&t_rm, az)),
+                        (&b, rg.render_by_rays(&t_rm, az)),
+                        (&l, rl.render_by_rays(&t_rm, az)),
+                    ];
+                    for (fast, by_rays) in pairs {
                         compared += fast.len();
                         off += fast.iter().zip(&by_rays).filter(|(x, y)| (*x - *y).abs() > 1e-3).count();
                     }

@@ -26,6 +26,8 @@ pub struct FrameInspection {
     pub predicted: Vec<f32>,
     pub occupancy: Vec<f32>,
     pub patches: PatchStack,
+    /// The patches' geometry (the model's): which direction each pixel looks along.
+    pub patch: crate::patch::PatchConfig,
     pub cost: Evaluation,
     pub seconds: f64,
     /// 1: every azimuth was predicted. n > 1: a preview from every n-th azimuth, each of the others showing the
@@ -61,6 +63,7 @@ pub fn inspect_frame(
     let tracer = maps.tracer(vertex)?;
     let stride = preview_stride.max(1);
     let cost = ScanCost::new(tracer, loaded, &scan, *pose, &LocalizeConfig { azimuth_stride: stride, ..*config });
+    let patch = *cost.renderer.config();
     let (patches, predicted, mut times) = cost.predict(pose);
     let tr = Instant::now();
     let radar = cost.residual(&predicted);
@@ -88,6 +91,7 @@ pub fn inspect_frame(
         predicted,
         occupancy,
         patches,
+        patch,
         cost: Evaluation { radar, prior: 0.0, times: EvalTimes { ..times } },
         seconds: t0.elapsed().as_secs_f64(),
         preview_stride: stride,

@@ -49,28 +49,51 @@ pub struct BeamPattern {
     pub elevation_deg: f64,
     /// Angular size of a patch pixel, degrees: the patch's resolution. Default 0.1.
     pub pixel_deg: f64,
+    /// Elevation of the patch's centre row, degrees: the patch's `elevation_deg` (the beam's axis lies that far
+    /// above the centre pixel). Default 0.
+    pub centre_elevation_deg: f64,
 }
 
 impl Default for BeamPattern {
     fn default() -> Self {
-        BeamPattern { azimuth_deg: 1.8, elevation_deg: 3.0, pixel_deg: 0.1 }
+        BeamPattern { azimuth_deg: 1.8, elevation_deg: 3.0, pixel_deg: 0.1, centre_elevation_deg: 0.0 }
     }
 }
 
 impl BeamPattern {
-    /// Two-way power gain `[S·S]` of an S×S patch's pixels, row-major, 1 on the centre pixel.
+    /// Two-way power gain `[S·S]` of an S×S patch's pixels, row-major, 1 on the beam's axis (the centre pixel
+    /// of a centred patch).
     pub fn two_way_gain(&self, size: usize) -> Vec<f32> {
         let c = (size / 2) as f64;
         let g = |x: f64, w: f64| (-4.0 * std::f64::consts::LN_2 * (x / w).powi(2)).exp();
         let mut out = Vec::with_capacity(size * size);
         for row in 0..size {
-            let e = (row as f64 - c) * self.pixel_deg;
+            // The row's elevation (row 0 looks up).
+            let e = self.centre_elevation_deg + (c - row as f64) * self.pixel_deg;
             for col in 0..size {
                 let a = (col as f64 - c) * self.pixel_deg;
                 out.push((g(a, self.azimuth_deg) * g(e, self.elevation_deg)).powi(2) as f32);
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod beam_tests {
+    use super::BeamPattern;
+
+    #[test]
+    fn the_beam_axis_follows_the_patch_centre_row() {
+        let argmax = |b: &BeamPattern| {
+            let g = b.two_way_gain(61);
+            let k = (0..g.len()).max_by(|&i, &j| g[i].total_cmp(&g[j])).unwrap();
+            (k / 61, k % 61, g[k])
+        };
+        assert_eq!(argmax(&BeamPattern::default()), (30, 30, 1.0));
+        // Rows +2° … −10° at 0.2°: the axis (0°) is row 10.
+        let low = BeamPattern { pixel_deg: 0.2, centre_elevation_deg: -4.0, ..Default::default() };
+        assert_eq!(argmax(&low), (10, 30, 1.0));
     }
 }
 
@@ -719,13 +742,25 @@ pub fn load(weights: &Path, device: tch::Device) -> Result<LoadedModel, ModelErr
     if !(sidecar.normalization_scale.is_finite() && sidecar.normalization_scale > 0.0) {
         return Err(err(&side, format!("normalization scale {} is not positive", sidecar.normalization_scale)));
     }
-    let beam_pixel = sidecar.config.beam.pixel_deg;
-    if sidecar.config.skip == SkipBranch::Pattern && (beam_pixel - sidecar.patch.resolution_deg).abs() > 1e-9 {
+    let beam = &sidecar.config.beam;
+    if sidecar.config.skip == SkipBranch::Pattern && (beam.pixel_deg - sidecar.patch.resolution_deg).abs() > 1e-9 {
         return Err(err(
             &side,
-            format!("the beam pattern's pixel is {beam_pixel}°, the patches' {}°", sidecar.patch.resolution_deg),
+            format!("the beam pattern's pixel is {}°, the patches' {}°", beam.pixel_deg, sidecar.patch.resolution_deg),
         ));
     }
+    if sidecar.config.skip == SkipBranch::Pattern
+        && (beam.centre_elevation_deg - sidecar.patch.elevation_deg).abs() > 1e-9
+    {
+        return Err(err(
+            &side,
+            format!(
+                "the beam pattern's centre row is at {}°, the patches' at {}°",
+                beam.centre_elevation_deg, sidecar.patch.elevation_deg
+            ),
+        ));
+    }
+    sidecar.patch.validate().map_err(|e| err(&side, format!("patch geometry: {e}")))?;
     let mut vs = nn::VarStore::new(device);
     let model = ForwardModel::new(&vs.root(), sidecar.config.clone())?;
     // Compare names and shapes before loading, so a mismatch says what differs.

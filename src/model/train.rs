@@ -103,6 +103,8 @@ pub struct TrainConfig {
     pub pose_contrast: Option<PoseContrast>,
     /// Angular pixel spacing of the patches, degrees. Default 0.1 (the paper's: 61 pixels span ±3°).
     pub patch_deg: f64,
+    /// Elevation of the patches' centre row, degrees (negative: looking down). Default 0 (the paper's).
+    pub patch_elevation_deg: f64,
 }
 
 impl Default for TrainConfig {
@@ -128,6 +130,7 @@ impl Default for TrainConfig {
             augment: None,
             pose_contrast: None,
             patch_deg: 0.1,
+            patch_elevation_deg: 0.0,
         }
     }
 }
@@ -500,9 +503,16 @@ pub fn train(
         ));
     }
     model_cfg.skip = cfg.skip;
-    let patch = PatchConfig { resolution_deg: cfg.patch_deg, ..PatchConfig::default() };
-    patch.validate().map_err(|e| TrainError::Data(format!("patch pixel spacing {}°: {e}", cfg.patch_deg)))?;
-    model_cfg.beam = crate::model::BeamPattern { pixel_deg: patch.resolution_deg, ..cfg.beam.clone() };
+    let patch =
+        PatchConfig { resolution_deg: cfg.patch_deg, elevation_deg: cfg.patch_elevation_deg, ..PatchConfig::default() };
+    patch.validate().map_err(|e| {
+        TrainError::Data(format!("patch pixel spacing {}°, elevation {}°: {e}", cfg.patch_deg, cfg.patch_elevation_deg))
+    })?;
+    model_cfg.beam = crate::model::BeamPattern {
+        pixel_deg: patch.resolution_deg,
+        centre_elevation_deg: patch.elevation_deg,
+        ..cfg.beam.clone()
+    };
     let filter = FilterConfig { output_bins: model_cfg.n_r as usize, ..FilterConfig::default() };
     let mut data = Vec::new();
     for (seq_dir, map_dir) in pairs {
@@ -645,8 +655,13 @@ pub fn train(
         // A model may start one with another skip branch of the same weights (binary → beam).
         // The beam pattern shapes the skip branch's input only, never a weight.
         let same = ModelConfig { skip: b.skip, beam: b.beam.clone(), ..a.clone() } == *b && a.skip.same_weights(b.skip);
-        // The weights fit patches of any pixel spacing of the same size: a model may start one with a wider view.
-        let same_patch = PatchConfig { resolution_deg: patch.resolution_deg, ..loaded.sidecar.patch } == patch;
+        // The weights fit patches of any pixel spacing and elevation of the same size: a model may start one with
+        // a wider or a lower view.
+        let same_patch = PatchConfig {
+            resolution_deg: patch.resolution_deg,
+            elevation_deg: patch.elevation_deg,
+            ..loaded.sidecar.patch
+        } == patch;
         if !same || !same_patch {
             // Name what differs: two `fast` models may differ only in the skip branch or the patch geometry.
             let describe = |c: &ModelConfig, p: &PatchConfig| {
@@ -676,6 +691,7 @@ pub fn train(
             || previous.config.augment != cfg.augment
             || previous.config.pose_contrast != cfg.pose_contrast
             || previous.config.patch_deg != cfg.patch_deg
+            || previous.config.patch_elevation_deg != cfg.patch_elevation_deg
         {
             return Err(TrainError::Data(format!(
                 "{}: the interrupted run used other settings",

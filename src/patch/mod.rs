@@ -1,11 +1,12 @@
 //! Lidar range patches (SPEC §5): what the forward model sees of the map for one radar azimuth.
 //!
-//! A patch is a `size × size` spherical grid (default 61 × 61, ±3° at 0.1°) centred on the azimuth's beam.
+//! A patch is a `size × size` spherical grid (default 61 × 61, ±3° at 0.1°) centred on the azimuth's beam, or
+//! below it by `elevation_deg` (rows reaching the ground nearer the radar, where its height shows most).
 //! Pixel (row r, column c) looks along
 //!
 //! ```text
 //! θ = −half + res·c          (column 0 at −3°; θ grows with the azimuth angle)
-//! φ = +half − res·r          (row 0 looks physically up)
+//! φ = e + half − res·r       (row 0 looks physically up; e = elevation_deg, 0 by default)
 //! d = Rz(a) · (cos φ cos θ, cos φ sin θ, s · sin φ)      in the radar frame
 //! ```
 //! where `a` is the azimuth and `s = −1` when the radar frame's z axis points down (Boreas: x forward, y right,
@@ -42,11 +43,21 @@ pub struct PatchConfig {
     pub max_range_m: f32,
     /// Whether the radar frame's z axis points down (Boreas). Default true.
     pub radar_z_down: bool,
+    /// Elevation of the centre row above the beam's plane, degrees; negative looks down. Default 0 (the paper's
+    /// patch, centred on the beam). Within ±half the field of view, so that the patch still holds the beam.
+    pub elevation_deg: f64,
 }
 
 impl Default for PatchConfig {
     fn default() -> Self {
-        PatchConfig { size: 61, resolution_deg: 0.1, min_range_m: 7.0, max_range_m: 120.0, radar_z_down: true }
+        PatchConfig {
+            size: 61,
+            resolution_deg: 0.1,
+            min_range_m: 7.0,
+            max_range_m: 120.0,
+            radar_z_down: true,
+            elevation_deg: 0.0,
+        }
     }
 }
 
@@ -67,7 +78,12 @@ impl PatchConfig {
 
     /// Elevation φ of row `r` (positive is physically up), radians.
     pub fn row_angle(&self, r: usize) -> f64 {
-        (self.half_fov_deg() - self.resolution_deg * r as f64).to_radians()
+        (self.top_deg() - self.resolution_deg * r as f64).to_radians()
+    }
+
+    /// Elevation of the top row, degrees.
+    pub fn top_deg(&self) -> f64 {
+        self.elevation_deg + self.half_fov_deg()
     }
 
     /// Checks the geometry makes sense.
@@ -77,6 +93,16 @@ impl PatchConfig {
         }
         if !(self.resolution_deg > 0.0 && self.half_fov_deg() < 45.0) {
             return Err(format!("patch resolution {}° gives a field of view beyond ±45°", self.resolution_deg));
+        }
+        // The raster's pyramid holds the top (bottom) row only while it looks above (below) the beam's plane.
+        if !(self.elevation_deg.abs() <= self.half_fov_deg() + 1e-9
+            && self.elevation_deg.abs() + self.half_fov_deg() < 45.0)
+        {
+            return Err(format!(
+                "patch elevation {}° must lie within half the field of view (±{}°) and keep the rows within ±45°",
+                self.elevation_deg,
+                self.half_fov_deg()
+            ));
         }
         if !(self.min_range_m >= 0.0 && self.max_range_m > self.min_range_m) {
             return Err(format!("range limits {}..{} m are not increasing", self.min_range_m, self.max_range_m));
@@ -242,6 +268,14 @@ mod tests {
         assert!((c.row_angle(0).to_degrees() - 3.0).abs() < 1e-12);
         assert!(PatchConfig { size: 60, ..c }.validate().is_err());
         assert!(PatchConfig { min_range_m: 130.0, ..c }.validate().is_err());
+        // Lowered: rows +2° … −10° at 0.2°; the beam's plane still inside.
+        let low = PatchConfig { resolution_deg: 0.2, elevation_deg: -4.0, ..c };
+        assert!(low.validate().is_ok());
+        assert!((low.row_angle(0).to_degrees() - 2.0).abs() < 1e-12);
+        assert!(low.row_angle(10).abs() < 1e-12 && (low.row_angle(60).to_degrees() + 10.0).abs() < 1e-12);
+        assert!((low.column_angle(0).to_degrees() + 6.0).abs() < 1e-12);
+        assert!(PatchConfig { elevation_deg: -6.5, ..low }.validate().unwrap_err().contains("elevation"));
+        assert!(PatchConfig { elevation_deg: f64::NAN, ..low }.validate().is_err());
     }
 
     #[test]

@@ -31,7 +31,9 @@ const INDEX_SLACK: f32 = 0.02;
 /// What every patch of one geometry shares.
 pub(super) struct Raster {
     size: usize,
+    /// Half the field of view (columns) and the top row's elevation, radians.
     half: f32,
+    top: f32,
     res: f32,
     /// 1 / res: pixels per radian.
     per_rad: f32,
@@ -74,9 +76,11 @@ impl Raster {
         // Pyramid through the corner rays, widened by half a pixel. The side planes are exactly the outer
         // columns' vertical planes; the planes through two top (bottom) corners pass above (below) the whole top
         // (bottom) row, so the pyramid holds every ray.
+        // (With the patch straddling the beam's plane, `PatchConfig::validate`, as the bulge needs.)
         let h = (config.half_fov_deg() + 0.5 * config.resolution_deg).to_radians();
+        let e = config.elevation_deg.to_radians();
         let corner = |th: f64, ph: f64| DVec3::new(ph.cos() * th.cos(), ph.cos() * th.sin(), ph.sin());
-        let (tl, tr, bl, br) = (corner(-h, h), corner(h, h), corner(-h, -h), corner(h, -h));
+        let (tl, tr, bl, br) = (corner(-h, e + h), corner(h, e + h), corner(-h, e - h), corner(h, e - h));
         let outward = |a: DVec3, b: DVec3| {
             let n = a.cross(b);
             (if n.x > 0.0 { -n } else { n }).normalize().as_vec3().into()
@@ -85,6 +89,7 @@ impl Raster {
         Raster {
             size: n,
             half: config.half_fov_deg().to_radians() as f32,
+            top: config.top_deg().to_radians() as f32,
             res: config.resolution_deg.to_radians() as f32,
             per_rad: (1.0 / config.resolution_deg.to_radians()) as f32,
             columns,
@@ -181,8 +186,8 @@ impl Raster {
             // Pixel (r, c) projects to b = tan φ_r / cos θ_c.
             let cos = self.columns[c].0;
             let rows = self.indices(
-                (self.half - small_atan(bhi * cos)) * self.per_rad,
-                (self.half - small_atan(blo * cos)) * self.per_rad,
+                (self.top - small_atan(bhi * cos)) * self.per_rad,
+                (self.top - small_atan(blo * cos)) * self.per_rad,
             );
             let Some((r0, r1)) = rows else { continue };
             for r in r0..=r1 {
@@ -211,7 +216,7 @@ impl Raster {
                 continue;
             }
             let rows = match self.column_rows(q, &d, ct, st, on_plane) {
-                Some((lo, hi)) => self.indices((self.half - hi) / self.res, (self.half - lo) / self.res),
+                Some((lo, hi)) => self.indices((self.top - hi) / self.res, (self.top - lo) / self.res),
                 None => Some((0, self.size - 1)),
             };
             if let Some((r0, r1)) = rows {

@@ -17,10 +17,21 @@ pub fn ui(state: &AppState, tex: &Textures, ui: &mut egui::Ui) {
             if r < s && c < s {
                 let v = fi.patches.at(a, r, c);
                 let txt = if v > 0.0 { format!("{v:.2} m") } else { "no hit".into() };
-                resp.on_hover_text(format!("row {r}, column {c}: {txt}"));
+                let (el, th) = (fi.patch.row_angle(r).to_degrees(), fi.patch.column_angle(c).to_degrees());
+                resp.on_hover_text(format!(
+                    "row {r} (elevation {el:+.1}°), column {c} ({th:+.1}° from the beam): {txt}"
+                ));
             }
         }
     }
     let hits = fi.patches.patch(a).iter().filter(|v| **v > 0.0).count();
-    ui.small(format!("{hits} of {} rays hit; 0–120 m, yellow near", fi.patches.size * fi.patches.size));
+    let p = &fi.patch;
+    ui.small(format!(
+        "{hits} of {} rays hit; ±{:.1}° wide, elevation {:+.1}° … {:+.1}°; 0–{:.0} m, yellow near",
+        fi.patches.size * fi.patches.size,
+        p.half_fov_deg(),
+        p.top_deg(),
+        p.top_deg() - 2.0 * p.half_fov_deg(),
+        p.max_range_m
+    ));
 }
