@@ -183,12 +183,8 @@ impl std::fmt::Display for BenchReport {
                 ),
                 Some(w) => format!(
                     "{coarse}, planar warp (x, y, yaw: {:.0} warped evaluations; z, roll, pitch at azimuth stride {}, \
-                     ≤ {} evaluations from scale {}{})",
-                    l.warped_evaluations_mean,
-                    w.out_of_plane_stride,
-                    w.out_of_plane_budget,
-                    w.out_of_plane_scale_start,
-                    if w.cross_check { ", cross-checked on the azimuths between" } else { "" }
+                     ≤ {} evaluations from scale {})",
+                    l.warped_evaluations_mean, w.out_of_plane_stride, w.out_of_plane_budget, w.out_of_plane_scale_start
                 ),
                 None => coarse,
             };

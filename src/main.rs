@@ -354,10 +354,6 @@ struct LocalizeArgs {
     /// (default 1) re-predicts at the estimate and repeats.
     #[arg(long, value_name = "STRIDE[:BUDGET[:ROUNDS]]", conflicts_with = "coarse")]
     planar_warp: Option<drlisa::localize::PlanarWarpStage>,
-    /// Keep every z, roll, pitch move of --planar-warp's solve, instead of only those the azimuths between its own
-    /// (every STRIDE-th from STRIDE/2) also prefer.
-    #[arg(long, requires = "planar_warp")]
-    no_cross_check: bool,
     /// Fuse the teach map's ground under the odometry prior into its z, roll and pitch, with σ SIGMA_Z_M
     /// (default 0.02 m) and SIGMA_TILT_DEG (default 0.2°). An extension of the paper, whose SE(2)-odometry prior
     /// carries them over from the last estimate.
@@ -1119,8 +1115,7 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
         cfg.imfil.budget = args.budget;
         cfg.azimuth_stride = args.azimuth_stride;
         cfg.coarse = args.coarse;
-        cfg.planar_warp =
-            args.planar_warp.map(|w| drlisa::localize::PlanarWarpStage { cross_check: !args.no_cross_check, ..w });
+        cfg.planar_warp = args.planar_warp;
         cfg.terrain = args.terrain_prior;
         cfg.propagate_prior = args.propagate_prior;
         if args.ray_by_ray {

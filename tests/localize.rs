@@ -223,45 +223,6 @@ fn the_planar_warp_solves_x_y_yaw_on_one_prediction_and_the_rest_on_the_model() 
     assert!("8:x".parse::<PlanarWarpStage>().unwrap_err().contains("STRIDE[:BUDGET[:ROUNDS]]"));
 }
 
-/// The cross-check keeps an out-of-plane move only when the azimuths between the solve's prefer it: with it on,
-/// each frame is the unchecked solve's (two more evaluations when it moved), or the planar estimate with z, roll,
-/// pitch at the prior and a reason naming the dropped move.
-#[test]
-fn the_cross_check_keeps_or_drops_the_out_of_plane_move_whole() {
-    use drlisa::localize::PlanarWarpStage;
-    let (seq, mut maps, loaded) = repeat_map_model();
-    let warp = PlanarWarpStage { out_of_plane_stride: 20, out_of_plane_budget: 8, ..PlanarWarpStage::default() };
-    assert!(warp.cross_check, "on by default");
-    let cfg = LocalizeConfig { azimuth_stride: 4, planar_warp: Some(warp), ..LocalizeConfig::default() };
-    let unchecked = LocalizeConfig { planar_warp: Some(PlanarWarpStage { cross_check: false, ..warp }), ..cfg };
-    let mut kinds = [0; 3];
-    // One aligned frame after each placed one, so that both runs align it from the same prior.
-    for k in [2, 4, 6, 8] {
-        let mut run = |c| {
-            let r = localize_sequence(&seq, &mut maps, Some(&loaded), c, k..k + 2, InitialPose::GroundTruth, &Silent);
-            r.unwrap().pop().unwrap()
-        };
-        let (c, p) = (run(cfg), run(unchecked));
-        let moved = p.eps[2..5].iter().any(|v| *v != 0.0);
-        let dropped = c.reasons.iter().any(|r| r.starts_with("out-of-plane move"));
-        let planar = |e: &[f64; 6]| [e[0], e[1], e[5]];
-        assert_eq!(planar(&c.eps), planar(&p.eps), "frame {}: the planar solve does not change", c.frame);
-        if !moved {
-            assert_eq!((c.eps, c.evaluations), (p.eps, p.evaluations), "frame {}", c.frame);
-            kinds[0] += 1;
-        } else if dropped {
-            assert!(c.eps[2..5].iter().all(|v| *v == 0.0), "frame {}: {:?}", c.frame, c.eps);
-            assert_eq!(c.evaluations, p.evaluations + 2);
-            kinds[1] += 1;
-        } else {
-            assert_eq!((c.eps, c.evaluations), (p.eps, p.evaluations + 2), "frame {}", c.frame);
-            kinds[2] += 1;
-        }
-    }
-    println!("frames without a move, with one dropped, with one kept: {kinds:?}");
-    assert!(kinds[1] + kinds[2] > 0, "no frame moved out of plane: nothing was checked");
-}
-
 /// `drlisa localize` without `--model` uses the shipped model; the README's best configuration runs end to end:
 /// two model evaluations a frame, z, roll, pitch from the map's ground, the estimate near the truth.
 #[test]

@@ -231,6 +231,17 @@ fn model_files_round_trip_and_refuse_mismatches() {
     std::fs::write(&side, serde_json::to_string(&pattern).unwrap()).unwrap();
     let e = model::load(&path, Device::Cpu).err().unwrap().to_string();
     assert!(e.contains("m.json") && e.contains("0.2°") && e.contains("0.1°"), "{e}");
+    // … whose beam axis is not where the patches put it; and patches lowered beyond their own field of view.
+    pattern.config.beam.pixel_deg = 0.1;
+    pattern.config.beam.centre_elevation_deg = -2.0;
+    std::fs::write(&side, serde_json::to_string(&pattern).unwrap()).unwrap();
+    let e = model::load(&path, Device::Cpu).err().unwrap().to_string();
+    assert!(e.contains("m.json") && e.contains("centre row") && e.contains("-2°"), "{e}");
+    let mut lowered = sidecar.clone();
+    lowered.patch.elevation_deg = -5.0;
+    std::fs::write(&side, serde_json::to_string(&lowered).unwrap()).unwrap();
+    let e = model::load(&path, Device::Cpu).err().unwrap().to_string();
+    assert!(e.contains("m.json") && e.contains("elevation -5°"), "{e}");
     std::fs::remove_file(&side).unwrap();
     let e = model::load(&path, Device::Cpu).err().unwrap().to_string();
     assert!(e.contains("m.json") && e.contains("sidecar"), "{e}");
@@ -452,11 +463,22 @@ fn short_training_run_learns_on_simulated_data() {
     let w6 = dir.path().join("w.safetensors");
     train(&[(out.teach.clone(), map_dir.clone())], &w6, &wide, &Silent).unwrap();
     assert_eq!(model::load(&w6, Device::Cpu).unwrap().sidecar.patch.resolution_deg, 0.2);
-    let e = train(&[(out.teach.clone(), map_dir.clone())], &w6, &TrainConfig { patch_deg: 0.0, ..wide }, &Silent)
-        .err()
-        .unwrap()
-        .to_string();
+    let e =
+        train(&[(out.teach.clone(), map_dir.clone())], &w6, &TrainConfig { patch_deg: 0.0, ..wide.clone() }, &Silent)
+            .err()
+            .unwrap()
+            .to_string();
     assert!(e.contains("pixel spacing"), "{e}");
+    // Lowered patches (rows +2° … −10°): recorded for the localizer; beyond half the field of view refused.
+    let low = TrainConfig { patch_elevation_deg: -4.0, ..wide };
+    let w7 = dir.path().join("low.safetensors");
+    train(&[(out.teach.clone(), map_dir.clone())], &w7, &low, &Silent).unwrap();
+    let loaded = model::load(&w7, Device::Cpu).unwrap();
+    assert_eq!((loaded.sidecar.patch.elevation_deg, loaded.sidecar.patch.resolution_deg), (-4.0, 0.2));
+    assert_eq!(loaded.sidecar.config.beam.centre_elevation_deg, -4.0);
+    let too_low = TrainConfig { patch_elevation_deg: -7.0, ..low };
+    let e = train(&[(out.teach.clone(), map_dir.clone())], &w7, &too_low, &Silent).err().unwrap().to_string();
+    assert!(e.contains("elevation -7°"), "{e}");
     // The beam's skip branch has the binary one's weights: the binary model starts it.
     let beam = TrainConfig { skip: drlisa::model::SkipBranch::Beam, ..fine.clone() };
     let w4 = dir.path().join("b.safetensors");

@@ -252,26 +252,9 @@ pub fn strided_azimuths(n: usize, stride: usize) -> Vec<usize> {
     (0..n).step_by(stride.max(1)).collect()
 }
 
-/// Every `stride`-th azimuth halfway between [`strided_azimuths`]' (from `stride / 2`): as many or one fewer,
-/// none shared when `stride` ≥ 2.
-pub fn held_out_azimuths(n: usize, stride: usize) -> Vec<usize> {
-    (stride / 2..n).step_by(stride.max(1)).collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn held_out_azimuths_lie_between_the_strided_ones() {
-        for (n, stride) in [(400, 8), (400, 3), (400, 2), (7, 4)] {
-            let (used, held) = (strided_azimuths(n, stride), held_out_azimuths(n, stride));
-            assert!(held.iter().all(|i| !used.contains(i) && *i < n), "{n} {stride}: {held:?}");
-            assert!(held.len() == used.len() || held.len() + 1 == used.len(), "{n} {stride}");
-            assert!(held.iter().zip(&used).all(|(h, u)| h - u == stride / 2));
-        }
-        assert_eq!(held_out_azimuths(400, 8)[..3], [4, 12, 20]);
-    }
 
     #[test]
     fn prior_is_the_weighted_square() {

@@ -8,7 +8,7 @@
 //!    and the prior kept; three rejections in a row switch to recovery (λ lowered, jumps allowed), two clean
 //!    accepts switch back.
 
-use super::cost::{EvalTimes, MeasuredScan, Prior, ScanCost, held_out_azimuths};
+use super::cost::{EvalTimes, MeasuredScan, Prior, ScanCost};
 use super::covariance::{axis_curvature, from_curvature};
 use super::imfil::{ImfilOptions, minimize};
 use super::rltr::{RltrConfig, RltrMap, align_se2};
@@ -187,11 +187,6 @@ pub struct PlanarWarpStage {
     pub planar_budget: usize,
     /// Rounds; each after the first re-predicts at the estimate. Default 1.
     pub rounds: usize,
-    /// Keep the z, roll, pitch solve's move only when the azimuths it did not use, halfway between its own
-    /// (every STRIDE-th from STRIDE/2), also prefer it, prior included (two more evaluations). The move is the
-    /// best of a dozen points on 1/STRIDE of the scan, so on its own azimuths a spurious one looks as good as a
-    /// real one. Default true; no effect with stride 1.
-    pub cross_check: bool,
 }
 
 impl Default for PlanarWarpStage {
@@ -202,7 +197,6 @@ impl Default for PlanarWarpStage {
             out_of_plane_scale_start: 4,
             planar_budget: 200,
             rounds: 1,
-            cross_check: true,
         }
     }
 }
@@ -484,8 +478,6 @@ struct PlanarWarpSolve<'c, 'a> {
     fine: &'c Objective<'c, 'a>,
     /// The objective of the z, roll, pitch solve.
     out_of_plane: &'c Objective<'c, 'a>,
-    /// The same on the azimuths halfway between the solve's, for `cross_check` (None: not checked).
-    held_out: Option<&'c Objective<'c, 'a>>,
     imfil: ImfilOptions,
     bounds: (Vec6, Vec6),
     times: &'c RefCell<EvalTimes>,
@@ -499,8 +491,6 @@ struct PlanarWarpOutcome {
     warped_evaluations: usize,
     /// Per axis, from the last round's planar and out-of-plane solves.
     curvature: [Option<f64>; 6],
-    /// Why an out-of-plane move was dropped, per round that dropped one.
-    reasons: Vec<String>,
 }
 
 impl PlanarWarpSolve<'_, '_> {
@@ -536,8 +526,6 @@ impl PlanarWarpSolve<'_, '_> {
         let (mut eps, mut warped, mut cache_hits, mut iterations) = (zero, 0, 0, 0);
         let mut curvature = [None; 6];
         let mut last = None;
-        let mut reasons = Vec::new();
-        let oop_at = |o: &Objective, base: &Vec6, x: &[f64]| o.eval(&with_out_of_plane(base, x));
         for round in 0..self.stage.rounds {
             if round > 0 {
                 pred = self.fine.predict(&eps).0;
@@ -582,31 +570,11 @@ impl PlanarWarpSolve<'_, '_> {
             evaluations += oop.evaluations;
             cache_hits += oop.cache_hits;
             iterations += planar.iterations + oop.iterations;
+            eps = with_out_of_plane(&eps, &oop.x);
             let (pc, oc) =
                 (axis_curvature(&planar.history, &planar.x, planar.f), axis_curvature(&oop.history, &oop.x, oop.f));
             curvature = [pc[0], pc[1], oc[0], oc[1], oc[2], pc[2]];
-            let mut kept = (oop.x.clone(), oop.f);
-            if let Some(held_out) = self.held_out.filter(|_| !same_point(&oop.x, &start)) {
-                let (at_start, at_move) = (oop_at(held_out, &base, &start), oop_at(held_out, &base, &oop.x));
-                evaluations += 2;
-                // A NaN (cancelled, or a failed evaluation) drops the move too.
-                if at_move.partial_cmp(&at_start) != Some(std::cmp::Ordering::Less) {
-                    let f_start = oop.history.iter().find(|h| same_point(&h.0, &start)).map_or(f64::NAN, |h| h.1);
-                    let d = |j: usize| oop.x[j] - start[j];
-                    reasons.push(format!(
-                        "out-of-plane move z {:+.3} m, roll {:+.3}°, pitch {:+.3}° dropped: the held-out azimuths' \
-                         cost {:.3} there, {:.3} without it",
-                        d(0),
-                        d(1).to_degrees(),
-                        d(2).to_degrees(),
-                        at_move,
-                        at_start
-                    ));
-                    kept = (start.to_vec(), f_start);
-                }
-            }
-            eps = with_out_of_plane(&eps, &kept.0);
-            last = Some((kept.1, oop.stop));
+            last = Some((oop.f, oop.stop));
         }
         let (f, stop) = last.unwrap_or((f64::INFINITY, super::imfil::StopReason::Budget));
         let result = super::imfil::ImfilResult {
@@ -618,7 +586,7 @@ impl PlanarWarpSolve<'_, '_> {
             stop,
             history: Vec::new(),
         };
-        Ok(PlanarWarpOutcome { result, cost_prior, warped_evaluations: warped, curvature, reasons })
+        Ok(PlanarWarpOutcome { result, cost_prior, warped_evaluations: warped, curvature })
     }
 }
 
@@ -1115,15 +1083,10 @@ impl<'a> Tracker<'a> {
         let (result, cost_prior) = match (self.config.planar_warp, self.config.coarse) {
             (Some(w), _) => {
                 let oop_cost = stage_cost(&LocalizeConfig { azimuth_stride: w.out_of_plane_stride, ..self.config });
-                let mut held_out_cost =
-                    stage_cost(&LocalizeConfig { azimuth_stride: w.out_of_plane_stride, ..self.config });
-                held_out_cost.azimuths = held_out_azimuths(scan.azimuths(), w.out_of_plane_stride);
-                let held_out = objective(&held_out_cost, false);
                 let solve = PlanarWarpSolve {
                     stage: w,
                     fine: &objective(&cost, true),
                     out_of_plane: &objective(&oop_cost, true),
-                    held_out: (w.cross_check && w.out_of_plane_stride > 1).then_some(&held_out),
                     imfil,
                     bounds: (lo, hi),
                     times: &times,
@@ -1131,7 +1094,6 @@ impl<'a> Tracker<'a> {
                 let s = solve.run()?;
                 curvature = Some(s.curvature);
                 warped_evaluations = s.warped_evaluations;
-                rec.reasons.extend(s.reasons);
                 (s.result, s.cost_prior)
             }
             (None, None) => {

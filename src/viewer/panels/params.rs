@@ -94,10 +94,6 @@ pub fn ui(settings: &mut Settings, model: &str, ui: &mut egui::Ui, cmds: &mut Ve
             );
             ui.add(egui::Slider::new(&mut w.planar_budget, 6..=1000).text("x, y, yaw: warped budget"));
             ui.add(egui::Slider::new(&mut w.rounds, 1..=4).text("rounds"));
-            ui.checkbox(&mut w.cross_check, "z, roll, pitch: cross-check on the azimuths between").on_hover_text(
-                "keep the out-of-plane move only when the azimuths halfway between the solve's also prefer it \
-                 (two more evaluations)",
-            );
         }
         ui.checkbox(&mut settings.localize.gating.enabled, "pose gating");
         let mut by_rays = settings.localize.patch_method == PatchMethod::RayByRay;
