@@ -558,7 +558,7 @@ pub fn faithful_config() -> crate::localize::LocalizeConfig {
 
 /// The fast configuration `drlisa bench` measures against it: rasterized patches, all 400 azimuths predicted
 /// once and warped for x, y, yaw, then z, roll, pitch on the model at every 8th azimuth (≤ 12 evaluations from
-/// stencils of 1/16 of the box).
+/// stencils of 1/16 of the box, the prior weighed against those azimuths' residual).
 pub fn fast_config() -> crate::localize::LocalizeConfig {
     crate::localize::LocalizeConfig {
         planar_warp: Some(crate::localize::PlanarWarpStage::default()),

@@ -215,6 +215,15 @@ fn the_planar_warp_solves_x_y_yaw_on_one_prediction_and_the_rest_on_the_model() 
     }
     let csv = drlisa::localize::tracker::frames_csv(&records);
     assert!(csv.lines().next().unwrap().contains("warped_evaluations"));
+    // The out-of-plane solve weighs the prior against the sum over the azimuths it evaluates; scaled up to the
+    // scan instead (the option), the same residual at the same prior (frame 3's, from frame 2 at the truth) is
+    // 400 / 20 times larger, and the solve may end elsewhere.
+    let scaled = PlanarWarpStage { out_of_plane_scaled_to_scan: true, ..warp };
+    let cfg_scaled = LocalizeConfig { planar_warp: Some(scaled), ..cfg };
+    let r_scaled =
+        localize_sequence(&seq, &mut maps, Some(&loaded), cfg_scaled, 2..4, InitialPose::GroundTruth, &Silent).unwrap();
+    let ratio = r_scaled[1].cost_prior / records[1].cost_prior;
+    assert!((ratio - 20.0).abs() < 1e-9, "scaled / plain residual at the prior: {ratio}");
     // With the coarse stage it is refused; the command-line form parses.
     let both = LocalizeConfig { coarse: Some(drlisa::localize::CoarseStage::default()), ..cfg };
     assert!(both.validate().unwrap_err().contains("alternatives"));

@@ -139,7 +139,7 @@ impl std::ops::AddAssign for EvalTimes {
 /// One evaluation of the objective.
 #[derive(Clone, Debug)]
 pub struct Evaluation {
-    /// `½ Σ‖m̃ − m‖²` over the used azimuths, scaled to all azimuths when a stride is used.
+    /// `½ Σ‖m̃ − m‖²` over the used azimuths, scaled to all azimuths as [`ScanCost::residual`] says.
     pub radar: f64,
     pub prior: f64,
     pub times: EvalTimes,
@@ -164,6 +164,10 @@ pub struct ScanCost<'a> {
     pub azimuths: Vec<usize>,
     /// Patches per inference batch.
     pub batch: usize,
+    /// Scale the residual over the used azimuths up to the whole scan (default), so that a strided stage weighs
+    /// its evidence against the prior as the full scan would; false: the plain sum over the azimuths evaluated,
+    /// the evidence actually looked at.
+    pub scale_to_scan: bool,
 }
 
 impl<'a> ScanCost<'a> {
@@ -189,6 +193,7 @@ impl<'a> ScanCost<'a> {
             t_prior,
             azimuths: strided_azimuths(scan.azimuths(), config.azimuth_stride),
             batch: config.batch,
+            scale_to_scan: true,
         }
     }
 
@@ -216,11 +221,12 @@ impl<'a> ScanCost<'a> {
         (patches, pred, times)
     }
 
-    /// `½ Σ‖m̃ − m‖²` of predictions for the used azimuths, scaled up to the whole scan.
+    /// `½ Σ‖m̃ − m‖²` of predictions for the used azimuths, scaled up to the whole scan unless
+    /// [`Self::scale_to_scan`] is off.
     pub fn residual(&self, pred: &[f32]) -> f64 {
         let n_r = self.scan.n_r;
         let sum = half_squared_error(self.scan, &self.azimuths, |k, _| &pred[k * n_r..(k + 1) * n_r]);
-        sum * self.scan.azimuths() as f64 / self.azimuths.len().max(1) as f64
+        if self.scale_to_scan { sum * self.scan.azimuths() as f64 / self.azimuths.len().max(1) as f64 } else { sum }
     }
 
     /// J(ε).

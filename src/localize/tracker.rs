@@ -183,6 +183,13 @@ pub struct PlanarWarpStage {
     /// at stencils of 1/16 of the box (±12.5 cm, ±0.375°). Default 4 (scale 3's one-stencil moves, 0.25 m and
     /// 0.75°, are beyond the gating's jump limits).
     pub out_of_plane_scale_start: i32,
+    /// Weigh the z, roll, pitch solve's residual as if all azimuths had been evaluated (the residual over every
+    /// `out_of_plane_stride`-th one scaled up to the scan, as `--azimuth-stride` and `--coarse` do). Default
+    /// false: the plain sum over the azimuths it evaluated, so the prior meets the evidence actually looked at
+    /// and the solve moves z, roll and pitch only as far as that evidence carries it (scaled up, 1/8 of the scan
+    /// pulled the fast configuration's z to 2.1× the faithful solve's error on the bench's worlds; see the
+    /// README's Benchmarks).
+    pub out_of_plane_scaled_to_scan: bool,
     /// Most warped evaluations of each round's x, y, yaw solve. Default 200.
     pub planar_budget: usize,
     /// Rounds; each after the first re-predicts at the estimate. Default 1.
@@ -195,6 +202,7 @@ impl Default for PlanarWarpStage {
             out_of_plane_stride: 8,
             out_of_plane_budget: 12,
             out_of_plane_scale_start: 4,
+            out_of_plane_scaled_to_scan: false,
             planar_budget: 200,
             rounds: 1,
         }
@@ -614,6 +622,8 @@ pub struct FrameRecord {
     pub estimate: [[f64; 4]; 4],
     /// The correction found, ε = [ρ (m); φ (rad)] (before gating).
     pub eps: Vec6,
+    /// J at the prior and at the estimate, on the last stage's azimuths (with the planar warp: the z, roll,
+    /// pitch solve's, weighted as it weighs them).
     pub cost_prior: f64,
     pub cost_final: f64,
     /// Model evaluations (render + inference).
@@ -1082,7 +1092,8 @@ impl<'a> Tracker<'a> {
         let mut warped_evaluations = 0;
         let (result, cost_prior) = match (self.config.planar_warp, self.config.coarse) {
             (Some(w), _) => {
-                let oop_cost = stage_cost(&LocalizeConfig { azimuth_stride: w.out_of_plane_stride, ..self.config });
+                let mut oop_cost = stage_cost(&LocalizeConfig { azimuth_stride: w.out_of_plane_stride, ..self.config });
+                oop_cost.scale_to_scan = w.out_of_plane_scaled_to_scan;
                 let solve = PlanarWarpSolve {
                     stage: w,
                     fine: &objective(&cost, true),

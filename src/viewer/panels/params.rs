@@ -92,6 +92,8 @@ pub fn ui(settings: &mut Settings, model: &str, ui: &mut egui::Ui, cmds: &mut Ve
             ui.add(
                 egui::Slider::new(&mut w.out_of_plane_scale_start, first..=last).text("z, roll, pitch: first scale k"),
             );
+            ui.checkbox(&mut w.out_of_plane_scaled_to_scan, "z, roll, pitch: residual scaled up to the scan")
+                .on_hover_text("Off: the prior meets the sum over the azimuths the solve evaluated");
             ui.add(egui::Slider::new(&mut w.planar_budget, 6..=1000).text("x, y, yaw: warped budget"));
             ui.add(egui::Slider::new(&mut w.rounds, 1..=4).text("rounds"));
         }
