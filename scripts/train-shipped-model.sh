@@ -13,12 +13,15 @@
 #               fine-tuned for 3 epochs on the nine worlds with the beam pattern's skip branch (`--skip pattern`)
 #   MODEL=wide  assets/models/fast-wide.safetensors: fast-pattern fine-tuned for 3 epochs on the nine worlds on
 #               patches of 0.2° pixels (`--patch-deg 0.2`: ±6°, so the ground from 19 m out instead of 38 m)
+#   MODEL=low   assets/models/fast-low.safetensors (not shipped: measured in the README, session 20):
+#               fast-wide fine-tuned for 3 epochs on the nine worlds on patches of 0.2° pixels lowered by 4°
+#               (`--patch-elevation -4`: rows +2° … −10°, the ground from 11 m out)
 # MODEL=beam9, occ and pattern train the stages before them that $WORK does not hold yet (occ and pattern start
 # from the shipped assets/models/fast-beam-occ unless ABLATE is set; wide from the shipped fast-pattern).
 #   WORK   scratch folder for the simulated data, maps and intermediate models
 #          (default: $DRLISA_CACHE/shipped-model-data)
 #   EPOCHS training epochs of the stage asked for (default 12 for sim4, whose shipped weights are the best of the
-#          first 8; 4, 3, 2, 3, 3 for beam, beam9, occ, pattern, wide)
+#          first 8; 4, 3, 2, 3, 3, 3 for beam, beam9, occ, pattern, wide, low)
 #   OUT    weights file of the stage asked for (defaults above)
 #   EXTRA  more `drlisa train` flags for that stage, e.g. EXTRA="--loss mse" or EXTRA="--no-skip" for the
 #          ablations of the paper's model (MODEL=sim4)
@@ -91,16 +94,17 @@ stage() {
 model="${MODEL:-pattern}"
 sim4=assets/models/fast-sim4.safetensors beam="$work/fast-beam.safetensors" beam9="$work/fast-beam9.safetensors"
 occ=assets/models/fast-beam-occ.safetensors pattern=assets/models/fast-pattern.safetensors
-wide=assets/models/fast-wide.safetensors
+wide=assets/models/fast-wide.safetensors low=assets/models/fast-low.safetensors
 if [ -n "$ablate" ]; then
     dir="$work/ablate-$ablate"
     mkdir -p "$dir"
     sim4="$dir/fast-sim4.safetensors" beam="$dir/fast-beam.safetensors" beam9="$dir/fast-beam9.safetensors"
     occ="$dir/fast-beam-occ.safetensors" pattern="$dir/fast-pattern.safetensors" wide="$dir/fast-wide.safetensors"
+    low="$dir/fast-low.safetensors"
 fi
 # Stages before the one asked for, where $WORK does not hold them yet.
 case "$model" in
-    sim4 | wide) ;;
+    sim4 | wide | low) ;;
     beam) [ -z "$ablate" ] || [ -f "$sim4" ] || stage sim4 8 "$sim4" four ;;
     beam9 | occ | pattern)
         if [ "$model" != pattern ] || [ ! -f "$occ" ]; then
@@ -112,7 +116,7 @@ case "$model" in
             stage occ 2 "$occ" nine --skip beam --loss covis-occupied --init "$beam9"
         fi
         ;;
-    *) echo "MODEL must be sim4, beam, beam9, occ, pattern or wide, not $model" >&2; exit 2 ;;
+    *) echo "MODEL must be sim4, beam, beam9, occ, pattern, wide or low, not $model" >&2; exit 2 ;;
 esac
 # shellcheck disable=SC2086 # EXTRA is a list of flags
 case "$model" in
@@ -128,5 +132,10 @@ case "$model" in
         [ -f "$pattern" ] || { echo "MODEL=wide starts from $pattern: train MODEL=pattern first" >&2; exit 2; }
         stage wide "${EPOCHS:-3}" "${OUT:-$wide}" nine --skip pattern --loss covis-occupied --patch-deg 0.2 \
             --init "$pattern" ${EXTRA:-}
+        ;;
+    low)
+        [ -f "$wide" ] || { echo "MODEL=low starts from $wide: train MODEL=wide first" >&2; exit 2; }
+        stage low "${EPOCHS:-3}" "${OUT:-$low}" nine --skip pattern --loss covis-occupied --patch-deg 0.2 \
+            --patch-elevation -4 --init "$wide" ${EXTRA:-}
         ;;
 esac
