@@ -252,6 +252,15 @@ struct TrainArgs {
     /// One-way half-power beamwidths in azimuth and elevation, degrees, of `--skip pattern` (Gaussian beams).
     #[arg(long, value_name = "AZ,EL", value_delimiter = ',', default_values_t = [1.8, 3.0])]
     beam_deg: Vec<f64>,
+    /// One-way elevation sidelobe floor of `--skip pattern`, dB (negative, e.g. -15): the near ground a fan
+    /// beam sees through its sidelobes keeps a gain [default: the Gaussian main lobe only].
+    #[arg(long, value_name = "DB", allow_negative_numbers = true)]
+    beam_sidelobe_db: Option<f64>,
+    /// `--skip pattern` weighs elevation by its two-way gain in decibels over this range (1 on the axis, 0 at
+    /// DB down) instead of linear power, as the waveform is log-compressed; azimuth stays linear [default:
+    /// linear].
+    #[arg(long, value_name = "DB")]
+    beam_elevation_db_range: Option<f64>,
     /// Use every n-th azimuth of each scan (1 = all 400).
     #[arg(long, default_value_t = 1)]
     azimuth_stride: usize,
@@ -871,6 +880,16 @@ fn train(args: &TrainArgs) -> Result<()> {
     if args.beam_deg.len() != 2 || !args.beam_deg.iter().all(|w| w.is_finite() && *w > 0.0) {
         bail!("--beam-deg needs two positive widths in degrees, AZ,EL (e.g. 1.8,3), not {:?}", args.beam_deg);
     }
+    let beam = drlisa::model::BeamPattern {
+        azimuth_deg: args.beam_deg[0],
+        elevation_deg: args.beam_deg[1],
+        elevation_sidelobe_db: args.beam_sidelobe_db,
+        elevation_db_range: args.beam_elevation_db_range,
+        ..Default::default()
+    };
+    if let Some(problem) = beam.problem() {
+        bail!("--beam-sidelobe-db / --beam-elevation-db-range: {problem}");
+    }
     let cfg = TrainConfig {
         preset: match args.preset {
             Preset::Paper => "paper".into(),
@@ -891,11 +910,7 @@ fn train(args: &TrainArgs) -> Result<()> {
             (false, SkipKind::Beam) => drlisa::model::SkipBranch::Beam,
             (false, SkipKind::Pattern) => drlisa::model::SkipBranch::Pattern,
         },
-        beam: drlisa::model::BeamPattern {
-            azimuth_deg: args.beam_deg[0],
-            elevation_deg: args.beam_deg[1],
-            ..Default::default()
-        },
+        beam,
         filter: !args.no_filter,
         seed: args.seed,
         azimuth_stride: args.azimuth_stride,

@@ -112,6 +112,14 @@ fn bad_input_exits_nonzero_naming_the_file() {
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains("--beam-deg needs two positive widths") && !err.contains("panicked"), "{err}");
+    // A sidelobe level is below the axis.
+    let out = drlisa()
+        .args(["train", "--seq", "s", "--map", "m", "--out", "x.safetensors", "--beam-sidelobe-db", "3"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("sidelobe level 3 dB is not below the axis") && !err.contains("panicked"), "{err}");
 
     // Oracle targets need at least one reception.
     let out = drlisa()

@@ -52,27 +52,71 @@ pub struct BeamPattern {
     /// Elevation of the patch's centre row, degrees: the patch's `elevation_deg` (the beam's axis lies that far
     /// above the centre pixel). Default 0.
     pub centre_elevation_deg: f64,
+    /// One-way elevation sidelobe floor, dB below the axis (e.g. −15): the elevation pattern is the larger of
+    /// the Gaussian main lobe and this level, so the near ground, which a fan beam sees through its sidelobes,
+    /// is not weighed to nothing. Default none (the main lobe only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub elevation_sidelobe_db: Option<f64>,
+    /// Weigh elevation in decibels instead of linear power: `G_a² · max(0, 1 + 10·log10(G_e²) / range)`, 1 on
+    /// the axis and 0 at `range` dB (two-way) down. The radar waveform is log-compressed power, so a hit 30 dB
+    /// down the elevation pattern still moves it by a visible fraction of its span, where the linear gain is
+    /// 0.001. The azimuth stays linear: in decibels it too weighs hits ±2.5° beside the beam, and the yaw basins
+    /// collapsed (measured, README). Default none (linear).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub elevation_db_range: Option<f64>,
 }
 
 impl Default for BeamPattern {
     fn default() -> Self {
-        BeamPattern { azimuth_deg: 1.8, elevation_deg: 3.0, pixel_deg: 0.1, centre_elevation_deg: 0.0 }
+        BeamPattern {
+            azimuth_deg: 1.8,
+            elevation_deg: 3.0,
+            pixel_deg: 0.1,
+            centre_elevation_deg: 0.0,
+            elevation_sidelobe_db: None,
+            elevation_db_range: None,
+        }
     }
 }
 
 impl BeamPattern {
+    /// What is wrong with the pattern's numbers, if anything.
+    pub fn problem(&self) -> Option<String> {
+        if !(self.azimuth_deg.is_finite()
+            && self.azimuth_deg > 0.0
+            && self.elevation_deg.is_finite()
+            && self.elevation_deg > 0.0)
+        {
+            return Some(format!("beamwidths {}°, {}° are not positive", self.azimuth_deg, self.elevation_deg));
+        }
+        if let Some(db) = self.elevation_sidelobe_db.filter(|db| !(db.is_finite() && *db < 0.0)) {
+            return Some(format!("elevation sidelobe level {db} dB is not below the axis (negative)"));
+        }
+        if let Some(r) = self.elevation_db_range.filter(|r| !(r.is_finite() && *r > 0.0)) {
+            return Some(format!("decibel range {r} dB is not positive"));
+        }
+        None
+    }
+
     /// Two-way power gain `[S·S]` of an S×S patch's pixels, row-major, 1 on the beam's axis (the centre pixel
     /// of a centred patch).
     pub fn two_way_gain(&self, size: usize) -> Vec<f32> {
         let c = (size / 2) as f64;
         let g = |x: f64, w: f64| (-4.0 * std::f64::consts::LN_2 * (x / w).powi(2)).exp();
+        let floor = self.elevation_sidelobe_db.map_or(0.0, |db| 10f64.powf(db / 10.0));
+        let decibels = |two_way: f64, range: f64| (1.0 + 10.0 * two_way.max(1e-30).log10() / range).max(0.0);
         let mut out = Vec::with_capacity(size * size);
         for row in 0..size {
             // The row's elevation (row 0 looks up).
             let e = self.centre_elevation_deg + (c - row as f64) * self.pixel_deg;
             for col in 0..size {
                 let a = (col as f64 - c) * self.pixel_deg;
-                out.push((g(a, self.azimuth_deg) * g(e, self.elevation_deg)).powi(2) as f32);
+                let (ga, ge) = (g(a, self.azimuth_deg), g(e, self.elevation_deg).max(floor));
+                let gain = match self.elevation_db_range {
+                    Some(range) => ga.powi(2) * decibels(ge.powi(2), range),
+                    None => (ga * ge).powi(2),
+                };
+                out.push(gain as f32);
             }
         }
         out
@@ -94,6 +138,25 @@ mod beam_tests {
         // Rows +2° … −10° at 0.2°: the axis (0°) is row 10.
         let low = BeamPattern { pixel_deg: 0.2, centre_elevation_deg: -4.0, ..Default::default() };
         assert_eq!(argmax(&low), (10, 30, 1.0));
+    }
+
+    #[test]
+    fn sidelobes_and_decibels_keep_the_near_ground() {
+        // Row 60 of the lowered patch looks 10° down: 3.3 main-lobe widths off the axis.
+        let low = BeamPattern { pixel_deg: 0.2, centre_elevation_deg: -4.0, ..Default::default() };
+        let at = |b: &BeamPattern, row: usize, col: usize| b.two_way_gain(61)[row * 61 + col] as f64;
+        assert!(at(&low, 60, 30) < 1e-10);
+        let side = BeamPattern { elevation_sidelobe_db: Some(-15.0), ..low.clone() };
+        assert!((at(&side, 60, 30) - 1e-3).abs() < 1e-9, "{}", at(&side, 60, 30));
+        // 30 dB down of a 60 dB range is half; the axis stays 1; past the range it is 0.
+        let db = BeamPattern { elevation_db_range: Some(60.0), ..side.clone() };
+        assert!((at(&db, 60, 30) - 0.5).abs() < 1e-6, "{}", at(&db, 60, 30));
+        assert_eq!(at(&db, 10, 30), 1.0);
+        // The azimuth stays linear: 6° beside the beam is nothing.
+        assert!(at(&db, 60, 0) < 1e-20);
+        // The linear pattern is the default's, so old sidecars read as before.
+        let json = serde_json::to_string(&low).unwrap();
+        assert!(!json.contains("sidelobe") && !json.contains("db_range"), "{json}");
     }
 }
 
@@ -743,6 +806,9 @@ pub fn load(weights: &Path, device: tch::Device) -> Result<LoadedModel, ModelErr
         return Err(err(&side, format!("normalization scale {} is not positive", sidecar.normalization_scale)));
     }
     let beam = &sidecar.config.beam;
+    if let Some(problem) = beam.problem() {
+        return Err(err(&side, format!("the beam pattern: {problem}")));
+    }
     if sidecar.config.skip == SkipBranch::Pattern && (beam.pixel_deg - sidecar.patch.resolution_deg).abs() > 1e-9 {
         return Err(err(
             &side,

@@ -686,6 +686,7 @@ pub fn train(
             .map_err(|e| TrainError::Data(format!("{}: not a training log ({e})", log_path(out).display())))?;
         if previous.config.preset != cfg.preset
             || previous.config.skip != cfg.skip
+            || previous.config.beam != cfg.beam
             || previous.config.loss != cfg.loss
             || previous.config.targets != cfg.targets
             || previous.config.augment != cfg.augment
