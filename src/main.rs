@@ -261,6 +261,10 @@ struct TrainArgs {
     /// linear].
     #[arg(long, value_name = "DB")]
     beam_elevation_db_range: Option<f64>,
+    /// Feed the pattern of `--beam-sidelobe-db` / `--beam-elevation-db-range` as a skip channel of its own
+    /// beside the plain main-lobe pattern (a model without it starts one with it, the new weights zero).
+    #[arg(long)]
+    beam_near_ground_channel: bool,
     /// Use every n-th azimuth of each scan (1 = all 400).
     #[arg(long, default_value_t = 1)]
     azimuth_stride: usize,
@@ -885,6 +889,7 @@ fn train(args: &TrainArgs) -> Result<()> {
         elevation_deg: args.beam_deg[1],
         elevation_sidelobe_db: args.beam_sidelobe_db,
         elevation_db_range: args.beam_elevation_db_range,
+        near_ground_channel: args.beam_near_ground_channel,
         ..Default::default()
     };
     if let Some(problem) = beam.problem() {

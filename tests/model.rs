@@ -111,9 +111,19 @@ fn inference_forward_matches_the_training_forward() {
     // forward_inference folds BatchNorm and fuses the first convolution with pooling: it must compute the same
     // function as forward_t(.., false), including non-trivial running statistics and every skip branch.
     tch::manual_seed(7);
-    for skip in [SkipBranch::Binary, SkipBranch::Gaussian, SkipBranch::Beam, SkipBranch::Pattern, SkipBranch::None] {
+    let near_ground = model::BeamPattern {
+        elevation_sidelobe_db: Some(-15.0),
+        elevation_db_range: Some(60.0),
+        near_ground_channel: true,
+        ..Default::default()
+    };
+    let configs = [SkipBranch::Binary, SkipBranch::Gaussian, SkipBranch::Beam, SkipBranch::Pattern, SkipBranch::None]
+        .map(|skip| ModelConfig { skip, ..ModelConfig::fast() });
+    let with_channel = ModelConfig { skip: SkipBranch::Pattern, beam: near_ground, ..ModelConfig::fast() };
+    for cfg in configs.into_iter().chain([with_channel]) {
+        let skip = cfg.skip;
         let mut vs = nn::VarStore::new(Device::Cpu);
-        let m = ForwardModel::new(&vs.root(), ModelConfig { skip, ..ModelConfig::fast() }).unwrap();
+        let m = ForwardModel::new(&vs.root(), cfg).unwrap();
         // In double precision the two orders of rounding cannot hide a real difference.
         vs.double();
         tch::no_grad(|| {
@@ -136,6 +146,37 @@ fn inference_forward_matches_the_training_forward() {
         println!("{skip:?}: max |difference| {diff:.2e} of max |logit| {scale:.2}");
         assert!(diff <= 1e-9 * scale.max(1.0), "{skip:?}: {diff} vs {scale}");
     }
+}
+
+#[test]
+fn a_near_ground_channel_starts_from_a_model_without_it() {
+    // The sidelobe pattern as a channel of its own: 8·5 more fusion weights, zero when started from a model
+    // without it, which then predicts as that model does; the main-lobe channel stays the plain pattern.
+    let plain = ModelConfig { skip: SkipBranch::Pattern, ..ModelConfig::fast() };
+    let beam = model::BeamPattern {
+        elevation_sidelobe_db: Some(-15.0),
+        elevation_db_range: Some(60.0),
+        near_ground_channel: true,
+        ..Default::default()
+    };
+    let near = ModelConfig { beam, ..plain.clone() };
+    assert_eq!(count(near.clone()), count(plain.clone()) + 40);
+    tch::manual_seed(3);
+    let src = nn::VarStore::new(Device::Cpu);
+    let a = ForwardModel::new(&src.root(), plain).unwrap();
+    let mut dst = nn::VarStore::new(Device::Cpu);
+    let b = ForwardModel::new(&dst.root(), near).unwrap();
+    model::copy_weights(&mut dst, &src).unwrap();
+    let ranges = Tensor::rand([4, 1, 61, 61], (Kind::Float, Device::Cpu)) * 60.0 + 7.0;
+    let (ya, yb) = tch::no_grad(|| (a.forward_inference(&ranges), b.forward_inference(&ranges)));
+    let diff = f64::try_from((&ya - &yb).abs().max()).unwrap();
+    assert!(diff < 1e-5, "{diff}");
+    assert_eq!(f64::try_from((a.beam_gain(&ranges) - b.beam_gain(&ranges)).abs().max()).unwrap(), 0.0);
+    // The other way round the weights do not fit, and the error names the variable.
+    let mut back = nn::VarStore::new(Device::Cpu);
+    let _c = ForwardModel::new(&back.root(), ModelConfig { skip: SkipBranch::Pattern, ..ModelConfig::fast() });
+    let err = model::copy_weights(&mut back, &dst).unwrap_err();
+    assert!(err.contains("fusion.0.weight"), "{err}");
 }
 
 #[test]

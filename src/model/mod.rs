@@ -64,6 +64,11 @@ pub struct BeamPattern {
     /// collapsed (measured, README). Default none (linear).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub elevation_db_range: Option<f64>,
+    /// With the two options above: feed their pattern as a channel of its own beside the plain main-lobe
+    /// pattern, so the fusion can tell a sidelobe hit from a weak one beside the axis (the fusion then takes 10
+    /// channels; a 9-channel model starts it with the new channel's weights zero). Default false.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub near_ground_channel: bool,
 }
 
 impl Default for BeamPattern {
@@ -75,11 +80,22 @@ impl Default for BeamPattern {
             centre_elevation_deg: 0.0,
             elevation_sidelobe_db: None,
             elevation_db_range: None,
+            near_ground_channel: false,
         }
     }
 }
 
 impl BeamPattern {
+    /// The pattern without the sidelobe floor and decibels: the first channel of a `near_ground_channel` pattern.
+    pub fn main_lobe(&self) -> BeamPattern {
+        BeamPattern {
+            elevation_sidelobe_db: None,
+            elevation_db_range: None,
+            near_ground_channel: false,
+            ..self.clone()
+        }
+    }
+
     /// What is wrong with the pattern's numbers, if anything.
     pub fn problem(&self) -> Option<String> {
         if !(self.azimuth_deg.is_finite()
@@ -94,6 +110,9 @@ impl BeamPattern {
         }
         if let Some(r) = self.elevation_db_range.filter(|r| !(r.is_finite() && *r > 0.0)) {
             return Some(format!("decibel range {r} dB is not positive"));
+        }
+        if self.near_ground_channel && self.elevation_sidelobe_db.is_none() && self.elevation_db_range.is_none() {
+            return Some("a near-ground channel needs a sidelobe floor or a decibel range".into());
         }
         None
     }
@@ -367,6 +386,8 @@ pub struct ForwardModel {
     skip_scale: Option<Tensor>,
     /// The `Pattern` branch's two-way gain `[S·S]` of the patch's pixels (computed once, not per batch).
     pattern_gain: Option<Tensor>,
+    /// The `near_ground_channel` pattern's gain (the sidelobe floor and decibels), when it has one.
+    near_ground_gain: Option<Tensor>,
 }
 
 impl ForwardModel {
@@ -412,15 +433,35 @@ impl ForwardModel {
                 )
             })
             .collect();
-        let fuse_in = if config.skip == SkipBranch::None { 8 } else { 9 };
+        let fuse_in = match config.skip {
+            SkipBranch::None => 8,
+            SkipBranch::Pattern if config.beam.near_ground_channel => 10,
+            _ => 9,
+        };
         let c1 = nn::ConvConfig { padding: 2, ..Default::default() };
         let fuse1 = (nn::conv1d(p / "fusion" / "0", fuse_in, 8, 5, c1), bn1(p / "fusion" / "1", 8));
         let fuse2 = nn::conv1d(p / "fusion" / "3", 8, 1, 5, c1);
         let skip_scale =
             (config.skip == SkipBranch::Gaussian).then(|| p.var("depth_skip_scale", &[1], nn::Init::Const(0.4)));
-        let pattern_gain = (config.skip == SkipBranch::Pattern)
-            .then(|| Tensor::from_slice(&config.beam.two_way_gain(config.patch_size as usize)).to_device(p.device()));
-        Ok(ForwardModel { config, convs, pos, layers, translator, decoder, fuse1, fuse2, skip_scale, pattern_gain })
+        let gain =
+            |b: &BeamPattern| Tensor::from_slice(&b.two_way_gain(config.patch_size as usize)).to_device(p.device());
+        let pattern = config.skip == SkipBranch::Pattern;
+        let two = pattern && config.beam.near_ground_channel;
+        let pattern_gain = pattern.then(|| gain(&if two { config.beam.main_lobe() } else { config.beam.clone() }));
+        let near_ground_gain = two.then(|| gain(&config.beam));
+        Ok(ForwardModel {
+            config,
+            convs,
+            pos,
+            layers,
+            translator,
+            decoder,
+            fuse1,
+            fuse2,
+            skip_scale,
+            pattern_gain,
+            near_ground_gain,
+        })
     }
 
     /// The skip branch's waveform `[B, N_r]` for patches `[B,1,S,S]` (also the lidar occupancy of the loss).
@@ -446,21 +487,34 @@ impl ForwardModel {
         }
     }
 
-    /// The `Pattern` skip branch's waveform `[B, N_r]`: per bin, the largest two-way beam gain of its hits.
+    /// The `Pattern` skip branch's waveform `[B, N_r]`: per bin, the largest two-way beam gain of its hits (with
+    /// a near-ground channel, of the main lobe).
     pub fn beam_gain(&self, patches: &Tensor) -> Tensor {
         let c = &self.config;
+        let pattern = if c.beam.near_ground_channel { c.beam.main_lobe() } else { c.beam.clone() };
+        self.gain_waveform(patches, &pattern, self.pattern_gain.as_ref())
+    }
+
+    /// `pattern`'s gain of each bin's hits `[B, N_r]`, from the cached gain where the patch size is the model's.
+    fn gain_waveform(&self, patches: &Tensor, pattern: &BeamPattern, cached: Option<&Tensor>) -> Tensor {
+        let c = &self.config;
         let s = patches.size()[3];
-        let gain = match &self.pattern_gain {
+        let gain = match cached {
             Some(g) if s == c.patch_size => g.to_device(patches.device()),
-            _ => Tensor::from_slice(&c.beam.two_way_gain(s as usize)).to_device(patches.device()),
+            _ => Tensor::from_slice(&pattern.two_way_gain(s as usize)).to_device(patches.device()),
         };
         beam_gain(patches, &gain, c.n_r, c.resolution_m)
     }
 
-    /// The decoder's channels `[B, 8, N_r]` with the skip branch's waveform appended as a channel.
+    /// The decoder's channels `[B, 8, N_r]` with the skip branch's waveform appended as a channel (and the
+    /// near-ground channel after it, where the beam has one).
     fn with_skip(&self, y: Tensor, patches: &Tensor) -> Tensor {
         match self.config.skip {
             SkipBranch::None => y,
+            SkipBranch::Pattern if self.config.beam.near_ground_channel => {
+                let near = self.gain_waveform(patches, &self.config.beam, self.near_ground_gain.as_ref());
+                Tensor::cat(&[y, self.skip_waveform(patches).unsqueeze(1), near.unsqueeze(1)], 1)
+            }
             _ => Tensor::cat(&[y, self.skip_waveform(patches).unsqueeze(1)], 1),
         }
     }
@@ -580,6 +634,28 @@ impl ForwardModel {
         let z = fused.conv1d(&w, Some(&bias), [1], [2], [1], 1).relu();
         z.conv1d(&self.fuse2.ws, self.fuse2.bs.as_ref(), [1], [2], [1], 1).view([b, self.config.n_r])
     }
+}
+
+/// Copies `src`'s weights into `dst` by name. A model with a near-ground channel starts from one without it:
+/// the fusion's weights of the channel it lacks are zero, so the started model predicts exactly as `src` does.
+pub fn copy_weights(dst: &mut nn::VarStore, src: &nn::VarStore) -> Result<(), String> {
+    const FUSION_IN: &str = "fusion.0.weight";
+    let theirs = src.variables();
+    let mut ours = dst.variables();
+    let _guard = tch::no_grad_guard();
+    for (name, var) in ours.iter_mut() {
+        let Some(from) = theirs.get(name) else { return Err(format!("it has no variable `{name}`")) };
+        let (to, have) = (var.size(), from.size());
+        if to == have {
+            var.copy_(from);
+        } else if name == FUSION_IN && to.len() == 3 && to[0] == have[0] && to[2] == have[2] && to[1] == have[1] + 1 {
+            var.narrow(1, 0, have[1]).copy_(from);
+            let _ = var.narrow(1, have[1], 1).zero_();
+        } else {
+            return Err(format!("`{name}` is {have:?} there, {to:?} here"));
+        }
+    }
+    Ok(())
 }
 
 /// Bin index of every pixel (`n_r` for no hit or out of range) as `[B, S·S]` longs.

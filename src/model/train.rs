@@ -677,7 +677,7 @@ pub fn train(
                 describe(b, &patch)
             )));
         }
-        vs.copy(&loaded.vs)
+        super::copy_weights(&mut vs, &loaded.vs)
             .map_err(|e| TrainError::Data(format!("{}: cannot copy its weights ({e})", init.display())))?;
     }
     if cfg.resume {
