@@ -893,7 +893,7 @@ fn train(args: &TrainArgs) -> Result<()> {
         ..Default::default()
     };
     if let Some(problem) = beam.problem() {
-        bail!("--beam-sidelobe-db / --beam-elevation-db-range: {problem}");
+        bail!("--beam-sidelobe-db / --beam-elevation-db-range / --beam-near-ground-channel: {problem}");
     }
     let cfg = TrainConfig {
         preset: match args.preset {

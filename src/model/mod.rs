@@ -86,8 +86,12 @@ impl Default for BeamPattern {
 }
 
 impl BeamPattern {
-    /// The pattern without the sidelobe floor and decibels: the first channel of a `near_ground_channel` pattern.
-    pub fn main_lobe(&self) -> BeamPattern {
+    /// The pattern of the skip branch's first channel: this one, or with a near-ground channel beside it, this
+    /// one without the sidelobe floor and decibels (the plain main lobe).
+    pub fn first_channel(&self) -> BeamPattern {
+        if !self.near_ground_channel {
+            return self.clone();
+        }
         BeamPattern {
             elevation_sidelobe_db: None,
             elevation_db_range: None,
@@ -447,7 +451,7 @@ impl ForwardModel {
             |b: &BeamPattern| Tensor::from_slice(&b.two_way_gain(config.patch_size as usize)).to_device(p.device());
         let pattern = config.skip == SkipBranch::Pattern;
         let two = pattern && config.beam.near_ground_channel;
-        let pattern_gain = pattern.then(|| gain(&if two { config.beam.main_lobe() } else { config.beam.clone() }));
+        let pattern_gain = pattern.then(|| gain(&config.beam.first_channel()));
         let near_ground_gain = two.then(|| gain(&config.beam));
         Ok(ForwardModel {
             config,
@@ -490,9 +494,7 @@ impl ForwardModel {
     /// The `Pattern` skip branch's waveform `[B, N_r]`: per bin, the largest two-way beam gain of its hits (with
     /// a near-ground channel, of the main lobe).
     pub fn beam_gain(&self, patches: &Tensor) -> Tensor {
-        let c = &self.config;
-        let pattern = if c.beam.near_ground_channel { c.beam.main_lobe() } else { c.beam.clone() };
-        self.gain_waveform(patches, &pattern, self.pattern_gain.as_ref())
+        self.gain_waveform(patches, &self.config.beam.first_channel(), self.pattern_gain.as_ref())
     }
 
     /// `pattern`'s gain of each bin's hits `[B, N_r]`, from the cached gain where the patch size is the model's.
