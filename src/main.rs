@@ -37,6 +37,9 @@ enum Command {
     Bench(BenchArgs),
     /// Check forward models' cost basins: is J_radar lowest at ground truth along each DoF?
     Basin(BasinArgs),
+    /// Score forward models' waveforms on a sequence's frames at ground truth against two baselines, with the
+    /// mean predicted and measured level per range band.
+    Quality(QualityArgs),
     /// Summarize a sequence: frames per sensor, time span, distance travelled, radar width and resolution.
     Info(InfoArgs),
     /// Export a figure from core data, headless.
@@ -93,9 +96,37 @@ struct BasinArgs {
     /// beam's integral, not the recorded scan's own sub-ray sample (DRAWS times slower).
     #[arg(long, requires = "oracle")]
     oracle_resample_beam: bool,
+    /// Subtract the noise of the draws' mean (each bin's sample variance over N) from the oracle's cost, which
+    /// otherwise prefers poses whose prediction is quieter (dimmer): the cost of the draws' expectation,
+    /// estimated without bias. Needs N ≥ 2.
+    #[arg(long, requires = "oracle")]
+    oracle_unbiased: bool,
+    /// Also report each model's minima of each range band's part of J_radar (7–20, 20–40, 40–80, 80–120 m) on
+    /// the same sweeps: which ranges put a DoF's minimum where.
+    #[arg(long)]
+    bands: bool,
     /// Sweep the oracle only, not the models (the first model still gives the scans' preprocessing).
     #[arg(long, requires = "oracle", conflicts_with = "correlation")]
     oracle_only: bool,
+}
+
+#[derive(Args, Debug)]
+struct QualityArgs {
+    /// Sequence with ground truth (best a drive not used for training).
+    #[arg(long)]
+    seq: PathBuf,
+    /// Teach map of the sequence's route.
+    #[arg(long)]
+    map: PathBuf,
+    /// Forward models to score on the same azimuths [default: the shipped model].
+    #[arg(long, num_args = 1..)]
+    model: Vec<PathBuf>,
+    /// Score every N-th azimuth of every frame.
+    #[arg(long, default_value_t = 4)]
+    azimuth_stride: usize,
+    /// Also write the reports as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -294,6 +325,10 @@ struct TrainArgs {
     /// frame's azimuths must cost less at the truth than at its moves, weighted by WEIGHT.
     #[arg(long, value_name = "WEIGHT[,HALF_M,HALF_DEG[,AZIMUTHS]]")]
     pose_contrast: Option<drlisa::model::train::PoseContrast>,
+    /// Add this weight times a plain MSE over every bin to a co-visibility loss (not the paper's): the mask
+    /// leaves the model's mean level free where the radar returns and the lidar sees nothing, or nothing is seen.
+    #[arg(long, default_value_t = 0.0)]
+    mse_weight: f64,
     /// Angular pixel spacing of the 61 × 61 patches, degrees (0.1: ±3°, the paper's; 0.2: ±6°).
     #[arg(long, default_value_t = 0.1)]
     patch_deg: f64,
@@ -538,6 +573,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Some(Command::Bench(args)) => bench(&args),
         Some(Command::Basin(args)) => basin(&args),
+        Some(Command::Quality(args)) => quality(&args),
         Some(Command::Export(args)) => export(&args),
         Some(Command::Info(args)) => info(&args),
         Some(Command::Demo) => demo(),
@@ -895,6 +931,12 @@ fn train(args: &TrainArgs) -> Result<()> {
     if let Some(problem) = beam.problem() {
         bail!("--beam-sidelobe-db / --beam-elevation-db-range / --beam-near-ground-channel: {problem}");
     }
+    if !(args.mse_weight.is_finite() && args.mse_weight >= 0.0) {
+        bail!("--mse-weight {}: needs a weight of 0 or more", args.mse_weight);
+    }
+    if args.mse_weight > 0.0 && matches!(args.loss, Loss::Mse) {
+        bail!("--mse-weight adds an MSE to a co-visibility loss; --loss mse is one already");
+    }
     let cfg = TrainConfig {
         preset: match args.preset {
             Preset::Paper => "paper".into(),
@@ -924,6 +966,7 @@ fn train(args: &TrainArgs) -> Result<()> {
         targets: args.targets,
         augment: args.augment,
         pose_contrast: args.pose_contrast,
+        mse_weight: args.mse_weight,
         patch_deg: args.patch_deg,
         patch_elevation_deg: args.patch_elevation,
         ..TrainConfig::default()
@@ -985,6 +1028,9 @@ fn basin(args: &BasinArgs) -> Result<()> {
     };
     let range = parse_frames(range)?;
     let frames: Vec<usize> = range.step_by(step.max(1)).collect();
+    if args.oracle_unbiased && args.oracle.is_some_and(|d| d < 2) {
+        bail!("--oracle-unbiased estimates the noise of the draws' mean from the draws: give --oracle 2 or more");
+    }
     let seq = drlisa::Sequence::open(&args.seq).with_context(|| format!("opening sequence {}", args.seq.display()))?;
     // Before the models' sweeps: a sequence the simulator did not write fails now, not after them.
     let oracle = match args.oracle {
@@ -1002,7 +1048,7 @@ fn basin(args: &BasinArgs) -> Result<()> {
         args.model.clone()
     };
     let cfg = drlisa::localize::LocalizeConfig { azimuth_stride: args.azimuth_stride.max(1), ..Default::default() };
-    let basin = BasinConfig { steps: args.steps.max(3) | 1, ..BasinConfig::default() };
+    let basin = BasinConfig { steps: args.steps.max(3) | 1, bands: args.bands, ..BasinConfig::default() };
     let mut reports = Vec::new();
     for path in models.iter().filter(|_| !args.oracle_only) {
         let loaded = drlisa::model::load(path, drlisa::runtime::device())?;
@@ -1011,8 +1057,10 @@ fn basin(args: &BasinArgs) -> Result<()> {
         let r = cost_basins(&seq, &mut maps, &loaded, &name, &frames, &cfg, &basin, &bar)?;
         bar.0.finish_and_clear();
         let correlation = r.correlation().filter(|_| args.correlation);
+        let bands = r.bands();
         reports.push(r);
         reports.extend(correlation);
+        reports.extend(bands);
     }
     if let (Some(draws), Some(oracle)) = (args.oracle, &oracle) {
         // The first model's preprocessing (normalization, output bins); its network is not used.
@@ -1029,6 +1077,7 @@ fn basin(args: &BasinArgs) -> Result<()> {
             oracle_bins,
             oracle_on_map: args.oracle_on_map,
             oracle_resample_beam: args.oracle_resample_beam,
+            oracle_unbiased: args.oracle_unbiased,
             ..basin
         };
         let r = drlisa::localize::basin::oracle_basins(
@@ -1047,6 +1096,33 @@ fn basin(args: &BasinArgs) -> Result<()> {
     print!("{}", BasinReport::table(&reports));
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&reports)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn quality(args: &QualityArgs) -> Result<()> {
+    let seq = drlisa::Sequence::open(&args.seq).with_context(|| format!("opening sequence {}", args.seq.display()))?;
+    let maps = drlisa::localize::MapContext::open(&args.map)?;
+    let models = if args.model.is_empty() {
+        vec![drlisa::model::shipped_model().map_err(|e| anyhow::anyhow!(e))?]
+    } else {
+        args.model.clone()
+    };
+    let mut reports = Vec::new();
+    for path in &models {
+        let loaded = drlisa::model::load(path, drlisa::runtime::device())?;
+        let bar = Bar::new();
+        let stride = args.azimuth_stride.max(1);
+        let r = drlisa::model::quality::evaluate(&loaded, &seq, &maps.map, &maps.dir, stride, &bar)?;
+        bar.0.finish_and_clear();
+        println!("{}\n{r}", path.display());
+        reports.push((path.display().to_string(), r));
+    }
+    if let Some(path) = &args.json {
+        let json: Vec<_> = reports.iter().map(|(m, r)| serde_json::json!({ "model": m, "report": r })).collect();
+        std::fs::write(path, serde_json::to_string_pretty(&json)?)
             .with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());
     }

@@ -75,6 +75,23 @@ fn bad_input_exits_nonzero_naming_the_file() {
     assert!(err.contains("--oracle needs a simulated sequence") && err.contains("sim.json"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
 
+    // The unbiased oracle needs two draws to see their noise.
+    let out = drlisa()
+        .args(["basin", "--oracle", "1", "--oracle-unbiased", "--map", "none", "--seq"])
+        .arg(real_boreas())
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains("--oracle-unbiased") && !err.contains("panicked"), "{err}");
+
+    // A quality report needs the map: a missing one is named.
+    let none = dir.path().join("no-map");
+    let out = drlisa().args(["quality", "--seq"]).arg(real_boreas()).arg("--map").arg(&none).output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains(&none.display().to_string()) && !err.contains("panicked"), "{err}");
+
     // The oracle alone needs the oracle.
     let out = drlisa().args(["basin", "--oracle-only", "--map", "none", "--seq"]).arg(real_boreas()).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
@@ -121,6 +138,21 @@ fn bad_input_exits_nonzero_naming_the_file() {
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains("sidelobe level 3 dB is not below the axis") && !err.contains("panicked"), "{err}");
 
+    // The MSE term goes beside a co-visibility loss, with a weight of 0 or more.
+    for (flags, says) in [
+        (["--mse-weight", "1", "--loss", "mse"], "--loss mse is one already"),
+        (["--mse-weight", "NaN", "--loss", "covis"], "--mse-weight NaN: needs a weight of 0 or more"),
+    ] {
+        let out = drlisa()
+            .args(["train", "--seq", "s", "--map", "m", "--out", "x.safetensors"])
+            .args(flags)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(1));
+        let err = String::from_utf8(out.stderr).unwrap();
+        assert!(err.contains(says) && !err.contains("panicked"), "{err}");
+    }
+
     // Oracle targets need at least one reception.
     let out = drlisa()
         .args(["train", "--seq", "s", "--map", "m", "--out", "x.safetensors", "--targets", "oracle:0"])
@@ -166,6 +198,7 @@ fn every_command_has_help_with_defaults() {
                 "--pose-contrast",
                 "--patch-deg",
                 "--patch-elevation",
+                "--mse-weight",
             ],
         ),
         ("localize", vec!["--map", "--model", "--frames", "--method", "rltr", "--planar-warp"]),
@@ -174,8 +207,20 @@ fn every_command_has_help_with_defaults() {
         ("info", vec!["--seq"]),
         (
             "basin",
-            vec!["--seq", "--map", "--model", "--steps", "default: 21", "--oracle", "--oracle-only", "--correlation"],
+            vec![
+                "--seq",
+                "--map",
+                "--model",
+                "--steps",
+                "default: 21",
+                "--oracle",
+                "--oracle-only",
+                "--oracle-unbiased",
+                "--correlation",
+                "--bands",
+            ],
         ),
+        ("quality", vec!["--seq", "--map", "--model", "--azimuth-stride", "default: 4", "--json"]),
         ("export", vec!["--figure", "polar", "waveform", "--out"]),
     ] {
         let out = drlisa().args([cmd, "--help"]).output().unwrap();

@@ -242,6 +242,7 @@ fn model_files_round_trip_and_refuse_mismatches() {
         patch: Default::default(),
         filter: Default::default(),
         loss: "covis".into(),
+        mse_weight: 0.25,
         targets: Default::default(),
         pose_contrast: None,
         training_sequences: vec!["x".into()],
@@ -551,6 +552,11 @@ fn shipped_models_beat_the_baselines_on_an_unseen_world() {
         assert!(report.model.masked_mse < report.occupancy.masked_mse, "{name}: {report}");
         // Loose: the waveforms follow the measurement (the occupancy's correlation is reported beside it).
         assert!(report.model.correlation > 0.2, "{name}: {report}");
+        // The mean levels per range band: every band has bins, and the radar returns something in each.
+        assert_eq!(report.bands.len(), model::quality::BANDS_M.len());
+        for b in &report.bands {
+            assert!(b.target > 0.0 && b.target.is_finite() && b.model > 0.0 && b.model.is_finite(), "{report}");
+        }
 
         // Cost basins on the same unseen frames (coarse here: 5 samples a sweep, every 8th azimuth; `drlisa
         // basin` runs the full check): the minimum lies within one sample of the truth for the planar DoFs.

@@ -7,6 +7,7 @@ use super::slices::{AXIS_NAMES, offsets};
 use super::tracker::{InitialPose, LocalizeConfig, LocalizeError, MapContext, Tracker};
 use crate::dataset::Sequence;
 use crate::model::LoadedModel;
+use crate::model::quality::BANDS_M;
 use crate::progress::Progress;
 use crate::se3::Vec6;
 use serde::Serialize;
@@ -32,6 +33,15 @@ pub struct BasinConfig {
     /// Each of the oracle's draws renders the beam with fresh sub-rays, not only fresh speckle
     /// ([`crate::sim::oracle::Oracle::draws_resampled`]). Default false.
     pub oracle_resample_beam: bool,
+    /// Subtract each bin's sample variance of the draws' mean (`s²/D`) from the oracle's cost: the mean of D
+    /// draws is a noisy prediction whose noise adds `Σ s²/D` to J_radar, and that noise depends on the pose
+    /// (the filter's threshold zeroes weak bins, so a dimmer prediction is a quieter one), which biases the
+    /// plain cost's minimum towards poses that see less. With it, the cost is an unbiased estimate of the cost
+    /// of the draws' expectation, the forward model the oracle stands for. Needs 2 draws or more. Default false.
+    pub oracle_unbiased: bool,
+    /// Also take the minima of each range band's part of J_radar ([`crate::model::quality::BANDS_M`]) on the
+    /// same sweeps: which ranges put a DoF's minimum where. Models only. Default false.
+    pub bands: bool,
 }
 
 /// Which bins of a scan the oracle's cost looks at: all of them (as the learned models' cost does), or only the
@@ -59,6 +69,8 @@ impl Default for BasinConfig {
             oracle_bins: OracleBins::All,
             oracle_on_map: false,
             oracle_resample_beam: false,
+            oracle_unbiased: false,
+            bands: false,
         }
     }
 }
@@ -76,6 +88,12 @@ impl BasinConfig {
     }
 }
 
+impl BasinFrame {
+    fn new(frame: usize, argmin: Vec6) -> BasinFrame {
+        BasinFrame { frame, argmin, argmin_correlation: None, argmin_bands: Vec::new() }
+    }
+}
+
 /// One frame's minima: the offset from ground truth of J_radar's minimum along each axis (m, rad).
 #[derive(Clone, Debug, Serialize)]
 pub struct BasinFrame {
@@ -85,6 +103,9 @@ pub struct BasinFrame {
     /// prediction's shape fits best whatever its overall level). None for the oracle.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub argmin_correlation: Option<Vec6>,
+    /// With [`BasinConfig::bands`]: the minima of each range band's part of J_radar, band by band.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub argmin_bands: Vec<Vec6>,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -101,12 +122,21 @@ pub struct BasinReport {
 impl BasinReport {
     /// The same sweeps judged by the scale-free correlation cost's minima, where they were computed.
     pub fn correlation(&self) -> Option<BasinReport> {
-        let frames: Option<Vec<BasinFrame>> = self
-            .frames
-            .iter()
-            .map(|f| f.argmin_correlation.map(|a| BasinFrame { frame: f.frame, argmin: a, argmin_correlation: None }))
-            .collect();
+        let frames: Option<Vec<BasinFrame>> =
+            self.frames.iter().map(|f| f.argmin_correlation.map(|a| BasinFrame::new(f.frame, a))).collect();
         Some(BasinReport::from_frames(format!("{} (correlation)", self.model), self.config, frames?))
+    }
+
+    /// The same sweeps judged by each range band's part of J_radar, where they were computed: one report a band.
+    pub fn bands(&self) -> Vec<BasinReport> {
+        let bands = self.frames.first().map_or(0, |f| f.argmin_bands.len());
+        (0..bands)
+            .map(|b| {
+                let (from, to) = BANDS_M[b];
+                let frames = self.frames.iter().map(|f| BasinFrame::new(f.frame, f.argmin_bands[b])).collect();
+                BasinReport::from_frames(format!("{}, {from:.0}–{to:.0} m", self.model), self.config, frames)
+            })
+            .collect()
     }
 
     fn from_frames(model: String, config: BasinConfig, frames: Vec<BasinFrame>) -> BasinReport {
@@ -198,9 +228,15 @@ pub fn cost_basins(
         let part = FramePart { inner: progress, frame: k, index: n as u64, of: frames.len() as u64 };
         // The radar term only: the prior is centred on the sweep's centre and would pull every minimum there.
         let (mut argmin, mut argmin_correlation) = ([0.0; 6], [0.0; 6]);
+        let mut argmin_bands = vec![[0.0; 6]; if basin.bands { BANDS_M.len() } else { 0 }];
+        let band_bins = BANDS_M.map(|(a, b)| {
+            let bin = |m: f64| ((m / loaded.model.config.resolution_m).ceil() as usize).min(scan.n_r);
+            (bin(a), bin(b))
+        });
         let steps = basin.steps.max(2) | 1;
         for j in 0..6 {
             let (mut best, mut best_c) = ((f64::INFINITY, 0.0), (f64::INFINITY, 0.0));
+            let mut best_bands = vec![(f64::INFINITY, 0.0); argmin_bands.len()];
             for (i, o) in offsets(half[j], steps).into_iter().enumerate() {
                 if part.cancelled() {
                     return Err(crate::progress::Cancelled.into());
@@ -216,11 +252,18 @@ pub fn cost_basins(
                 if c < best_c.0 {
                     best_c = (c, o);
                 }
+                for (b, &(from, to)) in best_bands.iter_mut().zip(&band_bins) {
+                    let part = band_error(&scan, &cost.azimuths, &pred, from..to);
+                    if part < b.0 {
+                        *b = (part, o);
+                    }
+                }
                 part.update(&format!("cost slice {}", AXIS_NAMES[j]), (j * steps + i + 1) as u64, 6 * steps as u64);
             }
             (argmin[j], argmin_correlation[j]) = (best.1, best_c.1);
+            argmin_bands.iter_mut().zip(&best_bands).for_each(|(a, b)| a[j] = b.1);
         }
-        out.push(BasinFrame { frame: k, argmin, argmin_correlation: Some(argmin_correlation) });
+        out.push(BasinFrame { frame: k, argmin, argmin_correlation: Some(argmin_correlation), argmin_bands });
     }
     if out.is_empty() {
         return Err(LocalizeError::Config(format!(
@@ -230,6 +273,20 @@ pub fn cost_basins(
         )));
     }
     Ok(BasinReport::from_frames(name.to_string(), *basin, out))
+}
+
+/// `½ Σ‖m̃ − m‖²` over the range bins `bins` of `azimuths` of `scan` (predictions in their order).
+fn band_error(scan: &super::cost::MeasuredScan, azimuths: &[usize], pred: &[f32], bins: std::ops::Range<usize>) -> f64 {
+    let n_r = scan.n_r;
+    let sum: f64 = azimuths
+        .iter()
+        .enumerate()
+        .map(|(k, &i)| {
+            let p = &pred[k * n_r + bins.start..k * n_r + bins.end];
+            scan.row(i)[bins.clone()].iter().zip(p).map(|(a, b)| ((a - b) * (a - b)) as f64).sum::<f64>()
+        })
+        .sum();
+    0.5 * sum
 }
 
 /// `⟨m̃, m⟩ / (‖m̃‖‖m‖)` over `azimuths` of `scan` (predictions in their order), 0 where either is empty.
@@ -330,27 +387,32 @@ pub fn oracle_basins(
                 let mut eps = [0.0; 6];
                 eps[j] = o;
                 // The prediction: the mean prepared waveform over fresh speckle draws at ε.
-                let mut pred = vec![0f32; measured.waveforms.len()];
                 let receptions = match &on_map {
                     Some(o) => o.draws(k, &eps, draws, basin.oracle_resample_beam),
                     None if basin.oracle_resample_beam => oracle.draws_resampled(k, &eps, draws),
                     None => oracle.draws(k, &eps, draws),
                 };
+                let mut waveforms = Vec::with_capacity(draws);
                 for png in receptions {
-                    let (_, m) = tracker.prepare_scan(k, &png)?;
-                    pred.iter_mut().zip(&m.waveforms).for_each(|(p, w)| *p += w / draws as f32);
+                    waveforms.push(tracker.prepare_scan(k, &png)?.1.waveforms);
                 }
+                let (mut pred, mut noise) = draws_mean_and_noise(&waveforms);
                 if let Some(mask) = &mask {
                     // Bins outside the mask cost nothing: the prediction there is the measurement.
                     for (u, &i) in used.iter().enumerate() {
                         for b in 0..n_r {
                             if !mask[u * n_r + b] {
                                 pred[i * n_r + b] = measured.row(i)[b];
+                                noise[i * n_r + b] = 0.0;
                             }
                         }
                     }
                 }
-                let j_radar = half_squared_error(&measured, &used, |_, i| &pred[i * n_r..(i + 1) * n_r]);
+                let mut j_radar = half_squared_error(&measured, &used, |_, i| &pred[i * n_r..(i + 1) * n_r]);
+                if basin.oracle_unbiased {
+                    let rows = used.iter().map(|&i| &noise[i * n_r..(i + 1) * n_r]);
+                    j_radar -= 0.5 * rows.flatten().map(|&v| v as f64).sum::<f64>();
+                }
                 if j_radar < best.0 {
                     best = (j_radar, o);
                 }
@@ -358,7 +420,7 @@ pub fn oracle_basins(
             }
             *a = best.1;
         }
-        out.push(BasinFrame { frame: k, argmin, argmin_correlation: None });
+        out.push(BasinFrame::new(k, argmin));
     }
     if out.is_empty() {
         return Err(LocalizeError::Config(format!("{}: no frames asked for", seq.root.display())));
@@ -372,12 +434,34 @@ pub fn oracle_basins(
     if basin.oracle_resample_beam {
         name += ", beam resampled";
     }
+    if basin.oracle_unbiased {
+        name += ", unbiased";
+    }
     if basin.oracle_on_map {
         name += ", on the map (2 materials)";
     } else if !oracle.materials_recorded() {
         name += ", 2 materials";
     }
     Ok(BasinReport::from_frames(name, *basin, out))
+}
+
+/// The mean of D prepared waveforms and, per bin, the variance of that mean as an estimate of the expectation:
+/// the sample variance over D − 1, divided by D (zero with a single draw, which cannot tell).
+fn draws_mean_and_noise(waveforms: &[Vec<f32>]) -> (Vec<f32>, Vec<f32>) {
+    let d = waveforms.len();
+    let len = waveforms.first().map_or(0, Vec::len);
+    let mut mean = vec![0f64; len];
+    for w in waveforms {
+        mean.iter_mut().zip(w).for_each(|(m, &x)| *m += x as f64 / d as f64);
+    }
+    let mut noise = vec![0f64; len];
+    if d >= 2 {
+        for w in waveforms {
+            noise.iter_mut().zip(w).zip(&mean).for_each(|((v, &x), m)| *v += (x as f64 - m).powi(2));
+        }
+        noise.iter_mut().for_each(|v| *v /= ((d - 1) * d) as f64);
+    }
+    (mean.into_iter().map(|m| m as f32).collect(), noise.into_iter().map(|v| v as f32).collect())
 }
 
 /// Per used azimuth of frame `k` and range bin (`[azimuth][n_r]`): whether the bin lies within the co-visibility
@@ -417,7 +501,7 @@ fn widened(occupancy: &[f32], n: usize, window: usize) -> Vec<bool> {
 
 #[cfg(test)]
 mod tests {
-    use super::{correlation, widened};
+    use super::{band_error, correlation, draws_mean_and_noise, half_squared_error, widened};
 
     #[test]
     fn correlation_is_scale_free_and_zero_without_energy() {
@@ -438,6 +522,37 @@ mod tests {
         let m = correlation(&scan, &[0], &[0.0, 0.0, 1.0]);
         assert!((m - 1.0 / 1.25f64.sqrt()).abs() < 1e-12, "{m}");
         assert_eq!(correlation(&scan, &[0, 2], &[0.0; 6]), 0.0, "no prediction: no fit");
+    }
+
+    #[test]
+    fn band_errors_split_the_whole_error() {
+        let scan = crate::localize::cost::MeasuredScan {
+            time_us: 0,
+            azimuths_rad: vec![0.0, 1.0, 2.0],
+            waveforms: vec![0.0, 0.5, 1.0, 0.0, 0.2, 0.0, 0.3, 0.0, 0.0],
+            n_r: 3,
+            delta: Vec::new(),
+            evidence_bins: 5,
+        };
+        // Azimuths 0 and 2, each row's own errors: 0.1, 0, 0.5 and −0.3, 0.2, 0.
+        let pred = [0.1, 0.5, 0.5, 0.0, 0.2, 0.0];
+        let whole = half_squared_error(&scan, &[0, 2], |k, _| &pred[k * 3..k * 3 + 3]);
+        let (near, far) = (band_error(&scan, &[0, 2], &pred, 0..1), band_error(&scan, &[0, 2], &pred, 1..3));
+        assert!((near - 0.5 * (0.01 + 0.09)).abs() < 1e-7, "{near}");
+        assert!((far - 0.5 * (0.25 + 0.04)).abs() < 1e-7, "{far}");
+        assert!((near + far - whole).abs() < 1e-7);
+    }
+
+    #[test]
+    fn the_draws_noise_is_the_variance_of_their_mean() {
+        // Two bins: one that never changes, one that alternates 0, 2, 0, 2 (sample variance 4/3).
+        let draws: Vec<Vec<f32>> = [0.0, 2.0, 0.0, 2.0].iter().map(|&x| vec![0.5, x]).collect();
+        let (mean, noise) = draws_mean_and_noise(&draws);
+        assert_eq!(mean, vec![0.5, 1.0]);
+        assert_eq!(noise[0], 0.0);
+        assert!((noise[1] - 4.0 / 3.0 / 4.0).abs() < 1e-6, "{noise:?}");
+        // A single draw says nothing of its own noise.
+        assert_eq!(draws_mean_and_noise(&draws[..1]).1, vec![0.0, 0.0]);
     }
 
     #[test]

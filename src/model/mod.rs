@@ -816,6 +816,9 @@ pub struct ModelSidecar {
     pub patch: crate::patch::PatchConfig,
     pub filter: crate::radar::FilterConfig,
     pub loss: String,
+    /// The weight of the plain MSE added to it (`drlisa train --mse-weight`; older sidecars and the paper's: 0).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub mse_weight: f64,
     /// What the targets were: the recorded scans, or the simulator's mean waveform (older sidecars: recorded).
     #[serde(default)]
     pub targets: train::TargetSource,
@@ -994,4 +997,8 @@ pub fn shipped_model() -> Result<PathBuf, String> {
         std::fs::write(crate::model::sidecar_path(&weights), sidecar).map_err(|e| format!("{}: {e}", dir.display()))?;
     }
     Ok(weights)
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }

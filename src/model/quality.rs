@@ -23,6 +23,23 @@ pub struct Scores {
     pub correlation: f64,
 }
 
+/// The mean level of the target and of the model's prediction over every bin of one range band: whether the
+/// model predicts as much return as the radar measures there. A model too bright at short range pulls the cost
+/// towards poses that show it less of the near ground, which a waveform loss averaged over all bins hides.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct BandLevel {
+    /// The band's ranges, m.
+    pub from_m: f64,
+    pub to_m: f64,
+    /// Mean normalized target, and mean prediction, over the band's bins of every azimuth.
+    pub target: f64,
+    pub model: f64,
+}
+
+/// The range bands of [`QualityReport::bands`], m: the near ground (which reaches the radar through its
+/// elevation sidelobes), the ground entering the main lobe, and the far field.
+pub const BANDS_M: [(f64, f64); 4] = [(7.0, 20.0), (20.0, 40.0), (40.0, 80.0), (80.0, 120.0)];
+
 #[derive(Clone, Debug, Serialize)]
 pub struct QualityReport {
     pub sequence: String,
@@ -30,6 +47,8 @@ pub struct QualityReport {
     pub model: Scores,
     pub zero: Scores,
     pub occupancy: Scores,
+    /// The mean levels per range band ([`BANDS_M`]).
+    pub bands: Vec<BandLevel>,
 }
 
 impl std::fmt::Display for QualityReport {
@@ -37,6 +56,12 @@ impl std::fmt::Display for QualityReport {
         writeln!(f, "{} ({} azimuths)      masked MSE   correlation", self.sequence, self.azimuths)?;
         for (name, s) in [("model", &self.model), ("all-zero", &self.zero), ("occupancy only", &self.occupancy)] {
             writeln!(f, "  {name:<16} {:>14.6} {:>13.4}", s.masked_mse, s.correlation)?;
+        }
+        writeln!(f, "  mean level        target         model   model/target")?;
+        for b in &self.bands {
+            let band = format!("{:.0}–{:.0} m", b.from_m, b.to_m);
+            let ratio = if b.target > 0.0 { format!("{:.3}", b.model / b.target) } else { "–".into() };
+            writeln!(f, "  {band:<14} {:>9.6} {:>13.6} {:>14}", b.target, b.model, ratio)?;
         }
         Ok(())
     }
@@ -60,6 +85,12 @@ pub fn evaluate(
     let first = (7.0 / mc.resolution_m).ceil() as usize;
     let device = loaded.vs.device();
     let mut acc = [Acc::default(), Acc::default(), Acc::default()];
+    let band_bins: Vec<(usize, usize)> = BANDS_M
+        .iter()
+        .map(|&(a, b)| ((a / mc.resolution_m).ceil() as usize, ((b / mc.resolution_m).ceil() as usize).min(n_r)))
+        .collect();
+    // Per band: the sums of target and prediction, and the bins summed.
+    let mut levels = vec![(0f64, 0f64, 0usize); BANDS_M.len()];
     let mut count = 0;
     for frame in &data.frames {
         let m = frame.len() as i64;
@@ -84,11 +115,24 @@ pub fn evaluate(
             for (a, guess) in acc.iter_mut().zip([p, &zero[..], o]) {
                 a.add(guess, &target, &mask, first);
             }
+            for (l, &(from, to)) in levels.iter_mut().zip(&band_bins) {
+                l.0 += target[from..to].iter().map(|&v| v as f64).sum::<f64>();
+                l.1 += p[from..to].iter().map(|&v| v as f64).sum::<f64>();
+                l.2 += to - from;
+            }
             count += 1;
         }
     }
     let [model, zero, occ] = acc.map(|a| a.scores());
-    Ok(QualityReport { sequence: data.name, azimuths: count, model, zero, occupancy: occ })
+    let bands = BANDS_M
+        .iter()
+        .zip(levels)
+        .map(|(&(from_m, to_m), (t, m, n))| {
+            let n = n.max(1) as f64;
+            BandLevel { from_m, to_m, target: t / n, model: m / n }
+        })
+        .collect();
+    Ok(QualityReport { sequence: data.name, azimuths: count, model, zero, occupancy: occ, bands })
 }
 
 /// R ∪ N of the co-visibility loss, N = 10·|C| bins spread evenly over the background B.

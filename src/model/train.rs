@@ -75,6 +75,12 @@ pub struct TrainConfig {
     pub batch: usize,
     pub learning_rate: f64,
     pub loss: LossKind,
+    /// Weight of a plain MSE over every bin added to a co-visibility loss. Default 0 (the paper's). The
+    /// co-visibility mask leaves bins with a radar return and no lidar hit near it unsupervised, and samples
+    /// the empty ones sparsely, so a model's mean level there is free (measured, README: `drlisa quality` finds the
+    /// shipped model 5–6 times as bright as the radar within 20 m on the farm worlds); the MSE term pins it to
+    /// the mean return, and agrees with the co-visibility targets on the bins the mask keeps.
+    pub mse_weight: f64,
     pub skip: SkipBranch,
     /// The beam of the `Pattern` skip branch (its pixel size is the patches'; the rest is read from here).
     pub beam: crate::model::BeamPattern,
@@ -115,6 +121,7 @@ impl Default for TrainConfig {
             batch: 64,
             learning_rate: 5e-4,
             loss: LossKind::Covis,
+            mse_weight: 0.0,
             skip: SkipBranch::Binary,
             beam: Default::default(),
             filter: true,
@@ -614,15 +621,11 @@ pub fn train(
         LossKind::Mse => None,
     };
     let loss_of = |pred: &Tensor, target: &Tensor, patches: &Tensor| match background {
-        Some(b) => super::covisibility_loss_with(
-            b,
-            pred,
-            target,
-            &model.occupancy(patches),
-            cfg.tau,
-            cfg.window,
-            cfg.negatives,
-        ),
+        Some(b) => {
+            let occupancy = model.occupancy(patches);
+            let covis = super::covisibility_loss_with(b, pred, target, &occupancy, cfg.tau, cfg.window, cfg.negatives);
+            if cfg.mse_weight > 0.0 { covis + mse_loss(pred, target) * cfg.mse_weight } else { covis }
+        }
         None => mse_loss(pred, target),
     };
     // The pose-ranking term of one frame's azimuths `picks`: the truth's patches, then each move's.
@@ -688,6 +691,7 @@ pub fn train(
             || previous.config.skip != cfg.skip
             || previous.config.beam != cfg.beam
             || previous.config.loss != cfg.loss
+            || previous.config.mse_weight != cfg.mse_weight
             || previous.config.targets != cfg.targets
             || previous.config.augment != cfg.augment
             || previous.config.pose_contrast != cfg.pose_contrast
@@ -840,6 +844,7 @@ pub fn train(
                     .ok()
                     .and_then(|v| v.as_str().map(String::from))
                     .unwrap_or_default(),
+                mse_weight: cfg.mse_weight,
                 targets: cfg.targets,
                 pose_contrast: cfg.pose_contrast,
                 training_sequences: data.iter().map(|d| d.name.clone()).collect(),
