@@ -87,7 +87,11 @@ pub fn evaluate(
     let mut acc = [Acc::default(), Acc::default(), Acc::default()];
     let band_bins: Vec<(usize, usize)> = BANDS_M
         .iter()
-        .map(|&(a, b)| ((a / mc.resolution_m).ceil() as usize, ((b / mc.resolution_m).ceil() as usize).min(n_r)))
+        .map(|&(a, b)| {
+            // A model whose range grid ends before a band's far edge scores what it has of it (maybe nothing).
+            let bin = |m: f64| ((m / mc.resolution_m).ceil() as usize).min(n_r);
+            (bin(a), bin(b))
+        })
         .collect();
     // Per band: the sums of target and prediction, and the bins summed.
     let mut levels = vec![(0f64, 0f64, 0usize); BANDS_M.len()];
