@@ -48,8 +48,9 @@ enum Command {
     Demo,
 }
 
+/// Forward models to check on a sequence with ground truth against its teach map (`basin`, `quality`).
 #[derive(Args, Debug)]
-struct BasinArgs {
+struct ModelCheckArgs {
     /// Sequence with ground truth (a repeat drive not used for training).
     #[arg(long)]
     seq: PathBuf,
@@ -59,6 +60,26 @@ struct BasinArgs {
     /// Forward models to compare on the same frames [default: the shipped model].
     #[arg(long, num_args = 1..)]
     model: Vec<PathBuf>,
+}
+
+impl ModelCheckArgs {
+    fn sequence(&self) -> Result<drlisa::Sequence> {
+        drlisa::Sequence::open(&self.seq).with_context(|| format!("opening sequence {}", self.seq.display()))
+    }
+
+    /// The models asked for, or the shipped one.
+    fn models(&self) -> Result<Vec<PathBuf>> {
+        if self.model.is_empty() {
+            return Ok(vec![drlisa::model::shipped_model().map_err(|e| anyhow::anyhow!(e))?]);
+        }
+        Ok(self.model.clone())
+    }
+}
+
+#[derive(Args, Debug)]
+struct BasinArgs {
+    #[command(flatten)]
+    check: ModelCheckArgs,
     /// Radar frames as A..B or A..B:STEP (half-open).
     #[arg(long, default_value = "1..41:4")]
     frames: String,
@@ -112,15 +133,8 @@ struct BasinArgs {
 
 #[derive(Args, Debug)]
 struct QualityArgs {
-    /// Sequence with ground truth (best a drive not used for training).
-    #[arg(long)]
-    seq: PathBuf,
-    /// Teach map of the sequence's route.
-    #[arg(long)]
-    map: PathBuf,
-    /// Forward models to score on the same azimuths [default: the shipped model].
-    #[arg(long, num_args = 1..)]
-    model: Vec<PathBuf>,
+    #[command(flatten)]
+    check: ModelCheckArgs,
     /// Score every N-th azimuth of every frame.
     #[arg(long, default_value_t = 4)]
     azimuth_stride: usize,
@@ -1031,22 +1045,18 @@ fn basin(args: &BasinArgs) -> Result<()> {
     if args.oracle_unbiased && args.oracle.is_some_and(|d| d < 2) {
         bail!("--oracle-unbiased estimates the noise of the draws' mean from the draws: give --oracle 2 or more");
     }
-    let seq = drlisa::Sequence::open(&args.seq).with_context(|| format!("opening sequence {}", args.seq.display()))?;
+    let seq = args.check.sequence()?;
     // Before the models' sweeps: a sequence the simulator did not write fails now, not after them.
     let oracle = match args.oracle {
         Some(_) => {
-            let o = drlisa::sim::oracle::Oracle::open(&args.seq)
-                .with_context(|| format!("--oracle needs a simulated sequence ({})", args.seq.display()))?;
+            let o = drlisa::sim::oracle::Oracle::open(&args.check.seq)
+                .with_context(|| format!("--oracle needs a simulated sequence ({})", args.check.seq.display()))?;
             Some(if args.oracle_two_materials { o.with_two_materials() } else { o })
         }
         None => None,
     };
-    let mut maps = drlisa::localize::MapContext::open(&args.map)?;
-    let models = if args.model.is_empty() {
-        vec![drlisa::model::shipped_model().map_err(|e| anyhow::anyhow!(e))?]
-    } else {
-        args.model.clone()
-    };
+    let mut maps = drlisa::localize::MapContext::open(&args.check.map)?;
+    let models = args.check.models()?;
     let cfg = drlisa::localize::LocalizeConfig { azimuth_stride: args.azimuth_stride.max(1), ..Default::default() };
     let basin = BasinConfig { steps: args.steps.max(3) | 1, bands: args.bands, ..BasinConfig::default() };
     let mut reports = Vec::new();
@@ -1103,13 +1113,9 @@ fn basin(args: &BasinArgs) -> Result<()> {
 }
 
 fn quality(args: &QualityArgs) -> Result<()> {
-    let seq = drlisa::Sequence::open(&args.seq).with_context(|| format!("opening sequence {}", args.seq.display()))?;
-    let maps = drlisa::localize::MapContext::open(&args.map)?;
-    let models = if args.model.is_empty() {
-        vec![drlisa::model::shipped_model().map_err(|e| anyhow::anyhow!(e))?]
-    } else {
-        args.model.clone()
-    };
+    let seq = args.check.sequence()?;
+    let maps = drlisa::localize::MapContext::open(&args.check.map)?;
+    let models = args.check.models()?;
     let mut reports = Vec::new();
     for path in &models {
         let loaded = drlisa::model::load(path, drlisa::runtime::device())?;

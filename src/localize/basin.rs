@@ -503,16 +503,21 @@ fn widened(occupancy: &[f32], n: usize, window: usize) -> Vec<bool> {
 mod tests {
     use super::{band_error, correlation, draws_mean_and_noise, half_squared_error, widened};
 
-    #[test]
-    fn correlation_is_scale_free_and_zero_without_energy() {
-        let scan = crate::localize::cost::MeasuredScan {
+    /// Three azimuths of three bins: rows (0, 0.5, 1), (0, 0.2, 0), (0.3, 0, 0).
+    fn three_by_three() -> crate::localize::cost::MeasuredScan {
+        crate::localize::cost::MeasuredScan {
             time_us: 0,
             azimuths_rad: vec![0.0, 1.0, 2.0],
             waveforms: vec![0.0, 0.5, 1.0, 0.0, 0.2, 0.0, 0.3, 0.0, 0.0],
             n_r: 3,
             delta: Vec::new(),
             evidence_bins: 5,
-        };
+        }
+    }
+
+    #[test]
+    fn correlation_is_scale_free_and_zero_without_energy() {
+        let scan = three_by_three();
         // Azimuths 0 and 2; the prediction twice the measurement: a perfect shape, whatever its level.
         let twice = [0.0, 1.0, 2.0, 0.6, 0.0, 0.0];
         assert!((correlation(&scan, &[0, 2], &twice) - 1.0).abs() < 1e-12);
@@ -526,14 +531,7 @@ mod tests {
 
     #[test]
     fn band_errors_split_the_whole_error() {
-        let scan = crate::localize::cost::MeasuredScan {
-            time_us: 0,
-            azimuths_rad: vec![0.0, 1.0, 2.0],
-            waveforms: vec![0.0, 0.5, 1.0, 0.0, 0.2, 0.0, 0.3, 0.0, 0.0],
-            n_r: 3,
-            delta: Vec::new(),
-            evidence_bins: 5,
-        };
+        let scan = three_by_three();
         // Azimuths 0 and 2, each row's own errors: 0.1, 0, 0.5 and −0.3, 0.2, 0.
         let pred = [0.1, 0.5, 0.5, 0.0, 0.2, 0.0];
         let whole = half_squared_error(&scan, &[0, 2], |k, _| &pred[k * 3..k * 3 + 3]);
