@@ -93,7 +93,8 @@ struct BasinArgs {
     /// Samples per sweep (odd): ±1 m in x, y, ±0.5 m in z, ±2° in rotation.
     #[arg(long, default_value_t = 21)]
     steps: usize,
-    /// Also write the reports (every frame's minima) as JSON to this file.
+    /// Also write the reports as JSON to this file: every frame's minima, its sweeps' J_radar curves (`costs`)
+    /// and, for models, how far the prediction moves from the truth's at each sample (`sensitivity`).
     #[arg(long)]
     json: Option<PathBuf>,
     /// Also sweep with the simulator as the forward model (simulated sequences only): the scan re-rendered at
@@ -1104,6 +1105,7 @@ fn basin(args: &BasinArgs) -> Result<()> {
         reports.push(r);
     }
     print!("{}", BasinReport::table(&reports));
+    print!("{}", BasinReport::depth_table(&reports));
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&reports)?)
             .with_context(|| format!("writing {}", path.display()))?;

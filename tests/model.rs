@@ -568,6 +568,28 @@ fn shipped_models_beat_the_baselines_on_an_unseen_world() {
         for axis in [0, 1, 5] {
             assert!(r.within[axis] >= 0.6, "{name}, axis {axis}: {:?}", r.frames);
         }
+        // The sweeps' curves: each minimum is where the report puts it, and the prediction at the truth (the
+        // centre sample) has not moved from itself, while a move of a metre moves it.
+        let offs = drlisa::localize::slices::offsets(1.0, 5);
+        for f in &r.frames {
+            assert_eq!((f.costs.len(), f.sensitivity.len()), (6, 6));
+            for j in 0..6 {
+                let (c, s) = (&f.costs[j], &f.sensitivity[j]);
+                let min = c.iter().cloned().fold(f64::INFINITY, f64::min);
+                let at = c.iter().position(|&v| v == min).unwrap();
+                let half = if j >= 3 {
+                    2f64.to_radians()
+                } else if j == 2 {
+                    0.5
+                } else {
+                    1.0
+                };
+                assert!((offs[at] * half - f.argmin[j]).abs() < 1e-9, "{name}, frame {}, axis {j}: {c:?}", f.frame);
+                assert_eq!(s[2], 0.0, "{name}, frame {}, axis {j}", f.frame);
+                assert!(s.iter().all(|v| v.is_finite() && *v >= 0.0));
+            }
+            assert!(f.sensitivity[0][0] > 0.0 && f.sensitivity[1][4] > 0.0, "{name}: {:?}", f.sensitivity);
+        }
         // The scale-free cost's minima were taken on the same sweeps.
         let c = r.correlation().expect("the models' sweeps compute them");
         assert_eq!((c.frames.len(), c.model.as_str()), (3, format!("{name} (correlation)").as_str()));
@@ -598,6 +620,12 @@ fn the_simulator_as_forward_model_has_its_minimum_at_the_truth() {
     let r = oracle_basins(&seq, &oracle, None, &loaded, &[1, 2], &cfg, &basin, &Silent).unwrap();
     print!("{}", BasinReport::table(std::slice::from_ref(&r)));
     assert_eq!(r.within, [1.0; 6], "{:?}", r.frames);
+    // Its sweeps' curves are kept (the centre sample the lowest of each), without a model's sensitivity.
+    for f in &r.frames {
+        assert_eq!(f.costs.len(), 6);
+        assert!(f.costs.iter().all(|c| c.len() == 5 && c.iter().all(|&v| v >= c[2])), "{:?}", f.costs);
+        assert!(f.sensitivity.is_empty());
+    }
 
     // With two materials the oracle is another world and knows it (the basins skip the byte check for it).
     let two = Oracle::open(&out.teach).unwrap().with_two_materials();

@@ -90,7 +90,14 @@ impl BasinConfig {
 
 impl BasinFrame {
     fn new(frame: usize, argmin: Vec6) -> BasinFrame {
-        BasinFrame { frame, argmin, argmin_correlation: None, argmin_bands: Vec::new() }
+        BasinFrame {
+            frame,
+            argmin,
+            argmin_correlation: None,
+            argmin_bands: Vec::new(),
+            costs: Vec::new(),
+            sensitivity: Vec::new(),
+        }
     }
 }
 
@@ -106,6 +113,14 @@ pub struct BasinFrame {
     /// With [`BasinConfig::bands`]: the minima of each range band's part of J_radar, band by band.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub argmin_bands: Vec<Vec6>,
+    /// J_radar at every sample of every sweep `[6][steps]`, axis by axis, the samples from −half to +half (the
+    /// basins' shapes, for plotting and for their depth).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub costs: Vec<Vec<f64>>,
+    /// `½ Σ‖m̃(ε) − m̃(0)‖²` at the same samples (models only): how much the prediction moves with the pose, the
+    /// part of J_radar's rise a model's own error cannot cancel. A flat row is a model blind to that DoF.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub sensitivity: Vec<Vec<f64>>,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -117,6 +132,49 @@ pub struct BasinReport {
     pub within: [f64; 6],
     /// Per DoF: the median |offset| of the minimum (m, °).
     pub median_abs: [f64; 6],
+    /// Where the sweeps' curves were kept: the median over frames of J_radar at the truth, and per DoF of its
+    /// rise at the sweep's two ends (their mean, less the truth's). Against the unbiased oracle's J_radar at the
+    /// truth (the scan's speckle alone), a model's tells its own error's share; the rises tell how deep each basin
+    /// is, which a model's error must stay well below to keep the minimum at the truth.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub depth: Option<BasinDepth>,
+}
+
+/// Medians over frames of a report's curves ([`BasinReport::depth`]).
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct BasinDepth {
+    pub cost_at_truth: f64,
+    pub rise_at_ends: [f64; 6],
+}
+
+/// The median (the mean of the middle two of an even count; NaN of none).
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
+}
+
+impl BasinDepth {
+    /// From frames whose sweeps all kept their curves (None otherwise).
+    fn of(frames: &[BasinFrame]) -> Option<BasinDepth> {
+        let kept = |f: &BasinFrame| f.costs.len() == 6 && f.costs.iter().all(|c| c.len() >= 3 && c.len() % 2 == 1);
+        if frames.is_empty() || !frames.iter().all(kept) {
+            return None;
+        }
+        let centre = |c: &[f64]| c[c.len() / 2];
+        let cost_at_truth = median(frames.iter().map(|f| centre(&f.costs[0])).collect());
+        let rise_at_ends = std::array::from_fn(|j| {
+            let c = |f: &BasinFrame| {
+                let c = &f.costs[j];
+                0.5 * (c[0] + c[c.len() - 1]) - centre(c)
+            };
+            median(frames.iter().map(c).collect())
+        });
+        Some(BasinDepth { cost_at_truth, rise_at_ends })
+    }
 }
 
 impl BasinReport {
@@ -143,6 +201,7 @@ impl BasinReport {
         let n = frames.len().max(1) as f64;
         let within =
             std::array::from_fn(|j| frames.iter().filter(|f| config.within(j, f.argmin[j])).count() as f64 / n);
+        // The upper median, so that an offset stays one of the sweep's samples (as every session reported it).
         let median_abs = std::array::from_fn(|j| {
             let mut v: Vec<f64> = frames
                 .iter()
@@ -151,7 +210,38 @@ impl BasinReport {
             v.sort_by(f64::total_cmp);
             v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
         });
-        BasinReport { model, config, frames, within, median_abs }
+        let depth = BasinDepth::of(&frames);
+        BasinReport { model, config, frames, within, median_abs, depth }
+    }
+
+    /// A table row per report with curves: the median J_radar at the truth and its median rise at each sweep's
+    /// ends (empty when no report kept its curves).
+    pub fn depth_table(reports: &[BasinReport]) -> String {
+        use std::fmt::Write as _;
+        let mut s = String::new();
+        let rows: Vec<(&str, BasinDepth)> = reports.iter().filter_map(|r| Some((r.model.as_str(), r.depth?))).collect();
+        if rows.is_empty() {
+            return s;
+        }
+        let c = reports[0].config;
+        let _ = writeln!(
+            s,
+            "J_radar at the truth and its rise at the sweeps' ends (±{} m, ±{} m, ±{} m, ±{}°, ±{}°, ±{}°; medians over frames)",
+            c.half[0], c.half[1], c.half[2], c.half[3], c.half[4], c.half[5]
+        );
+        let _ = write!(s, "{:<28} {:>9}", "model", "J(truth)");
+        for n in AXIS_NAMES {
+            let _ = write!(s, " {n:>8}");
+        }
+        s.push('\n');
+        for (model, d) in rows {
+            let _ = write!(s, "{model:<28} {:>9.2}", d.cost_at_truth);
+            for r in d.rise_at_ends {
+                let _ = write!(s, " {r:>8.2}");
+            }
+            s.push('\n');
+        }
+        s
     }
 
     /// A table row per model: fraction within tolerance and median |offset| per DoF.
@@ -234,6 +324,8 @@ pub fn cost_basins(
             (bin(a), bin(b))
         });
         let steps = basin.steps.max(2) | 1;
+        let (_, at_truth, _) = cost.predict(&cost.pose(&[0.0; 6]));
+        let (mut costs, mut sensitivity) = (vec![vec![0.0; steps]; 6], vec![vec![0.0; steps]; 6]);
         for j in 0..6 {
             let (mut best, mut best_c) = ((f64::INFINITY, 0.0), (f64::INFINITY, 0.0));
             let mut best_bands = vec![(f64::INFINITY, 0.0); argmin_bands.len()];
@@ -245,6 +337,8 @@ pub fn cost_basins(
                 eps[j] = o;
                 let (_, pred, _) = cost.predict(&cost.pose(&eps));
                 let radar = cost.residual(&pred);
+                costs[j][i] = radar;
+                sensitivity[j][i] = half_squared_change(&at_truth, &pred);
                 let c = 1.0 - correlation(&scan, &cost.azimuths, &pred);
                 if radar < best.0 {
                     best = (radar, o);
@@ -263,7 +357,14 @@ pub fn cost_basins(
             (argmin[j], argmin_correlation[j]) = (best.1, best_c.1);
             argmin_bands.iter_mut().zip(&best_bands).for_each(|(a, b)| a[j] = b.1);
         }
-        out.push(BasinFrame { frame: k, argmin, argmin_correlation: Some(argmin_correlation), argmin_bands });
+        out.push(BasinFrame {
+            frame: k,
+            argmin,
+            argmin_correlation: Some(argmin_correlation),
+            argmin_bands,
+            costs,
+            sensitivity,
+        });
     }
     if out.is_empty() {
         return Err(LocalizeError::Config(format!(
@@ -287,6 +388,11 @@ fn band_error(scan: &super::cost::MeasuredScan, azimuths: &[usize], pred: &[f32]
         })
         .sum();
     0.5 * sum
+}
+
+/// `½ Σ‖b − a‖²` of two predictions of the same azimuths.
+fn half_squared_change(a: &[f32], b: &[f32]) -> f64 {
+    0.5 * a.iter().zip(b).map(|(x, y)| ((x - y) * (x - y)) as f64).sum::<f64>()
 }
 
 /// `⟨m̃, m⟩ / (‖m̃‖‖m‖)` over `azimuths` of `scan` (predictions in their order), 0 where either is empty.
@@ -377,6 +483,7 @@ pub fn oracle_basins(
         };
         let part = FramePart { inner: progress, frame: k, index: n as u64, of: frames.len() as u64 };
         let mut argmin = [0.0; 6];
+        let mut costs = vec![vec![0.0; steps]; 6];
         for (j, a) in argmin.iter_mut().enumerate() {
             let offs = offsets(half[j], steps);
             let mut best = (f64::INFINITY, 0.0);
@@ -413,6 +520,7 @@ pub fn oracle_basins(
                     let rows = used.iter().map(|&i| &noise[i * n_r..(i + 1) * n_r]);
                     j_radar -= 0.5 * rows.flatten().map(|&v| v as f64).sum::<f64>();
                 }
+                costs[j][s] = j_radar;
                 if j_radar < best.0 {
                     best = (j_radar, o);
                 }
@@ -420,7 +528,7 @@ pub fn oracle_basins(
             }
             *a = best.1;
         }
-        out.push(BasinFrame::new(k, argmin));
+        out.push(BasinFrame { costs, ..BasinFrame::new(k, argmin) });
     }
     if out.is_empty() {
         return Err(LocalizeError::Config(format!("{}: no frames asked for", seq.root.display())));
@@ -501,7 +609,35 @@ fn widened(occupancy: &[f32], n: usize, window: usize) -> Vec<bool> {
 
 #[cfg(test)]
 mod tests {
-    use super::{band_error, correlation, draws_mean_and_noise, half_squared_error, widened};
+    use super::{
+        BasinConfig, BasinFrame, BasinReport, band_error, correlation, draws_mean_and_noise, half_squared_change,
+        half_squared_error, widened,
+    };
+
+    #[test]
+    fn depth_is_the_median_cost_at_the_truth_and_rise_at_the_ends() {
+        // Three frames of 3-sample sweeps: costs (end, truth, end) = (t + a·j, t, t + b·j) on axis j.
+        let frame = |k: usize, t: f64, a: f64, b: f64| BasinFrame {
+            costs: (0..6).map(|j| vec![t + a * j as f64, t, t + b * j as f64]).collect(),
+            ..BasinFrame::new(k, [0.0; 6])
+        };
+        let frames = vec![frame(0, 10.0, 1.0, 3.0), frame(1, 30.0, 0.0, 0.0), frame(2, 20.0, 2.0, 4.0)];
+        let r = BasinReport::from_frames("m".into(), BasinConfig::default(), frames.clone());
+        // Of an even count, the mean of the middle two: truths 10, 20, 30, 50 give 25.
+        let four = [frames.clone(), vec![frame(3, 50.0, 0.0, 0.0)]].concat();
+        let d4 = BasinReport::from_frames("m".into(), BasinConfig::default(), four).depth.unwrap();
+        assert_eq!(d4.cost_at_truth, 25.0);
+        let d = r.depth.expect("every frame kept its curves");
+        assert_eq!(d.cost_at_truth, 20.0);
+        // Rises 2j, 0 and 3j: the median is 2j.
+        assert_eq!(d.rise_at_ends, std::array::from_fn(|j| 2.0 * j as f64));
+        let table = BasinReport::depth_table(std::slice::from_ref(&r));
+        assert!(table.lines().nth(2).is_some_and(|l| l.starts_with('m') && l.contains("20.00")), "{table}");
+        // A report without curves (the bands', the correlation's) has no depth and no row.
+        let bare = BasinReport::from_frames("b".into(), BasinConfig::default(), vec![BasinFrame::new(0, [0.0; 6])]);
+        assert!(bare.depth.is_none() && BasinReport::depth_table(&[bare]).is_empty());
+        assert_eq!(half_squared_change(&[1.0, 2.0], &[1.0, 4.0]), 2.0);
+    }
 
     /// Three azimuths of three bins: rows (0, 0.5, 1), (0, 0.2, 0), (0.3, 0, 0).
     fn three_by_three() -> crate::localize::cost::MeasuredScan {
