@@ -214,15 +214,42 @@ impl BasinReport {
         BasinReport { model, config, frames, within, median_abs, depth }
     }
 
+    /// Whether this is the unbiased oracle on the simulated world, all bins: its J_radar at the truth is the
+    /// scan's speckle alone, the reference a model's own error is measured against.
+    fn is_speckle_reference(&self) -> bool {
+        let c = &self.config;
+        c.oracle_unbiased
+            && !c.oracle_on_map
+            && c.oracle_bins == OracleBins::All
+            && self.frames.iter().all(|f| f.sensitivity.is_empty())
+    }
+
+    /// The median over the frames both reports swept of this report's J_radar at the truth less `reference`'s
+    /// (None where either kept no curves or they share no frame).
+    pub fn excess_at_truth(&self, reference: &BasinReport) -> Option<f64> {
+        let at_truth = |f: &BasinFrame| f.costs.first().filter(|c| c.len() % 2 == 1).map(|c| c[c.len() / 2]);
+        let excess: Vec<f64> = self
+            .frames
+            .iter()
+            .filter_map(|f| {
+                let r = reference.frames.iter().find(|r| r.frame == f.frame)?;
+                Some(at_truth(f)? - at_truth(r)?)
+            })
+            .collect();
+        (!excess.is_empty()).then(|| median(excess))
+    }
+
     /// A table row per report with curves: the median J_radar at the truth and its median rise at each sweep's
-    /// ends (empty when no report kept its curves).
+    /// ends (empty when no report kept its curves). With the unbiased oracle in the run, a last column gives
+    /// each other row's excess over it at the truth, frame by frame: that forward model's own error.
     pub fn depth_table(reports: &[BasinReport]) -> String {
         use std::fmt::Write as _;
         let mut s = String::new();
-        let rows: Vec<(&str, BasinDepth)> = reports.iter().filter_map(|r| Some((r.model.as_str(), r.depth?))).collect();
+        let rows: Vec<&BasinReport> = reports.iter().filter(|r| r.depth.is_some()).collect();
         if rows.is_empty() {
             return s;
         }
+        let reference = rows.iter().copied().find(|r| r.is_speckle_reference());
         let c = reports[0].config;
         let _ = writeln!(
             s,
@@ -233,11 +260,24 @@ impl BasinReport {
         for n in AXIS_NAMES {
             let _ = write!(s, " {n:>8}");
         }
+        if reference.is_some() {
+            let _ = write!(s, " {:>12}", "over speckle");
+        }
         s.push('\n');
-        for (model, d) in rows {
-            let _ = write!(s, "{model:<28} {:>9.2}", d.cost_at_truth);
-            for r in d.rise_at_ends {
-                let _ = write!(s, " {r:>8.2}");
+        for r in rows {
+            let d = r.depth.expect("rows kept their curves");
+            let _ = write!(s, "{:<28} {:>9.2}", r.model, d.cost_at_truth);
+            for rise in d.rise_at_ends {
+                let _ = write!(s, " {rise:>8.2}");
+            }
+            match reference.filter(|&o| !std::ptr::eq(o, r)).and_then(|o| r.excess_at_truth(o)) {
+                Some(e) => {
+                    let _ = write!(s, " {e:>12.2}");
+                }
+                None if reference.is_some() => {
+                    let _ = write!(s, " {:>12}", "–");
+                }
+                None => {}
             }
             s.push('\n');
         }
@@ -637,6 +677,24 @@ mod tests {
         let bare = BasinReport::from_frames("b".into(), BasinConfig::default(), vec![BasinFrame::new(0, [0.0; 6])]);
         assert!(bare.depth.is_none() && BasinReport::depth_table(&[bare]).is_empty());
         assert_eq!(half_squared_change(&[1.0, 2.0], &[1.0, 4.0]), 2.0);
+
+        // With the unbiased oracle in the run, each model's excess over it at the truth, on the frames both swept.
+        let unbiased = BasinConfig { oracle_unbiased: true, ..BasinConfig::default() };
+        let oracle = BasinReport::from_frames(
+            "o".into(),
+            unbiased,
+            vec![frame(0, 4.0, 1.0, 1.0), frame(2, 5.0, 1.0, 1.0), frame(7, 1.0, 1.0, 1.0)],
+        );
+        // Frames 0 and 2 shared: excesses 6 and 15, median 10.5; frame 1 has no oracle frame.
+        assert_eq!(r.excess_at_truth(&oracle), Some(10.5));
+        let table = BasinReport::depth_table(&[r.clone(), oracle.clone()]);
+        let lines: Vec<&str> = table.lines().collect();
+        assert!(lines[1].ends_with("over speckle"), "{table}");
+        assert!(lines[2].starts_with('m') && lines[2].ends_with("10.50"), "{table}");
+        assert!(lines[3].starts_with('o') && lines[3].ends_with('–'), "{table}");
+        // A plain oracle is no speckle reference: no such column.
+        let plain = BasinReport { config: BasinConfig::default(), ..oracle };
+        assert!(!BasinReport::depth_table(&[r, plain]).contains("over speckle"));
     }
 
     /// Three azimuths of three bins: rows (0, 0.5, 1), (0, 0.2, 0), (0.3, 0, 0).
