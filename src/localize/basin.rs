@@ -177,6 +177,11 @@ impl BasinDepth {
     }
 }
 
+/// The model column's width: the longest name (the oracle's run long), at least 28.
+fn name_width(reports: &[&BasinReport]) -> usize {
+    reports.iter().map(|r| r.model.chars().count()).max().unwrap_or(0).max(28)
+}
+
 impl BasinReport {
     /// The same sweeps judged by the scale-free correlation cost's minima, where they were computed.
     pub fn correlation(&self) -> Option<BasinReport> {
@@ -256,7 +261,8 @@ impl BasinReport {
             "J_radar at the truth and its rise at the sweeps' ends (±{} m, ±{} m, ±{} m, ±{}°, ±{}°, ±{}°; medians over frames)",
             c.half[0], c.half[1], c.half[2], c.half[3], c.half[4], c.half[5]
         );
-        let _ = write!(s, "{:<28} {:>9}", "model", "J(truth)");
+        let w = name_width(&rows);
+        let _ = write!(s, "{:<w$} {:>9}", "model", "J(truth)");
         for n in AXIS_NAMES {
             let _ = write!(s, " {n:>8}");
         }
@@ -266,7 +272,7 @@ impl BasinReport {
         s.push('\n');
         for r in rows {
             let d = r.depth.expect("rows kept their curves");
-            let _ = write!(s, "{:<28} {:>9.2}", r.model, d.cost_at_truth);
+            let _ = write!(s, "{:<w$} {:>9.2}", r.model, d.cost_at_truth);
             for rise in d.rise_at_ends {
                 let _ = write!(s, " {rise:>8.2}");
             }
@@ -294,13 +300,14 @@ impl BasinReport {
             "J_radar minimum within {} m / {}° of ground truth (fraction of frames; median |offset| in m or °)",
             c.tolerance_m, c.tolerance_deg
         );
-        let _ = write!(s, "{:<28} {:>6}", "model", "frames");
+        let w = name_width(&reports.iter().collect::<Vec<_>>());
+        let _ = write!(s, "{:<w$} {:>6}", "model", "frames");
         for n in AXIS_NAMES {
             let _ = write!(s, " {n:>14}");
         }
         s.push('\n');
         for r in reports {
-            let _ = write!(s, "{:<28} {:>6}", r.model, r.frames.len());
+            let _ = write!(s, "{:<w$} {:>6}", r.model, r.frames.len());
             for j in 0..6 {
                 let _ = write!(s, " {:>5.2} ({:>5.2})", r.within[j], r.median_abs[j]);
             }
