@@ -361,7 +361,9 @@ pub fn cost_basins(
         let Some(gt) = tracker.ground_truth(maps, k, vertex) else { continue };
         let (_, scan) = tracker.measured_scan(k)?;
         let tracer = maps.tracer(vertex)?;
-        let cost = ScanCost::new(tracer, loaded, &scan, gt, config);
+        // The plain sum over the azimuths evaluated, as the oracle's cost and the sensitivity are: the curves
+        // and depths of models and oracle are then in the same units (a scale moves no minimum).
+        let cost = ScanCost { scale_to_scan: false, ..ScanCost::new(tracer, loaded, &scan, gt, config) };
         let part = FramePart { inner: progress, frame: k, index: n as u64, of: frames.len() as u64 };
         // The radar term only: the prior is centred on the sweep's centre and would pull every minimum there.
         let (mut argmin, mut argmin_correlation) = ([0.0; 6], [0.0; 6]);
