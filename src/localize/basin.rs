@@ -117,8 +117,9 @@ pub struct BasinFrame {
     /// basins' shapes, for plotting and for their depth).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub costs: Vec<Vec<f64>>,
-    /// `½ Σ‖m̃(ε) − m̃(0)‖²` at the same samples (models only): how much the prediction moves with the pose, the
-    /// part of J_radar's rise a model's own error cannot cancel. A flat row is a model blind to that DoF.
+    /// `½ Σ‖m̃(ε) − m̃(0)‖²` at the same samples (models only): how much the prediction moves with the pose. A flat
+    /// row is a model blind to that DoF. It splits a curve exactly: `costs − costs[centre] = sensitivity −
+    /// ⟨m − m̃(0), m̃(ε) − m̃(0)⟩`, the second term the residual at the truth projected on the prediction's change.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub sensitivity: Vec<Vec<f64>>,
 }
@@ -135,7 +136,7 @@ pub struct BasinReport {
     /// Where the sweeps' curves were kept: the median over frames of J_radar at the truth, and per DoF of its
     /// rise at the sweep's two ends (their mean, less the truth's). Against the unbiased oracle's J_radar at the
     /// truth (the scan's speckle alone), a model's tells its own error's share; the rises tell how deep each basin
-    /// is, which a model's error must stay well below to keep the minimum at the truth.
+    /// is.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub depth: Option<BasinDepth>,
 }
