@@ -89,6 +89,11 @@ impl BasinConfig {
 }
 
 impl BasinFrame {
+    /// J_radar at the truth: the centre sample of the sweeps' curves (None where none was kept).
+    fn cost_at_truth(&self) -> Option<f64> {
+        self.costs.first().filter(|c| c.len() % 2 == 1).map(|c| c[c.len() / 2])
+    }
+
     fn new(frame: usize, argmin: Vec6) -> BasinFrame {
         BasinFrame {
             frame,
@@ -165,12 +170,11 @@ impl BasinDepth {
         if frames.is_empty() || !frames.iter().all(kept) {
             return None;
         }
-        let centre = |c: &[f64]| c[c.len() / 2];
-        let cost_at_truth = median(frames.iter().map(|f| centre(&f.costs[0])).collect());
+        let cost_at_truth = median(frames.iter().filter_map(BasinFrame::cost_at_truth).collect());
         let rise_at_ends = std::array::from_fn(|j| {
             let c = |f: &BasinFrame| {
                 let c = &f.costs[j];
-                0.5 * (c[0] + c[c.len() - 1]) - centre(c)
+                0.5 * (c[0] + c[c.len() - 1]) - c[c.len() / 2]
             };
             median(frames.iter().map(c).collect())
         });
@@ -233,13 +237,12 @@ impl BasinReport {
     /// The median over the frames both reports swept of this report's J_radar at the truth less `reference`'s
     /// (None where either kept no curves or they share no frame).
     pub fn excess_at_truth(&self, reference: &BasinReport) -> Option<f64> {
-        let at_truth = |f: &BasinFrame| f.costs.first().filter(|c| c.len() % 2 == 1).map(|c| c[c.len() / 2]);
         let excess: Vec<f64> = self
             .frames
             .iter()
             .filter_map(|f| {
                 let r = reference.frames.iter().find(|r| r.frame == f.frame)?;
-                Some(at_truth(f)? - at_truth(r)?)
+                Some(f.cost_at_truth()? - r.cost_at_truth()?)
             })
             .collect();
         (!excess.is_empty()).then(|| median(excess))
