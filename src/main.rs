@@ -340,6 +340,12 @@ struct TrainArgs {
     /// frame's azimuths must cost less at the truth than at its moves, weighted by WEIGHT.
     #[arg(long, value_name = "WEIGHT[,HALF_M,HALF_DEG[,AZIMUTHS]]")]
     pose_contrast: Option<drlisa::model::train::PoseContrast>,
+    /// A pose-change term beside the waveform loss (not the paper's; needs --targets oracle): the same moves as
+    /// --pose-contrast, the oracle's beam integral without speckle (DRAWS renders of fresh sub-rays) at the truth and at each, and
+    /// every step the change of AZIMUTHS (default 16) of one frame's predictions from the truth to each move must
+    /// fit the oracle's change, weighted by WEIGHT.
+    #[arg(long, value_name = "WEIGHT[,HALF_M,HALF_DEG[,AZIMUTHS]]", conflicts_with = "pose_contrast")]
+    pose_change: Option<drlisa::model::train::PoseContrast>,
     /// Add this weight times a plain MSE over every bin to a co-visibility loss (not the paper's): the mask
     /// leaves the model's mean level free where the radar returns and the lidar sees nothing, or nothing is seen.
     #[arg(long, default_value_t = 0.0)]
@@ -981,6 +987,7 @@ fn train(args: &TrainArgs) -> Result<()> {
         targets: args.targets,
         augment: args.augment,
         pose_contrast: args.pose_contrast,
+        pose_change: args.pose_change,
         mse_weight: args.mse_weight,
         patch_deg: args.patch_deg,
         patch_elevation_deg: args.patch_elevation,
@@ -996,6 +1003,12 @@ fn train(args: &TrainArgs) -> Result<()> {
     );
     if let Some(t) = log.pose_temperature {
         println!("pose-ranking term: temperature {t:.3e} (the starting model's median |D|)");
+    }
+    if let Some(c) = log.pose_change_scale {
+        println!("pose-change term: scale {c:.3e} (the oracle's mean squared change of an azimuth's waveform)");
+    }
+    if let Some(f) = log.pose_change_floor {
+        println!("pose-change term: floor {f:.4} on the validation frames (the oracle's own noise in its change)");
     }
     if let Some(i) = &log.initial {
         println!(

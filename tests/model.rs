@@ -245,6 +245,7 @@ fn model_files_round_trip_and_refuse_mismatches() {
         mse_weight: 0.25,
         targets: Default::default(),
         pose_contrast: None,
+        pose_change: None,
         training_sequences: vec!["x".into()],
         epochs: 0,
         best_epoch: 0,
@@ -398,6 +399,66 @@ fn oracle_targets_are_the_mean_of_fresh_receptions_and_check_the_drive() {
     .unwrap()
     .to_string();
     assert!(e.contains("--targets oracle"), "{e}");
+
+    // The pose-change term: the beam's integral at the truth and at each frame's ±δ moves on z, roll and pitch,
+    // where the radar sees something else than at the truth.
+    use drlisa::model::train::PoseContrast;
+    let pc = PoseContrast { weight: 0.01, half_m: 0.3, half_deg: 1.0, azimuths: 8 };
+    let change = TrainConfig { pose_change: Some(pc), targets: TargetSource::Oracle { draws: 2 }, ..measured.clone() };
+    let p = build_sequence(&seq, &map, &map_dir, &patch, &filter, &change, &Silent).unwrap();
+    let (mut rows_moved, mut nonempty, mut pairs_differ, mut n) = (0, 0, 0, 0);
+    for (frame, moves) in p.frames.iter().zip(&p.contrast) {
+        let moves = moves.as_ref().expect("every frame has its moves");
+        assert_eq!((moves.eps.len(), moves.targets.len(), moves.reference.len()), (6, 6, frame.len()));
+        for (m, rows) in moves.targets.iter().enumerate() {
+            assert_eq!(rows.len(), frame.len());
+            for (a, (row, truth)) in rows.iter().zip(&moves.reference).enumerate() {
+                if !(row.is_empty() && truth.is_empty()) {
+                    rows_moved += (dense(row) != dense(truth)) as usize;
+                    nonempty += 1;
+                }
+                if m % 2 == 0 {
+                    pairs_differ += (dense(row) != dense(&moves.targets[m + 1][a])) as usize;
+                    n += 1;
+                }
+            }
+        }
+    }
+    assert!(nonempty > 0 && rows_moved * 10 > nonempty * 9, "{rows_moved} of {nonempty} rows moved");
+    assert!(pairs_differ * 2 > n, "+δ and −δ see different things: {pairs_differ} of {n}");
+    // Training with it: a scale from the targets, the starting model's figures and each epoch's, in the sidecar.
+    let w = dir.path().join("change.safetensors");
+    let pairs = [(out.teach.clone(), map_dir.clone())];
+    let log = drlisa::model::train::train(&pairs, &w, &TrainConfig { epochs: 1, ..change.clone() }, &Silent).unwrap();
+    let scale = log.pose_change_scale.expect("a scale");
+    assert!(scale.is_finite() && scale > 0.0 && log.pose_temperature.is_none(), "{scale}");
+    // Two draws: the floor is the noise of their mean's change. Measured 1.05 here: on this world two draws'
+    // change is nearly all noise (the floor is on the validation frame, the scale on the others, so it may pass
+    // 1; a floor left in prepared units, not over the normalization scale squared, would be over 3).
+    let floor = log.pose_change_floor.expect("a floor");
+    assert!(floor > 0.1 && floor < 2.0, "{floor}");
+    let initial = log.initial.as_ref().expect("the starting model's validation");
+    let e1 = &log.epochs[0];
+    for (loss, ranked) in
+        [(initial.val_pose_loss, initial.val_pose_ranked), (e1.val_pose_loss.unwrap(), e1.val_pose_ranked.unwrap())]
+    {
+        assert!(loss.is_finite() && loss > 0.0 && (0.0..=1.0).contains(&ranked), "{loss} {ranked}");
+    }
+    assert!(e1.train_pose_loss.is_some_and(f64::is_finite));
+    println!(
+        "pose-change term: scale {scale:.3e}, floor {floor:.3}, validation {} → {}",
+        initial.val_pose_loss,
+        e1.val_pose_loss.unwrap()
+    );
+    assert_eq!(drlisa::model::load(&w, tch::Device::Cpu).unwrap().sidecar.pose_change, Some(pc));
+    // It needs the oracle's targets, and one pose term at a time.
+    for (bad, why) in [
+        (TrainConfig { targets: TargetSource::Measured, ..change.clone() }, "--targets oracle"),
+        (TrainConfig { pose_contrast: Some(pc), ..change.clone() }, "one pose term"),
+    ] {
+        let e = drlisa::model::train::train(&pairs, &w, &bad, &Silent).err().unwrap().to_string();
+        assert!(e.contains(why), "{e}");
+    }
 
     // A sequence the simulator did not write this way is refused, naming the file and why.
     let sim_json = out.teach.join("sim.json");

@@ -806,6 +806,20 @@ pub fn pose_ranking_loss(pred: &Tensor, target: &Tensor, temperature: f64) -> (T
     (loss, d)
 }
 
+/// The pose-change loss (an addition to the paper's training, `drlisa train --pose-change`). `pred` `[S,A,N]`
+/// holds the predictions for the same A azimuths from patches rendered at S poses, the first of them the ground
+/// truth, and `target` `[S,A,N]` the simulator's mean waveforms at those poses. The loss is the squared error of
+/// the predictions' change, `(m̃_s − m̃_0) − (m̄_s − m̄_0)`, summed over bins and averaged over the moves s ≥ 1 and
+/// the azimuths, divided by `scale`. Where the change is right at every move, J_radar's curve around the truth
+/// is the physics' (J(ε) − J(0) = ½‖Δm̃‖² − ⟨m − m̃_0, Δm̃⟩), whatever the error at the truth. With `scale` the
+/// mean ‖m̄_s − m̄_0‖² of an azimuth, a model whose prediction does not move with the pose scores about 1.
+pub fn pose_change_loss(pred: &Tensor, target: &Tensor, scale: f64) -> Tensor {
+    let s = pred.size()[0];
+    let change = |t: &Tensor| t.narrow(0, 1, s - 1) - t.narrow(0, 0, 1);
+    let err = (change(pred) - change(target)).square().sum_dim_intlist([2i64].as_slice(), false, Kind::Float);
+    err.mean(Kind::Float) / scale.max(1e-12)
+}
+
 /// Everything a model file's JSON sidecar records.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelSidecar {
@@ -825,6 +839,9 @@ pub struct ModelSidecar {
     /// The pose-ranking term it was trained with, if any (older sidecars: none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pose_contrast: Option<train::PoseContrast>,
+    /// The pose-change term it was trained with, if any (older sidecars: none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_change: Option<train::PoseContrast>,
     pub training_sequences: Vec<String>,
     pub epochs: usize,
     pub best_epoch: usize,

@@ -107,6 +107,10 @@ pub struct TrainConfig {
     pub augment: Option<Augment>,
     /// The pose-ranking term beside the waveform loss. Default None (the paper's training).
     pub pose_contrast: Option<PoseContrast>,
+    /// The pose-change term beside the waveform loss (needs the oracle's targets; not with `pose_contrast`): the
+    /// same moves, and the prediction's change from the truth's to each move's fits the simulator's
+    /// ([`crate::model::pose_change_loss`]). Default None.
+    pub pose_change: Option<PoseContrast>,
     /// Angular pixel spacing of the patches, degrees. Default 0.1 (the paper's: 61 pixels span ±3°).
     pub patch_deg: f64,
     /// Elevation of the patches' centre row, degrees (negative: looking down). Default 0 (the paper's).
@@ -136,6 +140,7 @@ impl Default for TrainConfig {
             targets: TargetSource::Measured,
             augment: None,
             pose_contrast: None,
+            pose_change: None,
             patch_deg: 0.1,
             patch_elevation_deg: 0.0,
         }
@@ -251,19 +256,32 @@ impl std::str::FromStr for PoseContrast {
     }
 }
 
-/// One frame's patches at the pose-contrast moves.
+/// One frame's patches at the pose-contrast (or pose-change) moves.
 pub struct FrameContrast {
     /// The moves ε, `+δ` then `−δ` for each of [`CONTRAST_AXES`].
     pub eps: Vec<se3::Vec6>,
     /// `[move][azimuth]` patches (cm), azimuths as the frame's first examples (those at the ground truth).
     pub patches: Vec<Vec<Vec<u16>>>,
+    /// With `TrainConfig::pose_change` (else empty): `[azimuth]` the oracle's sparse target rows at the truth and
+    /// `[move][azimuth]` at the moves, the beam's integral without speckle
+    /// ([`crate::sim::oracle::Oracle::expected_draws_resampled`]). Not the recorded scan's sub-rays: those put
+    /// range-spread bumps at their ground hits, which move by metres with a degree of pitch and which no forward
+    /// model of the physics could know. Not speckled either: a reception's speckle stays where it is while a
+    /// return shifts in range. Even so, two draws' change is nearly all sub-ray noise on the test world (a floor
+    /// of 1.05 without speckle, 1.07 with): the term wants many draws.
+    pub reference: Vec<Vec<(u16, f32)>>,
+    pub targets: Vec<Vec<Vec<(u16, f32)>>>,
+    /// With the pose-change term and 2 draws or more: the squared noise in the targets' change, summed over the
+    /// moves, azimuths and bins (prepared values, before the normalization), estimated from the difference of
+    /// the changes of the two halves of the draws.
+    pub noise: Option<f64>,
 }
 
 /// The examples of one sequence, in frame order.
 pub struct SequenceData {
     pub name: String,
     pub frames: Vec<Vec<Example>>,
-    /// Per frame, its patches at the pose-contrast moves (with `TrainConfig::pose_contrast`).
+    /// Per frame, its patches at the pose-contrast moves (with `TrainConfig::pose_contrast` or `pose_change`).
     pub contrast: Vec<Option<FrameContrast>>,
     /// Per frame, the positive prepared values of the recorded scan at the examples' azimuths (what the
     /// normalization scale is taken from, whatever the targets are).
@@ -358,43 +376,89 @@ pub fn build_sequence(
                     oracle_targets(oracle, k, frame, &eps, *draws, &png, &prepare)?
                 }
             };
-            examples.extend(azimuths.iter().enumerate().map(|(a, &i)| {
-                Example {
-                    patch: to_centimetres(stack.patch(a)),
-                    target: filtered[i * n_r..(i + 1) * n_r]
-                        .iter()
-                        .enumerate()
-                        .filter(|(_, v)| **v > 0.0)
-                        .map(|(j, v)| (j as u16, *v))
-                        .collect(),
-                }
-            }));
+            let rows = sparse_rows(&filtered, &azimuths, n_r);
+            examples.extend(
+                rows.into_iter()
+                    .enumerate()
+                    .map(|(a, target)| Example { patch: to_centimetres(stack.patch(a)), target }),
+            );
         }
         frames.push(examples);
-        contrast.push(cfg.pose_contrast.map(|pc| {
-            let mut rng = crate::sim::rng::Rng::derive(cfg.seed as u64, frame.timestamp_us as u64, CONTRAST_SALT);
-            let eps: Vec<se3::Vec6> = CONTRAST_AXES
-                .iter()
-                .flat_map(|&j| {
-                    let half = if j < 3 { pc.half_m } else { pc.half_deg.to_radians() };
-                    let delta = rng.range(0.25 * half, half);
-                    [1.0, -1.0].map(|sign| std::array::from_fn(|k| if k == j { sign * delta } else { 0.0 }))
+        let moves = cfg.pose_contrast.or(cfg.pose_change);
+        contrast.push(
+            moves
+                .map(|pc| -> Result<FrameContrast, TrainError> {
+                    let mut rng =
+                        crate::sim::rng::Rng::derive(cfg.seed as u64, frame.timestamp_us as u64, CONTRAST_SALT);
+                    let eps: Vec<se3::Vec6> = CONTRAST_AXES
+                        .iter()
+                        .flat_map(|&j| {
+                            let half = if j < 3 { pc.half_m } else { pc.half_deg.to_radians() };
+                            let delta = rng.range(0.25 * half, half);
+                            [1.0, -1.0].map(|sign| std::array::from_fn(|k| if k == j { sign * delta } else { 0.0 }))
+                        })
+                        .collect();
+                    let patches = eps
+                        .iter()
+                        .map(|e| {
+                            let stack = PatchRenderer::new(tracer, *patch).render_scan(&moved_poses(e), &az_rad);
+                            (0..azimuths.len()).map(|a| to_centimetres(stack.patch(a))).collect()
+                        })
+                        .collect();
+                    // The beam's integral at the truth, then at each move (the first is the change's reference).
+                    let (mut targets, mut noise) = (Vec::new(), None);
+                    if let (Some((oracle, draws)), Some(_)) = (&oracle, cfg.pose_change) {
+                        progress.update(
+                            &format!("{}: oracle targets at the moves", seq.name),
+                            k as u64,
+                            seq.radar.len() as u64,
+                        );
+                        // Per pose, the mean of each half of the draws and of all.
+                        let halves: Vec<[Vec<f32>; 3]> = std::iter::once(&[0.0; 6])
+                            .chain(&eps)
+                            .map(|e| {
+                                let p: Vec<Vec<f32>> =
+                                    oracle.expected_draws_resampled(k, e, *draws).iter().map(prepare).collect();
+                                let h = p.len() / 2;
+                                [mean_of(&p[..h]), mean_of(&p[h..]), mean_of(&p)]
+                            })
+                            .collect();
+                        // The halves' changes differ by their noise alone: E‖(Δ_a − Δ_b) / 2‖² is the noise in
+                        // the change of the mean of all.
+                        noise = (*draws >= 2).then(|| {
+                            let bins = |i: usize| i * n_r..(i + 1) * n_r;
+                            halves[1..]
+                                .iter()
+                                .flat_map(|m| azimuths.iter().flat_map(move |&i| bins(i).map(move |j| (m, j))))
+                                .map(|(m, j)| {
+                                    let d = (m[0][j] - halves[0][0][j]) - (m[1][j] - halves[0][1][j]);
+                                    0.25 * (d as f64).powi(2)
+                                })
+                                .sum::<f64>()
+                        });
+                        targets = halves.iter().map(|h| sparse_rows(&h[2], &azimuths, n_r)).collect();
+                    }
+                    let reference = if targets.is_empty() { Vec::new() } else { targets.remove(0) };
+                    Ok(FrameContrast { eps, patches, reference, targets, noise })
                 })
-                .collect();
-            let patches = eps
-                .iter()
-                .map(|e| {
-                    let stack = PatchRenderer::new(tracer, *patch).render_scan(&moved_poses(e), &az_rad);
-                    (0..azimuths.len()).map(|a| to_centimetres(stack.patch(a))).collect()
-                })
-                .collect();
-            FrameContrast { eps, patches }
-        }));
+                .transpose()?,
+        );
     }
     if frames.is_empty() {
         return Err(TrainError::Data(format!("{}: no radar frame has a ground-truth pose", seq.root.display())));
     }
     Ok(SequenceData { name: seq.name.clone(), frames, contrast, measured })
+}
+
+/// The positive values of a prepared scan's rows `azimuths` (`n_r` bins each) as sparse (bin, value) rows.
+fn sparse_rows(prepared: &[f32], azimuths: &[usize], n_r: usize) -> Vec<Vec<(u16, f32)>> {
+    azimuths
+        .iter()
+        .map(|&i| {
+            let row = &prepared[i * n_r..(i + 1) * n_r];
+            row.iter().enumerate().filter(|(_, v)| **v > 0.0).map(|(j, v)| (j as u16, *v)).collect()
+        })
+        .collect()
 }
 
 /// A patch's ranges (m) as the cache keeps them, u16 centimetres.
@@ -430,17 +494,26 @@ fn oracle_targets(
     } else {
         oracle.draws(k, eps, draws)
     };
-    let n = receptions.len() as f32;
-    let mut prepared = receptions.iter().map(prepare);
-    let first = prepared.next().unwrap_or_default();
-    Ok(prepared
-        .fold(first, |mut mean, p| {
-            mean.iter_mut().zip(&p).for_each(|(m, v)| *m += v);
-            mean
-        })
-        .into_iter()
-        .map(|m| m / n)
-        .collect())
+    Ok(mean_prepared(&receptions, prepare))
+}
+
+/// The mean of `receptions` after `prepare`.
+fn mean_prepared(receptions: &[RadarPng], prepare: &dyn Fn(&RadarPng) -> Vec<f32>) -> Vec<f32> {
+    mean_of(&receptions.iter().map(prepare).collect::<Vec<_>>())
+}
+
+/// The bin-by-bin mean of equally long waveforms (empty for none).
+fn mean_of(waveforms: &[Vec<f32>]) -> Vec<f32> {
+    let n = waveforms.len() as f32;
+    let mut rows = waveforms.iter();
+    let first = rows.next().cloned().unwrap_or_default();
+    rows.fold(first, |mut mean, p| {
+        mean.iter_mut().zip(p).for_each(|(m, v)| *m += v);
+        mean
+    })
+    .into_iter()
+    .map(|m| m / n)
+    .collect()
 }
 
 /// One epoch's losses.
@@ -450,17 +523,19 @@ pub struct EpochLog {
     pub train_loss: f64,
     pub val_loss: f64,
     pub seconds: f64,
-    /// With a pose-ranking term: its training and validation values (the waveform losses above exclude it) …
+    /// With a pose-ranking or pose-change term: its training and validation values (the waveform losses above
+    /// exclude it) …
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub train_pose_loss: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub val_pose_loss: Option<f64>,
-    /// … and the fraction of validation moves whose cost exceeds the ground truth's (D > 0).
+    /// … and the fraction of validation moves whose cost exceeds the ground truth's (D > 0; against the recorded
+    /// scan for the ranking term, against the oracle's target at the truth for the change term).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub val_pose_ranked: Option<f64>,
 }
 
-/// The starting model's validation figures (before the first epoch).
+/// The starting model's validation figures (before the first epoch) with a pose term.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct InitialValidation {
     pub val_loss: f64,
@@ -480,6 +555,15 @@ pub struct TrainLog {
     /// The pose-ranking term's temperature T: the median |D| of the starting model on training frames.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pose_temperature: Option<f64>,
+    /// The pose-change term's scale: the mean over (up to 32) training frames' moves and azimuths of the oracle's
+    /// ‖m̄_move − m̄_truth‖² (normalized waveforms), so the term is about 1 for a prediction that does not move.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_change_scale: Option<f64>,
+    /// The change term's floor on the validation frames: the part of it that the noise in the oracle's change
+    /// alone makes (a mean of DRAWS renders), in the term's units. A model that predicts the expected change
+    /// exactly scores about this; `(1 − val) / (1 − floor)` is the fraction of the learnable change it gets.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_change_floor: Option<f64>,
     /// With a pose-ranking term, the starting model's validation, the baseline the epochs compare with.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub initial: Option<InitialValidation>,
@@ -504,11 +588,17 @@ pub fn train(
 ) -> Result<TrainLog, TrainError> {
     let mut model_cfg = ModelConfig::preset(&cfg.preset)
         .ok_or_else(|| ModelError::Config(format!("unknown preset {:?}", cfg.preset)))?;
-    if cfg.augment.is_some() && cfg.targets == TargetSource::Measured {
+    if (cfg.augment.is_some() || cfg.pose_change.is_some()) && cfg.targets == TargetSource::Measured {
         return Err(TrainError::Data(
-            "augmented poses need the oracle's targets (--targets oracle): no scan was recorded there".into(),
+            "augmented poses and the pose-change term need the oracle's targets (--targets oracle): no scan was \
+             recorded there"
+                .into(),
         ));
     }
+    if cfg.pose_contrast.is_some() && cfg.pose_change.is_some() {
+        return Err(TrainError::Data("one pose term at a time: the pose-ranking or the pose-change term".into()));
+    }
+    let pose_term_cfg = cfg.pose_contrast.or(cfg.pose_change);
     model_cfg.skip = cfg.skip;
     let patch =
         PatchConfig { resolution_deg: cfg.patch_deg, elevation_deg: cfg.patch_elevation_deg, ..PatchConfig::default() };
@@ -595,6 +685,8 @@ pub fn train(
         parameters,
         device: crate::runtime::describe(),
         pose_temperature: None,
+        pose_change_scale: None,
+        pose_change_floor: None,
         initial: None,
         epochs: Vec::new(),
     };
@@ -628,8 +720,23 @@ pub fn train(
         }
         None => mse_loss(pred, target),
     };
-    // The pose-ranking term of one frame's azimuths `picks`: the truth's patches, then each move's.
-    let pose_term = |group: &(&[Example], &FrameContrast), picks: &[usize], train: bool, temperature: f64| {
+    // The change term's targets of a frame's azimuths `picks`, `[1 + moves, picks, n_r]`: the beam's integral at
+    // the truth, then at each move.
+    let change_targets = |moved: &FrameContrast, picks: &[usize]| -> Tensor {
+        let poses = std::iter::once(&moved.reference).chain(&moved.targets);
+        let mut t = vec![0f32; (1 + moved.targets.len()) * picks.len() * n_r as usize];
+        for (row, target) in poses.flat_map(|m| picks.iter().map(move |&a| &m[a])).enumerate() {
+            for &(j, v) in target {
+                t[row * n_r as usize + j as usize] = (v as f64 / scale).min(1.0) as f32;
+            }
+        }
+        Tensor::from_slice(&t).view([1 + moved.targets.len() as i64, picks.len() as i64, n_r]).to_device(device)
+    };
+    // The pose term of one frame's azimuths `picks` (predicted from the truth's patches, then each move's) and
+    // D, the moves' cost above the truth's against the target at the truth (the recorded scan for the ranking
+    // term, the beam's integral for the change term): the ranking term's softplus(−D / T), or the change term's
+    // error in the predictions' change, over its scale.
+    let pose_term = |group: &(&[Example], &FrameContrast), picks: &[usize], train: bool, scale_or_t: f64| {
         let (truth, moved) = group;
         let targets: Vec<&Example> = picks.iter().map(|&k| &truth[k]).collect();
         let (at_truth, y) = batch_tensors(&targets);
@@ -642,13 +749,19 @@ pub fn train(
         let (a, moves) = (picks.len() as i64, moved.patches.len() as i64);
         let x = Tensor::cat(&[at_truth, Tensor::from_slice(&patches).view([moves * a, 1, s, s]).to_device(device)], 0);
         let pred = model.forward_t(&x, train).sigmoid().view([moves + 1, a, n_r]);
-        super::pose_ranking_loss(&pred, &y, temperature)
+        if cfg.pose_change.is_some() {
+            let target = change_targets(moved, picks);
+            let (_, d) = super::pose_ranking_loss(&pred.detach(), &target.get(0), 1.0);
+            (super::pose_change_loss(&pred, &target, scale_or_t), d)
+        } else {
+            super::pose_ranking_loss(&pred, &y, scale_or_t)
+        }
     };
     // Validation's azimuths of a frame: evenly spread, the same every epoch.
     let spread = |n: usize, k: usize| -> Vec<usize> { (0..k.min(n)).map(|i| i * n / k.min(n)).collect() };
     // What the selection compares: the waveform loss plus the weighted pose term.
     let selected =
-        |e: &EpochLog| e.val_loss + cfg.pose_contrast.map_or(0.0, |pc| pc.weight * e.val_pose_loss.unwrap_or(0.0));
+        |e: &EpochLog| e.val_loss + pose_term_cfg.map_or(0.0, |pc| pc.weight * e.val_pose_loss.unwrap_or(0.0));
     let mut rng = crate::sim::rng::Rng::new(cfg.seed as u64);
     let mut best = f64::INFINITY;
     let mut first_epoch = 1;
@@ -695,6 +808,7 @@ pub fn train(
             || previous.config.targets != cfg.targets
             || previous.config.augment != cfg.augment
             || previous.config.pose_contrast != cfg.pose_contrast
+            || previous.config.pose_change != cfg.pose_change
             || previous.config.patch_deg != cfg.patch_deg
             || previous.config.patch_elevation_deg != cfg.patch_elevation_deg
         {
@@ -705,7 +819,8 @@ pub fn train(
         }
         vs.load(&last).map_err(|e| TrainError::Data(format!("{}: cannot resume from it ({e})", last.display())))?;
         best = previous.epochs.iter().map(selected).fold(f64::INFINITY, f64::min);
-        (log.pose_temperature, log.initial) = (previous.pose_temperature, previous.initial);
+        (log.pose_temperature, log.pose_change_scale, log.pose_change_floor, log.initial) =
+            (previous.pose_temperature, previous.pose_change_scale, previous.pose_change_floor, previous.initial);
         first_epoch = previous.epochs.len() + 1;
         // Replay the shuffles of the finished epochs so the data order continues where it stopped.
         for _ in 1..first_epoch {
@@ -715,15 +830,40 @@ pub fn train(
         }
         log.epochs = previous.epochs;
     }
-    // The pose term's temperature: the starting model's median |D| on (up to 32 of) the training frames, so
-    // the term starts near ln 2 whatever the scale of the cost.
-    let temperature = match (&cfg.pose_contrast, cfg.resume) {
+    if pose_term_cfg.is_some() && train_groups.is_empty() {
+        return Err(TrainError::Data("the pose term has no training frame".into()));
+    }
+    // The change term's scale: the oracle's mean ‖m̄_move − m̄_truth‖² of an azimuth on (up to 32 of) the training
+    // frames, every azimuth of each.
+    let change_scale = match (cfg.pose_change, cfg.resume) {
         (None, _) => None,
+        (Some(_), true) => log.pose_change_scale,
+        (Some(_), false) => {
+            let step = train_groups.len().div_ceil(32);
+            let (mut sum, mut rows) = (0.0, 0usize);
+            for (truth, moved) in train_groups.iter().step_by(step) {
+                let picks: Vec<usize> = (0..truth.len()).collect();
+                let t = change_targets(moved, &picks);
+                let change = t.narrow(0, 1, moved.targets.len() as i64) - t.narrow(0, 0, 1);
+                sum += change.square().sum(tch::Kind::Double).double_value(&[]);
+                rows += moved.targets.len() * picks.len();
+            }
+            Some((sum / rows.max(1) as f64).max(1e-9))
+        }
+    };
+    log.pose_change_scale = change_scale;
+    if let (Some(c), false) = (change_scale, cfg.resume) {
+        let (noise, rows) = val_groups.iter().fold((Some(0.0), 0usize), |(sum, rows), (truth, moved)| {
+            (sum.zip(moved.noise).map(|(s, n)| s + n), rows + moved.targets.len() * truth.len())
+        });
+        log.pose_change_floor = noise.map(|n| n / (scale * scale) / rows.max(1) as f64 / c);
+    }
+    // The ranking term's temperature: the starting model's median |D| on (up to 32 of) the training frames, so
+    // the term starts near ln 2 whatever the scale of the cost. The change term's is its scale.
+    let term_scale = match (&cfg.pose_contrast, cfg.resume) {
+        (None, _) => change_scale,
         (Some(_), true) => log.pose_temperature,
         (Some(pc), false) => {
-            if train_groups.is_empty() {
-                return Err(TrainError::Data("the pose-contrast term has no training frame".into()));
-            }
             let step = train_groups.len().div_ceil(32);
             let mut d: Vec<f64> = tch::no_grad(|| {
                 train_groups
@@ -740,7 +880,9 @@ pub fn train(
             Some(d.get(d.len() / 2).copied().unwrap_or(1.0).max(1e-9))
         }
     };
-    log.pose_temperature = temperature;
+    if cfg.pose_contrast.is_some() {
+        log.pose_temperature = term_scale;
+    }
     let validate = || {
         // Fixed negative samples, so epochs compare.
         tch::manual_seed(cfg.seed + 1);
@@ -752,7 +894,7 @@ pub fn train(
                 s2 += loss_of(&pred, &y, &x).double_value(&[]) * chunk.len() as f64;
                 c2 += chunk.len();
             }
-            let pose = cfg.pose_contrast.zip(temperature).map(|(pc, t)| {
+            let pose = pose_term_cfg.zip(term_scale).map(|(pc, t)| {
                 let (mut loss, mut ranked, mut moves) = (0.0, 0usize, 0usize);
                 for g in &val_groups {
                     let (l, d) = pose_term(g, &spread(g.0.len(), pc.azimuths), false, t);
@@ -766,7 +908,7 @@ pub fn train(
             (s2 / c2.max(1) as f64, pose)
         })
     };
-    if cfg.pose_contrast.is_some()
+    if pose_term_cfg.is_some()
         && !cfg.resume
         && let (val_loss, Some((val_pose_loss, val_pose_ranked))) = validate()
     {
@@ -795,7 +937,7 @@ pub fn train(
             let pred = model.forward_t(&x, true).sigmoid();
             let mut loss = loss_of(&pred, &y, &x);
             sum += loss.double_value(&[]) * examples.len() as f64;
-            if let (Some(pc), Some(t)) = (cfg.pose_contrast, temperature) {
+            if let (Some(pc), Some(t)) = (pose_term_cfg, term_scale) {
                 let g = &train_groups
                     [((pick_rng.uniform() * train_groups.len() as f64) as usize).min(train_groups.len() - 1)];
                 // A partial Fisher–Yates draw of the frame's azimuths.
@@ -847,6 +989,7 @@ pub fn train(
                 mse_weight: cfg.mse_weight,
                 targets: cfg.targets,
                 pose_contrast: cfg.pose_contrast,
+                pose_change: cfg.pose_change,
                 training_sequences: data.iter().map(|d| d.name.clone()).collect(),
                 epochs: cfg.epochs,
                 best_epoch: epoch,
@@ -925,5 +1068,31 @@ mod tests {
         // Equal costs: ln 2 exactly.
         let pred = Tensor::stack(&[off(0.1), off(-0.1)], 0);
         assert!((pose_ranking_loss(&pred, &target, 1.0).0.double_value(&[]) - 2f64.ln()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn pose_change_loss_on_hand_made_waveforms() {
+        use crate::model::pose_change_loss;
+        // Two azimuths of four bins at the truth and two moves; the oracle's waveform changes by +0.1 in every
+        // bin at the first move and by −0.2 in bin 1 only at the second.
+        let truth = Tensor::from_slice(&[0.0f32, 0.5, 1.0, 0.2, 0.1, 0.0, 0.7, 0.3]).view([2, 4]);
+        let bump = Tensor::from_slice(&[0.0f32, -0.2, 0.0, 0.0, 0.0, -0.2, 0.0, 0.0]).view([2, 4]);
+        let target = Tensor::stack(&[truth.shallow_clone(), &truth + 0.1, &truth + &bump], 0);
+        let value = |pred: &Tensor, scale| pose_change_loss(pred, &target, scale).double_value(&[]);
+        // The targets themselves, or any prediction off by the same waveform at every pose: no error.
+        assert!(value(&target, 1.0).abs() < 1e-9);
+        assert!(value(&(&target * 1.0 + 0.3), 1.0).abs() < 1e-9, "an error at the truth alone costs nothing");
+        // A prediction that does not move: the changes' mean squared norm, (4·0.01 + 0.04) / 2 = 0.04 an
+        // azimuth; over a scale of 0.04, 1.
+        let still = Tensor::stack(&[truth.shallow_clone(), truth.shallow_clone(), truth.shallow_clone()], 0);
+        assert!((value(&still, 1.0) - 0.04).abs() < 1e-7, "{}", value(&still, 1.0));
+        assert!((value(&still, 0.04) - 1.0).abs() < 1e-5);
+        // Its gradient moves each move's prediction the oracle's way, and the truth's the other way.
+        let pred = still.set_requires_grad(true);
+        pose_change_loss(&pred, &target, 1.0).backward();
+        let g = pred.grad();
+        assert!(g.get(1).sum(tch::Kind::Float).double_value(&[]) < 0.0, "descent raises the first move's");
+        assert!(g.get(2).get(0).get(1).double_value(&[]) > 0.0, "and lowers bin 1 of the second's");
+        assert!(g.get(0).sum(tch::Kind::Float).double_value(&[]) > 0.0);
     }
 }

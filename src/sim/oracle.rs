@@ -198,6 +198,24 @@ impl Oracle {
             })
             .collect()
     }
+
+    /// [`Oracle::draws_resampled`] received without speckle: each draw's power arriving at the receiver plus the
+    /// noise floor's mean, so the draws differ by their sub-rays alone. Two poses' draws of the same number share
+    /// their sub-rays; the change between them is the beam integral's change, sampled (the speckle of a
+    /// reception does not move with a return that shifts in range, so a speckled draw's change is mostly noise).
+    pub fn expected_draws_resampled(&self, k: usize, eps: &Vec6, draws: usize) -> Vec<RadarPng> {
+        let moved = self.moved(k, eps);
+        let quiet = super::radar::RadarConfig { speckle: false, ..self.cfg.radar };
+        (1..=draws as u64)
+            .map(|d| {
+                let salt = d.wrapping_mul(JITTER_SALT);
+                let (cfg, world, setup) = (&self.cfg, &self.world, &self.setup);
+                let scan = super::radar_scan(cfg, &cfg.radar, world, setup, &self.static_scene, &moved, k, salt);
+                let total: Vec<f64> = scan.total.iter().map(|&p| p as f64).collect();
+                RadarPng { power: super::radar::receive(&quiet, &total, scan.png.bins, 0, k as u64), ..scan.png }
+            })
+            .collect()
+    }
 }
 
 /// The drive's radar in another static world ([`Oracle::on_mesh`]).
