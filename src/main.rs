@@ -601,8 +601,14 @@ fn run(cli: Cli) -> Result<()> {
     }
 }
 
-/// An indicatif bar behind the core's progress trait.
-struct Bar(indicatif::ProgressBar);
+/// An indicatif bar behind the core's progress trait. Where stderr is not a terminal (a log file, CI), indicatif
+/// draws nothing, so the bar writes plain lines instead: the first stage, a stage that ends, a new stage (its
+/// numbers aside) 5 s or more after the last line, and every 30 s, so that a long run's log shows where it is.
+struct Bar {
+    bar: indicatif::ProgressBar,
+    /// With stderr not a terminal: when the last line was written and the stage it named, numbers stripped.
+    log: Option<std::sync::Mutex<(std::time::Instant, String)>>,
+}
 
 impl Bar {
     fn new() -> Bar {
@@ -612,15 +618,38 @@ impl Bar {
                 .expect("valid template")
                 .progress_chars("=> "),
         );
-        Bar(bar)
+        let log = (!std::io::IsTerminal::is_terminal(&std::io::stderr()))
+            .then(|| std::sync::Mutex::new((std::time::Instant::now(), String::new())));
+        Bar { bar, log }
+    }
+
+    /// A bar that writes no plain lines (for a command that logs its own steps).
+    fn without_log() -> Bar {
+        Bar { log: None, ..Bar::new() }
+    }
+
+    fn finish(&self) {
+        self.bar.finish_and_clear();
     }
 }
 
 impl drlisa::progress::Progress for Bar {
     fn update(&self, stage: &str, done: u64, total: u64) {
-        self.0.set_length(total);
-        self.0.set_position(done);
-        self.0.set_message(stage.to_string());
+        self.bar.set_length(total);
+        self.bar.set_position(done);
+        self.bar.set_message(stage.to_string());
+        if let Some(log) = &self.log {
+            let Ok(mut last) = log.lock() else { return };
+            let key: String = stage.chars().filter(|c| !c.is_ascii_digit() && *c != '.').collect();
+            let since = last.0.elapsed().as_secs();
+            // Stages that alternate every step (patches, targets, patches, …) would write a line each.
+            let new_stage = key != last.1 && (since >= 5 || last.1.is_empty());
+            if new_stage || done == total || since >= 30 {
+                let elapsed = self.bar.elapsed().as_secs();
+                eprintln!("{stage} ({done}/{total}, {}:{:02})", elapsed / 60, elapsed % 60);
+                *last = (std::time::Instant::now(), key);
+            }
+        }
     }
 }
 
@@ -658,7 +687,7 @@ fn simulate(args: &SimulateArgs) -> Result<()> {
     let bar = Bar::new();
     let start = std::time::Instant::now();
     let out = drlisa::sim::simulate(&cfg, &args.out, &bar)?;
-    bar.0.finish_and_clear();
+    bar.finish();
     println!("world   {}", out.world_dir.display());
     println!("teach   {}", out.teach.display());
     for r in &out.repeats {
@@ -808,7 +837,7 @@ fn export_model_figure(args: &ExportArgs, seq: &drlisa::Sequence, w: u32, h: u32
                 let s2 = slices::slice_2d(&cost, &[0.0; 6], (a, b), &slices::default_half_widths(), 9, &bar)?;
                 plots.push(drlisa::figures::panels::slice_2d_plot(&s2, None, Some((0.0, 0.0))));
             }
-            bar.0.finish_and_clear();
+            bar.finish();
             drlisa::figures::save_plot_grid(&plots, 3, &args.out, w, h).map_err(io)?;
             for x in &s {
                 let (k, unit) = if x.axis >= 3 { (180.0 / std::f64::consts::PI, "°") } else { (1.0, " m") };
@@ -916,7 +945,7 @@ fn map(args: &MapArgs) -> Result<()> {
     let bar = Bar::new();
     let start = std::time::Instant::now();
     let map = drlisa::map::build_map(&seq, source, &drlisa::map::MapConfig::default(), &args.out, &bar)?;
-    bar.0.finish_and_clear();
+    bar.finish();
     let triangles: usize = (0..map.vertices.len())
         .map(|k| map.load_mesh(&args.out, k).map(|m| m.triangles.len()))
         .collect::<Result<Vec<_>, _>>()?
@@ -996,7 +1025,7 @@ fn train(args: &TrainArgs) -> Result<()> {
     let pairs: Vec<_> = args.seq.iter().cloned().zip(args.map.iter().cloned()).collect();
     let bar = Bar::new();
     let log = drlisa::model::train::train(&pairs, &args.out, &cfg, &bar)?;
-    bar.0.finish_and_clear();
+    bar.finish();
     println!(
         "{} parameters, {} training / {} validation examples, normalization scale {:.4}, on {}",
         log.parameters, log.train_examples, log.val_examples, log.normalization_scale, log.device
@@ -1038,7 +1067,7 @@ fn bench(args: &BenchArgs) -> Result<()> {
     let report =
         drlisa::bench::run(&bar, if args.no_localization { 0 } else { args.worlds as usize }, args.model.as_deref())
             .map_err(|e| anyhow::anyhow!("{e}"))?;
-    bar.0.finish_and_clear();
+    bar.finish();
     println!("{report}");
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&report)?)
@@ -1079,7 +1108,7 @@ fn basin(args: &BasinArgs) -> Result<()> {
         let name = path.file_stem().map_or("model".into(), |s| s.to_string_lossy().to_string());
         let bar = Bar::new();
         let r = cost_basins(&seq, &mut maps, &loaded, &name, &frames, &cfg, &basin, &bar)?;
-        bar.0.finish_and_clear();
+        bar.finish();
         let correlation = r.correlation().filter(|_| args.correlation);
         let bands = r.bands();
         reports.push(r);
@@ -1114,7 +1143,7 @@ fn basin(args: &BasinArgs) -> Result<()> {
             &basin,
             &bar,
         )?;
-        bar.0.finish_and_clear();
+        bar.finish();
         reports.push(r);
     }
     print!("{}", BasinReport::table(&reports));
@@ -1137,7 +1166,7 @@ fn quality(args: &QualityArgs) -> Result<()> {
         let bar = Bar::new();
         let stride = args.azimuth_stride.max(1);
         let r = drlisa::model::quality::evaluate(&loaded, &seq, &maps.map, &maps.dir, stride, &bar)?;
-        bar.0.finish_and_clear();
+        bar.finish();
         println!("{}\n{r}", path.display());
         reports.push((path.display().to_string(), r));
     }
@@ -1156,7 +1185,7 @@ fn demo() -> Result<()> {
     let bar = Bar::new();
     let start = std::time::Instant::now();
     let out = drlisa::sim::demo::ensure(&bar)?;
-    bar.0.finish_and_clear();
+    bar.finish();
     if cached {
         println!("demo data (cached): {}", dir.display());
     } else {
@@ -1284,7 +1313,7 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
     let mut csv_file = std::fs::File::create(&csv).with_context(|| format!("writing {}", csv.display()))?;
     use std::io::Write as _;
     writeln!(csv_file, "{}", localize::tracker::FRAMES_CSV_HEADER)?;
-    let bar = Bar::new();
+    let bar = Bar::without_log();
     let quiet_bar = !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let start = std::time::Instant::now();
     let mut tracker = localize::Tracker::new(&seq, loaded.as_ref(), cfg)?;
@@ -1302,7 +1331,7 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
         }
         records.push(r);
     }
-    bar.0.finish_and_clear();
+    bar.finish();
     let wall = start.elapsed().as_secs_f64();
     let results = localize::tracker::result_rows(&records, cfg.covariance);
     let txt = args.out.join(format!("{}.txt", seq.name));

@@ -32,6 +32,25 @@ fn run_ok(cmd: &mut Command) -> String {
     String::from_utf8(out.stdout).unwrap()
 }
 
+/// Where stderr is not a terminal (a log file, CI), the progress bar writes plain lines instead, so a long run's
+/// log says where it is: here `drlisa map`'s stage and its end.
+#[test]
+fn progress_goes_to_a_log_as_plain_lines() {
+    let s = common::small_world();
+    let dir = tempfile::tempdir().unwrap();
+    let out =
+        drlisa().arg("map").arg("--seq").arg(&s.out.teach).arg("--out").arg(dir.path().join("m")).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("reconstructing submaps (")).collect();
+    assert!(!lines.is_empty(), "{err}");
+    let finished = |l: &&str| {
+        let (done, total) = l["reconstructing submaps (".len()..].split_once(',').unwrap().0.split_once('/').unwrap();
+        done == total
+    };
+    assert!(lines.iter().any(finished), "the stage's end has a line: {err}");
+}
+
 #[test]
 fn rltr_localizes_the_repeat_and_pyboreas_agrees_with_drlisa_eval() {
     let s = common::small_world();
