@@ -510,6 +510,16 @@ fn short_training_run_learns_on_simulated_data() {
     let fine = TrainConfig { epochs: 1, resume: false, init: Some(weights.clone()), ..three };
     let tuned = train(&[(out.teach.clone(), map_dir.clone())], &w3, &fine, &Silent).unwrap();
     assert!(tuned.epochs[0].train_loss < losses[0], "{} vs a fresh start's {}", tuned.epochs[0].train_loss, losses[0]);
+    // A fine-tune keeps its starting model's normalization where its own data's differs (every 5th azimuth
+    // instead of every 8th), and records it in the sidecar.
+    let w4 = dir.path().join("f5.safetensors");
+    let pairs = [(out.teach.clone(), map_dir.clone())];
+    let kept = train(&pairs, &w4, &TrainConfig { azimuth_stride: 5, ..fine.clone() }, &Silent).unwrap();
+    let w6 = dir.path().join("fresh5.safetensors");
+    let fresh = train(&pairs, &w6, &TrainConfig { azimuth_stride: 5, init: None, ..fine.clone() }, &Silent).unwrap();
+    assert_ne!(fresh.normalization_scale, log.normalization_scale, "the check needs data of another scale");
+    assert_eq!(kept.normalization_scale, log.normalization_scale);
+    assert_eq!(model::load(&w4, Device::Cpu).unwrap().sidecar.normalization_scale, log.normalization_scale);
     // The pose-ranking term: each frame's patches at ±δ along z, roll and pitch, |δ| within [half/4, half] ...
     use drlisa::model::train::{CONTRAST_AXES, PoseContrast, build_sequence};
     let pc = PoseContrast { weight: 1.0, half_m: 0.3, half_deg: 1.0, azimuths: 8 };

@@ -668,10 +668,32 @@ pub fn train(
         return Err(TrainError::Data("the filtered radar targets are all zero".into()));
     }
     values.sort_by(|a, b| a.total_cmp(b));
-    let scale = values[((values.len() - 1) as f64 * 0.999) as usize].max(1e-6) as f64;
+    let mut scale = values[((values.len() - 1) as f64 * 0.999) as usize].max(1e-6) as f64;
+    // A fine-tune keeps its starting model's normalization, as a resumed run keeps the interrupted one's: the
+    // output layer is calibrated to it, and a scale taken afresh from other training data would start the model
+    // too bright or too dark by their ratio (farm 108 alone gives 0.53 against the nine worlds' 0.69).
+    let device = crate::runtime::device();
+    let starting = match cfg.init.as_ref().filter(|_| !cfg.resume) {
+        Some(init) => Some((init, super::load(init, device)?)),
+        None => None,
+    };
+    let previous: Option<TrainLog> = if cfg.resume {
+        let text = std::fs::read_to_string(log_path(out)).map_err(|e| DatasetError::io(&log_path(out), e))?;
+        Some(
+            serde_json::from_str(&text)
+                .map_err(|e| TrainError::Data(format!("{}: not a training log ({e})", log_path(out).display())))?,
+        )
+    } else {
+        None
+    };
+    if let Some((_, loaded)) = &starting {
+        scale = loaded.sidecar.normalization_scale;
+    }
+    if let Some(p) = &previous {
+        scale = p.normalization_scale;
+    }
 
     tch::manual_seed(cfg.seed);
-    let device = crate::runtime::device();
     let mut vs = nn::VarStore::new(device);
     let model = ForwardModel::new(&vs.root(), model_cfg.clone())?;
     let last = last_path(out);
@@ -765,8 +787,7 @@ pub fn train(
     let mut rng = crate::sim::rng::Rng::new(cfg.seed as u64);
     let mut best = f64::INFINITY;
     let mut first_epoch = 1;
-    if let Some(init) = cfg.init.as_ref().filter(|_| !cfg.resume) {
-        let loaded = super::load(init, device)?;
+    if let Some((init, loaded)) = &starting {
         let (a, b) = (&loaded.sidecar.config, &model_cfg);
         // A model may start one with another skip branch of the same weights (binary → beam).
         // The beam pattern shapes the skip branch's input only, never a weight.
@@ -796,10 +817,7 @@ pub fn train(
         super::copy_weights(&mut vs, &loaded.vs)
             .map_err(|e| TrainError::Data(format!("{}: cannot copy its weights ({e})", init.display())))?;
     }
-    if cfg.resume {
-        let text = std::fs::read_to_string(log_path(out)).map_err(|e| DatasetError::io(&log_path(out), e))?;
-        let previous: TrainLog = serde_json::from_str(&text)
-            .map_err(|e| TrainError::Data(format!("{}: not a training log ({e})", log_path(out).display())))?;
+    if let Some(previous) = previous {
         if previous.config.preset != cfg.preset
             || previous.config.skip != cfg.skip
             || previous.config.beam != cfg.beam
