@@ -385,64 +385,59 @@ pub fn build_sequence(
         }
         frames.push(examples);
         let moves = cfg.pose_contrast.or(cfg.pose_change);
-        contrast.push(
-            moves
-                .map(|pc| -> Result<FrameContrast, TrainError> {
-                    let mut rng =
-                        crate::sim::rng::Rng::derive(cfg.seed as u64, frame.timestamp_us as u64, CONTRAST_SALT);
-                    let eps: Vec<se3::Vec6> = CONTRAST_AXES
-                        .iter()
-                        .flat_map(|&j| {
-                            let half = if j < 3 { pc.half_m } else { pc.half_deg.to_radians() };
-                            let delta = rng.range(0.25 * half, half);
-                            [1.0, -1.0].map(|sign| std::array::from_fn(|k| if k == j { sign * delta } else { 0.0 }))
-                        })
-                        .collect();
-                    let patches = eps
-                        .iter()
-                        .map(|e| {
-                            let stack = PatchRenderer::new(tracer, *patch).render_scan(&moved_poses(e), &az_rad);
-                            (0..azimuths.len()).map(|a| to_centimetres(stack.patch(a))).collect()
-                        })
-                        .collect();
-                    // The beam's integral at the truth, then at each move (the first is the change's reference).
-                    let (mut targets, mut noise) = (Vec::new(), None);
-                    if let (Some((oracle, draws)), Some(_)) = (&oracle, cfg.pose_change) {
-                        progress.update(
-                            &format!("{}: oracle targets at the moves", seq.name),
-                            k as u64,
-                            seq.radar.len() as u64,
-                        );
-                        // Per pose, the mean of each half of the draws and of all.
-                        let halves: Vec<[Vec<f32>; 3]> = std::iter::once(&[0.0; 6])
-                            .chain(&eps)
-                            .map(|e| {
-                                let p: Vec<Vec<f32>> =
-                                    oracle.expected_draws_resampled(k, e, *draws).iter().map(prepare).collect();
-                                let h = p.len() / 2;
-                                [mean_of(&p[..h]), mean_of(&p[h..]), mean_of(&p)]
-                            })
-                            .collect();
-                        // The halves' changes differ by their noise alone: E‖(Δ_a − Δ_b) / 2‖² is the noise in
-                        // the change of the mean of all.
-                        noise = (*draws >= 2).then(|| {
-                            let bins = |i: usize| i * n_r..(i + 1) * n_r;
-                            halves[1..]
-                                .iter()
-                                .flat_map(|m| azimuths.iter().flat_map(move |&i| bins(i).map(move |j| (m, j))))
-                                .map(|(m, j)| {
-                                    let d = (m[0][j] - halves[0][0][j]) - (m[1][j] - halves[0][1][j]);
-                                    0.25 * (d as f64).powi(2)
-                                })
-                                .sum::<f64>()
-                        });
-                        targets = halves.iter().map(|h| sparse_rows(&h[2], &azimuths, n_r)).collect();
-                    }
-                    let reference = if targets.is_empty() { Vec::new() } else { targets.remove(0) };
-                    Ok(FrameContrast { eps, patches, reference, targets, noise })
+        contrast.push(moves.map(|pc| {
+            let mut rng = crate::sim::rng::Rng::derive(cfg.seed as u64, frame.timestamp_us as u64, CONTRAST_SALT);
+            let eps: Vec<se3::Vec6> = CONTRAST_AXES
+                .iter()
+                .flat_map(|&j| {
+                    let half = if j < 3 { pc.half_m } else { pc.half_deg.to_radians() };
+                    let delta = rng.range(0.25 * half, half);
+                    [1.0, -1.0].map(|sign| std::array::from_fn(|k| if k == j { sign * delta } else { 0.0 }))
                 })
-                .transpose()?,
-        );
+                .collect();
+            let patches = eps
+                .iter()
+                .map(|e| {
+                    let stack = PatchRenderer::new(tracer, *patch).render_scan(&moved_poses(e), &az_rad);
+                    (0..azimuths.len()).map(|a| to_centimetres(stack.patch(a))).collect()
+                })
+                .collect();
+            // The beam's integral at the truth, then at each move (the first is the change's reference).
+            let (mut targets, mut noise) = (Vec::new(), None);
+            if let (Some((oracle, draws)), Some(_)) = (&oracle, cfg.pose_change) {
+                progress.update(
+                    &format!("{}: oracle targets at the moves", seq.name),
+                    k as u64,
+                    seq.radar.len() as u64,
+                );
+                // Per pose, the mean of each half of the draws and of all.
+                let halves: Vec<[Vec<f32>; 3]> = std::iter::once(&[0.0; 6])
+                    .chain(&eps)
+                    .map(|e| {
+                        let p: Vec<Vec<f32>> =
+                            oracle.expected_draws_resampled(k, e, *draws).iter().map(prepare).collect();
+                        let h = p.len() / 2;
+                        [mean_of(&p[..h]), mean_of(&p[h..]), mean_of(&p)]
+                    })
+                    .collect();
+                // The halves' changes differ by their noise alone: E‖(Δ_a − Δ_b) / 2‖² is the noise in
+                // the change of the mean of all.
+                noise = (*draws >= 2).then(|| {
+                    let bins = |i: usize| i * n_r..(i + 1) * n_r;
+                    halves[1..]
+                        .iter()
+                        .flat_map(|m| azimuths.iter().flat_map(move |&i| bins(i).map(move |j| (m, j))))
+                        .map(|(m, j)| {
+                            let d = (m[0][j] - halves[0][0][j]) - (m[1][j] - halves[0][1][j]);
+                            0.25 * (d as f64).powi(2)
+                        })
+                        .sum::<f64>()
+                });
+                targets = halves.iter().map(|h| sparse_rows(&h[2], &azimuths, n_r)).collect();
+            }
+            let reference = if targets.is_empty() { Vec::new() } else { targets.remove(0) };
+            FrameContrast { eps, patches, reference, targets, noise }
+        }));
     }
     if frames.is_empty() {
         return Err(TrainError::Data(format!("{}: no radar frame has a ground-truth pose", seq.root.display())));
