@@ -351,6 +351,27 @@ pub fn run(
         speedup: t_one / t_par,
     });
 
+    // The radar alone: one scan of the repeat drive rendered with the range-spread beam against the jittered one.
+    let repeat = dir.join("par").join(format!("{}-repeat1", cfg.prefix()));
+    let jittered = crate::sim::oracle::Oracle::open(&repeat)?;
+    let spread =
+        crate::sim::oracle::Oracle::open(&repeat)?.with_beam_quadrature(crate::sim::radar::BeamQuadrature::RangeSpread);
+    let zero: crate::se3::Vec6 = [0.0; 6];
+    let t_jittered = time_median(3, || {
+        std::hint::black_box(jittered.render(cfg.frames / 2, &zero));
+    });
+    let t_spread = time_median(3, || {
+        std::hint::black_box(spread.render(cfg.frames / 2, &zero));
+    });
+    comparisons.push(Comparison {
+        what: "simulated radar scan, range-spread beam".into(),
+        unit: "s".into(),
+        value: t_spread,
+        baseline_name: "jittered".into(),
+        baseline: t_jittered,
+        speedup: t_jittered / t_spread,
+    });
+
     // Submaps: BVH build and memory.
     progress.update("submaps", 1, 5);
     let teach = dir.join("par").join(format!("{}-teach", cfg.prefix()));

@@ -221,6 +221,19 @@ struct SimulateArgs {
     /// Suspension heave amplitude, m.
     #[arg(long, default_value_t = drlisa::sim::DriveConfig::default().heave_m)]
     heave_m: f64,
+    /// How the radar integrates its beam: one jittered sub-ray per beam cell (every dataset before session 25),
+    /// or a deterministic elevation grid whose cells spread their power over the range between their edges'
+    /// hits (continuous ground clutter; speckle the only noise).
+    #[arg(long, value_enum, default_value_t = BeamQuadrature::Jittered)]
+    beam_quadrature: BeamQuadrature,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum BeamQuadrature {
+    /// 9 × 22 jittered sub-rays an azimuth, each deposited at its hit's range.
+    Jittered,
+    /// Per jittered azimuth column, a 0.25° elevation grid refined at edges, cells spread over range.
+    RangeSpread,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -680,6 +693,10 @@ fn simulate(args: &SimulateArgs) -> Result<()> {
     }
     cfg.drive.suspension_deg = args.suspension_deg;
     cfg.drive.heave_m = args.heave_m;
+    cfg.radar.beam_quadrature = match args.beam_quadrature {
+        BeamQuadrature::Jittered => drlisa::sim::radar::BeamQuadrature::Jittered,
+        BeamQuadrature::RangeSpread => drlisa::sim::radar::BeamQuadrature::RangeSpread,
+    };
     cfg.trajectory = args
         .trajectory
         .clone()

@@ -179,7 +179,18 @@ fn every_command_has_help_with_defaults() {
         ("view", vec!["--data", "--screenshot", "--frame"]),
         (
             "simulate",
-            vec!["--route", "suburbs", "farm", "--seed", "--frames", "default: 40", "--trajectory", "--heave-m"],
+            vec![
+                "--route",
+                "suburbs",
+                "farm",
+                "--seed",
+                "--frames",
+                "default: 40",
+                "--trajectory",
+                "--heave-m",
+                "--beam-quadrature",
+                "default: jittered",
+            ],
         ),
         ("map", vec!["--seq", "--out", "--poses", "default: gt"]),
         (

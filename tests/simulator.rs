@@ -6,7 +6,7 @@ mod common;
 use drlisa::dataset::{PoseTable, RadarPng, Sequence};
 use drlisa::progress::Silent;
 use drlisa::se3;
-use drlisa::sim::radar::{FixedMotion, RadarConfig, simulate_scan};
+use drlisa::sim::radar::{BeamQuadrature, FixedMotion, RadarConfig, simulate_scan};
 use drlisa::sim::scene::Scene;
 use drlisa::sim::world::{GRASS, MaterialMesh, WALL, World, WorldConfig};
 use drlisa::sim::{Route, SimConfig, drive, simulate};
@@ -155,12 +155,19 @@ fn band_depression(clean: &[f32], cfg: &RadarConfig, centre: i64, half: i64, h: 
 
 #[test]
 fn ground_band_moves_with_pitch_as_h_over_sin_depression() {
+    for quadrature in [BeamQuadrature::Jittered, BeamQuadrature::RangeSpread] {
+        ground_band_moves_with_pitch(quadrature);
+    }
+}
+
+fn ground_band_moves_with_pitch(beam_quadrature: BeamQuadrature) {
     // Flat ground, nothing else; the beam axis tilted 3° down, the radar 3 m up.
     let ground = MaterialMesh::flat_ground(300.0, GRASS);
     let scene = Scene::default().with(&ground, Vec::new());
     // Full Boreas-RT width (300 m) so the band is not cut by the maximum range, and the fan beam's main lobe
     // alone (sidelobes are tested by eye in the exported scans).
     let cfg = RadarConfig {
+        beam_quadrature,
         bins: 6848,
         beam_tilt_deg: -3.0,
         elevation_sidelobe_db: -60.0,
@@ -177,7 +184,10 @@ fn ground_band_moves_with_pitch_as_h_over_sin_depression() {
     // The band sits where the beam meets the ground, at depression δ₀ with the radar level, i.e. at range
     // h/sin δ₀. Pitching nose-up by p moves it to depression δ₀ − p ahead (range h/sin(δ₀ − p)) and δ₀ + p behind.
     let d0 = band(0.0, 0);
-    let mut report = vec![format!("level: band depression {d0:.2}° (h/sin δ = {:.1} m)", h / d0.to_radians().sin())];
+    let mut report = vec![format!(
+        "{beam_quadrature:?}, level: band depression {d0:.2}° (h/sin δ = {:.1} m)",
+        h / d0.to_radians().sin()
+    )];
     for pitch in [1.0, -1.0] {
         for (centre, sign) in [(0i64, -1.0), (200, 1.0)] {
             let expected = d0 + sign * pitch;
@@ -193,6 +203,74 @@ fn ground_band_moves_with_pitch_as_h_over_sin_depression() {
         }
     }
     println!("{}", report.join("\n"));
+}
+
+/// Per-bin power of the first `rows` rows, summed over those rows, within `[r0, r1)` m (5 m bands).
+fn band_power(clean: &[f32], cfg: &RadarConfig, rows: usize, r0: f64, r1: f64) -> Vec<f64> {
+    let mut bands = vec![0.0; ((r1 - r0) / 5.0).ceil() as usize];
+    for i in 0..rows {
+        for j in 0..cfg.bins {
+            let r = j as f64 * cfg.resolution_m + cfg.range_offset_m;
+            if (r0..r1).contains(&r) {
+                bands[((r - r0) / 5.0) as usize] += clean[i * cfg.bins + j] as f64;
+            }
+        }
+    }
+    bands
+}
+
+#[test]
+fn range_spread_beam_keeps_the_jittered_beams_mean_without_its_sub_ray_noise() {
+    // Flat ground 2 m below a level radar, no speckle: all the variation between draws is the quadrature's.
+    let ground = MaterialMesh::flat_ground(300.0, GRASS);
+    let scene = Scene::default().with(&ground, Vec::new());
+    let motion = FixedMotion { pose: common::radar_pose(2.0, 0.0), velocity: DVec3::ZERO };
+    let scan = |beam_quadrature, seed| {
+        let cfg =
+            RadarConfig { beam_quadrature, bins: 2900, multipath: false, speckle: false, ..RadarConfig::default() };
+        (simulate_scan(&cfg, &[&scene], &motion, 1_733_300_000_000_000, 0, seed).clean, cfg)
+    };
+    let rows = 400;
+    // The jittered beam's expectation, from 8 draws.
+    let seeds = 1..=8u64;
+    let mut mean = vec![0.0; 22];
+    for seed in seeds.clone() {
+        let (clean, cfg) = scan(BeamQuadrature::Jittered, seed);
+        for (m, b) in mean.iter_mut().zip(band_power(&clean, &cfg, rows, 10.0, 120.0)) {
+            *m += b / seeds.clone().count() as f64;
+        }
+    }
+    let (spread, cfg) = scan(BeamQuadrature::RangeSpread, 1);
+    let (spread2, _) = scan(BeamQuadrature::RangeSpread, 2);
+    let (jit1, _) = scan(BeamQuadrature::Jittered, 1);
+    let (jit2, _) = scan(BeamQuadrature::Jittered, 2);
+    let bands = band_power(&spread, &cfg, rows, 10.0, 120.0);
+    let mut report = Vec::new();
+    let mut worst: f64 = 0.0;
+    for (k, (s, m)) in bands.iter().zip(&mean).enumerate() {
+        let ratio = s / m;
+        report.push(format!("{:>3}–{:>3} m: range-spread / jittered mean {ratio:.3}", 10 + 5 * k, 15 + 5 * k));
+        worst = worst.max((ratio - 1.0).abs());
+    }
+    // Bin-level disagreement of two draws (different azimuth jitter; the jittered beam also its elevations) on
+    // one row's ground at 20–80 m: the median of |a − b| / (a + b).
+    let disagreement = |a: &[f32], b: &[f32]| {
+        let lo = ((20.0 - cfg.range_offset_m) / cfg.resolution_m) as usize;
+        let hi = ((80.0 - cfg.range_offset_m) / cfg.resolution_m) as usize;
+        let mut d: Vec<f64> = (lo..hi).map(|j| ((a[j] - b[j]).abs() / (a[j] + b[j]).max(1e-30)) as f64).collect();
+        d.sort_by(f64::total_cmp);
+        d[d.len() / 2]
+    };
+    let (d_spread, d_jit) = (disagreement(&spread, &spread2), disagreement(&jit1, &jit2));
+    report.push(format!(
+        "median bin disagreement of two draws, 20–80 m: range-spread {d_spread:.4}, jittered {d_jit:.4}"
+    ));
+    println!("{}", report.join("\n"));
+    // Stated tolerances: every 5 m band's power within 6 % of the jittered expectation (measured at most 4.4 %,
+    // the expectation itself from 8 draws); two range-spread draws agree to 1 % per bin (measured: exactly, as
+    // the column weights are scaled to the beam's integral), where two jittered ones differ by over 20 %.
+    assert!(worst < 0.06, "{}", report.join("\n"));
+    assert!(d_spread < 0.01 && d_jit > 0.2, "{}", report.join("\n"));
 }
 
 #[test]

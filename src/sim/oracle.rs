@@ -90,6 +90,16 @@ impl Oracle {
         self
     }
 
+    /// The same drive with the radar's beam integrated by `quadrature` instead of the recorded one. Unless it is
+    /// the recorded quadrature, its renders are no longer the recorded scans (nothing checks them against those).
+    pub fn with_beam_quadrature(mut self, quadrature: super::radar::BeamQuadrature) -> Oracle {
+        if quadrature != self.cfg.radar.beam_quadrature {
+            self.cfg.radar.beam_quadrature = quadrature;
+            self.materials_recorded = false;
+        }
+        self
+    }
+
     /// Whether the static world keeps the materials the drive was recorded with (not [`Oracle::with_two_materials`]).
     pub fn materials_recorded(&self) -> bool {
         self.materials_recorded
