@@ -223,6 +223,7 @@ pub fn simulate_scan(
     let chirp: Vec<u8> = (0..n).map(|i| if (i as u64 + scan_index).is_multiple_of(2) { 255 } else { 0 }).collect();
     let poses: Vec<DMat4> = timestamps.iter().map(|&t| motion.pose(t)).collect();
 
+    let azimuth_integral = azimuth_gain_integral(cfg);
     let mut clean = vec![0f64; n * bins];
     clean.par_chunks_mut(bins).enumerate().for_each(|(i, row)| {
         let mut rng = Rng::derive(seed, scan_index, i as u64);
@@ -237,6 +238,7 @@ pub fn simulate_scan(
             c_local_radar,
             v_local: c_local_radar * motion.velocity(timestamps[i]),
             max_range: bins as f64 * cfg.resolution_m + 2.0,
+            azimuth_integral,
         };
         match cfg.beam_quadrature {
             BeamQuadrature::Jittered => beam.jittered(row, &mut rng),
@@ -286,6 +288,8 @@ struct Beam<'a> {
     /// Radar velocity in the local frame, m/s.
     v_local: DVec3,
     max_range: f64,
+    /// `∫G_a² da` over the sampled ±1.35 beamwidths, degrees (`RangeSpread` scales its columns' weights to it).
+    azimuth_integral: f64,
 }
 
 /// One traced direction of [`BeamQuadrature::RangeSpread`]: its elevation off the beam axis and what it hit.
@@ -316,6 +320,14 @@ fn range_spread_edges() -> Vec<f64> {
     edges.extend((0..=36).map(|k| -4.5 + 0.25 * k as f64));
     edges.extend([6.5, 9.0, 12.0]);
     edges
+}
+
+/// `∫G_a² da` (two-way azimuth gain, degrees) over the ±1.35 beamwidths both quadratures sample.
+fn azimuth_gain_integral(cfg: &RadarConfig) -> f64 {
+    let half_az = 1.35 * cfg.beam_azimuth_deg;
+    let n = 2000;
+    let step = 2.0 * half_az / n as f64;
+    (0..n).map(|k| cfg.azimuth_gain(-half_az + step * (k as f64 + 0.5)).powi(2)).sum::<f64>() * step
 }
 
 /// Bisection depth of a `RangeSpread` cell whose edges are not on one surface (0.25° → 1/32°).
@@ -434,13 +446,8 @@ impl Beam<'_> {
         let columns: Vec<f64> = (0..na).map(|ka| -half_az + a_w * (ka as f64 + rng.uniform())).collect();
         // The columns' azimuth weights, scaled to the beam's exact azimuth integral: where the columns fall
         // moves what they see, not how much power the row gets in all.
-        let integral = {
-            let n = 2000;
-            let step = 2.0 * half_az / n as f64;
-            (0..n).map(|k| cfg.azimuth_gain(-half_az + step * (k as f64 + 0.5)).powi(2)).sum::<f64>() * step
-        };
         let raw: Vec<f64> = columns.iter().map(|&da| cfg.azimuth_gain(da).powi(2) * a_w).collect();
-        let scale = integral / raw.iter().sum::<f64>().max(1e-300);
+        let scale = self.azimuth_integral / raw.iter().sum::<f64>().max(1e-300);
         let mut acc = SpreadRow::new(row.len(), cfg);
         let edges = range_spread_edges();
         for (&da, &g) in columns.iter().zip(&raw) {
