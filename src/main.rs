@@ -123,6 +123,11 @@ struct BasinArgs {
     /// estimated without bias. Needs N ≥ 2.
     #[arg(long, requires = "oracle")]
     oracle_unbiased: bool,
+    /// The oracle's cost on waveforms without the Cen filter (cropped, normalized raw power, as `train
+    /// --no-filter` prepares them), the recorded scan's too: what the ground clutter the filter zeroes says
+    /// about each DoF. Its J_radar is not comparable with filtered models'.
+    #[arg(long, requires = "oracle")]
+    oracle_no_filter: bool,
     /// Also report each model's minima of each range band's part of J_radar (7–20, 20–40, 40–80, 80–120 m) on
     /// the same sweeps: which ranges put a DoF's minimum where.
     #[arg(long)]
@@ -1148,6 +1153,7 @@ fn basin(args: &BasinArgs) -> Result<()> {
             oracle_on_map: args.oracle_on_map,
             oracle_resample_beam: args.oracle_resample_beam,
             oracle_unbiased: args.oracle_unbiased,
+            oracle_no_filter: args.oracle_no_filter,
             ..basin
         };
         let r = drlisa::localize::basin::oracle_basins(

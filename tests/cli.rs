@@ -227,6 +227,7 @@ fn every_command_has_help_with_defaults() {
                 "--oracle",
                 "--oracle-only",
                 "--oracle-unbiased",
+                "--oracle-no-filter",
                 "--correlation",
                 "--bands",
             ],

@@ -697,6 +697,15 @@ fn the_simulator_as_forward_model_has_its_minimum_at_the_truth() {
         assert!(f.costs.iter().all(|c| c.len() == 5 && c.iter().all(|&v| v >= c[2])), "{:?}", f.costs);
         assert!(f.sensitivity.is_empty());
     }
+    // Without the Cen filter the recorded scan and the draws are the cropped raw power: every bin costs, so
+    // J_radar at the truth is far above the filtered one's (speckle in every bin), and the minimum stays put.
+    let raw = BasinConfig { oracle_no_filter: true, ..basin };
+    let u = oracle_basins(&seq, &oracle, None, &loaded, &[1], &cfg, &raw, &Silent).unwrap();
+    print!("{}", BasinReport::table(std::slice::from_ref(&u)));
+    assert!(u.model.ends_with(", no filter"), "{}", u.model);
+    assert_eq!(u.within, [1.0; 6], "{:?}", u.frames);
+    let (at_truth, filtered) = (u.frames[0].costs[0][2], r.frames[0].costs[0][2]);
+    assert!(at_truth > 10.0 * filtered, "J(truth) {at_truth} unfiltered, {filtered} filtered");
 
     // With two materials the oracle is another world and knows it (the basins skip the byte check for it).
     let two = Oracle::open(&out.teach).unwrap().with_two_materials();

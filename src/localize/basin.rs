@@ -9,6 +9,7 @@ use crate::dataset::Sequence;
 use crate::model::LoadedModel;
 use crate::model::quality::BANDS_M;
 use crate::progress::Progress;
+use crate::radar::FilterConfig;
 use crate::se3::Vec6;
 use serde::Serialize;
 
@@ -39,6 +40,11 @@ pub struct BasinConfig {
     /// plain cost's minimum towards poses that see less. With it, the cost is an unbiased estimate of the cost
     /// of the draws' expectation, the forward model the oracle stands for. Needs 2 draws or more. Default false.
     pub oracle_unbiased: bool,
+    /// Prepare the recorded scan and the oracle's draws without the Cen filter (cropped and normalized raw
+    /// power, the `--no-filter` ablation's waveform). The filter keeps what stands out of its row and zeroes
+    /// the rest, and on open terrain the rest is the ground clutter whose range band moves with z, roll and
+    /// pitch. Default false.
+    pub oracle_no_filter: bool,
     /// Also take the minima of each range band's part of J_radar ([`crate::model::quality::BANDS_M`]) on the
     /// same sweeps: which ranges put a DoF's minimum where. Models only. Default false.
     pub bands: bool,
@@ -70,6 +76,7 @@ impl Default for BasinConfig {
             oracle_on_map: false,
             oracle_resample_beam: false,
             oracle_unbiased: false,
+            oracle_no_filter: false,
             bands: false,
         }
     }
@@ -230,6 +237,7 @@ impl BasinReport {
         let c = &self.config;
         c.oracle_unbiased
             && !c.oracle_on_map
+            && !c.oracle_no_filter
             && c.oracle_bins == OracleBins::All
             && self.frames.iter().all(|f| f.sensitivity.is_empty())
     }
@@ -478,6 +486,11 @@ pub fn oracle_basins(
     progress: &dyn Progress,
 ) -> Result<BasinReport, LocalizeError> {
     let draws = basin.oracle_draws.max(1);
+    let config = &match basin.oracle_no_filter {
+        // The model's crop and normalization, without the filter.
+        true => LocalizeConfig { filter: Some(FilterConfig { enabled: false, ..loaded.sidecar.filter }), ..*config },
+        false => *config,
+    };
     let tracker = Tracker::new(seq, Some(loaded), *config)?;
     let half = basin.half_si();
     let steps = basin.steps.max(2) | 1;
@@ -597,6 +610,9 @@ pub fn oracle_basins(
     }
     if basin.oracle_unbiased {
         name += ", unbiased";
+    }
+    if basin.oracle_no_filter {
+        name += ", no filter";
     }
     if basin.oracle_on_map {
         name += ", on the map (2 materials)";
