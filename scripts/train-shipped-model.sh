@@ -16,12 +16,16 @@
 #   MODEL=low   assets/models/fast-low.safetensors (not shipped: measured in the README, session 20):
 #               fast-wide fine-tuned for 3 epochs on the nine worlds on patches of 0.2° pixels lowered by 4°
 #               (`--patch-elevation -4`: rows +2° … −10°, the ground from 11 m out)
+#   MODEL=unfiltered assets/models/fast-unfiltered.safetensors (session 27): fast-pattern fine-tuned on the
+#               nine worlds simulated anew with the range-spread beam (`--beam-quadrature range-spread`, into
+#               $WORK/range-spread/) on the raw waveform (`--no-filter --loss mse`): the out-of-plane stage's
+#               model of `localize --out-of-plane-model`
 # MODEL=beam9, occ and pattern train the stages before them that $WORK does not hold yet (occ and pattern start
 # from the shipped assets/models/fast-beam-occ unless ABLATE is set; wide from the shipped fast-pattern).
 #   WORK   scratch folder for the simulated data, maps and intermediate models
 #          (default: $DRLISA_CACHE/shipped-model-data)
 #   EPOCHS training epochs of the stage asked for (default 12 for sim4, whose shipped weights are the best of the
-#          first 8; 4, 3, 2, 3, 3, 3 for beam, beam9, occ, pattern, wide, low)
+#          first 8; 4, 3, 2, 3, 3, 3, 10 for beam, beam9, occ, pattern, wide, low, unfiltered)
 #   OUT    weights file of the stage asked for (defaults above)
 #   EXTRA  more `drlisa train` flags for that stage, e.g. EXTRA="--loss mse" or EXTRA="--no-skip" for the
 #          ablations of the paper's model (MODEL=sim4)
@@ -38,30 +42,43 @@ work="${WORK:-$DRLISA_CACHE/shipped-model-data}"
 mkdir -p "$work" assets/models
 
 # Training worlds: the first four predate the farm roads' pole and fence lines (--no-roadside on their farm).
+# world DIR ROUTE SEED ROADSIDE(yes|no) [SIMULATE FLAGS...]: one teach drive and its map in DIR.
 world() {
-    local route=$1 seed=$2 roadside=$3
-    local seq="$work/sim-$route-s$seed-teach"
+    local dir=$1 route=$2 seed=$3 roadside=$4
+    shift 4
+    local seq="$dir/sim-$route-s$seed-teach"
     if [ ! -d "$seq" ]; then
         # shellcheck disable=SC2046 # an optional flag
         "$bin" simulate --route "$route" --seed "$seed" --frames 48 --repeats 0 \
             --radar-bins 2900 --lidar-columns 512 --lidar-hz 5 $([ "$roadside" = no ] && echo --no-roadside) \
-            --out "$work"
+            "$@" --out "$dir"
     fi
-    if [ ! -f "$work/map-$route-s$seed/map.json" ]; then
-        "$bin" map --seq "$seq" --out "$work/map-$route-s$seed"
+    if [ ! -f "$dir/map-$route-s$seed/map.json" ]; then
+        "$bin" map --seq "$seq" --out "$dir/map-$route-s$seed"
     fi
-    seqs+=("$seq") maps+=("$work/map-$route-s$seed")
+    seqs+=("$seq") maps+=("$dir/map-$route-s$seed")
 }
-seqs=() maps=()
-for pair in suburbs:101 industrial:102 regional:103 farm:104; do
-    route=${pair%%:*}
-    world "$route" "${pair##*:}" "$([ "$route" = farm ] && echo no || echo yes)"
-done
-four_seqs=("${seqs[@]}") four_maps=("${maps[@]}")
-for pair in suburbs:105 industrial:106 regional:107 farm:108 farm:109; do
-    world "${pair%%:*}" "${pair##*:}" yes
-done
-nine_seqs=("${seqs[@]}") nine_maps=("${maps[@]}")
+# The nine worlds in DIR, with these simulate flags; the first four predate the farm roads' pole and fence lines.
+worlds() {
+    local dir=$1 pair route
+    shift
+    seqs=() maps=()
+    for pair in suburbs:101 industrial:102 regional:103 farm:104; do
+        route=${pair%%:*}
+        world "$dir" "$route" "${pair##*:}" "$([ "$route" = farm ] && echo no || echo yes)" "$@"
+    done
+    four_seqs=("${seqs[@]}") four_maps=("${maps[@]}")
+    for pair in suburbs:105 industrial:106 regional:107 farm:108 farm:109; do
+        world "$dir" "${pair%%:*}" "${pair##*:}" yes "$@"
+    done
+    nine_seqs=("${seqs[@]}") nine_maps=("${maps[@]}")
+}
+model="${MODEL:-pattern}"
+if [ "$model" = unfiltered ]; then
+    worlds "$work/range-spread" --beam-quadrature range-spread
+else
+    worlds "$work"
+fi
 
 ablate="${ABLATE:-}"
 case "$ablate" in
@@ -91,20 +108,20 @@ stage() {
     "$bin" train --seq "${s[@]}" --map "${m[@]}" --out "$out" --preset fast --epochs "$epochs" \
         --azimuth-stride 4 --seed 0 "$@"
 }
-model="${MODEL:-pattern}"
 sim4=assets/models/fast-sim4.safetensors beam="$work/fast-beam.safetensors" beam9="$work/fast-beam9.safetensors"
 occ=assets/models/fast-beam-occ.safetensors pattern=assets/models/fast-pattern.safetensors
 wide=assets/models/fast-wide.safetensors low=assets/models/fast-low.safetensors
+unfiltered=assets/models/fast-unfiltered.safetensors
 if [ -n "$ablate" ]; then
     dir="$work/ablate-$ablate"
     mkdir -p "$dir"
     sim4="$dir/fast-sim4.safetensors" beam="$dir/fast-beam.safetensors" beam9="$dir/fast-beam9.safetensors"
     occ="$dir/fast-beam-occ.safetensors" pattern="$dir/fast-pattern.safetensors" wide="$dir/fast-wide.safetensors"
-    low="$dir/fast-low.safetensors"
+    low="$dir/fast-low.safetensors" unfiltered="$dir/fast-unfiltered.safetensors"
 fi
 # Stages before the one asked for, where $WORK does not hold them yet.
 case "$model" in
-    sim4 | wide | low) ;;
+    sim4 | wide | low | unfiltered) ;;
     beam) [ -z "$ablate" ] || [ -f "$sim4" ] || stage sim4 8 "$sim4" four ;;
     beam9 | occ | pattern)
         if [ "$model" != pattern ] || [ ! -f "$occ" ]; then
@@ -116,7 +133,7 @@ case "$model" in
             stage occ 2 "$occ" nine --skip beam --loss covis-occupied --init "$beam9"
         fi
         ;;
-    *) echo "MODEL must be sim4, beam, beam9, occ, pattern, wide or low, not $model" >&2; exit 2 ;;
+    *) echo "MODEL must be sim4, beam, beam9, occ, pattern, wide, low or unfiltered, not $model" >&2; exit 2 ;;
 esac
 # shellcheck disable=SC2086 # EXTRA is a list of flags
 case "$model" in
@@ -137,5 +154,10 @@ case "$model" in
         [ -f "$wide" ] || { echo "MODEL=low starts from $wide: train MODEL=wide first" >&2; exit 2; }
         stage low "${EPOCHS:-3}" "${OUT:-$low}" nine --skip pattern --loss covis-occupied --patch-deg 0.2 \
             --patch-elevation -4 --init "$wide" ${EXTRA:-}
+        ;;
+    unfiltered)
+        [ -f "$pattern" ] || { echo "MODEL=unfiltered starts from $pattern: train MODEL=pattern first" >&2; exit 2; }
+        stage unfiltered "${EPOCHS:-10}" "${OUT:-$unfiltered}" nine --skip pattern --no-filter --loss mse \
+            --init "$pattern" ${EXTRA:-}
         ;;
 esac

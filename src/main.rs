@@ -83,6 +83,11 @@ struct BasinArgs {
     /// Radar frames as A..B or A..B:STEP (half-open).
     #[arg(long, default_value = "1..41:4")]
     frames: String,
+    /// Also sweep this model (prepared as it was trained, e.g. unfiltered) and add the two-stage localizer's row
+    /// (`localize --planar-warp --out-of-plane-model`): the first model's minima in x, y, yaw, this one's in z,
+    /// roll, pitch.
+    #[arg(long, value_name = "MODEL.safetensors")]
+    out_of_plane_model: Option<PathBuf>,
     /// Also report each model's minima of the scale-free cost 1 − ⟨m̃, m⟩ / (‖m̃‖‖m‖) on the same sweeps (a
     /// diagnostic: whether the prediction's shape has its best fit at the truth whatever its overall level).
     #[arg(long)]
@@ -441,6 +446,11 @@ struct LocalizeArgs {
     /// (default 1) re-predicts at the estimate and repeats.
     #[arg(long, value_name = "STRIDE[:BUDGET[:ROUNDS]]", conflicts_with = "coarse")]
     planar_warp: Option<drlisa::localize::PlanarWarpStage>,
+    /// With --planar-warp: solve z, roll, pitch with this forward model, on the scan prepared as it was trained
+    /// (e.g. assets/models/fast-unfiltered.safetensors, trained with --no-filter: on open terrain the filter
+    /// zeroes the ground clutter that tells z, roll and pitch); x, y, yaw and the gating stay --model's.
+    #[arg(long, value_name = "MODEL.safetensors")]
+    out_of_plane_model: Option<PathBuf>,
     /// Fuse the teach map's ground under the odometry prior into its z, roll and pitch, with σ SIGMA_Z_M
     /// (default 0.02 m) and SIGMA_TILT_DEG (default 0.2°). An extension of the paper, whose SE(2)-odometry prior
     /// carries them over from the last estimate.
@@ -1121,7 +1131,15 @@ fn basin(args: &BasinArgs) -> Result<()> {
         None => None,
     };
     let mut maps = drlisa::localize::MapContext::open(&args.check.map)?;
-    let models = args.check.models()?;
+    let mut models = args.check.models()?;
+    if let Some(p) = &args.out_of_plane_model {
+        if args.oracle_only {
+            bail!("--out-of-plane-model combines two models' sweeps: it does not go with --oracle-only");
+        }
+        if !models.contains(p) {
+            models.push(p.clone());
+        }
+    }
     let cfg = drlisa::localize::LocalizeConfig { azimuth_stride: args.azimuth_stride.max(1), ..Default::default() };
     let basin = BasinConfig { steps: args.steps.max(3) | 1, bands: args.bands, ..BasinConfig::default() };
     let mut reports = Vec::new();
@@ -1136,6 +1154,14 @@ fn basin(args: &BasinArgs) -> Result<()> {
         reports.push(r);
         reports.extend(correlation);
         reports.extend(bands);
+    }
+    if let Some(p) = &args.out_of_plane_model {
+        // The first model's row (the planar stage's) and the out-of-plane model's, by the name each was given.
+        let stem = |p: &std::path::Path| p.file_stem().map_or("model".into(), |s| s.to_string_lossy().to_string());
+        let find = |name: String| reports.iter().find(|r| r.model == name);
+        if let (Some(a), Some(b)) = (find(stem(&models[0])), find(stem(p))) {
+            reports.extend(BasinReport::two_stage(a, b));
+        }
     }
     if let (Some(draws), Some(oracle)) = (args.oracle, &oracle) {
         // The first model's preprocessing (normalization, output bins); its network is not used.
@@ -1339,7 +1365,14 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
     let bar = Bar::without_log();
     let quiet_bar = !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let start = std::time::Instant::now();
+    let out_of_plane = match &args.out_of_plane_model {
+        Some(p) => Some(drlisa::model::load(p, drlisa::runtime::device())?),
+        None => None,
+    };
     let mut tracker = localize::Tracker::new(&seq, loaded.as_ref(), cfg)?;
+    if let Some(m) = &out_of_plane {
+        tracker = tracker.with_out_of_plane_model(m)?;
+    }
     let mut records = Vec::new();
     for (n, k) in frames.clone().enumerate() {
         drlisa::progress::Progress::update(&bar, &format!("frame {k}"), n as u64, frames.len() as u64);
@@ -1359,7 +1392,13 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
     let results = localize::tracker::result_rows(&records, cfg.covariance);
     let txt = args.out.join(format!("{}.txt", seq.name));
     results.write(&txt)?;
-    let summary = localize::tracker::Summary::new(&seq.name, &cfg, &records, wall);
+    let mut summary = localize::tracker::Summary::new(&seq.name, &cfg, &records, wall);
+    summary.model = match (&args.model, &loaded) {
+        (Some(p), _) => Some(p.display().to_string()),
+        (None, Some(_)) => drlisa::model::shipped_model().ok().map(|p| p.display().to_string()),
+        (None, None) => None,
+    };
+    summary.out_of_plane_model = args.out_of_plane_model.as_ref().map(|p| p.display().to_string());
     let json = args.out.join(format!("{}.summary.json", seq.name));
     std::fs::write(&json, serde_json::to_string_pretty(&summary)?)
         .with_context(|| format!("writing {}", json.display()))?;

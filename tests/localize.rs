@@ -251,6 +251,52 @@ fn the_planar_warp_solves_x_y_yaw_on_one_prediction_and_the_rest_on_the_model() 
     assert!("8:x".parse::<PlanarWarpStage>().unwrap_err().contains("STRIDE[:BUDGET[:ROUNDS]]"));
 }
 
+/// The two-stage localizer: z, roll, pitch solved with another model on the scan prepared as that model was
+/// trained. With the same model and preparation it is the one-model solve exactly (two evaluations more: the
+/// prior's cost is not taken from the warp's prediction, and the main model is evaluated at the estimate for the
+/// gating); with the filter off in the second model's sidecar its cost is on the raw power.
+#[test]
+fn the_out_of_plane_stage_takes_its_own_model_and_scan() {
+    use drlisa::localize::{PlanarWarpStage, Tracker};
+    let (seq, mut maps, loaded) = repeat_map_model();
+    let warp = PlanarWarpStage { out_of_plane_stride: 20, out_of_plane_budget: 8, ..PlanarWarpStage::default() };
+    let cfg = LocalizeConfig { azimuth_stride: 4, planar_warp: Some(warp), ..LocalizeConfig::default() };
+    let run = |maps: &mut MapContext, second: Option<&drlisa::model::LoadedModel>| {
+        let mut t = Tracker::new(&seq, Some(&loaded), cfg).unwrap();
+        if let Some(m) = second {
+            t = t.with_out_of_plane_model(m).unwrap();
+        }
+        (2..5).map(|k| t.step(maps, k, InitialPose::GroundTruth).unwrap()).collect::<Vec<_>>()
+    };
+    let one = run(&mut maps, None);
+    let same = drlisa::model::load(&model_path(), tch::Device::Cpu).unwrap();
+    let two = run(&mut maps, Some(&same));
+    for (a, b) in one[1..].iter().zip(&two[1..]) {
+        assert_eq!(a.eps, b.eps, "frame {}", a.frame);
+        assert_eq!((a.cost_prior, a.cost_final), (b.cost_prior, b.cost_final), "frame {}", a.frame);
+        assert_eq!(a.status, b.status);
+        let moved = a.eps != [0.0; 6];
+        assert_eq!(b.evaluations, a.evaluations + 1 + usize::from(moved), "frame {}", a.frame);
+        assert_eq!(a.coverage_prior, b.coverage_prior, "the gating's coverage at the prior is the main model's");
+    }
+    let mut unfiltered = drlisa::model::load(&model_path(), tch::Device::Cpu).unwrap();
+    unfiltered.sidecar.filter.enabled = false;
+    let raw = run(&mut maps, Some(&unfiltered));
+    for (a, b) in one[1..].iter().zip(&raw[1..]) {
+        // Every bin of the raw power holds speckle the filter zeroes: far more residual.
+        assert!(b.cost_prior > 2.0 * a.cost_prior, "frame {}: {} against {}", a.frame, b.cost_prior, a.cost_prior);
+        assert!(b.cost_final.is_finite() && b.cost_final <= b.cost_prior);
+        let e = b.error.unwrap();
+        assert!(e[..3].iter().all(|v| v.abs() < 0.5) && e[3..].iter().all(|v| v.abs() < 2.0), "{e:?}");
+    }
+    // Frame 3's prior is frame 2's truth in both runs (later ones follow each run's estimates): the same coverage.
+    assert_eq!(one[1].coverage_prior, raw[1].coverage_prior);
+    // Without the planar warp there is no out-of-plane stage to give it to.
+    let plain = Tracker::new(&seq, Some(&loaded), LocalizeConfig::default()).unwrap();
+    let e = plain.with_out_of_plane_model(&same).err().unwrap().to_string();
+    assert!(e.contains("planar warp"), "{e}");
+}
+
 /// `drlisa localize` without `--model` uses the shipped model; the README's best configuration runs end to end:
 /// two model evaluations a frame, z, roll, pitch from the map's ground, the estimate near the truth.
 #[test]

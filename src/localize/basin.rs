@@ -214,6 +214,23 @@ impl BasinReport {
             .collect()
     }
 
+    /// The two-stage localizer's basins (`localize --planar-warp --out-of-plane-model`): `planar`'s minima in x,
+    /// y and yaw, `out_of_plane`'s in z, roll and pitch, on the frames both swept. Its J_radar curves are on two
+    /// scales, so it keeps none (and no depth).
+    pub fn two_stage(planar: &BasinReport, out_of_plane: &BasinReport) -> Option<BasinReport> {
+        let frames: Vec<BasinFrame> = planar
+            .frames
+            .iter()
+            .filter_map(|p| {
+                let o = out_of_plane.frames.iter().find(|o| o.frame == p.frame)?;
+                let (a, b) = (p.argmin, o.argmin);
+                Some(BasinFrame::new(p.frame, [a[0], a[1], b[2], b[3], b[4], a[5]]))
+            })
+            .collect();
+        let name = format!("{} + {} (z, roll, pitch)", planar.model, out_of_plane.model);
+        (!frames.is_empty()).then(|| BasinReport::from_frames(name, planar.config, frames))
+    }
+
     fn from_frames(model: String, config: BasinConfig, frames: Vec<BasinFrame>) -> BasinReport {
         let n = frames.len().max(1) as f64;
         let within =
@@ -736,6 +753,25 @@ mod tests {
             delta: Vec::new(),
             evidence_bins: 5,
         }
+    }
+
+    #[test]
+    fn the_two_stage_row_takes_each_stage_its_axes_on_the_shared_frames() {
+        let config = BasinConfig::default();
+        let report = |name: &str, frames: &[(usize, crate::se3::Vec6)]| {
+            let frames = frames.iter().map(|&(k, a)| BasinFrame::new(k, a)).collect();
+            BasinReport::from_frames(name.into(), config, frames)
+        };
+        let d = 0.5f64.to_radians();
+        let planar = report("A", &[(1, [0.0, 0.05, 0.4, d, d, 0.0]), (5, [0.3, 0.0, 0.4, d, d, 0.0])]);
+        let oop = report("B", &[(1, [0.6, 0.6, 0.0, 0.0, 0.1f64.to_radians(), d]), (9, [0.0; 6])]);
+        let two = BasinReport::two_stage(&planar, &oop).unwrap();
+        assert_eq!(two.model, "A + B (z, roll, pitch)");
+        assert_eq!(two.frames.len(), 1, "only frame 1 was swept by both");
+        assert_eq!(two.frames[0].argmin, [0.0, 0.05, 0.0, 0.0, 0.1f64.to_radians(), 0.0]);
+        assert_eq!(two.within, [1.0; 6]);
+        assert!(two.depth.is_none());
+        assert!(BasinReport::two_stage(&planar, &report("C", &[(7, [0.0; 6])])).is_none());
     }
 
     #[test]

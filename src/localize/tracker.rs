@@ -486,6 +486,9 @@ struct PlanarWarpSolve<'c, 'a> {
     fine: &'c Objective<'c, 'a>,
     /// The objective of the z, roll, pitch solve.
     out_of_plane: &'c Objective<'c, 'a>,
+    /// `out_of_plane` has its own model and scan: none of `fine`'s predictions is one of its evaluations, and
+    /// `fine` is evaluated once more at the estimate for the gating's coverage there.
+    separate_out_of_plane: bool,
     imfil: ImfilOptions,
     bounds: (Vec6, Vec6),
     times: &'c RefCell<EvalTimes>,
@@ -518,8 +521,10 @@ impl PlanarWarpSolve<'_, '_> {
         let (mut pred, _) = self.fine.predict(&zero);
         let mut evaluations = 1;
         // The prior's cost on the out-of-plane azimuths: from the prediction in hand when they are among its rows.
-        let rows: Option<Vec<usize>> =
-            self.out_of_plane.cost.azimuths.iter().map(|i| fine.azimuths.binary_search(i).ok()).collect();
+        let rows: Option<Vec<usize>> = match self.separate_out_of_plane {
+            true => None,
+            false => self.out_of_plane.cost.azimuths.iter().map(|i| fine.azimuths.binary_search(i).ok()).collect(),
+        };
         let n_r = fine.scan.n_r;
         let cost_prior = match rows {
             Some(rows) if !pred.is_empty() => {
@@ -585,6 +590,10 @@ impl PlanarWarpSolve<'_, '_> {
             last = Some((oop.f, oop.stop));
         }
         let (f, stop) = last.unwrap_or((f64::INFINITY, super::imfil::StopReason::Budget));
+        if self.separate_out_of_plane && !cancelled() && !same_point(&eps, &zero) {
+            self.fine.predict(&eps);
+            evaluations += 1;
+        }
         let result = super::imfil::ImfilResult {
             x: eps.to_vec(),
             f,
@@ -773,6 +782,9 @@ pub struct Tracker<'a> {
     pub seq: &'a Sequence,
     pub odometry: Odometry,
     pub model: Option<&'a LoadedModel>,
+    /// The planar warp's z, roll, pitch solve's own forward model and scan preparation (its sidecar's filter),
+    /// where it is not `model` ([`Tracker::with_out_of_plane_model`]).
+    pub out_of_plane_model: Option<&'a LoadedModel>,
     pub config: LocalizeConfig,
     pub cfar: CfarConfig,
     state: TrackState,
@@ -817,6 +829,7 @@ impl<'a> Tracker<'a> {
             seq,
             odometry,
             model,
+            out_of_plane_model: None,
             config,
             cfar: CfarConfig::default(),
             state: TrackState::Tracking,
@@ -827,6 +840,26 @@ impl<'a> Tracker<'a> {
             cancel: None,
             pause: None,
         })
+    }
+
+    /// Solves z, roll and pitch with `model` instead of the main one: the planar warp's second stage then renders
+    /// `model`'s patches and compares its predictions with the scan prepared as `model` was trained (its sidecar's
+    /// filter settings, e.g. a model trained with `--no-filter` on the raw power, whose ground clutter carries
+    /// what a 2-D radar says out of plane). The gating's coverage stays the main model's, from one more
+    /// evaluation of it at the estimate. Needs the planar warp with an out-of-plane budget.
+    pub fn with_out_of_plane_model(mut self, model: &'a LoadedModel) -> Result<Tracker<'a>, LocalizeError> {
+        match self.config.planar_warp {
+            Some(w) if self.config.method == Method::Drlisa && w.out_of_plane_budget > 0 => {}
+            _ => {
+                return Err(LocalizeError::Config(
+                    "an out-of-plane model needs the drlisa method's planar warp with a z, roll, pitch budget \
+                     above 0 (--planar-warp STRIDE:BUDGET)"
+                        .into(),
+                ));
+            }
+        }
+        self.out_of_plane_model = Some(model);
+        Ok(self)
     }
 
     /// Lets `flag` interrupt a frame's optimization (the viewer's cancel button, closing the window).
@@ -914,7 +947,6 @@ impl<'a> Tracker<'a> {
         png: &crate::dataset::RadarPng,
     ) -> Result<(PolarScan, MeasuredScan), LocalizeError> {
         let polar = PolarScan::from_png(png, resolution_for_stamp(self.seq.radar[k].timestamp_us));
-        let vel = self.odometry.rows[self.odometry_index(k)?].body_velocity();
         let base = match self.model {
             Some(m) => m.sidecar.filter,
             None => crate::radar::FilterConfig::default(),
@@ -925,9 +957,20 @@ impl<'a> Tracker<'a> {
             }
             None => base,
         };
-        let misc = &self.seq.calib.misc;
-        let scan = MeasuredScan::prepare(&polar, misc.radar_offset, misc.radar_doppler_beta, &vel, &filter);
+        let scan = self.prepare_polar(k, &polar, &filter)?;
         Ok((polar, scan))
+    }
+
+    /// Frame `k`'s polar scan corrected and filtered with `filter` (ΔTᵢ from the odometry's velocity).
+    fn prepare_polar(
+        &self,
+        k: usize,
+        polar: &PolarScan,
+        filter: &crate::radar::FilterConfig,
+    ) -> Result<MeasuredScan, LocalizeError> {
+        let vel = self.odometry.rows[self.odometry_index(k)?].body_velocity();
+        let misc = &self.seq.calib.misc;
+        Ok(MeasuredScan::prepare(polar, misc.radar_offset, misc.radar_doppler_beta, &vel, filter))
     }
 
     /// The prior a frame is aligned with: the odometry's pose and the configured σ, the σ grown from the last
@@ -1056,7 +1099,12 @@ impl<'a> Tracker<'a> {
     ) -> Result<(), LocalizeError> {
         let loaded = self.model.expect("checked in new");
         let tp = Instant::now();
-        let (_, scan) = self.measured_scan(k)?;
+        let (polar, scan) = self.measured_scan(k)?;
+        // The out-of-plane model's own view of the same scan (prepared as it was trained).
+        let oop_scan = match self.out_of_plane_model {
+            Some(m) => Some((m, self.prepare_polar(k, &polar, &m.sidecar.filter)?)),
+            None => None,
+        };
         rec.times.preprocess_s = tp.elapsed().as_secs_f64();
         if scan.evidence_bins == 0 {
             rec.status = FrameStatus::EmptyScan;
@@ -1092,12 +1140,23 @@ impl<'a> Tracker<'a> {
         let mut warped_evaluations = 0;
         let (result, cost_prior) = match (self.config.planar_warp, self.config.coarse) {
             (Some(w), _) => {
-                let mut oop_cost = stage_cost(&LocalizeConfig { azimuth_stride: w.out_of_plane_stride, ..self.config });
+                let oop_config = LocalizeConfig { azimuth_stride: w.out_of_plane_stride, ..self.config };
+                let mut oop_cost = match &oop_scan {
+                    Some((m, s)) => {
+                        let mut c = ScanCost::new(tracer, m, s, *prior, &oop_config);
+                        c.prior = Prior { lambda, ..*frame_prior };
+                        c
+                    }
+                    None => stage_cost(&oop_config),
+                };
                 oop_cost.scale_to_scan = w.out_of_plane_scaled_to_scan;
+                let separate = oop_scan.is_some();
                 let solve = PlanarWarpSolve {
                     stage: w,
                     fine: &objective(&cost, true),
-                    out_of_plane: &objective(&oop_cost, true),
+                    // The gating's coverage is the main model's: another model's activity means another thing.
+                    out_of_plane: &objective(&oop_cost, !separate),
+                    separate_out_of_plane: separate,
                     imfil,
                     bounds: (lo, hi),
                     times: &times,
@@ -1455,6 +1514,11 @@ pub struct Summary {
     pub rms_prior_error: Option<[f64; 6]>,
     /// With the terrain prior: frames whose prior it moved (ground found under them), of those not initialized.
     pub terrain_frames: Option<usize>,
+    /// The forward-model files, where the caller names them (`drlisa localize` does).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub out_of_plane_model: Option<String>,
 }
 
 /// The `q` quantile of sorted values (nearest rank); NaN for none.
@@ -1498,6 +1562,8 @@ impl Summary {
             terrain_frames: config
                 .terrain
                 .map(|_| aligned.iter().filter(|r| r.reasons.iter().any(|s| s.starts_with(TERRAIN_REASON))).count()),
+            model: None,
+            out_of_plane_model: None,
         }
     }
 }
@@ -1533,6 +1599,9 @@ impl std::fmt::Display for Summary {
             ),
             None => Ok(()),
         };
+        if let Some(m) = &self.out_of_plane_model {
+            writeln!(f, "z, roll, pitch solved with {m}")?;
+        }
         if let Some(n) = self.terrain_frames {
             let priors = self.accepted + self.rejected + self.flagged;
             writeln!(f, "terrain prior: ground found under {n} of {priors} priors (the first frame is placed)")?;
