@@ -25,7 +25,7 @@
 #   WORK   scratch folder for the simulated data, maps and intermediate models
 #          (default: $DRLISA_CACHE/shipped-model-data)
 #   EPOCHS training epochs of the stage asked for (default 12 for sim4, whose shipped weights are the best of the
-#          first 8; 4, 3, 2, 3, 3, 3, 10 for beam, beam9, occ, pattern, wide, low, unfiltered)
+#          first 8; 4, 3, 2, 3, 3, 3, 6 for beam, beam9, occ, pattern, wide, low, unfiltered)
 #   OUT    weights file of the stage asked for (defaults above)
 #   EXTRA  more `drlisa train` flags for that stage, e.g. EXTRA="--loss mse" or EXTRA="--no-skip" for the
 #          ablations of the paper's model (MODEL=sim4)
@@ -157,7 +157,7 @@ case "$model" in
         ;;
     unfiltered)
         [ -f "$pattern" ] || { echo "MODEL=unfiltered starts from $pattern: train MODEL=pattern first" >&2; exit 2; }
-        stage unfiltered "${EPOCHS:-10}" "${OUT:-$unfiltered}" nine --skip pattern --no-filter --loss mse \
+        stage unfiltered "${EPOCHS:-6}" "${OUT:-$unfiltered}" nine --skip pattern --no-filter --loss mse \
             --init "$pattern" ${EXTRA:-}
         ;;
 esac

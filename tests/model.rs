@@ -611,9 +611,10 @@ fn shipped_models_beat_the_baselines_on_an_unseen_world() {
     // A world none of the training seeds (101–104) made.
     let (_dir, _, seq, map, map_dir) = teach_with_map(77);
     let mut maps = drlisa::localize::MapContext::open(&map_dir).unwrap();
-    // The default (beam pattern skip branch), its fine-tune on patches of 0.2° pixels, and the paper's model the
-    // lineage started from.
-    for name in [model::SHIPPED_MODEL, "fast-wide", "fast-sim4"] {
+    // The default (beam pattern skip branch), its fine-tune on patches of 0.2° pixels, the paper's model the
+    // lineage started from, and the out-of-plane stage's model, trained on the unfiltered power (scored here on
+    // the unfiltered waveform, as its sidecar says).
+    for name in [model::SHIPPED_MODEL, "fast-wide", "fast-sim4", "fast-unfiltered"] {
         let weights =
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("assets/models/{name}.safetensors"));
         let loaded = model::load(&weights, Device::Cpu).unwrap();
@@ -636,8 +637,11 @@ fn shipped_models_beat_the_baselines_on_an_unseen_world() {
         let r = cost_basins(&seq, &mut maps, &loaded, name, &[1, 3, 5], &cfg, &basin, &Silent).unwrap();
         print!("{}", BasinReport::table(std::slice::from_ref(&r)));
         assert_eq!(r.frames.len(), 3);
-        for axis in [0, 1, 5] {
-            assert!(r.within[axis] >= 0.6, "{name}, axis {axis}: {:?}", r.frames);
+        // The models of the planar stage (filtered); the unfiltered one solves only z, roll and pitch.
+        if loaded.sidecar.filter.enabled {
+            for axis in [0, 1, 5] {
+                assert!(r.within[axis] >= 0.6, "{name}, axis {axis}: {:?}", r.frames);
+            }
         }
         // The sweeps' curves: each minimum is where the report puts it, and the prediction at the truth (the
         // centre sample) has not moved from itself, while a move of a metre moves it.
