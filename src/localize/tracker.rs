@@ -1113,11 +1113,12 @@ impl<'a> Tracker<'a> {
         }
         let tracer = maps.tracer(rec.vertex)?;
         let lambda = self.lambda();
-        let stage_cost = |config: &LocalizeConfig| {
-            let mut cost = ScanCost::new(tracer, loaded, &scan, *prior, config);
+        let model_cost = |model, scan, config: &LocalizeConfig| {
+            let mut cost = ScanCost::new(tracer, model, scan, *prior, config);
             cost.prior = Prior { lambda, ..*frame_prior };
             cost
         };
+        let stage_cost = |config: &LocalizeConfig| model_cost(loaded, &scan, config);
         let cost = stage_cost(&self.config);
         let gating = self.config.gating;
         let times = RefCell::new(EvalTimes::default());
@@ -1142,11 +1143,7 @@ impl<'a> Tracker<'a> {
             (Some(w), _) => {
                 let oop_config = LocalizeConfig { azimuth_stride: w.out_of_plane_stride, ..self.config };
                 let mut oop_cost = match &oop_scan {
-                    Some((m, s)) => {
-                        let mut c = ScanCost::new(tracer, m, s, *prior, &oop_config);
-                        c.prior = Prior { lambda, ..*frame_prior };
-                        c
-                    }
+                    Some((m, s)) => model_cost(m, s, &oop_config),
                     None => stage_cost(&oop_config),
                 };
                 oop_cost.scale_to_scan = w.out_of_plane_scaled_to_scan;
