@@ -1143,6 +1143,8 @@ fn basin(args: &BasinArgs) -> Result<()> {
     let cfg = drlisa::localize::LocalizeConfig { azimuth_stride: args.azimuth_stride.max(1), ..Default::default() };
     let basin = BasinConfig { steps: args.steps.max(3) | 1, bands: args.bands, ..BasinConfig::default() };
     let mut reports = Vec::new();
+    // Each model's own row among the reports (its correlation and band rows follow it).
+    let mut model_rows = Vec::new();
     for path in models.iter().filter(|_| !args.oracle_only) {
         let loaded = drlisa::model::load(path, drlisa::runtime::device())?;
         let name = path.file_stem().map_or("model".into(), |s| s.to_string_lossy().to_string());
@@ -1151,16 +1153,16 @@ fn basin(args: &BasinArgs) -> Result<()> {
         bar.finish();
         let correlation = r.correlation().filter(|_| args.correlation);
         let bands = r.bands();
+        model_rows.push((path.clone(), reports.len()));
         reports.push(r);
         reports.extend(correlation);
         reports.extend(bands);
     }
     if let Some(p) = &args.out_of_plane_model {
-        // The first model's row (the planar stage's) and the out-of-plane model's, by the name each was given.
-        let stem = |p: &std::path::Path| p.file_stem().map_or("model".into(), |s| s.to_string_lossy().to_string());
-        let find = |name: String| reports.iter().find(|r| r.model == name);
-        if let (Some(a), Some(b)) = (find(stem(&models[0])), find(stem(p))) {
-            reports.extend(BasinReport::two_stage(a, b));
+        // The first model's row (the planar stage's) and the out-of-plane model's.
+        let row = |m: &PathBuf| model_rows.iter().find(|(q, _)| q == m).map(|&(_, i)| &reports[i]);
+        if let Some(two) = row(&models[0]).zip(row(p)).and_then(|(a, b)| BasinReport::two_stage(a, b)) {
+            reports.push(two);
         }
     }
     if let (Some(draws), Some(oracle)) = (args.oracle, &oracle) {
@@ -1344,13 +1346,14 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
     };
     let seq = drlisa::Sequence::open(&args.seq).with_context(|| format!("opening sequence {}", args.seq.display()))?;
     let mut maps = MapContext::open(&args.map)?;
-    let loaded = match (&args.model, cfg.method) {
-        (Some(p), _) => Some(drlisa::model::load(p, drlisa::runtime::device())?),
-        (None, localize::Method::Drlisa) => {
-            let shipped = drlisa::model::shipped_model().map_err(|e| anyhow::anyhow!(e))?;
-            Some(drlisa::model::load(&shipped, drlisa::runtime::device())?)
-        }
+    let model_path = match (&args.model, cfg.method) {
+        (Some(p), _) => Some(p.clone()),
+        (None, localize::Method::Drlisa) => Some(drlisa::model::shipped_model().map_err(|e| anyhow::anyhow!(e))?),
         (None, localize::Method::Rltr) => None,
+    };
+    let loaded = match &model_path {
+        Some(p) => Some(drlisa::model::load(p, drlisa::runtime::device())?),
+        None => None,
     };
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let frames = frames.start.min(seq.radar.len())..frames.end.min(seq.radar.len());
@@ -1393,11 +1396,7 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
     let txt = args.out.join(format!("{}.txt", seq.name));
     results.write(&txt)?;
     let mut summary = localize::tracker::Summary::new(&seq.name, &cfg, &records, wall);
-    summary.model = match (&args.model, &loaded) {
-        (Some(p), _) => Some(p.display().to_string()),
-        (None, Some(_)) => drlisa::model::shipped_model().ok().map(|p| p.display().to_string()),
-        (None, None) => None,
-    };
+    summary.model = model_path.as_ref().map(|p| p.display().to_string());
     summary.out_of_plane_model = args.out_of_plane_model.as_ref().map(|p| p.display().to_string());
     let json = args.out.join(format!("{}.summary.json", seq.name));
     std::fs::write(&json, serde_json::to_string_pretty(&summary)?)
