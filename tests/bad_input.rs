@@ -1,6 +1,8 @@
 //! Every kind of bad input gets a typed error that names the file and the problem — never a panic.
 
 mod common;
+#[path = "common/parser_checks.rs"]
+mod parser_checks;
 
 use common::{T0_US, radar_scan, write_sequence};
 use drlisa::dataset::{DatasetError, LidarScan, PoseTable, RadarPng, Sequence};
@@ -185,4 +187,98 @@ fn crc32(data: &[u8]) -> u32 {
         }
     }
     !crc
+}
+
+/// The fuzz targets' checks (`make fuzz`) on thousands of mutants of the seed files: flipped bits, bytes set to
+/// values parsers branch on, cuts, repeats and splices. A deterministic, cheap stand-in for coverage-guided
+/// fuzzing that runs in every `make test`; a panic here names the target and the mutant's index. Each target
+/// must also accept some mutants of its own seed, so that its round-trip checks run.
+#[test]
+fn mutated_seed_files_never_panic_a_parser() {
+    let seeds = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/seeds");
+    let mut files: Vec<_> = std::fs::read_dir(&seeds).unwrap().map(|e| e.unwrap().path()).collect();
+    files.sort();
+    assert!(files.len() >= 6, "fuzz/seeds lost its files: {files:?}");
+    let seed_bytes: Vec<Vec<u8>> = files.iter().map(|f| std::fs::read(f).unwrap()).collect();
+    type Check = fn(&[u8]) -> bool;
+    let targets: [(&str, Check); 4] = [
+        ("radar_png", parser_checks::radar_png),
+        ("pose_csv", parser_checks::pose_csv),
+        ("text_files", parser_checks::text_files),
+        ("mesh_ply", parser_checks::mesh_ply),
+    ];
+    const SPECIAL: &[u8] = b"\x00\xff\x7f\x80 \n\r,.-+0123456789eEnaNinf\t:";
+    let mut rng = drlisa::sim::rng::Rng::new(6);
+    let mut pick = |n: usize| (rng.next_u64() % n.max(1) as u64) as usize;
+    let mut accepted = [0usize; 4];
+    for (i, seed) in seed_bytes.iter().enumerate() {
+        for k in 0..1500 {
+            let mut m = seed.clone();
+            for _ in 0..1 + pick(4) {
+                let at = pick(m.len());
+                match pick(6) {
+                    0 if !m.is_empty() => m[at] ^= 1 << pick(8),
+                    1 if !m.is_empty() => m[at] = SPECIAL[pick(SPECIAL.len())],
+                    2 => m.truncate(at),
+                    3 => {
+                        let end = (at + 1 + pick(64)).min(m.len());
+                        let piece = m[at..end].to_vec();
+                        m.splice(at..at, piece.iter().cycle().take(piece.len() * (1 + pick(8))).copied());
+                    }
+                    4 => {
+                        let other = &seed_bytes[pick(seed_bytes.len())];
+                        let from = pick(other.len());
+                        let end = (from + pick(128)).min(other.len());
+                        m.splice(at..at, other[from..end].iter().copied());
+                    }
+                    _ => m.insert(at, SPECIAL[pick(SPECIAL.len())]),
+                }
+            }
+            for (t, (name, check)) in targets.iter().enumerate() {
+                let caught = std::panic::catch_unwind(|| check(&m));
+                assert!(caught.is_ok(), "{name} panicked on mutant {k} of {}", files[i].display());
+                accepted[t] += usize::from(caught.unwrap_or(false));
+            }
+        }
+    }
+    // A flipped bit in a PNG mostly fails its CRC or zlib stream: mutate the decoded pixels too (the rows'
+    // timestamp, encoder and chirp bytes, the image's width and height) and encode them as a valid PNG.
+    let png = files.iter().position(|f| f.extension().is_some_and(|e| e == "png")).expect("a PNG seed");
+    let image = image::load_from_memory(&seed_bytes[png]).unwrap().to_luma8();
+    let (width, height) = (image.width() as usize, image.height() as usize);
+    let mut png_accepted = 0;
+    for k in 0..1500 {
+        let mut pixels = image.as_raw().clone();
+        for _ in 0..1 + pick(3) {
+            let at = pick(height) * width + pick(11);
+            pixels[at] = match pick(3) {
+                0 => pixels[at] ^ (1 << pick(8)),
+                1 => SPECIAL[pick(SPECIAL.len())],
+                _ => pick(256) as u8,
+            };
+        }
+        let (w, h) = match pick(8) {
+            0 => (1 + pick(width), height),
+            1 => (width, height - 1 - pick(3)),
+            _ => (width, height),
+        };
+        let cropped: Vec<u8> = pixels.chunks_exact(width).take(h).flat_map(|row| row[..w].iter().copied()).collect();
+        let mut bytes = Vec::new();
+        image::ImageEncoder::write_image(
+            image::codecs::png::PngEncoder::new(&mut bytes),
+            &cropped,
+            w as u32,
+            h as u32,
+            image::ExtendedColorType::L8,
+        )
+        .unwrap();
+        let caught = std::panic::catch_unwind(|| parser_checks::radar_png(&bytes));
+        assert!(caught.is_ok(), "radar_png panicked on pixel mutant {k}");
+        png_accepted += usize::from(caught.unwrap_or(false));
+    }
+    accepted[0] += png_accepted;
+    println!("mutants accepted per target (of {}): {accepted:?}", 1500 * files.len());
+    for ((name, _), n) in targets.iter().zip(accepted) {
+        assert!(n >= 20, "{name} accepted only {n} mutants: its round trip is barely exercised");
+    }
 }

@@ -1,11 +1,10 @@
-//! PLY meshes: any bytes give a mesh or an error, never a panic or a hang; a mesh that validates survives a
-//! write/read round trip unchanged.
+//! PLY meshes: a mesh or an error for any bytes, and a round trip for what validates (`parser_checks::mesh_ply`).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 
+#[path = "../../tests/common/parser_checks.rs"]
+mod parser_checks;
+
 fuzz_target!(|data: &[u8]| {
-    let Ok((vertices, triangles)) = drlisa::mesh::ply::parse(data) else { return };
-    let Ok((mesh, _)) = drlisa::mesh::TriangleMesh::validated(vertices, triangles, "fuzz") else { return };
-    let (v, t) = drlisa::mesh::ply::parse(&mesh.to_ply()).expect("written PLY parses");
-    assert_eq!((v, t), (mesh.vertices.clone(), mesh.triangles.clone()));
+    parser_checks::mesh_ply(data);
 });

@@ -2,10 +2,9 @@
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 
+#[path = "../../tests/common/parser_checks.rs"]
+mod parser_checks;
+
 fuzz_target!(|data: &[u8]| {
-    if let Ok(scan) = drlisa::dataset::RadarPng::decode(data) {
-        // Whatever decodes must encode and decode back to itself.
-        let again = drlisa::dataset::RadarPng::decode(&scan.encode().expect("valid scan encodes")).expect("round trip");
-        assert_eq!(again, scan);
-    }
+    parser_checks::radar_png(data);
 });
