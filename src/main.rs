@@ -165,6 +165,10 @@ struct ViewArgs {
     /// Forward-model file (.safetensors with its .json sidecar) [default: the shipped model].
     #[arg(long)]
     model: Option<PathBuf>,
+    /// The planar warp's z, roll, pitch model, as `localize --out-of-plane-model`: re-localization and the
+    /// background localization use it while the planar warp (parameter panel) has a z, roll, pitch budget.
+    #[arg(long, value_name = "MODEL.safetensors")]
+    out_of_plane_model: Option<PathBuf>,
     /// Radar frame to show first.
     #[arg(long, default_value_t = 0)]
     frame: usize,
@@ -609,7 +613,9 @@ fn error_chain(e: &anyhow::Error) -> String {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        None => view(&ViewArgs { data: None, map: None, model: None, frame: 0, screenshot: None }),
+        None => {
+            view(&ViewArgs { data: None, map: None, model: None, out_of_plane_model: None, frame: 0, screenshot: None })
+        }
         Some(Command::View(args)) => view(&args),
         Some(Command::Simulate(args)) => simulate(&args),
         Some(Command::Map(args)) => map(&args),
@@ -1408,7 +1414,12 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
 
 fn view(args: &ViewArgs) -> Result<()> {
     let options = drlisa::viewer::ViewerOptions {
-        sources: drlisa::viewer::Sources { data: args.data.clone(), map: args.map.clone(), model: args.model.clone() },
+        sources: drlisa::viewer::Sources {
+            data: args.data.clone(),
+            map: args.map.clone(),
+            model: args.model.clone(),
+            out_of_plane_model: args.out_of_plane_model.clone(),
+        },
         frame: args.frame,
         screenshot: args.screenshot.clone(),
         localize_all: true,

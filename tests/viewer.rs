@@ -36,6 +36,7 @@ fn harness(dialogs: QueuedDialogs) -> Harness<'static, ViewerApp> {
             data: Some(w.out.repeats[0].clone()),
             map: Some(w.map_dir.clone()),
             model: Some(model_path()),
+            out_of_plane_model: None,
         },
         frame: 2,
         screenshot: None,
@@ -214,6 +215,7 @@ fn a_failed_job_shows_its_error_and_the_app_keeps_running() {
             data: Some(common::small_world().out.repeats[0].clone()),
             map: Some(dir.path().to_path_buf()),
             model: Some(model_path()),
+            out_of_plane_model: None,
         },
         frame: 0,
         screenshot: None,
@@ -233,6 +235,29 @@ fn a_failed_job_shows_its_error_and_the_app_keeps_running() {
     h.state_mut().send(Command::OpenModel);
     h.run_steps(3);
     assert!(h.state().state.errors.iter().any(|e| e.contains("map.json")));
+
+    // A missing out-of-plane model fails the session the same way, naming the file.
+    let missing = dir.path().join("no-such-model.safetensors");
+    let options = ViewerOptions {
+        sources: Sources {
+            data: Some(common::small_world().out.repeats[0].clone()),
+            map: Some(common::small_world().map_dir.clone()),
+            model: Some(model_path()),
+            out_of_plane_model: Some(missing.clone()),
+        },
+        frame: 0,
+        screenshot: None,
+        localize_all: false,
+        settings: Some(test_settings()),
+    };
+    let app = ViewerApp::new(options, Box::new(QueuedDialogs::default()));
+    let mut h = Harness::builder()
+        .with_size(egui::Vec2::new(1200.0, 800.0))
+        .wgpu()
+        .build_ui_state(|ui, app: &mut ViewerApp| app.draw(ui), app);
+    step_until(&mut h, 60, "the error", |a| !a.state.errors.is_empty());
+    let errors = &h.state().state.errors;
+    assert!(errors.iter().any(|e| e.contains("no-such-model.safetensors")), "{errors:?}");
 }
 
 #[test]
@@ -293,4 +318,46 @@ fn view_screenshot_opens_the_real_window_under_xvfb() {
     assert!(colours.len() > 500, "only {} colours: blank window?", colours.len());
     let red = img.pixels().filter(|p| p.0[0] > 200 && p.0[1] < 40 && p.0[2] < 40).count();
     assert!(red > 200, "the red azimuth line and patch border are missing ({red} red pixels)");
+}
+
+/// The background localization takes `view --out-of-plane-model` into the planar warp's z, roll, pitch stage:
+/// with a copy of the shipped model whose sidecar turns the Cen filter off, the stage's cost is on the raw power
+/// (as `tests/localize.rs` checks for the tracker itself), far above the one-model run's.
+#[test]
+fn the_background_localization_solves_z_roll_pitch_with_the_out_of_plane_model() {
+    use drlisa::localize::{LocalizeConfig, PlanarWarpStage};
+    let w = common::small_world();
+    let dir = tempfile::tempdir().unwrap();
+    let raw = dir.path().join("raw.safetensors");
+    std::fs::copy(model_path(), &raw).unwrap();
+    let mut sidecar: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(model_path().with_extension("json")).unwrap()).unwrap();
+    sidecar["filter"]["enabled"] = serde_json::Value::Bool(false);
+    std::fs::write(raw.with_extension("json"), sidecar.to_string()).unwrap();
+    let warp = PlanarWarpStage { out_of_plane_stride: 20, out_of_plane_budget: 8, ..PlanarWarpStage::default() };
+    let config = LocalizeConfig { azimuth_stride: 4, planar_warp: Some(warp), ..LocalizeConfig::default() };
+    let records = |out_of_plane_model: Option<std::path::PathBuf>| {
+        let sources = Sources {
+            data: Some(w.out.repeats[0].clone()),
+            map: Some(w.map_dir.clone()),
+            model: Some(model_path()),
+            out_of_plane_model,
+        };
+        let worker = drlisa::viewer::Worker::start(sources, config, 2, true);
+        let mut records = Vec::new();
+        while records.len() < 3 {
+            match worker.replies.recv_timeout(Duration::from_secs(120)).expect("a reply within 2 min") {
+                drlisa::viewer::Reply::Record(r) => records.push(r),
+                drlisa::viewer::Reply::Error(e) => panic!("{e}"),
+                _ => {}
+            }
+        }
+        records
+    };
+    let one = records(None);
+    let two = records(Some(raw));
+    for (a, b) in one[1..].iter().zip(&two[1..]) {
+        assert_eq!(a.frame, b.frame);
+        assert!(b.cost_prior > 2.0 * a.cost_prior, "frame {}: {} against {}", a.frame, b.cost_prior, a.cost_prior);
+    }
 }

@@ -750,8 +750,10 @@ impl ViewerApp {
         });
         egui::Panel::left("params").default_size(260.0).show(ui, |ui| {
             egui::ScrollArea::vertical().show(ui, |ui| {
-                let model = self.state.info.as_ref().map_or(String::new(), |i| i.model.clone());
-                panels::params::ui(&mut self.state.settings, &model, ui, &mut cmds);
+                let info = self.state.info.as_ref();
+                let model = info.map_or(String::new(), |i| i.model.clone());
+                let out_of_plane = info.and_then(|i| i.out_of_plane_model.clone());
+                panels::params::ui(&mut self.state.settings, &model, out_of_plane.as_deref(), ui, &mut cmds);
                 self.relocalized(ui);
             });
         });

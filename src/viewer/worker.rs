@@ -22,6 +22,9 @@ pub struct Sources {
     pub data: Option<PathBuf>,
     pub map: Option<PathBuf>,
     pub model: Option<PathBuf>,
+    /// The planar warp's z, roll, pitch model (`localize --out-of-plane-model`): used by re-localization and the
+    /// background localization while the planar warp has an out-of-plane budget.
+    pub out_of_plane_model: Option<PathBuf>,
 }
 
 /// Progress of one job, shared with the UI.
@@ -77,6 +80,7 @@ pub struct SessionInfo {
     /// `T_radar←lidar` of the sequence's calibration.
     pub t_radar_lidar: DMat4,
     pub model: String,
+    pub out_of_plane_model: Option<String>,
     pub map: PathBuf,
 }
 
@@ -143,6 +147,28 @@ struct Session {
     seq: Sequence,
     maps: MapContext,
     model: LoadedModel,
+    out_of_plane: Option<LoadedModel>,
+}
+
+/// A tracker with the session's models: the out-of-plane model joins only where the configuration can use it
+/// (the drlisa method's planar warp with a z, roll, pitch budget), so that turning the warp off in the
+/// parameter panel does not fail every job.
+fn tracker<'a>(
+    seq: &'a Sequence,
+    model: Option<&'a LoadedModel>,
+    out_of_plane: Option<&'a LoadedModel>,
+    config: LocalizeConfig,
+) -> Result<Tracker<'a>, String> {
+    let tracker = Tracker::new(seq, model, config).map_err(|e| e.to_string())?;
+    match out_of_plane {
+        Some(m) if uses_out_of_plane_model(&config) => tracker.with_out_of_plane_model(m).map_err(|e| e.to_string()),
+        _ => Ok(tracker),
+    }
+}
+
+/// Whether `config` solves z, roll, pitch in a stage of its own, where an out-of-plane model is used.
+pub fn uses_out_of_plane_model(config: &LocalizeConfig) -> bool {
+    config.method == Method::Drlisa && config.planar_warp.is_some_and(|w| w.out_of_plane_budget > 0)
 }
 
 /// The demo's sequences, map and shipped model, generated or built on first use.
@@ -201,10 +227,14 @@ fn open_session(sources: &Sources, progress: &JobProgress) -> Result<Session, St
     let seq = Sequence::open(&seq_dir).map_err(|e| e.to_string())?;
     let maps = MapContext::open(&map_dir).map_err(|e| e.to_string())?;
     let model = crate::model::load(&model_path, crate::runtime::device()).map_err(|e| e.to_string())?;
-    Ok(Session { seq, maps, model })
+    let out_of_plane = match &sources.out_of_plane_model {
+        Some(p) => Some(crate::model::load(p, crate::runtime::device()).map_err(|e| e.to_string())?),
+        None => None,
+    };
+    Ok(Session { seq, maps, model, out_of_plane })
 }
 
-fn session_info(s: &Session, model: &str) -> SessionInfo {
+fn session_info(s: &Session, model: &str, out_of_plane_model: Option<&std::path::Path>) -> SessionInfo {
     let gt: Vec<Option<DMat4>> =
         s.seq.radar.iter().map(|f| s.seq.gt_pose(crate::dataset::Sensor::Radar, f.timestamp_us)).collect();
     let gt_xy = gt.iter().map(|t| t.as_ref().map(xy)).collect();
@@ -230,6 +260,7 @@ fn session_info(s: &Session, model: &str) -> SessionInfo {
         gt_attitude,
         t_radar_lidar,
         model: model.to_string(),
+        out_of_plane_model: out_of_plane_model.map(|p| p.display().to_string()),
         map: s.maps.dir.clone(),
     }
 }
@@ -289,11 +320,17 @@ fn session_thread(
     let model_name =
         sources.model.as_ref().map_or(format!("shipped {}", crate::model::SHIPPED_MODEL), |p| p.display().to_string());
     setup.update("ready", 1, 1);
-    let _ = replies.send(Reply::Ready(Box::new(session_info(&session, &model_name))));
+    let info = session_info(&session, &model_name, sources.out_of_plane_model.as_deref());
+    let _ = replies.send(Reply::Ready(Box::new(info)));
     let mut tracker_handle = None;
     let pause = Arc::new(CancelFlag::default());
     if localize_all {
-        let paths = (session.seq.root.clone(), session.maps.dir.clone(), session_model_path(&sources));
+        let paths = TrackerPaths {
+            seq: session.seq.root.clone(),
+            map: session.maps.dir.clone(),
+            model: session_model_path(&sources),
+            out_of_plane_model: sources.out_of_plane_model.clone(),
+        };
         let replies = replies.clone();
         let (job, pause) = (tracker_job.clone(), pause.clone());
         tracker_handle = std::thread::Builder::new()
@@ -393,9 +430,9 @@ fn handle(s: &mut Session, req: Request, job: &JobProgress) -> (Reply, Option<Re
         }
         Request::Relocalize { frame, previous, config } => {
             job.update(&format!("re-localizing frame {frame}"), 0, 1);
-            let mut tracker = match Tracker::new(&s.seq, Some(&s.model), config) {
+            let mut tracker = match tracker(&s.seq, Some(&s.model), s.out_of_plane.as_ref(), config) {
                 Ok(t) => t,
-                Err(e) => return (Reply::Error(e.to_string()), None),
+                Err(e) => return (Reply::Error(e), None),
             };
             tracker.set_cancel(job.cancel_flag());
             let init = match &previous {
@@ -425,23 +462,35 @@ fn handle(s: &mut Session, req: Request, job: &JobProgress) -> (Reply, Option<Re
     }
 }
 
-/// Localizes the sequence (`paths`: sequence, map, model) from `first_frame` on, sending each frame's record.
+/// What the background localization opens for itself.
+struct TrackerPaths {
+    seq: PathBuf,
+    map: PathBuf,
+    model: PathBuf,
+    out_of_plane_model: Option<PathBuf>,
+}
+
+/// Localizes the sequence from `first_frame` on, sending each frame's record.
 fn tracker_thread(
-    paths: &(PathBuf, PathBuf, PathBuf),
+    paths: &TrackerPaths,
     config: LocalizeConfig,
     first_frame: usize,
     replies: &Sender<Reply>,
     job: &JobProgress,
     pause: Arc<CancelFlag>,
 ) -> Result<(), String> {
-    let (seq_dir, map_dir, model_path) = paths;
-    let seq = Sequence::open(seq_dir).map_err(|e| e.to_string())?;
-    let mut maps = MapContext::open(map_dir).map_err(|e| e.to_string())?;
+    let seq = Sequence::open(&paths.seq).map_err(|e| e.to_string())?;
+    let mut maps = MapContext::open(&paths.map).map_err(|e| e.to_string())?;
+    let load = |p: &std::path::Path| crate::model::load(p, crate::runtime::device()).map_err(|e| e.to_string());
     let model = match config.method {
-        Method::Drlisa => Some(crate::model::load(model_path, crate::runtime::device()).map_err(|e| e.to_string())?),
+        Method::Drlisa => Some(load(&paths.model)?),
         Method::Rltr => None,
     };
-    let mut tracker = Tracker::new(&seq, model.as_ref(), config).map_err(|e| e.to_string())?;
+    let out_of_plane = match &paths.out_of_plane_model {
+        Some(p) if uses_out_of_plane_model(&config) => Some(load(p)?),
+        _ => None,
+    };
+    let mut tracker = tracker(&seq, model.as_ref(), out_of_plane.as_ref(), config)?;
     tracker.set_cancel(job.cancel_flag());
     tracker.set_pause(pause);
     let n = seq.radar.len();

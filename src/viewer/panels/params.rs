@@ -8,7 +8,14 @@ use crate::localize::{CoarseStage, PlanarWarpStage};
 use crate::patch::PatchMethod;
 use crate::viewer::{Command, Settings};
 
-pub fn ui(settings: &mut Settings, model: &str, ui: &mut egui::Ui, cmds: &mut Vec<Command>) {
+/// `model` and `out_of_plane_model` name the session's forward models, for the panel to show where each acts.
+pub fn ui(
+    settings: &mut Settings,
+    model: &str,
+    out_of_plane_model: Option<&str>,
+    ui: &mut egui::Ui,
+    cmds: &mut Vec<Command>,
+) {
     let before = settings.clone();
     ui.heading("parameters");
     ui.collapsing("pose prior", |ui| {
@@ -82,6 +89,7 @@ pub fn ui(settings: &mut Settings, model: &str, ui: &mut egui::Ui, cmds: &mut Ve
                 settings.localize.coarse = None;
             }
         }
+        let used = crate::viewer::worker::uses_out_of_plane_model(&settings.localize);
         if let Some(w) = &mut settings.localize.planar_warp {
             settings.localize.coarse = None;
             ui.add(egui::Slider::new(&mut w.out_of_plane_stride, 1..=64).text("z, roll, pitch: azimuth stride"));
@@ -94,6 +102,14 @@ pub fn ui(settings: &mut Settings, model: &str, ui: &mut egui::Ui, cmds: &mut Ve
             );
             ui.checkbox(&mut w.out_of_plane_scaled_to_scan, "z, roll, pitch: residual scaled up to the scan")
                 .on_hover_text("Off: the prior meets the sum over the azimuths the solve evaluated");
+            if let Some(name) = out_of_plane_model {
+                let what = if used { "z, roll, pitch model" } else { "z, roll, pitch model (unused: budget 0)" };
+                ui.label(format!("{what}: {name}")).on_hover_text(
+                    "re-localization and the background localization solve z, roll, pitch with it, on the \
+                     scan prepared as it was trained; x, y, yaw, the gating and the inspected prediction stay with \
+                     the main model",
+                );
+            }
             ui.add(egui::Slider::new(&mut w.planar_budget, 6..=1000).text("x, y, yaw: warped budget"));
             ui.add(egui::Slider::new(&mut w.rounds, 1..=4).text("rounds"));
         }
@@ -129,6 +145,9 @@ pub fn ui(settings: &mut Settings, model: &str, ui: &mut egui::Ui, cmds: &mut Ve
     });
     ui.collapsing("model", |ui| {
         ui.label(model);
+        if let Some(name) = out_of_plane_model {
+            ui.label(format!("z, roll, pitch (planar warp): {name}"));
+        }
         if ui.button("open model…").clicked() {
             cmds.push(Command::OpenModel);
         }
