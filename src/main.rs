@@ -1361,6 +1361,15 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
         Some(p) => Some(drlisa::model::load(p, drlisa::runtime::device())?),
         None => None,
     };
+    let out_of_plane = match &args.out_of_plane_model {
+        Some(p) => Some(drlisa::model::load(p, drlisa::runtime::device())?),
+        None => None,
+    };
+    // The tracker checks the configuration before anything is written: a refused run leaves no files behind.
+    let mut tracker = localize::Tracker::new(&seq, loaded.as_ref(), cfg)?;
+    if let Some(m) = &out_of_plane {
+        tracker = tracker.with_out_of_plane_model(m)?;
+    }
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let frames = frames.start.min(seq.radar.len())..frames.end.min(seq.radar.len());
     if frames.is_empty() {
@@ -1374,14 +1383,6 @@ fn localize(args: &LocalizeArgs) -> Result<()> {
     let bar = Bar::without_log();
     let quiet_bar = !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let start = std::time::Instant::now();
-    let out_of_plane = match &args.out_of_plane_model {
-        Some(p) => Some(drlisa::model::load(p, drlisa::runtime::device())?),
-        None => None,
-    };
-    let mut tracker = localize::Tracker::new(&seq, loaded.as_ref(), cfg)?;
-    if let Some(m) = &out_of_plane {
-        tracker = tracker.with_out_of_plane_model(m)?;
-    }
     let mut records = Vec::new();
     for (n, k) in frames.clone().enumerate() {
         drlisa::progress::Progress::update(&bar, &format!("frame {k}"), n as u64, frames.len() as u64);

@@ -338,6 +338,22 @@ fn the_cli_localizes_with_the_shipped_model_and_the_best_configuration() {
             assert!(e.abs() < limit, "{axis} {e} in {r:?}");
         }
     }
+    // An out-of-plane model with the out-of-plane budget 0 is refused before anything is written.
+    let refused = dir.path().join("refused");
+    let out = drlisa()
+        .args(["localize", "--frames", "0..4", "--map"])
+        .arg(&s.map_dir)
+        .arg("--seq")
+        .arg(repeat)
+        .arg("--out")
+        .arg(&refused)
+        .args(["--planar-warp", "8:0", "--out-of-plane-model"])
+        .arg(model_path())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("planar warp"), "{stderr}");
+    assert!(!refused.exists(), "a refused run wrote {}", refused.display());
 }
 
 #[test]
