@@ -206,16 +206,14 @@ fn step_frames_select_an_azimuth_change_a_parameter_and_export() {
     assert_eq!(image::open(&tracking).unwrap().width(), 640);
 }
 
-#[test]
-fn a_failed_job_shows_its_error_and_the_app_keeps_running() {
-    let dir = tempfile::tempdir().unwrap();
-    // A map folder without map.json: the session cannot open, the window says why.
+/// A window on the small world's repeat with `map` and `out_of_plane_model`, stepped until it shows an error.
+fn failed_session(map: &Path, out_of_plane_model: Option<std::path::PathBuf>) -> Harness<'static, ViewerApp> {
     let options = ViewerOptions {
         sources: Sources {
             data: Some(common::small_world().out.repeats[0].clone()),
-            map: Some(dir.path().to_path_buf()),
+            map: Some(map.to_path_buf()),
             model: Some(model_path()),
-            out_of_plane_model: None,
+            out_of_plane_model,
         },
         frame: 0,
         screenshot: None,
@@ -228,6 +226,14 @@ fn a_failed_job_shows_its_error_and_the_app_keeps_running() {
         .wgpu()
         .build_ui_state(|ui, app: &mut ViewerApp| app.draw(ui), app);
     step_until(&mut h, 60, "the error", |a| !a.state.errors.is_empty());
+    h
+}
+
+#[test]
+fn a_failed_job_shows_its_error_and_the_app_keeps_running() {
+    let dir = tempfile::tempdir().unwrap();
+    // A map folder without map.json: the session cannot open, the window says why.
+    let mut h = failed_session(dir.path(), None);
     h.get_by_label_contains("map.json");
     // Still running: commands on an empty session do nothing harmful, and a cancelled dialog changes nothing.
     h.state_mut().send(Command::Step(1));
@@ -237,25 +243,7 @@ fn a_failed_job_shows_its_error_and_the_app_keeps_running() {
     assert!(h.state().state.errors.iter().any(|e| e.contains("map.json")));
 
     // A missing out-of-plane model fails the session the same way, naming the file.
-    let missing = dir.path().join("no-such-model.safetensors");
-    let options = ViewerOptions {
-        sources: Sources {
-            data: Some(common::small_world().out.repeats[0].clone()),
-            map: Some(common::small_world().map_dir.clone()),
-            model: Some(model_path()),
-            out_of_plane_model: Some(missing.clone()),
-        },
-        frame: 0,
-        screenshot: None,
-        localize_all: false,
-        settings: Some(test_settings()),
-    };
-    let app = ViewerApp::new(options, Box::new(QueuedDialogs::default()));
-    let mut h = Harness::builder()
-        .with_size(egui::Vec2::new(1200.0, 800.0))
-        .wgpu()
-        .build_ui_state(|ui, app: &mut ViewerApp| app.draw(ui), app);
-    step_until(&mut h, 60, "the error", |a| !a.state.errors.is_empty());
+    let h = failed_session(&common::small_world().map_dir, Some(dir.path().join("no-such-model.safetensors")));
     let errors = &h.state().state.errors;
     assert!(errors.iter().any(|e| e.contains("no-such-model.safetensors")), "{errors:?}");
 }
