@@ -3,6 +3,7 @@
 use libfuzzer_sys::fuzz_target;
 
 #[path = "../../tests/common/parser_checks.rs"]
+#[allow(dead_code)] // each target calls one of the checks
 mod parser_checks;
 
 fuzz_target!(|data: &[u8]| {
