@@ -226,12 +226,13 @@ fn open_session(sources: &Sources, progress: &JobProgress) -> Result<Session, St
     progress.update("opening", 0, 1);
     let seq = Sequence::open(&seq_dir).map_err(|e| e.to_string())?;
     let maps = MapContext::open(&map_dir).map_err(|e| e.to_string())?;
-    let model = crate::model::load(&model_path, crate::runtime::device()).map_err(|e| e.to_string())?;
-    let out_of_plane = match &sources.out_of_plane_model {
-        Some(p) => Some(crate::model::load(p, crate::runtime::device()).map_err(|e| e.to_string())?),
-        None => None,
-    };
+    let model = load_model(&model_path)?;
+    let out_of_plane = sources.out_of_plane_model.as_deref().map(load_model).transpose()?;
     Ok(Session { seq, maps, model, out_of_plane })
+}
+
+fn load_model(path: &std::path::Path) -> Result<LoadedModel, String> {
+    crate::model::load(path, crate::runtime::device()).map_err(|e| e.to_string())
 }
 
 fn session_info(s: &Session, model: &str, out_of_plane_model: Option<&std::path::Path>) -> SessionInfo {
@@ -481,13 +482,12 @@ fn tracker_thread(
 ) -> Result<(), String> {
     let seq = Sequence::open(&paths.seq).map_err(|e| e.to_string())?;
     let mut maps = MapContext::open(&paths.map).map_err(|e| e.to_string())?;
-    let load = |p: &std::path::Path| crate::model::load(p, crate::runtime::device()).map_err(|e| e.to_string());
     let model = match config.method {
-        Method::Drlisa => Some(load(&paths.model)?),
+        Method::Drlisa => Some(load_model(&paths.model)?),
         Method::Rltr => None,
     };
     let out_of_plane = match &paths.out_of_plane_model {
-        Some(p) if uses_out_of_plane_model(&config) => Some(load(p)?),
+        Some(p) if uses_out_of_plane_model(&config) => Some(load_model(p)?),
         _ => None,
     };
     let mut tracker = tracker(&seq, model.as_ref(), out_of_plane.as_ref(), config)?;
