@@ -207,7 +207,11 @@ fn step_frames_select_an_azimuth_change_a_parameter_and_export() {
 }
 
 /// A window on the small world's repeat with `map` and `out_of_plane_model`, stepped until it shows an error.
-fn failed_session(map: &Path, out_of_plane_model: Option<std::path::PathBuf>) -> Harness<'static, ViewerApp> {
+fn failed_session(
+    map: &Path,
+    out_of_plane_model: Option<std::path::PathBuf>,
+    dialogs: QueuedDialogs,
+) -> Harness<'static, ViewerApp> {
     let options = ViewerOptions {
         sources: Sources {
             data: Some(common::small_world().out.repeats[0].clone()),
@@ -220,7 +224,7 @@ fn failed_session(map: &Path, out_of_plane_model: Option<std::path::PathBuf>) ->
         localize_all: false,
         settings: Some(test_settings()),
     };
-    let app = ViewerApp::new(options, Box::new(QueuedDialogs::default()));
+    let app = ViewerApp::new(options, Box::new(dialogs));
     let mut h = Harness::builder()
         .with_size(egui::Vec2::new(1200.0, 800.0))
         .wgpu()
@@ -233,7 +237,7 @@ fn failed_session(map: &Path, out_of_plane_model: Option<std::path::PathBuf>) ->
 fn a_failed_job_shows_its_error_and_the_app_keeps_running() {
     let dir = tempfile::tempdir().unwrap();
     // A map folder without map.json: the session cannot open, the window says why.
-    let mut h = failed_session(dir.path(), None);
+    let mut h = failed_session(dir.path(), None, QueuedDialogs::default());
     h.get_by_label_contains("map.json");
     // Still running: commands on an empty session do nothing harmful, and a cancelled dialog changes nothing.
     h.state_mut().send(Command::Step(1));
@@ -242,10 +246,20 @@ fn a_failed_job_shows_its_error_and_the_app_keeps_running() {
     h.run_steps(3);
     assert!(h.state().state.errors.iter().any(|e| e.contains("map.json")));
 
-    // A missing out-of-plane model fails the session the same way, naming the file.
-    let h = failed_session(&common::small_world().map_dir, Some(dir.path().join("no-such-model.safetensors")));
+    // A missing out-of-plane model fails the session the same way, naming the file; File ▸ Open z, roll, pitch
+    // model then opens a good one and the session comes up with it.
+    let missing = dir.path().join("no-such-model.safetensors");
+    let mut h = failed_session(&common::small_world().map_dir, Some(missing), QueuedDialogs(vec![model_path()].into()));
     let errors = &h.state().state.errors;
     assert!(errors.iter().any(|e| e.contains("no-such-model.safetensors")), "{errors:?}");
+    h.state_mut().send(Command::OpenOutOfPlaneModel);
+    step_until(&mut h, 60, "the session on the opened model", |a| a.state.info.is_some());
+    let name = h.state().state.info.as_ref().and_then(|i| i.out_of_plane_model.clone());
+    assert_eq!(name.as_deref(), Some(model_path().display().to_string().as_str()));
+    h.state_mut().send(Command::ClearOutOfPlaneModel);
+    step_until(&mut h, 60, "the session without it", |a| {
+        a.state.info.as_ref().is_some_and(|i| i.out_of_plane_model.is_none())
+    });
 }
 
 #[test]

@@ -29,4 +29,8 @@ pub enum Command {
     OpenData,
     OpenMap,
     OpenModel,
+    /// Pick the model of the planar warp's z, roll, pitch stage (`view --out-of-plane-model`).
+    OpenOutOfPlaneModel,
+    /// Solve z, roll, pitch with the main model again.
+    ClearOutOfPlaneModel,
 }

@@ -411,7 +411,11 @@ impl ViewerApp {
                     }
                 }
             }
-            Command::OpenData | Command::OpenMap | Command::OpenModel => self.open(c),
+            Command::OpenData
+            | Command::OpenMap
+            | Command::OpenModel
+            | Command::OpenOutOfPlaneModel
+            | Command::ClearOutOfPlaneModel => self.open(c),
         }
     }
 
@@ -431,6 +435,17 @@ impl ViewerApp {
                 Some(p) => s.map = Some(p),
                 None => return,
             },
+            Command::OpenOutOfPlaneModel => {
+                match self.dialogs.pick_file("Open the z, roll, pitch model (planar warp)", &["safetensors"]) {
+                    Some(p) => s.out_of_plane_model = Some(p),
+                    None => return,
+                }
+            }
+            Command::ClearOutOfPlaneModel => {
+                if s.out_of_plane_model.take().is_none() {
+                    return;
+                }
+            }
             _ => match self.dialogs.pick_file("Open a forward model", &["safetensors"]) {
                 Some(p) => s.model = Some(p),
                 None => return,
@@ -597,6 +612,13 @@ impl ViewerApp {
                 }
                 if ui.button("Open model…").clicked() {
                     self.pending.push(Command::OpenModel);
+                }
+                if ui
+                    .button("Open z, roll, pitch model…")
+                    .on_hover_text("the planar warp's out-of-plane stage")
+                    .clicked()
+                {
+                    self.pending.push(Command::OpenOutOfPlaneModel);
                 }
                 ui.separator();
                 ui.menu_button("Export", |ui| {

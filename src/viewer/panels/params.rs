@@ -148,9 +148,17 @@ pub fn ui(
         if let Some(name) = out_of_plane_model {
             ui.label(format!("z, roll, pitch (planar warp): {name}"));
         }
-        if ui.button("open model…").clicked() {
-            cmds.push(Command::OpenModel);
-        }
+        ui.horizontal(|ui| {
+            if ui.button("open model…").clicked() {
+                cmds.push(Command::OpenModel);
+            }
+            if ui.button("open z, roll, pitch model…").clicked() {
+                cmds.push(Command::OpenOutOfPlaneModel);
+            }
+            if out_of_plane_model.is_some() && ui.button("use the main model").clicked() {
+                cmds.push(Command::ClearOutOfPlaneModel);
+            }
+        });
     });
     if settings.localize.imfil.scale_depth < settings.localize.imfil.scale_start {
         settings.localize.imfil.scale_depth = settings.localize.imfil.scale_start;
