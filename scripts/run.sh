@@ -12,5 +12,10 @@ fi
 # No display (a server or CI): run the real window under Xvfb and save what it shows.
 source scripts/display-env.sh
 mkdir -p target/viewer
-echo "no display: running the viewer under Xvfb; it saves target/viewer/demo.png once frame 5 is computed" >&2
+# Every panel of the frame first: its prediction, the 1-D and 2-D cost slices and the tracker's estimates of the
+# frame and the one before (with the demo cached, 7 min on 2 cores for frame 20 in session 29), after the demo
+# world's first-use generation; the viewer's own limit (600 s) is too short for that on a small machine.
+export DRLISA_SCREENSHOT_TIMEOUT_S="${DRLISA_SCREENSHOT_TIMEOUT_S:-1800}"
+echo "no display: running the viewer under Xvfb; it saves target/viewer/demo.png once every panel of frame 5 is" \
+    "computed (minutes on a small machine; gives up after $DRLISA_SCREENSHOT_TIMEOUT_S s)" >&2
 exec xvfb-run -a -s "-screen 0 1600x1000x24" target/release/drlisa view --frame 5 --screenshot target/viewer/demo.png "$@"
