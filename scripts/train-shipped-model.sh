@@ -20,12 +20,15 @@
 #               nine worlds simulated anew with the range-spread beam (`--beam-quadrature range-spread`, into
 #               $WORK/range-spread/) on the raw waveform (`--no-filter --loss mse`): the out-of-plane stage's
 #               model of `localize --out-of-plane-model`
+#   MODEL=unfiltered-wide $WORK/fast-unfiltered-wide.safetensors (not shipped: measured in the README, session
+#               29): fast-unfiltered fine-tuned on the same range-spread worlds on patches of 0.2° pixels
+#               (`--patch-deg 0.2`: ±6°, the ground from 19 m out)
 # MODEL=beam9, occ and pattern train the stages before them that $WORK does not hold yet (occ and pattern start
 # from the shipped assets/models/fast-beam-occ unless ABLATE is set; wide from the shipped fast-pattern).
 #   WORK   scratch folder for the simulated data, maps and intermediate models
 #          (default: $DRLISA_CACHE/shipped-model-data)
 #   EPOCHS training epochs of the stage asked for (default 12 for sim4, whose shipped weights are the best of the
-#          first 8; 4, 3, 2, 3, 3, 3, 6 for beam, beam9, occ, pattern, wide, low, unfiltered)
+#          first 8; 4, 3, 2, 3, 3, 3, 6, 3 for beam, beam9, occ, pattern, wide, low, unfiltered, unfiltered-wide)
 #   OUT    weights file of the stage asked for (defaults above)
 #   EXTRA  more `drlisa train` flags for that stage, e.g. EXTRA="--loss mse" or EXTRA="--no-skip" for the
 #          ablations of the paper's model (MODEL=sim4)
@@ -74,7 +77,7 @@ worlds() {
     nine_seqs=("${seqs[@]}") nine_maps=("${maps[@]}")
 }
 model="${MODEL:-pattern}"
-if [ "$model" = unfiltered ]; then
+if [ "$model" = unfiltered ] || [ "$model" = unfiltered-wide ]; then
     worlds "$work/range-spread" --beam-quadrature range-spread
 else
     worlds "$work"
@@ -111,17 +114,18 @@ stage() {
 sim4=assets/models/fast-sim4.safetensors beam="$work/fast-beam.safetensors" beam9="$work/fast-beam9.safetensors"
 occ=assets/models/fast-beam-occ.safetensors pattern=assets/models/fast-pattern.safetensors
 wide=assets/models/fast-wide.safetensors low=assets/models/fast-low.safetensors
-unfiltered=assets/models/fast-unfiltered.safetensors
+unfiltered=assets/models/fast-unfiltered.safetensors unfiltered_wide="$work/fast-unfiltered-wide.safetensors"
 if [ -n "$ablate" ]; then
     dir="$work/ablate-$ablate"
     mkdir -p "$dir"
     sim4="$dir/fast-sim4.safetensors" beam="$dir/fast-beam.safetensors" beam9="$dir/fast-beam9.safetensors"
     occ="$dir/fast-beam-occ.safetensors" pattern="$dir/fast-pattern.safetensors" wide="$dir/fast-wide.safetensors"
     low="$dir/fast-low.safetensors" unfiltered="$dir/fast-unfiltered.safetensors"
+    unfiltered_wide="$dir/fast-unfiltered-wide.safetensors"
 fi
 # Stages before the one asked for, where $WORK does not hold them yet.
 case "$model" in
-    sim4 | wide | low | unfiltered) ;;
+    sim4 | wide | low | unfiltered | unfiltered-wide) ;;
     beam) [ -z "$ablate" ] || [ -f "$sim4" ] || stage sim4 8 "$sim4" four ;;
     beam9 | occ | pattern)
         if [ "$model" != pattern ] || [ ! -f "$occ" ]; then
@@ -133,7 +137,10 @@ case "$model" in
             stage occ 2 "$occ" nine --skip beam --loss covis-occupied --init "$beam9"
         fi
         ;;
-    *) echo "MODEL must be sim4, beam, beam9, occ, pattern, wide, low or unfiltered, not $model" >&2; exit 2 ;;
+    *)
+        echo "MODEL must be sim4, beam, beam9, occ, pattern, wide, low, unfiltered or unfiltered-wide, not $model" >&2
+        exit 2
+        ;;
 esac
 # shellcheck disable=SC2086 # EXTRA is a list of flags
 case "$model" in
@@ -159,5 +166,10 @@ case "$model" in
         [ -f "$pattern" ] || { echo "MODEL=unfiltered starts from $pattern: train MODEL=pattern first" >&2; exit 2; }
         stage unfiltered "${EPOCHS:-6}" "${OUT:-$unfiltered}" nine --skip pattern --no-filter --loss mse \
             --init "$pattern" ${EXTRA:-}
+        ;;
+    unfiltered-wide)
+        [ -f "$unfiltered" ] || { echo "MODEL=unfiltered-wide starts from $unfiltered: train MODEL=unfiltered first" >&2; exit 2; }
+        stage unfiltered-wide "${EPOCHS:-3}" "${OUT:-$unfiltered_wide}" nine --skip pattern --no-filter --loss mse \
+            --patch-deg 0.2 --init "$unfiltered" ${EXTRA:-}
         ;;
 esac
