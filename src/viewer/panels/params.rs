@@ -148,7 +148,7 @@ pub fn ui(
         if let Some(name) = out_of_plane_model {
             ui.label(format!("z, roll, pitch (planar warp): {name}"));
         }
-        ui.horizontal(|ui| {
+        ui.horizontal_wrapped(|ui| {
             if ui.button("open model…").clicked() {
                 cmds.push(Command::OpenModel);
             }
