@@ -423,7 +423,7 @@ impl ViewerApp {
         self.state.info.as_ref().map_or("drlisa".into(), |i| i.sequence.clone())
     }
 
-    /// Opens new sources through the dialogs and restarts the session on them.
+    /// Changes the sources (a dialog's pick, or dropping the out-of-plane model) and restarts the session on them.
     fn open(&mut self, c: Command) {
         let mut s = self.sources.clone();
         match c {
