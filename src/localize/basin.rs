@@ -143,6 +143,11 @@ pub struct BasinReport {
     pub frames: Vec<BasinFrame>,
     /// Per DoF: the fraction of frames whose minimum is within tolerance.
     pub within: [f64; 6],
+    /// Per DoF: how many frames that is.
+    pub within_frames: [usize; 6],
+    /// Per DoF: the 95 % Wilson score interval of that fraction ([`wilson_interval`]). Ten frames decide a
+    /// fraction only to about ±0.3, so "most frames" is met for sure only where the interval lies above ½.
+    pub within_interval95: [[f64; 2]; 6],
     /// Per DoF: the median |offset| of the minimum (m, °).
     pub median_abs: [f64; 6],
     /// Where the sweeps' curves were kept: the median over frames of J_radar at the truth, and per DoF of its
@@ -232,9 +237,11 @@ impl BasinReport {
     }
 
     fn from_frames(model: String, config: BasinConfig, frames: Vec<BasinFrame>) -> BasinReport {
-        let n = frames.len().max(1) as f64;
-        let within =
-            std::array::from_fn(|j| frames.iter().filter(|f| config.within(j, f.argmin[j])).count() as f64 / n);
+        let n = frames.len();
+        let within_frames: [usize; 6] =
+            std::array::from_fn(|j| frames.iter().filter(|f| config.within(j, f.argmin[j])).count());
+        let within = within_frames.map(|k| k as f64 / n.max(1) as f64);
+        let within_interval95 = within_frames.map(|k| wilson_interval(k, n));
         // The upper median, so that an offset stays one of the sweep's samples (as every session reported it).
         let median_abs = std::array::from_fn(|j| {
             let mut v: Vec<f64> = frames
@@ -245,7 +252,7 @@ impl BasinReport {
             v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
         });
         let depth = BasinDepth::of(&frames);
-        BasinReport { model, config, frames, within, median_abs, depth }
+        BasinReport { model, config, frames, within, within_frames, within_interval95, median_abs, depth }
     }
 
     /// Whether this is the unbiased oracle on the simulated world, all bins: its J_radar at the truth is the
@@ -342,8 +349,39 @@ impl BasinReport {
             }
             s.push('\n');
         }
+        let _ = writeln!(
+            s,
+            "Frames within tolerance, and the 95 % Wilson interval of the fraction (\"most frames\" for sure where it starts above 0.50)"
+        );
+        let _ = write!(s, "{:<w$} {:>6}", "model", "frames");
+        for n in AXIS_NAMES {
+            let _ = write!(s, " {n:>14}");
+        }
+        s.push('\n');
+        for r in reports {
+            let _ = write!(s, "{:<w$} {:>6}", r.model, r.frames.len());
+            for j in 0..6 {
+                let [lo, hi] = r.within_interval95[j];
+                let _ = write!(s, " {:>3} {lo:>4.2}–{hi:<4.2}", r.within_frames[j]);
+            }
+            s.push('\n');
+        }
         s
     }
+}
+
+/// The 95 % Wilson score interval of a fraction `k / n` (z = 1.96): unlike `p ± z·√(p(1−p)/n)` it stays within
+/// [0, 1] and does not shrink to nothing at 0 or n of n. `[0, 1]` for no frames.
+pub fn wilson_interval(k: usize, n: usize) -> [f64; 2] {
+    if n == 0 {
+        return [0.0, 1.0];
+    }
+    const Z: f64 = 1.959_963_984_540_054;
+    let (n, p) = (n as f64, k.min(n) as f64 / n as f64);
+    let z2 = Z * Z;
+    let centre = (p + z2 / (2.0 * n)) / (1.0 + z2 / n);
+    let half = Z * (p * (1.0 - p) / n + z2 / (4.0 * n * n)).sqrt() / (1.0 + z2 / n);
+    [(centre - half).max(0.0), (centre + half).min(1.0)]
 }
 
 /// One frame's share of the whole run's progress.
@@ -697,7 +735,7 @@ fn widened(occupancy: &[f32], n: usize, window: usize) -> Vec<bool> {
 mod tests {
     use super::{
         BasinConfig, BasinFrame, BasinReport, band_error, correlation, draws_mean_and_noise, half_squared_change,
-        half_squared_error, widened,
+        half_squared_error, widened, wilson_interval,
     };
 
     #[test]
@@ -772,6 +810,30 @@ mod tests {
         assert_eq!(two.within, [1.0; 6]);
         assert!(two.depth.is_none());
         assert!(BasinReport::two_stage(&planar, &report("C", &[(7, [0.0; 6])])).is_none());
+    }
+
+    #[test]
+    fn fractions_come_with_their_counts_and_wilson_intervals() {
+        let close = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).abs() < 5e-4 && (a[1] - b[1]).abs() < 5e-4;
+        // 11 of 23 (session 29's z): 0.292–0.670, so "half the frames" cannot be told from "most".
+        assert!(close(wilson_interval(11, 23), [0.2924, 0.6704]), "{:?}", wilson_interval(11, 23));
+        // The ends stay inside [0, 1] and keep a width: 0 of 10 is not "never".
+        assert!(close(wilson_interval(0, 10), [0.0, 0.2775]), "{:?}", wilson_interval(0, 10));
+        assert!(close(wilson_interval(10, 10), [0.7225, 1.0]), "{:?}", wilson_interval(10, 10));
+        assert_eq!(wilson_interval(0, 0), [0.0, 1.0]);
+
+        // Three frames: z within tolerance (0.1 m) on two, roll (0.2°) on one.
+        let a = |z: f64, roll_deg: f64| [0.0, 0.0, z, roll_deg.to_radians(), 0.0, 0.0];
+        let frames = [a(0.05, 0.4), a(-0.1, 0.2), a(0.15, -0.6)];
+        let frames = frames.iter().enumerate().map(|(k, &m)| BasinFrame::new(k, m)).collect();
+        let r = BasinReport::from_frames("m".into(), BasinConfig::default(), frames);
+        assert_eq!(r.within_frames, [3, 3, 2, 1, 3, 3]);
+        assert_eq!(r.within[2], 2.0 / 3.0);
+        assert_eq!(r.within_interval95[2], wilson_interval(2, 3));
+        let table = BasinReport::table(std::slice::from_ref(&r));
+        print!("{table}");
+        let row = table.lines().last().unwrap();
+        assert!(row.starts_with('m') && row.contains("  2 0.21–0.94") && row.contains("  1 0.06–0.79"), "{table}");
     }
 
     #[test]
