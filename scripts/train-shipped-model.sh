@@ -23,12 +23,20 @@
 #   MODEL=unfiltered-wide $WORK/fast-unfiltered-wide.safetensors (not shipped: measured in the README, session
 #               29): fast-unfiltered fine-tuned on the same range-spread worlds on patches of 0.2° pixels
 #               (`--patch-deg 0.2`: ±6°, the ground from 19 m out)
+#   MODEL=unfiltered-low $WORK/fast-unfiltered-low.safetensors (not shipped: measured in the README, session
+#               30): fast-unfiltered fine-tuned on the same range-spread worlds on patches of 0.2° pixels lowered
+#               by 4° (`--patch-deg 0.2 --patch-elevation -4`: rows +2° … −10°, the ground from 11 m out)
+#   MODEL=unfiltered-heave $WORK/fast-unfiltered-low-heave.safetensors (not shipped: measured in the README,
+#               session 30): fast-unfiltered-low fine-tuned for 2 epochs on the nine worlds simulated once more
+#               with a suspension heave of ±0.25 m (`--heave-m 0.25`, into $WORK/range-spread-heave/), so that
+#               the training patches see the radar at heights other than its mounting height
 # MODEL=beam9, occ and pattern train the stages before them that $WORK does not hold yet (occ and pattern start
 # from the shipped assets/models/fast-beam-occ unless ABLATE is set; wide from the shipped fast-pattern).
 #   WORK   scratch folder for the simulated data, maps and intermediate models
 #          (default: $DRLISA_CACHE/shipped-model-data)
 #   EPOCHS training epochs of the stage asked for (default 12 for sim4, whose shipped weights are the best of the
-#          first 8; 4, 3, 2, 3, 3, 3, 6, 3 for beam, beam9, occ, pattern, wide, low, unfiltered, unfiltered-wide)
+#          first 8; 4, 3, 2, 3, 3, 3, 6, 3, 3, 2 for beam, beam9, occ, pattern, wide, low, unfiltered,
+#          unfiltered-wide, unfiltered-low, unfiltered-heave)
 #   OUT    weights file of the stage asked for (defaults above)
 #   EXTRA  more `drlisa train` flags for that stage, e.g. EXTRA="--loss mse" or EXTRA="--no-skip" for the
 #          ablations of the paper's model (MODEL=sim4)
@@ -77,7 +85,9 @@ worlds() {
     nine_seqs=("${seqs[@]}") nine_maps=("${maps[@]}")
 }
 model="${MODEL:-pattern}"
-if [ "$model" = unfiltered ] || [ "$model" = unfiltered-wide ]; then
+if [ "$model" = unfiltered-heave ]; then
+    worlds "$work/range-spread-heave" --beam-quadrature range-spread --heave-m 0.25
+elif [ "$model" = unfiltered ] || [ "$model" = unfiltered-wide ] || [ "$model" = unfiltered-low ]; then
     worlds "$work/range-spread" --beam-quadrature range-spread
 else
     worlds "$work"
@@ -115,17 +125,19 @@ sim4=assets/models/fast-sim4.safetensors beam="$work/fast-beam.safetensors" beam
 occ=assets/models/fast-beam-occ.safetensors pattern=assets/models/fast-pattern.safetensors
 wide=assets/models/fast-wide.safetensors low=assets/models/fast-low.safetensors
 unfiltered=assets/models/fast-unfiltered.safetensors unfiltered_wide="$work/fast-unfiltered-wide.safetensors"
+unfiltered_low="$work/fast-unfiltered-low.safetensors" unfiltered_heave="$work/fast-unfiltered-low-heave.safetensors"
 if [ -n "$ablate" ]; then
     dir="$work/ablate-$ablate"
     mkdir -p "$dir"
     sim4="$dir/fast-sim4.safetensors" beam="$dir/fast-beam.safetensors" beam9="$dir/fast-beam9.safetensors"
     occ="$dir/fast-beam-occ.safetensors" pattern="$dir/fast-pattern.safetensors" wide="$dir/fast-wide.safetensors"
     low="$dir/fast-low.safetensors" unfiltered="$dir/fast-unfiltered.safetensors"
-    unfiltered_wide="$dir/fast-unfiltered-wide.safetensors"
+    unfiltered_wide="$dir/fast-unfiltered-wide.safetensors" unfiltered_low="$dir/fast-unfiltered-low.safetensors"
+    unfiltered_heave="$dir/fast-unfiltered-low-heave.safetensors"
 fi
 # Stages before the one asked for, where $WORK does not hold them yet.
 case "$model" in
-    sim4 | wide | low | unfiltered | unfiltered-wide) ;;
+    sim4 | wide | low | unfiltered | unfiltered-wide | unfiltered-low | unfiltered-heave) ;;
     beam) [ -z "$ablate" ] || [ -f "$sim4" ] || stage sim4 8 "$sim4" four ;;
     beam9 | occ | pattern)
         if [ "$model" != pattern ] || [ ! -f "$occ" ]; then
@@ -138,7 +150,7 @@ case "$model" in
         fi
         ;;
     *)
-        echo "MODEL must be sim4, beam, beam9, occ, pattern, wide, low, unfiltered or unfiltered-wide, not $model" >&2
+        echo "MODEL must be sim4, beam, beam9, occ, pattern, wide, low, unfiltered, unfiltered-wide, unfiltered-low or unfiltered-heave, not $model" >&2
         exit 2
         ;;
 esac
@@ -171,5 +183,15 @@ case "$model" in
         [ -f "$unfiltered" ] || { echo "MODEL=unfiltered-wide starts from $unfiltered: train MODEL=unfiltered first" >&2; exit 2; }
         stage unfiltered-wide "${EPOCHS:-3}" "${OUT:-$unfiltered_wide}" nine --skip pattern --no-filter --loss mse \
             --patch-deg 0.2 --init "$unfiltered" ${EXTRA:-}
+        ;;
+    unfiltered-low)
+        [ -f "$unfiltered" ] || { echo "MODEL=unfiltered-low starts from $unfiltered: train MODEL=unfiltered first" >&2; exit 2; }
+        stage unfiltered-low "${EPOCHS:-3}" "${OUT:-$unfiltered_low}" nine --skip pattern --no-filter --loss mse \
+            --patch-deg 0.2 --patch-elevation -4 --init "$unfiltered" ${EXTRA:-}
+        ;;
+    unfiltered-heave)
+        [ -f "$unfiltered_low" ] || { echo "MODEL=unfiltered-heave starts from $unfiltered_low: train MODEL=unfiltered-low first" >&2; exit 2; }
+        stage unfiltered-heave "${EPOCHS:-2}" "${OUT:-$unfiltered_heave}" nine --skip pattern --no-filter --loss mse \
+            --patch-deg 0.2 --patch-elevation -4 --init "$unfiltered_low" ${EXTRA:-}
         ;;
 esac
