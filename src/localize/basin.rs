@@ -337,35 +337,30 @@ impl BasinReport {
             c.tolerance_m, c.tolerance_deg
         );
         let w = name_width(&reports.iter().collect::<Vec<_>>());
-        let _ = write!(s, "{:<w$} {:>6}", "model", "frames");
-        for n in AXIS_NAMES {
-            let _ = write!(s, " {n:>14}");
-        }
-        s.push('\n');
-        for r in reports {
-            let _ = write!(s, "{:<w$} {:>6}", r.model, r.frames.len());
-            for j in 0..6 {
-                let _ = write!(s, " {:>5.2} ({:>5.2})", r.within[j], r.median_abs[j]);
+        // One row a report, one 14-character cell a DoF.
+        let rows = |s: &mut String, cell: &dyn Fn(&BasinReport, usize) -> String| {
+            let _ = write!(s, "{:<w$} {:>6}", "model", "frames");
+            for n in AXIS_NAMES {
+                let _ = write!(s, " {n:>14}");
             }
             s.push('\n');
-        }
+            for r in reports {
+                let _ = write!(s, "{:<w$} {:>6}", r.model, r.frames.len());
+                for j in 0..6 {
+                    let _ = write!(s, " {}", cell(r, j));
+                }
+                s.push('\n');
+            }
+        };
+        rows(&mut s, &|r, j| format!("{:>5.2} ({:>5.2})", r.within[j], r.median_abs[j]));
         let _ = writeln!(
             s,
             "Frames within tolerance, and the 95 % Wilson interval of the fraction (\"most frames\" for sure where it starts above 0.50)"
         );
-        let _ = write!(s, "{:<w$} {:>6}", "model", "frames");
-        for n in AXIS_NAMES {
-            let _ = write!(s, " {n:>14}");
-        }
-        s.push('\n');
-        for r in reports {
-            let _ = write!(s, "{:<w$} {:>6}", r.model, r.frames.len());
-            for j in 0..6 {
-                let [lo, hi] = r.within_interval95[j];
-                let _ = write!(s, " {:>3} {lo:>4.2}–{hi:<4.2}", r.within_frames[j]);
-            }
-            s.push('\n');
-        }
+        rows(&mut s, &|r, j| {
+            let [lo, hi] = r.within_interval95[j];
+            format!("{:>3} {lo:>4.2}–{hi:<4.2}", r.within_frames[j])
+        });
         s
     }
 }
