@@ -26,8 +26,8 @@
 #   MODEL=unfiltered-low $WORK/fast-unfiltered-low.safetensors (not shipped: measured in the README, session
 #               30): fast-unfiltered fine-tuned on the same range-spread worlds on patches of 0.2° pixels lowered
 #               by 4° (`--patch-deg 0.2 --patch-elevation -4`: rows +2° … −10°, the ground from 11 m out)
-#   MODEL=unfiltered-heave $WORK/fast-unfiltered-low-heave.safetensors (not shipped: measured in the README,
-#               session 30): fast-unfiltered-low fine-tuned for 2 epochs on the nine worlds simulated once more
+#   MODEL=unfiltered-heave assets/models/fast-unfiltered-low-heave.safetensors (session 31; the out-of-plane
+#               model the README measures best): fast-unfiltered-low fine-tuned for 2 epochs on the nine worlds simulated once more
 #               with a suspension heave of ±0.25 m (`--heave-m 0.25`, into $WORK/range-spread-heave/), so that
 #               the training patches see the radar at heights other than its mounting height
 # MODEL=beam9, occ and pattern train the stages before them that $WORK does not hold yet (occ and pattern start
@@ -125,7 +125,7 @@ sim4=assets/models/fast-sim4.safetensors beam="$work/fast-beam.safetensors" beam
 occ=assets/models/fast-beam-occ.safetensors pattern=assets/models/fast-pattern.safetensors
 wide=assets/models/fast-wide.safetensors low=assets/models/fast-low.safetensors
 unfiltered=assets/models/fast-unfiltered.safetensors unfiltered_wide="$work/fast-unfiltered-wide.safetensors"
-unfiltered_low="$work/fast-unfiltered-low.safetensors" unfiltered_heave="$work/fast-unfiltered-low-heave.safetensors"
+unfiltered_low="$work/fast-unfiltered-low.safetensors" unfiltered_heave=assets/models/fast-unfiltered-low-heave.safetensors
 if [ -n "$ablate" ]; then
     dir="$work/ablate-$ablate"
     mkdir -p "$dir"

@@ -451,8 +451,8 @@ struct LocalizeArgs {
     #[arg(long, value_name = "STRIDE[:BUDGET[:ROUNDS]]", conflicts_with = "coarse")]
     planar_warp: Option<drlisa::localize::PlanarWarpStage>,
     /// With --planar-warp: solve z, roll, pitch with this forward model, on the scan prepared as it was trained
-    /// (e.g. assets/models/fast-unfiltered.safetensors, trained with --no-filter: on open terrain the filter
-    /// zeroes the ground clutter that tells z, roll and pitch); x, y, yaw and the gating stay --model's.
+    /// (e.g. assets/models/fast-unfiltered-low-heave.safetensors, trained with --no-filter: on open terrain the
+    /// filter zeroes the ground clutter that tells z, roll and pitch); x, y, yaw and the gating stay --model's.
     #[arg(long, value_name = "MODEL.safetensors")]
     out_of_plane_model: Option<PathBuf>,
     /// Fuse the teach map's ground under the odometry prior into its z, roll and pitch, with σ SIGMA_Z_M

@@ -612,9 +612,9 @@ fn shipped_models_beat_the_baselines_on_an_unseen_world() {
     let (_dir, _, seq, map, map_dir) = teach_with_map(77);
     let mut maps = drlisa::localize::MapContext::open(&map_dir).unwrap();
     // The default (beam pattern skip branch), its fine-tune on patches of 0.2° pixels, the paper's model the
-    // lineage started from, and the out-of-plane stage's model, trained on the unfiltered power (scored here on
-    // the unfiltered waveform, as its sidecar says).
-    for name in [model::SHIPPED_MODEL, "fast-wide", "fast-sim4", "fast-unfiltered"] {
+    // lineage started from, and the out-of-plane stage's two models, trained on the unfiltered power (scored here
+    // on the unfiltered waveform, as their sidecars say; the second on lowered patches of 0.2° pixels).
+    for name in [model::SHIPPED_MODEL, "fast-wide", "fast-sim4", "fast-unfiltered", "fast-unfiltered-low-heave"] {
         let weights =
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("assets/models/{name}.safetensors"));
         let loaded = model::load(&weights, Device::Cpu).unwrap();

@@ -82,7 +82,8 @@ pub struct TrainConfig {
     /// the mean return, and agrees with the co-visibility targets on the bins the mask keeps.
     pub mse_weight: f64,
     pub skip: SkipBranch,
-    /// The beam of the `Pattern` skip branch (its pixel size is the patches'; the rest is read from here).
+    /// The beam of the `Pattern` skip branch as asked for: its pixel size and centre elevation are the patches'
+    /// (`patch_deg`, `patch_elevation_deg`), the rest is read from here. The sidecar records the beam the model used.
     pub beam: crate::model::BeamPattern,
     /// Train on filtered waveforms (off: the `--no-filter` ablation).
     pub filter: bool,
