@@ -27,9 +27,10 @@
 #               30): fast-unfiltered fine-tuned on the same range-spread worlds on patches of 0.2° pixels lowered
 #               by 4° (`--patch-deg 0.2 --patch-elevation -4`: rows +2° … −10°, the ground from 11 m out)
 #   MODEL=unfiltered-heave assets/models/fast-unfiltered-low-heave.safetensors (session 31; the out-of-plane
-#               model the README measures best): fast-unfiltered-low fine-tuned for 2 epochs on the nine worlds simulated once more
-#               with a suspension heave of ±0.25 m (`--heave-m 0.25`, into $WORK/range-spread-heave/), so that
-#               the training patches see the radar at heights other than its mounting height
+#               model the README measures best): fast-unfiltered-low (run MODEL=unfiltered-low first) fine-tuned
+#               for 2 epochs on the nine worlds simulated once more with a suspension heave of ±0.25 m
+#               (`--heave-m 0.25`, into $WORK/range-spread-heave/), so that the training patches see the radar
+#               at heights other than its mounting height
 # MODEL=beam9, occ and pattern train the stages before them that $WORK does not hold yet (occ and pattern start
 # from the shipped assets/models/fast-beam-occ unless ABLATE is set; wide from the shipped fast-pattern).
 #   WORK   scratch folder for the simulated data, maps and intermediate models
