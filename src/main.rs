@@ -37,6 +37,9 @@ enum Command {
     Bench(BenchArgs),
     /// Check forward models' cost basins: is J_radar lowest at ground truth along each DoF?
     Basin(BasinArgs),
+    /// Tabulate `basin --json` reports of several drives: each model's counts per drive, all its frames pooled,
+    /// and on how many drives it has most frames on each DoF.
+    BasinSummary(BasinSummaryArgs),
     /// Score forward models' waveforms on a sequence's frames at ground truth against two baselines, with the
     /// mean predicted and measured level per range band.
     Quality(QualityArgs),
@@ -140,6 +143,13 @@ struct BasinArgs {
     /// Sweep the oracle only, not the models (the first model still gives the scans' preprocessing).
     #[arg(long, requires = "oracle", conflicts_with = "correlation")]
     oracle_only: bool,
+}
+
+#[derive(Args, Debug)]
+struct BasinSummaryArgs {
+    /// Reports written by `drlisa basin --json`, one a drive (each labelled by its file name).
+    #[arg(required = true, num_args = 1.., value_name = "REPORT.json")]
+    reports: Vec<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -628,6 +638,7 @@ fn run(cli: Cli) -> Result<()> {
         }
         Some(Command::Bench(args)) => bench(&args),
         Some(Command::Basin(args)) => basin(&args),
+        Some(Command::BasinSummary(args)) => basin_summary(&args),
         Some(Command::Quality(args)) => quality(&args),
         Some(Command::Export(args)) => export(&args),
         Some(Command::Info(args)) => info(&args),
@@ -1210,6 +1221,17 @@ fn basin(args: &BasinArgs) -> Result<()> {
             .with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());
     }
+    Ok(())
+}
+
+fn basin_summary(args: &BasinSummaryArgs) -> Result<()> {
+    use drlisa::localize::basin::{read_reports, summary};
+    let mut files = Vec::new();
+    for path in &args.reports {
+        let label = path.file_stem().map_or_else(|| path.display().to_string(), |s| s.to_string_lossy().to_string());
+        files.push((label, read_reports(path)?));
+    }
+    print!("{}", summary(&files).map_err(|e| anyhow::anyhow!(e))?);
     Ok(())
 }
 

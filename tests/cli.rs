@@ -92,6 +92,15 @@ fn bad_input_exits_nonzero_naming_the_file() {
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains(&none.display().to_string()) && !err.contains("panicked"), "{err}");
 
+    // A summary of basin reports names the file that is not one.
+    let report = dir.path().join("basin-drive.json");
+    std::fs::write(&report, "[{\"model\": \"m\"}]").unwrap();
+    let out = drlisa().arg("basin-summary").arg(&report).output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains(&report.display().to_string()) && err.contains("basin --json"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+
     // The oracle alone needs the oracle.
     let out = drlisa().args(["basin", "--oracle-only", "--map", "none", "--seq"]).arg(real_boreas()).output().unwrap();
     assert_eq!(out.status.code(), Some(2));

@@ -11,11 +11,13 @@ use crate::model::quality::BANDS_M;
 use crate::progress::Progress;
 use crate::radar::FilterConfig;
 use crate::se3::Vec6;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
 
 /// Sweep widths and the tolerance a minimum must fall within. Defaults as the issue asks: ±1 m in x and y,
 /// ±0.5 m in z, ±2° in rotation, minimum within 0.1 m / 0.2° of ground truth.
-#[derive(Clone, Copy, Debug, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct BasinConfig {
     /// Half-widths of the sweeps: m for x, y, z; degrees for roll, pitch, yaw.
     pub half: [f64; 6],
@@ -53,7 +55,7 @@ pub struct BasinConfig {
 /// Which bins of a scan the oracle's cost looks at: all of them (as the learned models' cost does), or only the
 /// bins the lidar map can tell anything about, or only the others. A diagnostic: where a scan's information on
 /// each DoF lies, and whether a forward model fed with the map's range patches could reach it.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum OracleBins {
     #[default]
@@ -114,25 +116,25 @@ impl BasinFrame {
 }
 
 /// One frame's minima: the offset from ground truth of J_radar's minimum along each axis (m, rad).
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct BasinFrame {
     pub frame: usize,
     pub argmin: Vec6,
     /// The minimum of the scale-free cost `1 − ⟨m̃, m⟩ / (‖m̃‖‖m‖)` over the same samples (a diagnostic: where the
     /// prediction's shape fits best whatever its overall level). None for the oracle.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub argmin_correlation: Option<Vec6>,
     /// With [`BasinConfig::bands`]: the minima of each range band's part of J_radar, band by band.
-    #[serde(skip_serializing_if = "Vec::is_empty")]
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub argmin_bands: Vec<Vec6>,
     /// J_radar at every sample of every sweep `[6][steps]`, axis by axis, the samples from −half to +half (the
     /// basins' shapes, for plotting and for their depth).
-    #[serde(skip_serializing_if = "Vec::is_empty")]
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub costs: Vec<Vec<f64>>,
     /// `½ Σ‖m̃(ε) − m̃(0)‖²` at the same samples (models only): how much the prediction moves with the pose. A flat
     /// row is a model blind to that DoF. It splits a curve exactly: `costs − costs[centre] = sensitivity −
     /// ⟨m − m̃(0), m̃(ε) − m̃(0)⟩`, the second term the residual at the truth projected on the prediction's change.
-    #[serde(skip_serializing_if = "Vec::is_empty")]
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub sensitivity: Vec<Vec<f64>>,
 }
 
@@ -363,6 +365,119 @@ impl BasinReport {
         });
         s
     }
+}
+
+/// What [`read_reports`] takes of each report in a `basin --json` file. The fractions, intervals and depths are
+/// recomputed from the frames, so they cannot disagree with the minima they summarize.
+#[derive(Deserialize)]
+struct StoredReport {
+    model: String,
+    config: BasinConfig,
+    frames: Vec<BasinFrame>,
+}
+
+/// The reports of a `basin --json` file: each model's, the oracle's, and the rows derived from them.
+pub fn read_reports(path: &Path) -> Result<Vec<BasinReport>, LocalizeError> {
+    let input = |problem: String| LocalizeError::Input { path: path.to_path_buf(), problem };
+    let text = std::fs::read_to_string(path).map_err(|e| input(format!("cannot read the file: {e}")))?;
+    let stored: Vec<StoredReport> =
+        serde_json::from_str(&text).map_err(|e| input(format!("not a `drlisa basin --json` report: {e}")))?;
+    if stored.is_empty() {
+        return Err(input("the file holds no report".into()));
+    }
+    stored
+        .into_iter()
+        .map(|r| {
+            let c = &r.config;
+            if c.steps < 3 || c.steps % 2 == 0 || !(c.tolerance_m > 0.0 && c.tolerance_deg > 0.0) {
+                return Err(input(format!("report `{}`: its sweep settings are not a basin run's", r.model)));
+            }
+            if r.frames.is_empty() {
+                return Err(input(format!("report `{}` has no frames", r.model)));
+            }
+            Ok(BasinReport::from_frames(r.model, r.config, r.frames))
+        })
+        .collect()
+}
+
+/// The sweep settings that make two reports' counts comparable.
+fn sweep_key(c: &BasinConfig) -> ([f64; 6], usize, f64, f64) {
+    (c.half, c.steps, c.tolerance_m, c.tolerance_deg)
+}
+
+impl BasinReport {
+    /// One model's reports on several drives as one: all their frames, judged with the same tolerances. An error
+    /// where the reports were swept differently (widths, samples or tolerances), which would make their counts
+    /// incomparable. Frame numbers repeat across drives, so the pooled report is for counting only.
+    pub fn pooled(name: String, reports: &[&BasinReport]) -> Result<BasinReport, String> {
+        let first = reports.first().ok_or("no reports to pool")?;
+        if let Some(r) = reports.iter().find(|r| sweep_key(&r.config) != sweep_key(&first.config)) {
+            return Err(format!(
+                "`{}` and `{}` were swept differently (widths, samples or tolerances)",
+                first.model, r.model
+            ));
+        }
+        let frames = reports.iter().flat_map(|r| r.frames.iter().cloned()).collect();
+        Ok(BasinReport::from_frames(name, first.config, frames))
+    }
+
+    /// Per DoF, how many of `reports` have most of their frames (more than half) within tolerance.
+    pub fn with_most_frames(reports: &[&BasinReport]) -> [usize; 6] {
+        std::array::from_fn(|j| reports.iter().filter(|r| 2 * r.within_frames[j] > r.frames.len()).count())
+    }
+}
+
+/// `drlisa basin-summary`: the reports of several `basin --json` files, one `(label, reports)` a drive, grouped
+/// by model. Each model gets a row a drive, then, where it was swept on two drives or more, the row of all its
+/// frames pooled, and a last table says on how many of its drives it has most frames on each DoF. An error where
+/// the files' sweeps differ.
+pub fn summary(files: &[(String, Vec<BasinReport>)]) -> Result<String, String> {
+    use std::fmt::Write as _;
+    let all: Vec<(&str, &BasinReport)> =
+        files.iter().flat_map(|(label, rs)| rs.iter().map(move |r| (label.as_str(), r))).collect();
+    let Some(&(first_label, first)) = all.first() else { return Err("no reports to summarize".into()) };
+    if let Some((label, r)) = all.iter().find(|(_, r)| sweep_key(&r.config) != sweep_key(&first.config)) {
+        return Err(format!(
+            "{label} (`{}`) was swept differently from {first_label} (`{}`): widths, samples or tolerances",
+            r.model, first.model
+        ));
+    }
+    let mut models: Vec<&str> = Vec::new();
+    for (_, r) in &all {
+        if !models.contains(&r.model.as_str()) {
+            models.push(&r.model);
+        }
+    }
+    let (mut rows, mut most) = (Vec::new(), Vec::new());
+    for m in models {
+        let mine: Vec<(&str, &BasinReport)> = all.iter().copied().filter(|(_, r)| r.model == m).collect();
+        for (label, r) in &mine {
+            rows.push(BasinReport { model: format!("{m} @ {label}"), ..(*r).clone() });
+        }
+        if mine.len() >= 2 {
+            let reports: Vec<&BasinReport> = mine.iter().map(|&(_, r)| r).collect();
+            rows.push(BasinReport::pooled(format!("{m}, pooled ({} drives)", mine.len()), &reports)?);
+            most.push((m, reports.len(), BasinReport::with_most_frames(&reports)));
+        }
+    }
+    let mut s = BasinReport::table(&rows);
+    if !most.is_empty() {
+        let w = most.iter().map(|(m, ..)| m.chars().count()).max().unwrap_or(0).max(28);
+        let _ = writeln!(s, "Drives with most frames (more than half) within tolerance");
+        let _ = write!(s, "{:<w$} {:>6}", "model", "drives");
+        for n in AXIS_NAMES {
+            let _ = write!(s, " {n:>6}");
+        }
+        s.push('\n');
+        for (m, n, k) in most {
+            let _ = write!(s, "{m:<w$} {n:>6}");
+            for k in k {
+                let _ = write!(s, " {:>6}", format!("{k}/{n}"));
+            }
+            s.push('\n');
+        }
+    }
+    Ok(s)
 }
 
 /// The 95 % Wilson score interval of a fraction `k / n` (z = 1.96): unlike `p ± z·√(p(1−p)/n)` it stays within
@@ -730,7 +845,7 @@ fn widened(occupancy: &[f32], n: usize, window: usize) -> Vec<bool> {
 mod tests {
     use super::{
         BasinConfig, BasinFrame, BasinReport, band_error, correlation, draws_mean_and_noise, half_squared_change,
-        half_squared_error, widened, wilson_interval,
+        half_squared_error, read_reports, summary, widened, wilson_interval,
     };
 
     #[test]
@@ -829,6 +944,61 @@ mod tests {
         print!("{table}");
         let row = table.lines().last().unwrap();
         assert!(row.starts_with('m') && row.contains("  2 0.21–0.94") && row.contains("  1 0.06–0.79"), "{table}");
+    }
+
+    #[test]
+    fn drives_pool_into_one_count_and_a_count_of_drives() {
+        // z offsets of two drives' frames: within 0.1 m on 2 of 3 and on 1 of 4.
+        let report = |name: &str, z: &[f64]| {
+            let frames = z.iter().enumerate().map(|(k, &z)| BasinFrame::new(k, [0.0, 0.0, z, 0.0, 0.0, 0.0])).collect();
+            BasinReport::from_frames(name.into(), BasinConfig::default(), frames)
+        };
+        let (a, b) = (report("m", &[0.0, 0.1, 0.3]), report("m", &[0.0, 0.2, -0.4, 0.5]));
+        let pooled = BasinReport::pooled("m, pooled".into(), &[&a, &b]).unwrap();
+        assert_eq!(pooled.frames.len(), 7);
+        assert_eq!(pooled.within_frames, [7, 7, 3, 7, 7, 7]);
+        assert_eq!(pooled.within_interval95[2], wilson_interval(3, 7));
+        assert_eq!(BasinReport::with_most_frames(&[&a, &b]), [2, 2, 1, 2, 2, 2]);
+        let wider = BasinReport { config: BasinConfig { tolerance_m: 0.2, ..BasinConfig::default() }, ..b.clone() };
+        assert!(BasinReport::pooled("p".into(), &[&a, &wider]).unwrap_err().contains("swept differently"));
+
+        // Through `basin --json` files: written, read back with the counts recomputed, summarized.
+        let dir = std::env::temp_dir().join(format!("drlisa-basin-summary-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let write = |name: &str, reports: &[BasinReport]| {
+            let path = dir.join(name);
+            std::fs::write(&path, serde_json::to_string_pretty(reports).unwrap()).unwrap();
+            path
+        };
+        let other = report("o", &[0.0]);
+        let files = [("one", write("one.json", &[a.clone(), other])), ("two", write("two.json", &[b.clone()]))];
+        let files: Vec<(String, Vec<BasinReport>)> =
+            files.iter().map(|(label, p)| (label.to_string(), read_reports(p).unwrap())).collect();
+        assert_eq!(files[0].1[0].within_frames, a.within_frames);
+        let text = summary(&files).unwrap();
+        print!("{text}");
+        let line = |start: &str| text.lines().filter(|l| l.starts_with(start)).last().unwrap().to_string();
+        assert!(line("m, pooled (2 drives)").contains("  3 0.16–0.75"), "{text}");
+        assert!(line("m @ two").contains("  1 0.05–0.70"), "{text}");
+        assert!(!text.contains("o, pooled"), "one drive is nothing to pool: {text}");
+        let most = line("m ");
+        assert!(
+            most.split_whitespace().collect::<Vec<_>>() == ["m", "2", "2/2", "2/2", "1/2", "2/2", "2/2", "2/2"],
+            "{text}"
+        );
+        let mixed = vec![files[0].clone(), ("wide".into(), vec![wider])];
+        assert!(summary(&mixed).unwrap_err().contains("wide (`m`) was swept differently"));
+
+        // Bad files name themselves and the problem.
+        let bad = write("bad.json", &[]);
+        let e = read_reports(&bad).unwrap_err().to_string();
+        assert!(e.contains("bad.json") && e.contains("no report"), "{e}");
+        std::fs::write(&bad, "{\"model\": 1}").unwrap();
+        let e = read_reports(&bad).unwrap_err().to_string();
+        assert!(e.contains("bad.json") && e.contains("not a `drlisa basin --json` report"), "{e}");
+        let e = read_reports(&dir.join("missing.json")).unwrap_err().to_string();
+        assert!(e.contains("missing.json") && e.contains("cannot read"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
