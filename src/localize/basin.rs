@@ -971,13 +971,14 @@ mod tests {
             path
         };
         let other = report("o", &[0.0]);
-        let files = [("one", write("one.json", &[a.clone(), other])), ("two", write("two.json", &[b.clone()]))];
+        let files =
+            [("one", write("one.json", &[a.clone(), other])), ("two", write("two.json", std::slice::from_ref(&b)))];
         let files: Vec<(String, Vec<BasinReport>)> =
             files.iter().map(|(label, p)| (label.to_string(), read_reports(p).unwrap())).collect();
         assert_eq!(files[0].1[0].within_frames, a.within_frames);
         let text = summary(&files).unwrap();
         print!("{text}");
-        let line = |start: &str| text.lines().filter(|l| l.starts_with(start)).last().unwrap().to_string();
+        let line = |start: &str| text.lines().rfind(|l| l.starts_with(start)).unwrap().to_string();
         assert!(line("m, pooled (2 drives)").contains("  3 0.16–0.75"), "{text}");
         assert!(line("m @ two").contains("  1 0.05–0.70"), "{text}");
         assert!(!text.contains("o, pooled"), "one drive is nothing to pool: {text}");
