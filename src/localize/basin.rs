@@ -963,8 +963,8 @@ mod tests {
         assert!(BasinReport::pooled("p".into(), &[&a, &wider]).unwrap_err().contains("swept differently"));
 
         // Through `basin --json` files: written, read back with the counts recomputed, summarized.
-        let dir = std::env::temp_dir().join(format!("drlisa-basin-summary-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path();
         let write = |name: &str, reports: &[BasinReport]| {
             let path = dir.join(name);
             std::fs::write(&path, serde_json::to_string_pretty(reports).unwrap()).unwrap();
@@ -999,7 +999,6 @@ mod tests {
         assert!(e.contains("bad.json") && e.contains("not a `drlisa basin --json` report"), "{e}");
         let e = read_reports(&dir.join("missing.json")).unwrap_err().to_string();
         assert!(e.contains("missing.json") && e.contains("cannot read"), "{e}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
