@@ -1,50 +1,41 @@
 #!/usr/bin/env bash
-# Reproduces the shipped forward models, `fast` models trained on simulated teach drives with seeds different from
-# the demo world's (2026). Each stage starts from the previous one's weights:
-#   MODEL=sim4  assets/models/fast-sim4.safetensors: the paper's model (binary skip branch, the paper's loss),
-#               from scratch on four worlds (one per route, seeds 101-104)
-#   MODEL=beam  $WORK/fast-beam.safetensors: fast-sim4 fine-tuned for 4 epochs with the skip branch and the
-#               loss's occupancy limited to the beam's columns (`--skip beam`); session 9's default model
-#   MODEL=beam9 $WORK/fast-beam9.safetensors: fast-beam fine-tuned for 3 epochs on nine worlds (five more, seeds
-#               105-109, two of them farms)
-#   MODEL=occ   assets/models/fast-beam-occ.safetensors (the default of sessions 10-13): fast-beam9 fine-tuned
-#               for 2 epochs on the nine worlds with every lidar-seen bin supervised (`--loss covis-occupied`)
-#   MODEL=pattern assets/models/fast-pattern.safetensors (drlisa's default since session 14): fast-beam-occ
-#               fine-tuned for 3 epochs on the nine worlds with the beam pattern's skip branch (`--skip pattern`)
-#   MODEL=wide  assets/models/fast-wide.safetensors: fast-pattern fine-tuned for 3 epochs on the nine worlds on
-#               patches of 0.2° pixels (`--patch-deg 0.2`: ±6°, so the ground from 19 m out instead of 38 m)
-#   MODEL=low   assets/models/fast-low.safetensors (not shipped: measured in the README, session 20):
-#               fast-wide fine-tuned for 3 epochs on the nine worlds on patches of 0.2° pixels lowered by 4°
-#               (`--patch-elevation -4`: rows +2° … −10°, the ground from 11 m out)
-#   MODEL=unfiltered assets/models/fast-unfiltered.safetensors (session 27): fast-pattern fine-tuned on the
-#               nine worlds simulated anew with the range-spread beam (`--beam-quadrature range-spread`, into
-#               $WORK/range-spread/) on the raw waveform (`--no-filter --loss mse`): the out-of-plane stage's
-#               model of `localize --out-of-plane-model`
-#   MODEL=unfiltered-wide $WORK/fast-unfiltered-wide.safetensors (not shipped: measured in the README, session
-#               29): fast-unfiltered fine-tuned on the same range-spread worlds on patches of 0.2° pixels
-#               (`--patch-deg 0.2`: ±6°, the ground from 19 m out)
-#   MODEL=unfiltered-low $WORK/fast-unfiltered-low.safetensors (not shipped: measured in the README, session
-#               30): fast-unfiltered fine-tuned on the same range-spread worlds on patches of 0.2° pixels lowered
-#               by 4° (`--patch-deg 0.2 --patch-elevation -4`: rows +2° … −10°, the ground from 11 m out)
-#   MODEL=unfiltered-heave assets/models/fast-unfiltered-low-heave.safetensors (session 31; the out-of-plane
-#               model the README measures best): fast-unfiltered-low (run MODEL=unfiltered-low first) fine-tuned
-#               for 2 epochs on the nine worlds simulated once more with a suspension heave of ±0.25 m
-#               (`--heave-m 0.25`, into $WORK/range-spread-heave/), so that the training patches see the radar
-#               at heights other than its mounting height
-# MODEL=beam9, occ and pattern train the stages before them that $WORK does not hold yet (occ and pattern start
-# from the shipped assets/models/fast-beam-occ unless ABLATE is set; wide from the shipped fast-pattern).
+# Reproduces the shipped forward models (docs/models.md): `fast` models trained on simulated teach drives with
+# seeds other than the demo world's (2026). Each stage starts from the previous one's weights; the shipped ones
+# are written to assets/models/, the stages between them to $WORK:
+#   MODEL=sim4    $WORK/fast-sim4: the paper's model (binary skip branch, the paper's loss) from scratch on four
+#                 worlds (one per route, seeds 101-104)
+#   MODEL=beam    $WORK/fast-beam: fast-sim4 fine-tuned with the skip branch and the loss's occupancy limited
+#                 to the beam's columns (`--skip beam`)
+#   MODEL=beam9   $WORK/fast-beam9: fast-beam fine-tuned on nine worlds (five more, seeds 105-109, two farms)
+#   MODEL=occ     $WORK/fast-beam-occ: fast-beam9 fine-tuned with every lidar-seen bin supervised
+#                 (`--loss covis-occupied`)
+#   MODEL=pattern assets/models/fast-pattern (the default model): fast-beam-occ fine-tuned with the beam
+#                 pattern's skip branch (`--skip pattern`)
+#   MODEL=wide    $WORK/fast-wide: fast-pattern fine-tuned on patches of 0.2° pixels (`--patch-deg 0.2`)
+#   MODEL=low     $WORK/fast-low: fast-wide fine-tuned on 0.2° patches lowered by 4° (`--patch-elevation -4`)
+#   MODEL=unfiltered $WORK/fast-unfiltered: fast-pattern fine-tuned on the nine worlds simulated with the
+#                 range-spread beam (`--beam-quadrature range-spread`, into $WORK/range-spread/) on the raw
+#                 waveform (`--no-filter --loss mse`)
+#   MODEL=unfiltered-wide $WORK/fast-unfiltered-wide: fast-unfiltered fine-tuned on 0.2° patches
+#   MODEL=unfiltered-low  $WORK/fast-unfiltered-low: fast-unfiltered fine-tuned on 0.2° patches lowered by 4°
+#   MODEL=unfiltered-heave assets/models/fast-unfiltered-low-heave (the out-of-plane model,
+#                 `localize --out-of-plane-model`): fast-unfiltered-low fine-tuned on the nine worlds simulated
+#                 once more with a suspension heave of ±0.25 m (`--heave-m 0.25`, into $WORK/range-spread-heave/),
+#                 so that the training patches see the radar at heights other than its mounting height
+# MODEL=beam, beam9, occ and pattern train the stages before them that $WORK does not hold yet; the later stages
+# say which stage to run first.
 #   WORK   scratch folder for the simulated data, maps and intermediate models
 #          (default: $DRLISA_CACHE/shipped-model-data)
-#   EPOCHS training epochs of the stage asked for (default 12 for sim4, whose shipped weights are the best of the
-#          first 8; 4, 3, 2, 3, 3, 3, 6, 3, 3, 2 for beam, beam9, occ, pattern, wide, low, unfiltered,
-#          unfiltered-wide, unfiltered-low, unfiltered-heave)
+#   EPOCHS training epochs of the stage asked for (default 12 for sim4, a chain's sim4 takes 8; 4, 3, 2, 3, 3,
+#          3, 6, 3, 3, 2 for beam, beam9, occ, pattern, wide, low, unfiltered, unfiltered-wide, unfiltered-low,
+#          unfiltered-heave)
 #   OUT    weights file of the stage asked for (defaults above)
 #   EXTRA  more `drlisa train` flags for that stage, e.g. EXTRA="--loss mse" or EXTRA="--no-skip" for the
 #          ablations of the paper's model (MODEL=sim4)
 #   ABLATE mse | no-skip: train the whole lineage up to MODEL with that ablation in every stage (`--loss mse`
-#          instead of each stage's loss, or `--no-skip`), into $WORK/ablate-$ABLATE/ (the same file names; sim4
-#          there is 8 epochs, the shipped one's best-of); e.g. ABLATE=mse MODEL=pattern for the default model's
-#          ablation (`--skip pattern` is the skip branch ABLATE=no-skip drops)
+#          instead of each stage's loss, or `--no-skip`), into $WORK/ablate-$ABLATE/ (the same file names); e.g.
+#          ABLATE=mse MODEL=pattern for the default model's ablation (`--skip pattern` is the skip branch
+#          ABLATE=no-skip drops)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/env.sh
@@ -53,7 +44,7 @@ bin=target/release/drlisa
 work="${WORK:-$DRLISA_CACHE/shipped-model-data}"
 mkdir -p "$work" assets/models
 
-# Training worlds: the first four predate the farm roads' pole and fence lines (--no-roadside on their farm).
+# Training worlds: the first four's farm has no pole and fence lines (--no-roadside).
 # world DIR ROUTE SEED ROADSIDE(yes|no) [SIMULATE FLAGS...]: one teach drive and its map in DIR.
 world() {
     local dir=$1 route=$2 seed=$3 roadside=$4
@@ -70,7 +61,7 @@ world() {
     fi
     seqs+=("$seq") maps+=("$dir/map-$route-s$seed")
 }
-# The nine worlds in DIR, with these simulate flags; the first four predate the farm roads' pole and fence lines.
+# The nine worlds in DIR, with these simulate flags; the first four's farm has no pole and fence lines.
 worlds() {
     local dir=$1 pair route
     shift
@@ -122,10 +113,10 @@ stage() {
     "$bin" train --seq "${s[@]}" --map "${m[@]}" --out "$out" --preset fast --epochs "$epochs" \
         --azimuth-stride 4 --seed 0 "$@"
 }
-sim4=assets/models/fast-sim4.safetensors beam="$work/fast-beam.safetensors" beam9="$work/fast-beam9.safetensors"
-occ=assets/models/fast-beam-occ.safetensors pattern=assets/models/fast-pattern.safetensors
-wide=assets/models/fast-wide.safetensors low=assets/models/fast-low.safetensors
-unfiltered=assets/models/fast-unfiltered.safetensors unfiltered_wide="$work/fast-unfiltered-wide.safetensors"
+sim4="$work/fast-sim4.safetensors" beam="$work/fast-beam.safetensors" beam9="$work/fast-beam9.safetensors"
+occ="$work/fast-beam-occ.safetensors" pattern=assets/models/fast-pattern.safetensors
+wide="$work/fast-wide.safetensors" low="$work/fast-low.safetensors"
+unfiltered="$work/fast-unfiltered.safetensors" unfiltered_wide="$work/fast-unfiltered-wide.safetensors"
 unfiltered_low="$work/fast-unfiltered-low.safetensors" unfiltered_heave=assets/models/fast-unfiltered-low-heave.safetensors
 if [ -n "$ablate" ]; then
     dir="$work/ablate-$ablate"
@@ -139,10 +130,10 @@ fi
 # Stages before the one asked for, where $WORK does not hold them yet.
 case "$model" in
     sim4 | wide | low | unfiltered | unfiltered-wide | unfiltered-low | unfiltered-heave) ;;
-    beam) [ -z "$ablate" ] || [ -f "$sim4" ] || stage sim4 8 "$sim4" four ;;
+    beam) [ -f "$sim4" ] || stage sim4 8 "$sim4" four ;;
     beam9 | occ | pattern)
         if [ "$model" != pattern ] || [ ! -f "$occ" ]; then
-            [ -z "$ablate" ] || [ -f "$sim4" ] || stage sim4 8 "$sim4" four
+            [ -f "$sim4" ] || stage sim4 8 "$sim4" four
             [ -f "$beam" ] || stage beam 4 "$beam" four --skip beam --init "$sim4"
             if [ "$model" != beam9 ] && [ ! -f "$beam9" ]; then stage beam9 3 "$beam9" nine --skip beam --init "$beam"; fi
         fi

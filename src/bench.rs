@@ -474,7 +474,7 @@ pub fn run(
         let vs = tch::nn::VarStore::new(device);
         let model = crate::model::ForwardModel::new(&vs.root(), cfg.clone())?;
         // In batches of 100, as localization runs it (larger batches are slower on CPU).
-        let batch = crate::localize::LocalizeConfig::default().batch;
+        let batch = crate::localize::LocalizeConfig::paper().batch;
         let _ = crate::model::predict(&model, &patches, device, batch);
         let t = time_median(3, || {
             std::hint::black_box(crate::model::predict(&model, &patches, device, batch));
@@ -574,7 +574,7 @@ pub fn run(
 /// The paper-faithful localization configuration: all 400 azimuths, every pixel's ray traced on its own, the
 /// reference's IMFIL scales and budget.
 pub fn faithful_config() -> crate::localize::LocalizeConfig {
-    crate::localize::LocalizeConfig { patch_method: PatchMethod::RayByRay, ..Default::default() }
+    crate::localize::LocalizeConfig { patch_method: PatchMethod::RayByRay, ..crate::localize::LocalizeConfig::paper() }
 }
 
 /// The fast configuration `drlisa bench` measures against it: rasterized patches, all 400 azimuths predicted
@@ -583,7 +583,7 @@ pub fn faithful_config() -> crate::localize::LocalizeConfig {
 pub fn fast_config() -> crate::localize::LocalizeConfig {
     crate::localize::LocalizeConfig {
         planar_warp: Some(crate::localize::PlanarWarpStage::default()),
-        ..Default::default()
+        ..crate::localize::LocalizeConfig::paper()
     }
 }
 
@@ -594,7 +594,7 @@ pub fn terrain_config() -> crate::localize::LocalizeConfig {
     crate::localize::LocalizeConfig {
         planar_warp: Some(warp),
         terrain: Some(crate::localize::terrain::TerrainPrior::default()),
-        ..Default::default()
+        ..crate::localize::LocalizeConfig::paper()
     }
 }
 

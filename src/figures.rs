@@ -763,15 +763,19 @@ pub mod panels {
     }
 
     /// Trajectories in the map's world plane: ground truth, odometry, estimates.
+    /// Map coordinates are UTM-sized (millions of metres), so the axes are relative to the first point drawn:
+    /// ticks then read in metres of the drive.
     pub fn trajectory_plot(gt: &[(f64, f64)], odometry: &[(f64, f64)], estimate: &[(f64, f64)]) -> LinePlot {
+        let (x0, y0) = gt.first().or(estimate.first()).or(odometry.first()).copied().unwrap_or_default();
+        let shift = |p: &[(f64, f64)]| p.iter().map(|(x, y)| (x - x0, y - y0)).collect::<Vec<_>>();
         LinePlot {
             title: "trajectory".into(),
-            x_label: "east (m)".into(),
-            y_label: "north (m)".into(),
+            x_label: format!("east (m) from {x0:.1}"),
+            y_label: format!("north (m) from {y0:.1}"),
             series: vec![
-                Series { name: "ground truth".into(), rgb: [200, 150, 0], points: gt.to_vec(), dashed: false },
-                Series { name: "odometry".into(), rgb: [40, 160, 40], points: odometry.to_vec(), dashed: true },
-                Series { name: "estimate".into(), rgb: PREDICTED_RGB, points: estimate.to_vec(), dashed: false },
+                Series { name: "ground truth".into(), rgb: [200, 150, 0], points: shift(gt), dashed: false },
+                Series { name: "odometry".into(), rgb: [40, 160, 40], points: shift(odometry), dashed: true },
+                Series { name: "estimate".into(), rgb: PREDICTED_RGB, points: shift(estimate), dashed: false },
             ],
             ..Default::default()
         }

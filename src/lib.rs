@@ -12,6 +12,7 @@
 //! - [`patch`]: 61×61 lidar range patches per radar azimuth.
 //! - [`radar`]: polar scans, range/Doppler correction, the per-azimuth filter, CFAR points.
 //! - [`sim`]: the simulator of procedural worlds and Boreas-layout sequences.
+//! - [`lab`]: research diagnostics behind `drlisa lab` (cost basins, model quality); may use the simulator.
 //! - [`bench`]: the measurements behind `drlisa bench`.
 //! - [`runtime`]: the compute device libtorch sees.
 //! - `viewer` (feature `viewer`, default on): the egui/eframe debugging viewer. It sits on top of the core and
@@ -21,6 +22,7 @@ pub mod bench;
 pub mod dataset;
 pub mod eval;
 pub mod figures;
+pub mod lab;
 pub mod localize;
 pub mod map;
 pub mod mesh;
@@ -28,6 +30,7 @@ pub mod model;
 pub mod patch;
 pub mod progress;
 pub mod radar;
+pub mod rng;
 pub mod runtime;
 pub mod se3;
 pub mod sim;

@@ -1,4 +1,4 @@
-//! What the process runs on: libtorch's compute device and thread count.
+//! What the process runs on: libtorch's compute device and thread count, and drlisa's cache folder.
 
 /// The device the forward model runs on: the first CUDA GPU when libtorch sees one, else the CPU.
 pub fn device() -> tch::Device {
@@ -21,3 +21,14 @@ pub fn describe() -> String {
 
 /// The libtorch version tch 0.26 is built against (torch-sys refuses any other).
 pub const LIBTORCH_VERSION: &str = "2.13.0";
+
+/// `$DRLISA_CACHE`, else `$XDG_CACHE_HOME/drlisa`, else `~/.cache/drlisa`.
+pub fn cache_dir() -> std::path::PathBuf {
+    if let Some(p) = std::env::var_os("DRLISA_CACHE") {
+        return std::path::PathBuf::from(p);
+    }
+    let base = std::env::var_os("XDG_CACHE_HOME").map(std::path::PathBuf::from).unwrap_or_else(|| {
+        std::path::PathBuf::from(std::env::var_os("HOME").unwrap_or_else(|| ".".into())).join(".cache")
+    });
+    base.join("drlisa")
+}

@@ -69,7 +69,8 @@ fn bad_input_exits_nonzero_naming_the_file() {
     assert!(!err.contains("panicked"), "{err}");
 
     // The oracle needs a drive the simulator wrote: a recorded one is refused, naming what is missing.
-    let out = drlisa().args(["basin", "--oracle", "--map", "none", "--seq"]).arg(real_boreas()).output().unwrap();
+    let out =
+        drlisa().args(["lab", "basin", "--oracle", "--map", "none", "--seq"]).arg(real_boreas()).output().unwrap();
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains("--oracle needs a simulated sequence") && err.contains("sim.json"), "{err}");
@@ -77,7 +78,7 @@ fn bad_input_exits_nonzero_naming_the_file() {
 
     // The unbiased oracle needs two draws to see their noise.
     let out = drlisa()
-        .args(["basin", "--oracle", "1", "--oracle-unbiased", "--map", "none", "--seq"])
+        .args(["lab", "basin", "--oracle", "1", "--oracle-unbiased", "--map", "none", "--seq"])
         .arg(real_boreas())
         .output()
         .unwrap();
@@ -87,7 +88,7 @@ fn bad_input_exits_nonzero_naming_the_file() {
 
     // A quality report needs the map: a missing one is named.
     let none = dir.path().join("no-map");
-    let out = drlisa().args(["quality", "--seq"]).arg(real_boreas()).arg("--map").arg(&none).output().unwrap();
+    let out = drlisa().args(["lab", "quality", "--seq"]).arg(real_boreas()).arg("--map").arg(&none).output().unwrap();
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains(&none.display().to_string()) && !err.contains("panicked"), "{err}");
@@ -95,14 +96,15 @@ fn bad_input_exits_nonzero_naming_the_file() {
     // A summary of basin reports names the file that is not one.
     let report = dir.path().join("basin-drive.json");
     std::fs::write(&report, "[{\"model\": \"m\"}]").unwrap();
-    let out = drlisa().arg("basin-summary").arg(&report).output().unwrap();
+    let out = drlisa().args(["lab", "basin-summary"]).arg(&report).output().unwrap();
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains(&report.display().to_string()) && err.contains("basin --json"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
 
     // The oracle alone needs the oracle.
-    let out = drlisa().args(["basin", "--oracle-only", "--map", "none", "--seq"]).arg(real_boreas()).output().unwrap();
+    let out =
+        drlisa().args(["lab", "basin", "--oracle-only", "--map", "none", "--seq"]).arg(real_boreas()).output().unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8(out.stderr).unwrap().contains("--oracle"));
 
@@ -221,12 +223,27 @@ fn every_command_has_help_with_defaults() {
                 "--mse-weight",
             ],
         ),
-        ("localize", vec!["--map", "--model", "--frames", "--method", "rltr", "--planar-warp", "--out-of-plane-model"]),
+        (
+            "localize",
+            vec![
+                "--map",
+                "--model",
+                "--frames",
+                "--preset",
+                "default: best",
+                "--config",
+                "--print-config",
+                "--method",
+                "rltr",
+                "--planar-warp",
+                "--out-of-plane-model",
+            ],
+        ),
         ("eval", vec!["--pred", "--gt", "--ref"]),
         ("bench", vec!["--json", "--worlds", "default: 1", "--model"]),
         ("info", vec!["--seq"]),
         (
-            "basin",
+            "lab basin",
             vec![
                 "--seq",
                 "--map",
@@ -242,10 +259,10 @@ fn every_command_has_help_with_defaults() {
                 "--bands",
             ],
         ),
-        ("quality", vec!["--seq", "--map", "--model", "--azimuth-stride", "default: 4", "--json"]),
+        ("lab quality", vec!["--seq", "--map", "--model", "--azimuth-stride", "default: 4", "--json"]),
         ("export", vec!["--figure", "polar", "waveform", "--out"]),
     ] {
-        let out = drlisa().args([cmd, "--help"]).output().unwrap();
+        let out = drlisa().args(cmd.split(' ')).arg("--help").output().unwrap();
         assert!(out.status.success());
         let text = String::from_utf8(out.stdout).unwrap();
         for m in must {
@@ -260,4 +277,81 @@ fn binary_finds_libtorch_without_ld_library_path() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(text.contains("libtorch 2.13.0") && text.contains("device"), "{text}");
+}
+
+/// The main help lists the commands a user runs; the research diagnostics wait under `lab`.
+#[test]
+fn the_main_help_lists_the_user_commands_and_lab_holds_the_diagnostics() {
+    let out = drlisa().arg("--help").output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    let commands: Vec<&str> = text
+        .lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| l.starts_with("  "))
+        .filter_map(|l| l.split_whitespace().next())
+        .collect();
+    println!("{commands:?}");
+    assert!(commands.len() <= 12, "{commands:?}");
+    for c in ["view", "demo", "simulate", "map", "train", "localize", "eval", "export", "bench", "info", "lab"] {
+        assert!(commands.contains(&c), "{c} missing from {commands:?}");
+    }
+    for c in ["basin", "basin-summary", "quality"] {
+        assert!(!commands.contains(&c), "{c} in the main help: {commands:?}");
+    }
+    let out = drlisa().args(["lab", "--help"]).output().unwrap();
+    let text = String::from_utf8(out.stdout).unwrap();
+    for c in ["basin", "basin-summary", "quality"] {
+        assert!(text.contains(c), "`drlisa lab --help` lacks {c}:\n{text}");
+    }
+}
+
+/// `--print-config` prints the effective configuration: the best preset by default, the paper's with
+/// `--preset paper`, the paper's plus the flags equal to the best, a file laid over a preset with flags over it;
+/// what it prints is a file `--config` reads back to the same configuration, and a typo in one is an error.
+#[test]
+fn presets_config_files_and_flags_compose_into_the_printed_configuration() {
+    use drlisa::localize::LocalizeConfig;
+    let print = |args: &[&str]| -> LocalizeConfig {
+        let out = drlisa().args(["localize", "--print-config"]).args(args).output().unwrap();
+        assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    assert_eq!(print(&[]), LocalizeConfig::best());
+    assert_eq!(print(&["--preset", "best"]), LocalizeConfig::default());
+    assert_eq!(print(&["--preset", "paper"]), LocalizeConfig::paper());
+    let flags = ["--planar-warp", "8:0", "--terrain-prior", "--propagate-prior", "--sigma-deg", "1,1,0.2"];
+    assert_eq!(print(&[&["--preset", "paper"], &flags[..]].concat()), LocalizeConfig::best());
+    // Stages switched off on the best preset give the paper's solve back, σ aside.
+    let off = print(&["--planar-warp", "off", "--terrain-prior", "off", "--propagate-prior", "false"]);
+    assert_eq!(LocalizeConfig { prior: LocalizeConfig::paper().prior, ..off }, LocalizeConfig::paper());
+    // A coarse stage replaces the preset's planar warp.
+    let coarse = print(&["--coarse", "16"]);
+    assert!(coarse.planar_warp.is_none() && coarse.coarse.is_some());
+
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("cfg.json");
+    std::fs::write(&file, r#"{ "prior": { "lambda": 1.5 }, "azimuth_stride": 4 }"#).unwrap();
+    let f = file.to_str().unwrap();
+    let cfg = print(&["--preset", "paper", "--config", f, "--azimuth-stride", "2"]);
+    let want = LocalizeConfig { azimuth_stride: 2, ..LocalizeConfig::paper() };
+    assert_eq!(cfg, LocalizeConfig { prior: drlisa::localize::Prior { lambda: 1.5, ..want.prior }, ..want });
+    // The printed configuration round-trips through --config, whatever the preset under it.
+    let printed =
+        drlisa().args(["localize", "--print-config", "--preset", "paper", "--budget", "30"]).output().unwrap();
+    std::fs::write(&file, &printed.stdout).unwrap();
+    let back = print(&["--config", f]);
+    let paper = LocalizeConfig::paper();
+    assert_eq!(back, LocalizeConfig { imfil: drlisa::localize::ImfilOptions { budget: 30, ..paper.imfil }, ..paper });
+
+    // A setting the configuration does not have is an error naming the file and the field, never ignored.
+    std::fs::write(&file, r#"{ "prior": { "lamda": 1.0 } }"#).unwrap();
+    let out = drlisa().args(["localize", "--print-config", "--config", f]).output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.contains(f) && err.contains("prior.lamda") && !err.contains("panicked"), "{err}");
+    // Without --print-config the run needs its map, sequence and output.
+    let out = drlisa().args(["localize", "--out", f]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
 }

@@ -163,7 +163,7 @@ eval_local(sys.argv[1], sys.argv[2], sys.argv[3], ref_sensor="lidar", test_senso
 fn drlisa_lowers_the_cost_and_stays_near_the_truth() {
     let (seq, mut maps, loaded) = repeat_map_model();
     // Small: 20 azimuths, 25 evaluations per frame; the full configuration is what `drlisa localize` runs.
-    let mut cfg = LocalizeConfig { azimuth_stride: 20, ..LocalizeConfig::default() };
+    let mut cfg = LocalizeConfig { azimuth_stride: 20, ..LocalizeConfig::paper() };
     cfg.imfil.budget = 25;
     let records =
         localize_sequence(&seq, &mut maps, Some(&loaded), cfg, 2..5, InitialPose::GroundTruth, &Silent).unwrap();
@@ -191,7 +191,7 @@ fn drlisa_lowers_the_cost_and_stays_near_the_truth() {
 fn the_coarse_stage_runs_first_on_fewer_azimuths_and_never_ends_above_the_prior() {
     let (seq, mut maps, loaded) = repeat_map_model();
     let coarse = drlisa::localize::CoarseStage { azimuth_stride: 80, last_scale: 2, budget: 14 };
-    let mut cfg = LocalizeConfig { azimuth_stride: 40, coarse: Some(coarse), ..LocalizeConfig::default() };
+    let mut cfg = LocalizeConfig { azimuth_stride: 40, coarse: Some(coarse), ..LocalizeConfig::paper() };
     cfg.imfil.budget = 30;
     let records =
         localize_sequence(&seq, &mut maps, Some(&loaded), cfg, 2..4, InitialPose::GroundTruth, &Silent).unwrap();
@@ -216,7 +216,7 @@ fn the_planar_warp_solves_x_y_yaw_on_one_prediction_and_the_rest_on_the_model() 
     let (seq, mut maps, loaded) = repeat_map_model();
     // Small: 100 azimuths predicted and warped, z, roll, pitch on 20 of them with at most 8 evaluations.
     let warp = PlanarWarpStage { out_of_plane_stride: 20, out_of_plane_budget: 8, ..PlanarWarpStage::default() };
-    let cfg = LocalizeConfig { azimuth_stride: 4, planar_warp: Some(warp), ..LocalizeConfig::default() };
+    let cfg = LocalizeConfig { azimuth_stride: 4, planar_warp: Some(warp), ..LocalizeConfig::paper() };
     let records =
         localize_sequence(&seq, &mut maps, Some(&loaded), cfg, 2..5, InitialPose::GroundTruth, &Silent).unwrap();
     for r in &records[1..] {
@@ -260,7 +260,7 @@ fn the_out_of_plane_stage_takes_its_own_model_and_scan() {
     use drlisa::localize::{PlanarWarpStage, Tracker};
     let (seq, mut maps, loaded) = repeat_map_model();
     let warp = PlanarWarpStage { out_of_plane_stride: 20, out_of_plane_budget: 8, ..PlanarWarpStage::default() };
-    let cfg = LocalizeConfig { azimuth_stride: 4, planar_warp: Some(warp), ..LocalizeConfig::default() };
+    let cfg = LocalizeConfig { azimuth_stride: 4, planar_warp: Some(warp), ..LocalizeConfig::paper() };
     let run = |maps: &mut MapContext, second: Option<&drlisa::model::LoadedModel>| {
         let mut t = Tracker::new(&seq, Some(&loaded), cfg).unwrap();
         if let Some(m) = second {
@@ -292,13 +292,13 @@ fn the_out_of_plane_stage_takes_its_own_model_and_scan() {
     // Frame 3's prior is frame 2's truth in both runs (later ones follow each run's estimates): the same coverage.
     assert_eq!(one[1].coverage_prior, raw[1].coverage_prior);
     // Without the planar warp there is no out-of-plane stage to give it to.
-    let plain = Tracker::new(&seq, Some(&loaded), LocalizeConfig::default()).unwrap();
+    let plain = Tracker::new(&seq, Some(&loaded), LocalizeConfig::paper()).unwrap();
     let e = plain.with_out_of_plane_model(&same).err().unwrap().to_string();
     assert!(e.contains("planar warp"), "{e}");
 }
 
-/// `drlisa localize` without `--model` uses the shipped model; the README's best configuration runs end to end:
-/// two model evaluations a frame, z, roll, pitch from the map's ground, the estimate near the truth.
+/// `drlisa localize` with no model or tuning flags runs the shipped model in the best preset end to end: two
+/// model evaluations a frame, z, roll, pitch from the map's ground, the estimate near the truth.
 #[test]
 fn the_cli_localizes_with_the_shipped_model_and_the_best_configuration() {
     let s = common::small_world();
@@ -311,17 +311,16 @@ fn the_cli_localizes_with_the_shipped_model_and_the_best_configuration() {
             .arg("--seq")
             .arg(repeat)
             .arg("--out")
-            .arg(dir.path())
-            .args(["--planar-warp", "8:0", "--terrain-prior", "--propagate-prior", "--sigma-deg", "1,1,0.2"]),
+            .arg(dir.path()),
     );
     println!("{printed}");
     let name = repeat.file_name().unwrap().to_str().unwrap();
-    // The flags are the viewer's default, `LocalizeConfig::best_measured`.
+    // The configuration is the best preset, the viewer's default too.
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join(format!("{name}.summary.json"))).unwrap())
             .unwrap();
     let config: LocalizeConfig = serde_json::from_value(summary["config"].clone()).unwrap();
-    assert_eq!(config, LocalizeConfig::best_measured());
+    assert_eq!(config, LocalizeConfig::best());
     let csv = std::fs::read_to_string(dir.path().join(format!("{name}.frames.csv"))).unwrap();
     let mut lines = csv.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
@@ -368,7 +367,7 @@ fn bad_cases_are_flagged_not_crashes() {
     png.power.iter_mut().for_each(|p| *p = 0);
     png.write(&seq.radar[3].path).unwrap();
     let mut maps = MapContext::open(&s.map_dir).unwrap();
-    let cfg = LocalizeConfig { method: Method::Rltr, ..LocalizeConfig::default() };
+    let cfg = LocalizeConfig { method: Method::Rltr, ..LocalizeConfig::paper() };
     let records = localize_sequence(&seq, &mut maps, None, cfg, 0..5, InitialPose::GroundTruth, &Silent).unwrap();
     assert_eq!(records[3].status, FrameStatus::EmptyScan, "{:?}", records[3].reasons);
     assert_eq!(records[4].status, FrameStatus::Accepted, "tracking continues after the blank frame");
@@ -379,11 +378,10 @@ fn bad_cases_are_flagged_not_crashes() {
     assert!(records[1..].iter().all(|r| r.status == FrameStatus::NoSubmap), "{:?}", records[1].reasons);
 
     // The drlisa method without a model, and missing odometry, are clear errors.
-    let e =
-        localize_sequence(&seq, &mut maps, None, LocalizeConfig::default(), 0..3, InitialPose::GroundTruth, &Silent)
-            .err()
-            .unwrap()
-            .to_string();
+    let e = localize_sequence(&seq, &mut maps, None, LocalizeConfig::paper(), 0..3, InitialPose::GroundTruth, &Silent)
+        .err()
+        .unwrap()
+        .to_string();
     assert!(e.contains("forward model"), "{e}");
     std::fs::remove_file(repeat.join(drlisa::dataset::odometry::RELATIVE_PATH)).unwrap();
     let seq = Sequence::open(&repeat).unwrap();
@@ -437,7 +435,7 @@ fn the_planar_warp_predicts_what_the_model_predicts_after_a_planar_move() {
     use drlisa::localize::ScanCost;
     use drlisa::localize::warp::PlanarWarp;
     let (seq, mut maps, loaded) = repeat_map_model();
-    let cfg = LocalizeConfig { azimuth_stride: 4, ..LocalizeConfig::default() };
+    let cfg = LocalizeConfig { azimuth_stride: 4, ..LocalizeConfig::paper() };
     let tracker = drlisa::localize::Tracker::new(&seq, Some(&loaded), cfg).unwrap();
     let k = 5;
     let (vertex, t_gt) = tracker.prior(&maps, k, InitialPose::GroundTruth).unwrap();
@@ -468,10 +466,7 @@ fn the_planar_warp_predicts_what_the_model_predicts_after_a_planar_move() {
             dist(&warp.warped(&base), &truth),
         );
         println!("axis {axis} step {step:+.4}: ‖model − warped‖ {w:.3}, unwarped {b:.3}, warped the other way {o:.3}");
-        // Ratios w/o printed: with `fast-beam-occ` and the smoothed output 0.64 / 0.45 / 0.77 (session 10); with
-        // `fast-beam` 0.79 / 0.65 / 0.81 (session 9); with
-        // `fast-sim4` and the raw output 0.79 / 0.75 / 0.77 on session 5's submaps, 0.85 / 0.81 / 0.78 on session
-        // 6's.
+        // The ratios w/o are printed; with earlier models they lay between 0.45 and 0.85.
         assert!(w < 0.9 * o, "axis {axis}: warped {w}, unwarped {b}, opposite {o}");
     }
     // Swept along each planar axis through the truth, the warped cost is least next to it.
@@ -539,7 +534,7 @@ fn the_terrain_prior_puts_a_drifted_prior_back_on_the_mapped_ground() {
     use drlisa::localize::{PlanarWarpStage, Prior, Tracker};
     let (seq, mut maps, loaded) = repeat_map_model();
     let terrain = TerrainPrior::default();
-    let tracker = Tracker::new(&seq, Some(&loaded), LocalizeConfig::default()).unwrap();
+    let tracker = Tracker::new(&seq, Some(&loaded), LocalizeConfig::paper()).unwrap();
     let t_rl = seq.calib.t_radar_lidar;
     let odometry = Prior::default().sigmas();
     for k in [2, 4, 6, 8] {
@@ -566,7 +561,7 @@ fn the_terrain_prior_puts_a_drifted_prior_back_on_the_mapped_ground() {
         azimuth_stride: 4,
         planar_warp: Some(warp),
         terrain: Some(terrain),
-        ..LocalizeConfig::default()
+        ..LocalizeConfig::paper()
     };
     let records =
         localize_sequence(&seq, &mut maps, Some(&loaded), cfg, 2..5, InitialPose::GroundTruth, &Silent).unwrap();
@@ -600,12 +595,8 @@ fn a_propagated_prior_grows_from_the_last_estimates_sigma() {
     use drlisa::localize::PlanarWarpStage;
     let (seq, mut maps, loaded) = repeat_map_model();
     let warp = PlanarWarpStage { out_of_plane_stride: 20, out_of_plane_budget: 0, ..PlanarWarpStage::default() };
-    let cfg = LocalizeConfig {
-        azimuth_stride: 4,
-        planar_warp: Some(warp),
-        propagate_prior: true,
-        ..LocalizeConfig::default()
-    };
+    let cfg =
+        LocalizeConfig { azimuth_stride: 4, planar_warp: Some(warp), propagate_prior: true, ..LocalizeConfig::paper() };
     let records =
         localize_sequence(&seq, &mut maps, Some(&loaded), cfg, 2..6, InitialPose::GroundTruth, &Silent).unwrap();
     let odometry = cfg.prior.sigmas();

@@ -4,6 +4,9 @@
 use drlisa::model::{self, ForwardModel, ModelConfig, SkipBranch, covisibility_loss, occupancy};
 use tch::{Device, Kind, Tensor, nn};
 
+/// The simulator's radar as the trainer's target oracle (the oracle-target tests need it; others ignore it).
+const ORACLES: Option<&dyn drlisa::model::train::OracleSource> = Some(&drlisa::sim::oracle::SimOracles);
+
 fn count(cfg: ModelConfig) -> i64 {
     let vs = nn::VarStore::new(Device::Cpu);
     let _m = ForwardModel::new(&vs.root(), cfg).unwrap();
@@ -326,8 +329,8 @@ fn oracle_targets_are_the_mean_of_fresh_receptions_and_check_the_drive() {
     let patch = PatchConfig::default();
     let measured = TrainConfig { azimuth_stride: 16, ..TrainConfig::default() };
     let oracle = TrainConfig { targets: TargetSource::Oracle { draws: 8 }, ..measured.clone() };
-    let a = build_sequence(&seq, &map, &map_dir, &patch, &filter, &measured, &Silent).unwrap();
-    let b = build_sequence(&seq, &map, &map_dir, &patch, &filter, &oracle, &Silent).unwrap();
+    let a = build_sequence(&seq, &map, &map_dir, &patch, &filter, &measured, ORACLES, &Silent).unwrap();
+    let b = build_sequence(&seq, &map, &map_dir, &patch, &filter, &oracle, ORACLES, &Silent).unwrap();
     // Same patches, same recorded values for the normalization; other targets.
     assert_eq!(a.measured, b.measured);
     let dense = |t: &[(u16, f32)]| {
@@ -362,7 +365,7 @@ fn oracle_targets_are_the_mean_of_fresh_receptions_and_check_the_drive() {
         targets: TargetSource::Oracle { draws: 2 },
         ..measured.clone()
     };
-    let c = build_sequence(&seq, &map, &map_dir, &patch, &filter, &moved, &Silent).unwrap();
+    let c = build_sequence(&seq, &map, &map_dir, &patch, &filter, &moved, ORACLES, &Silent).unwrap();
     assert_eq!(c.measured, a.measured, "the normalization stays the recorded scans'");
     let (mut patches_moved, mut rows_moved, mut n, mut nonempty) = (0, 0, 0, 0);
     for (fa, fc) in a.frames.iter().zip(&c.frames) {
@@ -383,7 +386,7 @@ fn oracle_targets_are_the_mean_of_fresh_receptions_and_check_the_drive() {
     assert!(nonempty * 2 > n && rows_moved * 10 > nonempty * 9, "{rows_moved} of {nonempty} rows moved");
     // A zero box moves nothing: the copy is the ground truth's, patches and (same draws) targets.
     let still = TrainConfig { augment: Some(Augment { half_m: 0.0, half_deg: 0.0, copies: 1 }), ..moved.clone() };
-    let d = build_sequence(&seq, &map, &map_dir, &patch, &filter, &still, &Silent).unwrap();
+    let d = build_sequence(&seq, &map, &map_dir, &patch, &filter, &still, ORACLES, &Silent).unwrap();
     for f in &d.frames {
         let h = f.len() / 2;
         assert!((0..h).all(|i| f[i].patch == f[h + i].patch && f[i].target == f[h + i].target));
@@ -393,6 +396,7 @@ fn oracle_targets_are_the_mean_of_fresh_receptions_and_check_the_drive() {
         &[(out.teach.clone(), map_dir.clone())],
         &dir.path().join("x.safetensors"),
         &TrainConfig { targets: TargetSource::Measured, ..moved },
+        ORACLES,
         &Silent,
     )
     .err()
@@ -405,7 +409,7 @@ fn oracle_targets_are_the_mean_of_fresh_receptions_and_check_the_drive() {
     use drlisa::model::train::PoseContrast;
     let pc = PoseContrast { weight: 0.01, half_m: 0.3, half_deg: 1.0, azimuths: 8 };
     let change = TrainConfig { pose_change: Some(pc), targets: TargetSource::Oracle { draws: 2 }, ..measured.clone() };
-    let p = build_sequence(&seq, &map, &map_dir, &patch, &filter, &change, &Silent).unwrap();
+    let p = build_sequence(&seq, &map, &map_dir, &patch, &filter, &change, ORACLES, &Silent).unwrap();
     let (mut rows_moved, mut nonempty, mut pairs_differ, mut n) = (0, 0, 0, 0);
     for (frame, moves) in p.frames.iter().zip(&p.contrast) {
         let moves = moves.as_ref().expect("every frame has its moves");
@@ -429,7 +433,8 @@ fn oracle_targets_are_the_mean_of_fresh_receptions_and_check_the_drive() {
     // Training with it: a scale from the targets, the starting model's figures and each epoch's, in the sidecar.
     let w = dir.path().join("change.safetensors");
     let pairs = [(out.teach.clone(), map_dir.clone())];
-    let log = drlisa::model::train::train(&pairs, &w, &TrainConfig { epochs: 1, ..change.clone() }, &Silent).unwrap();
+    let log = drlisa::model::train::train(&pairs, &w, &TrainConfig { epochs: 1, ..change.clone() }, ORACLES, &Silent)
+        .unwrap();
     let scale = log.pose_change_scale.expect("a scale");
     assert!(scale.is_finite() && scale > 0.0 && log.pose_temperature.is_none(), "{scale}");
     // Two draws: the floor is the noise of their mean's change. Measured 1.05 here: on this world two draws'
@@ -456,7 +461,7 @@ fn oracle_targets_are_the_mean_of_fresh_receptions_and_check_the_drive() {
         (TrainConfig { targets: TargetSource::Measured, ..change.clone() }, "--targets oracle"),
         (TrainConfig { pose_contrast: Some(pc), ..change.clone() }, "one pose term"),
     ] {
-        let e = drlisa::model::train::train(&pairs, &w, &bad, &Silent).err().unwrap().to_string();
+        let e = drlisa::model::train::train(&pairs, &w, &bad, ORACLES, &Silent).err().unwrap().to_string();
         assert!(e.contains(why), "{e}");
     }
 
@@ -466,11 +471,14 @@ fn oracle_targets_are_the_mean_of_fresh_receptions_and_check_the_drive() {
     let mut json: serde_json::Value = serde_json::from_str(&text).unwrap();
     json["config"]["radar"]["ground_reflectance"] = serde_json::json!(0.6);
     std::fs::write(&sim_json, serde_json::to_string(&json).unwrap()).unwrap();
-    let e = build_sequence(&seq, &map, &map_dir, &patch, &filter, &oracle, &Silent).err().unwrap().to_string();
+    let e = build_sequence(&seq, &map, &map_dir, &patch, &filter, &oracle, ORACLES, &Silent).err().unwrap().to_string();
     assert!(e.contains(".png") && e.contains("byte for byte"), "{e}");
     std::fs::remove_file(&sim_json).unwrap();
-    let e = build_sequence(&seq, &map, &map_dir, &patch, &filter, &oracle, &Silent).err().unwrap().to_string();
+    let e = build_sequence(&seq, &map, &map_dir, &patch, &filter, &oracle, ORACLES, &Silent).err().unwrap().to_string();
     assert!(e.contains("sim.json"), "{e}");
+    // Without the simulator's radar to render them (the core alone, as on real data) oracle targets are refused.
+    let e = build_sequence(&seq, &map, &map_dir, &patch, &filter, &oracle, None, &Silent).err().unwrap().to_string();
+    assert!(e.contains("oracle targets need the simulator"), "{e}");
     drop(dir);
 }
 
@@ -481,7 +489,7 @@ fn short_training_run_learns_on_simulated_data() {
     let (dir, out, seq, map, map_dir) = teach_with_map(21);
     let weights = dir.path().join("m.safetensors");
     let cfg = TrainConfig { epochs: 4, azimuth_stride: 8, batch: 32, ..TrainConfig::default() };
-    let log = train(&[(out.teach.clone(), map_dir)], &weights, &cfg, &Silent).unwrap();
+    let log = train(&[(out.teach.clone(), map_dir)], &weights, &cfg, ORACLES, &Silent).unwrap();
     let losses: Vec<f64> = log.epochs.iter().map(|e| e.train_loss).collect();
     println!("training losses {losses:?}, val {:?}", log.epochs.iter().map(|e| e.val_loss).collect::<Vec<_>>());
     assert_eq!(log.epochs.len(), 4);
@@ -496,10 +504,10 @@ fn short_training_run_learns_on_simulated_data() {
     let w2 = dir.path().join("r.safetensors");
     let map_dir = dir.path().join("map");
     let two = TrainConfig { epochs: 2, ..cfg.clone() };
-    let interrupted = train(&[(out.teach.clone(), map_dir.clone())], &w2, &two, &Silent).unwrap();
+    let interrupted = train(&[(out.teach.clone(), map_dir.clone())], &w2, &two, ORACLES, &Silent).unwrap();
     std::fs::copy(&w2, drlisa::model::train::last_path(&w2)).unwrap(); // as if stopped before cleaning up
     let three = TrainConfig { epochs: 3, resume: true, ..cfg };
-    let resumed = train(&[(out.teach.clone(), map_dir)], &w2, &three, &Silent).unwrap();
+    let resumed = train(&[(out.teach.clone(), map_dir)], &w2, &three, ORACLES, &Silent).unwrap();
     assert_eq!(resumed.epochs.iter().map(|e| e.epoch).collect::<Vec<_>>(), vec![1, 2, 3]);
     assert_eq!(resumed.epochs[0].train_loss, interrupted.epochs[0].train_loss, "finished epochs are kept, not redone");
     assert!(resumed.epochs[2].train_loss.is_finite());
@@ -508,15 +516,16 @@ fn short_training_run_learns_on_simulated_data() {
     let w3 = dir.path().join("f.safetensors");
     let map_dir = dir.path().join("map");
     let fine = TrainConfig { epochs: 1, resume: false, init: Some(weights.clone()), ..three };
-    let tuned = train(&[(out.teach.clone(), map_dir.clone())], &w3, &fine, &Silent).unwrap();
+    let tuned = train(&[(out.teach.clone(), map_dir.clone())], &w3, &fine, ORACLES, &Silent).unwrap();
     assert!(tuned.epochs[0].train_loss < losses[0], "{} vs a fresh start's {}", tuned.epochs[0].train_loss, losses[0]);
     // A fine-tune keeps its starting model's normalization where its own data's differs (every 5th azimuth
     // instead of every 8th), and records it in the sidecar.
     let w4 = dir.path().join("f5.safetensors");
     let pairs = [(out.teach.clone(), map_dir.clone())];
-    let kept = train(&pairs, &w4, &TrainConfig { azimuth_stride: 5, ..fine.clone() }, &Silent).unwrap();
+    let kept = train(&pairs, &w4, &TrainConfig { azimuth_stride: 5, ..fine.clone() }, ORACLES, &Silent).unwrap();
     let w6 = dir.path().join("fresh5.safetensors");
-    let fresh = train(&pairs, &w6, &TrainConfig { azimuth_stride: 5, init: None, ..fine.clone() }, &Silent).unwrap();
+    let fresh =
+        train(&pairs, &w6, &TrainConfig { azimuth_stride: 5, init: None, ..fine.clone() }, ORACLES, &Silent).unwrap();
     assert_ne!(fresh.normalization_scale, log.normalization_scale, "the check needs data of another scale");
     assert_eq!(kept.normalization_scale, log.normalization_scale);
     assert_eq!(model::load(&w4, Device::Cpu).unwrap().sidecar.normalization_scale, log.normalization_scale);
@@ -525,7 +534,7 @@ fn short_training_run_learns_on_simulated_data() {
     let pc = PoseContrast { weight: 1.0, half_m: 0.3, half_deg: 1.0, azimuths: 8 };
     let ranking = TrainConfig { epochs: 1, pose_contrast: Some(pc), ..fine.clone() };
     let filter = drlisa::radar::FilterConfig { output_bins: ModelConfig::fast().n_r as usize, ..Default::default() };
-    let data = build_sequence(&seq, &map, &map_dir, &Default::default(), &filter, &ranking, &Silent).unwrap();
+    let data = build_sequence(&seq, &map, &map_dir, &Default::default(), &filter, &ranking, ORACLES, &Silent).unwrap();
     let (mut differ, mut n) = (0, 0);
     for (frame, moved) in data.frames.iter().zip(&data.contrast) {
         let moved = moved.as_ref().expect("every frame has its moves");
@@ -547,7 +556,7 @@ fn short_training_run_learns_on_simulated_data() {
     // ... and in training: its temperature, the starting model's ranking as epoch 0, each epoch's figures, and the
     // sidecar records it.
     let w5 = dir.path().join("p.safetensors");
-    let log = train(&[(out.teach.clone(), map_dir.clone())], &w5, &ranking, &Silent).unwrap();
+    let log = train(&[(out.teach.clone(), map_dir.clone())], &w5, &ranking, ORACLES, &Silent).unwrap();
     let t = log.pose_temperature.expect("a temperature");
     assert!(t.is_finite() && t > 0.0, "{t}");
     let initial = log.initial.as_ref().expect("the starting model's validation");
@@ -568,71 +577,76 @@ fn short_training_run_learns_on_simulated_data() {
         pose_contrast: Some(PoseContrast { weight: 2.0, ..pc }),
         ..ranking
     };
-    let e = train(&[(out.teach.clone(), map_dir.clone())], &w5, &other_term, &Silent).err().unwrap().to_string();
+    let e =
+        train(&[(out.teach.clone(), map_dir.clone())], &w5, &other_term, ORACLES, &Silent).err().unwrap().to_string();
     assert!(e.contains("other settings"), "{e}");
     // Patches of another pixel spacing: the same weights start them, the sidecar records the spacing the
     // localizer must render; a spacing out of range is refused.
     let wide = TrainConfig { patch_deg: 0.2, ..fine.clone() };
     let w6 = dir.path().join("w.safetensors");
-    train(&[(out.teach.clone(), map_dir.clone())], &w6, &wide, &Silent).unwrap();
+    train(&[(out.teach.clone(), map_dir.clone())], &w6, &wide, ORACLES, &Silent).unwrap();
     assert_eq!(model::load(&w6, Device::Cpu).unwrap().sidecar.patch.resolution_deg, 0.2);
-    let e =
-        train(&[(out.teach.clone(), map_dir.clone())], &w6, &TrainConfig { patch_deg: 0.0, ..wide.clone() }, &Silent)
-            .err()
-            .unwrap()
-            .to_string();
+    let e = train(
+        &[(out.teach.clone(), map_dir.clone())],
+        &w6,
+        &TrainConfig { patch_deg: 0.0, ..wide.clone() },
+        ORACLES,
+        &Silent,
+    )
+    .err()
+    .unwrap()
+    .to_string();
     assert!(e.contains("pixel spacing"), "{e}");
     // Lowered patches (rows +2° … −10°): recorded for the localizer; beyond half the field of view refused.
     let low = TrainConfig { patch_elevation_deg: -4.0, ..wide };
     let w7 = dir.path().join("low.safetensors");
-    train(&[(out.teach.clone(), map_dir.clone())], &w7, &low, &Silent).unwrap();
+    train(&[(out.teach.clone(), map_dir.clone())], &w7, &low, ORACLES, &Silent).unwrap();
     let loaded = model::load(&w7, Device::Cpu).unwrap();
     assert_eq!((loaded.sidecar.patch.elevation_deg, loaded.sidecar.patch.resolution_deg), (-4.0, 0.2));
     assert_eq!(loaded.sidecar.config.beam.centre_elevation_deg, -4.0);
     let too_low = TrainConfig { patch_elevation_deg: -7.0, ..low };
-    let e = train(&[(out.teach.clone(), map_dir.clone())], &w7, &too_low, &Silent).err().unwrap().to_string();
+    let e = train(&[(out.teach.clone(), map_dir.clone())], &w7, &too_low, ORACLES, &Silent).err().unwrap().to_string();
     assert!(e.contains("elevation -7°"), "{e}");
     // The beam's skip branch has the binary one's weights: the binary model starts it.
     let beam = TrainConfig { skip: drlisa::model::SkipBranch::Beam, ..fine.clone() };
     let w4 = dir.path().join("b.safetensors");
-    let tuned = train(&[(out.teach.clone(), map_dir.clone())], &w4, &beam, &Silent).unwrap();
+    let tuned = train(&[(out.teach.clone(), map_dir.clone())], &w4, &beam, ORACLES, &Silent).unwrap();
     assert!(tuned.epochs[0].train_loss.is_finite());
     assert_eq!(model::load(&w4, Device::Cpu).unwrap().sidecar.config.skip, drlisa::model::SkipBranch::Beam);
     // A model of another architecture cannot start it: the error names the file.
     let other = TrainConfig { skip: drlisa::model::SkipBranch::Gaussian, ..fine };
-    let e = train(&[(out.teach.clone(), map_dir)], &w3, &other, &Silent).err().unwrap().to_string();
+    let e = train(&[(out.teach.clone(), map_dir)], &w3, &other, ORACLES, &Silent).err().unwrap().to_string();
     assert!(e.contains("m.safetensors") && e.contains("cannot start"), "{e}");
 }
 
 #[test]
 fn shipped_models_beat_the_baselines_on_an_unseen_world() {
-    use drlisa::localize::basin::{BasinConfig, BasinReport, cost_basins};
+    use drlisa::lab::basin::{BasinConfig, BasinReport, cost_basins};
     use drlisa::progress::Silent;
     // A world none of the training seeds (101–104) made.
     let (_dir, _, seq, map, map_dir) = teach_with_map(77);
     let mut maps = drlisa::localize::MapContext::open(&map_dir).unwrap();
-    // The default (beam pattern skip branch), its fine-tune on patches of 0.2° pixels, the paper's model the
-    // lineage started from, and the out-of-plane stage's two models, trained on the unfiltered power (scored here
-    // on the unfiltered waveform, as their sidecars say; the second on lowered patches of 0.2° pixels).
-    for name in [model::SHIPPED_MODEL, "fast-wide", "fast-sim4", "fast-unfiltered", "fast-unfiltered-low-heave"] {
+    // The default (beam pattern skip branch) and the out-of-plane model, trained on the unfiltered power on
+    // lowered patches of 0.2° pixels (scored here on the unfiltered waveform, as its sidecar says).
+    for name in [model::SHIPPED_MODEL, model::OUT_OF_PLANE_MODEL] {
         let weights =
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("assets/models/{name}.safetensors"));
         let loaded = model::load(&weights, Device::Cpu).unwrap();
-        let report = model::quality::evaluate(&loaded, &seq, &map, &map_dir, 4, &Silent).unwrap();
+        let report = drlisa::lab::quality::evaluate(&loaded, &seq, &map, &map_dir, 4, &Silent).unwrap();
         println!("{name}\n{report}");
         assert!(report.model.masked_mse < report.zero.masked_mse, "{name}: {report}");
         assert!(report.model.masked_mse < report.occupancy.masked_mse, "{name}: {report}");
         // Loose: the waveforms follow the measurement (the occupancy's correlation is reported beside it).
         assert!(report.model.correlation > 0.2, "{name}: {report}");
         // The mean levels per range band: every band has bins, and the radar returns something in each.
-        assert_eq!(report.bands.len(), model::quality::BANDS_M.len());
+        assert_eq!(report.bands.len(), drlisa::lab::quality::BANDS_M.len());
         for b in &report.bands {
             assert!(b.target > 0.0 && b.target.is_finite() && b.model > 0.0 && b.model.is_finite(), "{report}");
         }
 
         // Cost basins on the same unseen frames (coarse here: 5 samples a sweep, every 8th azimuth; `drlisa
         // basin` runs the full check): the minimum lies within one sample of the truth for the planar DoFs.
-        let cfg = drlisa::localize::LocalizeConfig { azimuth_stride: 8, ..Default::default() };
+        let cfg = drlisa::localize::LocalizeConfig { azimuth_stride: 8, ..drlisa::localize::LocalizeConfig::paper() };
         let basin = BasinConfig { steps: 5, tolerance_m: 0.5, tolerance_deg: 1.0, ..BasinConfig::default() };
         let r = cost_basins(&seq, &mut maps, &loaded, name, &[1, 3, 5], &cfg, &basin, &Silent).unwrap();
         print!("{}", BasinReport::table(std::slice::from_ref(&r)));
@@ -674,7 +688,7 @@ fn shipped_models_beat_the_baselines_on_an_unseen_world() {
 
 #[test]
 fn the_simulator_as_forward_model_has_its_minimum_at_the_truth() {
-    use drlisa::localize::basin::{BasinConfig, BasinReport, oracle_basins};
+    use drlisa::lab::basin::{BasinConfig, BasinReport, oracle_basins};
     use drlisa::progress::Silent;
     use drlisa::sim::{Route, SimConfig, oracle::Oracle, simulate};
     // A radar-only drive: the oracle needs no map, the model only for its preprocessing.
@@ -689,7 +703,7 @@ fn the_simulator_as_forward_model_has_its_minimum_at_the_truth() {
     let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join(format!("assets/models/{}.safetensors", model::SHIPPED_MODEL));
     let loaded = model::load(&weights, Device::Cpu).unwrap();
-    let cfg = drlisa::localize::LocalizeConfig { azimuth_stride: 8, ..Default::default() };
+    let cfg = drlisa::localize::LocalizeConfig { azimuth_stride: 8, ..drlisa::localize::LocalizeConfig::paper() };
     // 5 samples a sweep (±1, ±0.5 m; ±0.5, ±0.25 m in z; ±2, ±1°): the minimum must be the centre itself.
     let basin = BasinConfig { steps: 5, tolerance_m: 0.01, tolerance_deg: 0.01, oracle_draws: 4, ..Default::default() };
     let r = oracle_basins(&seq, &oracle, None, &loaded, &[1, 2], &cfg, &basin, &Silent).unwrap();
@@ -716,7 +730,7 @@ fn the_simulator_as_forward_model_has_its_minimum_at_the_truth() {
     assert_ne!(two.scan(1, &[0.0; 6]).power, seq.radar_scan(1).unwrap().power);
     assert!(oracle.materials_recorded() && !two.materials_recorded());
     // The lidar's bins need the map to render the patch at.
-    let lidar = BasinConfig { oracle_bins: drlisa::localize::basin::OracleBins::Lidar, ..basin };
+    let lidar = BasinConfig { oracle_bins: drlisa::lab::basin::OracleBins::Lidar, ..basin };
     let err = oracle_basins(&seq, &oracle, None, &loaded, &[1], &cfg, &lidar, &Silent).unwrap_err();
     assert!(err.to_string().contains("map"), "{err}");
 

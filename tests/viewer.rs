@@ -207,7 +207,7 @@ fn step_frames_select_an_azimuth_change_a_parameter_and_export() {
 }
 
 /// A window on the small world's repeat with `map` and `out_of_plane_model`, stepped until it shows an error.
-fn failed_session(
+fn failed_workspace(
     map: &Path,
     out_of_plane_model: Option<std::path::PathBuf>,
     dialogs: QueuedDialogs,
@@ -236,28 +236,54 @@ fn failed_session(
 #[test]
 fn a_failed_job_shows_its_error_and_the_app_keeps_running() {
     let dir = tempfile::tempdir().unwrap();
-    // A map folder without map.json: the session cannot open, the window says why.
-    let mut h = failed_session(dir.path(), None, QueuedDialogs::default());
+    // A map folder without map.json: the workspace cannot open, the window says why.
+    let mut h = failed_workspace(dir.path(), None, QueuedDialogs::default());
     h.get_by_label_contains("map.json");
-    // Still running: commands on an empty session do nothing harmful, and a cancelled dialog changes nothing.
+    // Still running: commands on an empty workspace do nothing harmful, and a cancelled dialog changes nothing.
     h.state_mut().send(Command::Step(1));
     h.state_mut().send(Command::Export(PanelKind::Waveform, None));
     h.state_mut().send(Command::OpenModel);
     h.run_steps(3);
     assert!(h.state().state.errors.iter().any(|e| e.contains("map.json")));
 
-    // A missing out-of-plane model fails the session the same way, naming the file; File ▸ Open z, roll, pitch
-    // model then opens a good one and the session comes up with it.
+    // The localization configuration: switched to a preset, saved as the JSON `localize --config` reads, changed,
+    // loaded back; a file with an unknown setting is an error naming it, and the settings stay as they were.
+    use drlisa::localize::{LocalizeConfig, Preset};
+    h.state_mut().send(Command::UsePreset(Preset::Paper));
+    h.run_steps(2);
+    assert_eq!(h.state().state.settings.localize, LocalizeConfig::paper());
+    let saved = dir.path().join("localize.json");
+    h.state_mut().send(Command::SaveConfig(Some(saved.clone())));
+    h.state_mut().send(Command::UsePreset(Preset::Best));
+    h.run_steps(2);
+    assert_eq!(h.state().state.settings.localize, LocalizeConfig::best());
+    let on_disk: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&saved).unwrap()).unwrap();
+    let via_cli = LocalizeConfig::best().overlay_json(&on_disk).unwrap();
+    assert_eq!(LocalizeConfig { filter: None, ..via_cli }, LocalizeConfig::paper());
+    h.state_mut().send(Command::LoadConfig(Some(saved)));
+    h.run_steps(2);
+    assert_eq!(h.state().state.settings.localize, LocalizeConfig::paper());
+    let bad = dir.path().join("bad.json");
+    std::fs::write(&bad, r#"{ "planar_warpp": null }"#).unwrap();
+    h.state_mut().send(Command::LoadConfig(Some(bad)));
+    h.run_steps(2);
+    let errors = &h.state().state.errors;
+    assert!(errors.iter().any(|e| e.contains("bad.json") && e.contains("planar_warpp")), "{errors:?}");
+    assert_eq!(h.state().state.settings.localize, LocalizeConfig::paper());
+
+    // A missing out-of-plane model fails the workspace the same way, naming the file; File ▸ Open z, roll, pitch
+    // model then opens a good one and the workspace comes up with it.
     let missing = dir.path().join("no-such-model.safetensors");
-    let mut h = failed_session(&common::small_world().map_dir, Some(missing), QueuedDialogs(vec![model_path()].into()));
+    let mut h =
+        failed_workspace(&common::small_world().map_dir, Some(missing), QueuedDialogs(vec![model_path()].into()));
     let errors = &h.state().state.errors;
     assert!(errors.iter().any(|e| e.contains("no-such-model.safetensors")), "{errors:?}");
     h.state_mut().send(Command::OpenOutOfPlaneModel);
-    step_until(&mut h, 60, "the session on the opened model", |a| a.state.info.is_some());
+    step_until(&mut h, 60, "the workspace on the opened model", |a| a.state.info.is_some());
     let name = h.state().state.info.as_ref().and_then(|i| i.out_of_plane_model.clone());
     assert_eq!(name.as_deref(), Some(model_path().display().to_string().as_str()));
     h.state_mut().send(Command::ClearOutOfPlaneModel);
-    step_until(&mut h, 60, "the session without it", |a| {
+    step_until(&mut h, 60, "the workspace without it", |a| {
         a.state.info.as_ref().is_some_and(|i| i.out_of_plane_model.is_none())
     });
 }
@@ -297,8 +323,8 @@ fn view_screenshot_opens_the_real_window_under_xvfb() {
             .output()
             .unwrap()
     };
-    // Beside the other viewer tests the window has once in a while made no screenshot at all (session 13: 300 s
-    // in `make test`, the same run alone 9 s): a second try, and both outputs if both fail.
+    // Beside the other viewer tests the window has once in a while made no screenshot at all (300 s in `make
+    // test`, the same run alone 9 s): a second try, and both outputs if both fail.
     let first = run();
     if !first.status.success() {
         let second = run();
@@ -337,7 +363,7 @@ fn the_background_localization_solves_z_roll_pitch_with_the_out_of_plane_model()
     sidecar["filter"]["enabled"] = serde_json::Value::Bool(false);
     std::fs::write(raw.with_extension("json"), sidecar.to_string()).unwrap();
     let warp = PlanarWarpStage { out_of_plane_stride: 20, out_of_plane_budget: 8, ..PlanarWarpStage::default() };
-    let config = LocalizeConfig { azimuth_stride: 4, planar_warp: Some(warp), ..LocalizeConfig::default() };
+    let config = LocalizeConfig { azimuth_stride: 4, planar_warp: Some(warp), ..LocalizeConfig::paper() };
     let records = |out_of_plane_model: Option<std::path::PathBuf>| {
         let sources = Sources {
             data: Some(w.out.repeats[0].clone()),

@@ -5,7 +5,6 @@
 //! (post-norm, GELU) → 1-D transposed-convolution translator and decoder up to N_r bins → fused with the geometry
 //! skip branch (each lidar range mapped to its radar bin) → logits.
 
-pub mod quality;
 pub mod train;
 
 use serde::{Deserialize, Serialize};
@@ -61,7 +60,7 @@ pub struct BeamPattern {
     /// the axis and 0 at `range` dB (two-way) down. The radar waveform is log-compressed power, so a hit 30 dB
     /// down the elevation pattern still moves it by a visible fraction of its span, where the linear gain is
     /// 0.001. The azimuth stays linear: in decibels it too weighs hits ±2.5° beside the beam, and the yaw basins
-    /// collapsed (measured, README). Default none (linear).
+    /// collapsed (measured, docs/results.md). Default none (linear).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub elevation_db_range: Option<f64>,
     /// With the two options above: feed their pattern as a channel of its own beside the plain main-lobe
@@ -994,15 +993,18 @@ pub fn predict(
     out
 }
 
-/// The name of the shipped model, `assets/models/<name>.safetensors`: the `fast` preset with the beam-pattern
-/// skip branch ([`SkipBranch::Pattern`]), fine-tuned from `fast-beam-occ` beside it (the beam's binary skip
-/// branch, itself fine-tuned from the paper's binary-skip `fast-sim4` on nine worlds, last with every lidar-seen
-/// bin supervised: `Background::AllLidar`; `scripts/train-shipped-model.sh`).
+/// The name of the default model, `assets/models/<name>.safetensors`: the `fast` preset with the beam-pattern
+/// skip branch ([`SkipBranch::Pattern`]), at the end of a lineage of fine-tunes from the paper's binary-skip
+/// model (docs/models.md; `scripts/train-shipped-model.sh` reproduces it).
 pub const SHIPPED_MODEL: &str = "fast-pattern";
+
+/// The name of the shipped out-of-plane model (`localize --out-of-plane-model`): trained on the unfiltered
+/// waveform on lowered 0.2° patches, for z, roll and pitch (docs/models.md).
+pub const OUT_OF_PLANE_MODEL: &str = "fast-unfiltered-low-heave";
 
 /// The shipped model, written from the binary into the cache (so an installed binary needs no assets folder).
 pub fn shipped_model() -> Result<PathBuf, String> {
-    let dir = crate::sim::demo::cache_dir().join("models");
+    let dir = crate::runtime::cache_dir().join("models");
     let weights = dir.join(format!("{SHIPPED_MODEL}.safetensors"));
     let bytes: &[u8] = include_bytes!("../../assets/models/fast-pattern.safetensors");
     let sidecar: &[u8] = include_bytes!("../../assets/models/fast-pattern.json");

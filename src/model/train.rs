@@ -42,7 +42,7 @@ pub enum TargetSource {
     #[default]
     Measured,
     /// Simulated sequences only: the mean prepared waveform of `draws` receptions of each scan's clean power,
-    /// each with fresh speckle ([`crate::sim::oracle::Oracle::draws`]), in place of the one recorded reception.
+    /// each with fresh speckle ([`TargetOracle::draws`]), in place of the one recorded reception.
     /// The least-squares target the recorded scan is one noisy sample of; the normalization scale stays the
     /// recorded scans', so the model predicts on their scale.
     Oracle { draws: usize },
@@ -77,9 +77,9 @@ pub struct TrainConfig {
     pub loss: LossKind,
     /// Weight of a plain MSE over every bin added to a co-visibility loss. Default 0 (the paper's). The
     /// co-visibility mask leaves bins with a radar return and no lidar hit near it unsupervised, and samples
-    /// the empty ones sparsely, so a model's mean level there is free (measured, README: `drlisa quality` finds the
-    /// shipped model 5–6 times as bright as the radar within 20 m on the farm worlds); the MSE term pins it to
-    /// the mean return, and agrees with the co-visibility targets on the bins the mask keeps.
+    /// the empty ones sparsely, so a model's mean level there is free (docs/results.md: `drlisa lab quality`
+    /// finds the shipped model 5–6 times as bright as the radar within 20 m on the farm worlds); the MSE term
+    /// pins it to the mean return, and agrees with the co-visibility targets on the bins the mask keeps.
     pub mse_weight: f64,
     pub skip: SkipBranch,
     /// The beam of the `Pattern` skip branch as asked for: its pixel size and centre elevation are the patches'
@@ -156,8 +156,6 @@ pub enum TrainError {
     Map(#[from] MapError),
     #[error(transparent)]
     Model(#[from] ModelError),
-    #[error(transparent)]
-    Sim(#[from] crate::sim::SimError),
     #[error("training data: {0}")]
     Data(String),
     #[error("training cancelled")]
@@ -265,7 +263,7 @@ pub struct FrameContrast {
     pub patches: Vec<Vec<Vec<u16>>>,
     /// With `TrainConfig::pose_change` (else empty): `[azimuth]` the oracle's sparse target rows at the truth and
     /// `[move][azimuth]` at the moves, the beam's integral without speckle
-    /// ([`crate::sim::oracle::Oracle::expected_draws_resampled`]). Not the recorded scan's sub-rays: those put
+    /// ([`TargetOracle::expected_draws_resampled`]). Not the recorded scan's sub-rays: those put
     /// range-spread bumps at their ground hits, which move by metres with a degree of pitch and which no forward
     /// model of the physics could know. Not speckled either: a reception's speckle stays where it is while a
     /// return shifts in range. Even so, two draws' change is nearly all sub-ray noise on the test world (a floor
@@ -276,6 +274,27 @@ pub struct FrameContrast {
     /// moves, azimuths and bins (prepared values, before the normalization), estimated from the difference of
     /// the changes of the two halves of the draws.
     pub noise: Option<f64>,
+}
+
+/// A radar that re-renders a recorded scan at a moved pose: the source of noise-free training targets
+/// (`TargetSource::Oracle`). The simulator provides one for the sequences it wrote (`sim::oracle`); the core
+/// trains on the recorded scans without one.
+pub trait TargetOracle {
+    /// Radar frames of the drive it renders.
+    fn frames(&self) -> usize;
+    /// Frame `k`'s stamp, µs.
+    fn stamp(&self, k: usize) -> i64;
+    /// `draws` receptions of scan `k` moved by `eps`, each with fresh speckle.
+    fn draws(&self, k: usize, eps: &se3::Vec6, draws: usize) -> Vec<RadarPng>;
+    /// As [`TargetOracle::draws`], None unless the render reproduces `recorded` (the scan's power) exactly.
+    fn draws_checked(&self, k: usize, eps: &se3::Vec6, draws: usize, recorded: &[u8]) -> Option<Vec<RadarPng>>;
+    /// `draws` speckle-free renders of the beam's integral with fresh sub-rays.
+    fn expected_draws_resampled(&self, k: usize, eps: &se3::Vec6, draws: usize) -> Vec<RadarPng>;
+}
+
+/// Opens the [`TargetOracle`] of a sequence folder.
+pub trait OracleSource {
+    fn open(&self, seq: &Path) -> Result<Box<dyn TargetOracle>, String>;
 }
 
 /// The examples of one sequence, in frame order.
@@ -290,6 +309,7 @@ pub struct SequenceData {
 }
 
 /// Renders the patches and preprocesses the targets of every radar frame of `seq` against `map`.
+#[allow(clippy::too_many_arguments)] // the sequence, its map, how to render and prepare, what to train on
 pub fn build_sequence(
     seq: &Sequence,
     map: &SubmapMap,
@@ -297,6 +317,7 @@ pub fn build_sequence(
     patch: &PatchConfig,
     filter: &FilterConfig,
     cfg: &TrainConfig,
+    oracles: Option<&dyn OracleSource>,
     progress: &dyn Progress,
 ) -> Result<SequenceData, TrainError> {
     let radar_poses = seq.radar_poses.as_ref().ok_or_else(|| DatasetError::Missing {
@@ -305,7 +326,12 @@ pub fn build_sequence(
     })?;
     let oracle = match cfg.targets {
         TargetSource::Measured => None,
-        TargetSource::Oracle { draws } => Some((crate::sim::oracle::Oracle::open(&seq.root)?, draws.max(1))),
+        TargetSource::Oracle { draws } => {
+            let source = oracles.ok_or_else(|| {
+                TrainError::Data(format!("{}: oracle targets need the simulator's radar", seq.root.display()))
+            })?;
+            Some((source.open(&seq.root).map_err(TrainError::Data)?, draws.max(1)))
+        }
     };
     let mut tracers: Vec<Option<Tracer>> = (0..map.vertices.len()).map(|_| None).collect();
     let mut frames = Vec::new();
@@ -358,7 +384,7 @@ pub fn build_sequence(
                 })
                 .collect()
         };
-        let mut rng = crate::sim::rng::Rng::derive(cfg.seed as u64, frame.timestamp_us as u64, AUGMENT_SALT);
+        let mut rng = crate::rng::Rng::derive(cfg.seed as u64, frame.timestamp_us as u64, AUGMENT_SALT);
         let copies = cfg.augment.map_or(0, |a| a.copies);
         let mut examples = Vec::new();
         for copy in 0..=copies {
@@ -374,7 +400,7 @@ pub fn build_sequence(
                 None => recorded.clone(),
                 Some((oracle, draws)) => {
                     progress.update(&format!("{}: oracle targets", seq.name), k as u64, seq.radar.len() as u64);
-                    oracle_targets(oracle, k, frame, &eps, *draws, &png, &prepare)?
+                    oracle_targets(oracle.as_ref(), k, frame, &eps, *draws, &png, &prepare)?
                 }
             };
             let rows = sparse_rows(&filtered, &azimuths, n_r);
@@ -387,7 +413,7 @@ pub fn build_sequence(
         frames.push(examples);
         let moves = cfg.pose_contrast.or(cfg.pose_change);
         contrast.push(moves.map(|pc| {
-            let mut rng = crate::sim::rng::Rng::derive(cfg.seed as u64, frame.timestamp_us as u64, CONTRAST_SALT);
+            let mut rng = crate::rng::Rng::derive(cfg.seed as u64, frame.timestamp_us as u64, CONTRAST_SALT);
             let eps: Vec<se3::Vec6> = CONTRAST_AXES
                 .iter()
                 .flat_map(|&j| {
@@ -465,7 +491,7 @@ fn to_centimetres(patch: &[f32]) -> Vec<u16> {
 /// The mean prepared waveform of `draws` fresh receptions of scan `k` moved by `eps`; at ε = 0 after checking
 /// that the simulator re-renders the recorded scan (`recorded`, read from `frame`'s file) byte for byte.
 fn oracle_targets(
-    oracle: &crate::sim::oracle::Oracle,
+    oracle: &dyn TargetOracle,
     k: usize,
     frame: &crate::dataset::sequence::Frame,
     eps: &se3::Vec6,
@@ -580,6 +606,7 @@ pub fn train(
     pairs: &[(PathBuf, PathBuf)],
     out: &Path,
     cfg: &TrainConfig,
+    oracles: Option<&dyn OracleSource>,
     progress: &dyn Progress,
 ) -> Result<TrainLog, TrainError> {
     let mut model_cfg = ModelConfig::preset(&cfg.preset)
@@ -622,7 +649,7 @@ pub fn train(
                 seq.name
             )));
         }
-        data.push(build_sequence(&seq, &map, map_dir, &patch, &filter, cfg, progress)?);
+        data.push(build_sequence(&seq, &map, map_dir, &patch, &filter, cfg, oracles, progress)?);
     }
     // Temporal split per sequence: the first (1 − val) of the frames train, the rest validate.
     let training_frames = |d: &SequenceData| {
@@ -780,7 +807,7 @@ pub fn train(
     // What the selection compares: the waveform loss plus the weighted pose term.
     let selected =
         |e: &EpochLog| e.val_loss + pose_term_cfg.map_or(0.0, |pc| pc.weight * e.val_pose_loss.unwrap_or(0.0));
-    let mut rng = crate::sim::rng::Rng::new(cfg.seed as u64);
+    let mut rng = crate::rng::Rng::new(cfg.seed as u64);
     let mut best = f64::INFINITY;
     let mut first_epoch = 1;
     if let Some((init, loaded)) = &starting {
@@ -941,7 +968,7 @@ pub fn train(
         let (mut sum, mut count) = (0.0, 0usize);
         let (mut pose_sum, mut pose_steps) = (0.0, 0usize);
         // The pose term's frames and azimuths, from a stream of their own (the shuffles replay on resume).
-        let mut pick_rng = crate::sim::rng::Rng::derive(cfg.seed as u64, epoch as u64, CONTRAST_SALT);
+        let mut pick_rng = crate::rng::Rng::derive(cfg.seed as u64, epoch as u64, CONTRAST_SALT);
         for chunk in order.chunks(cfg.batch) {
             if progress.cancelled() {
                 return Err(Cancelled.into());

@@ -18,17 +18,6 @@ pub fn config() -> SimConfig {
     cfg
 }
 
-/// `$DRLISA_CACHE`, else `$XDG_CACHE_HOME/drlisa`, else `~/.cache/drlisa`.
-pub fn cache_dir() -> PathBuf {
-    if let Some(p) = std::env::var_os("DRLISA_CACHE") {
-        return PathBuf::from(p);
-    }
-    let base = std::env::var_os("XDG_CACHE_HOME")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(std::env::var_os("HOME").unwrap_or_else(|| ".".into())).join(".cache"));
-    base.join("drlisa")
-}
-
 /// Where the demo lives; the folder name changes whenever its settings or the generator version do.
 pub fn demo_dir() -> PathBuf {
     let cfg = serde_json::to_string(&config()).expect("plain data");
@@ -37,7 +26,7 @@ pub fn demo_dir() -> PathBuf {
     for b in cfg.bytes().chain(version.bytes()) {
         h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
     }
-    cache_dir().join(format!("demo-{:012x}", h & 0xffff_ffff_ffff))
+    crate::runtime::cache_dir().join(format!("demo-{:012x}", h & 0xffff_ffff_ffff))
 }
 
 /// The demo's sequences, generating them first when the cache does not have them complete.

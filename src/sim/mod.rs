@@ -15,7 +15,7 @@ pub mod odometry;
 pub mod oracle;
 pub mod radar;
 pub mod recorded;
-pub mod rng;
+pub use crate::rng;
 pub mod scene;
 pub mod world;
 

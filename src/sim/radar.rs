@@ -56,8 +56,8 @@ pub struct RadarConfig {
     pub ground_reflectance: f64,
     /// Multiply by Exp(1) speckle. Default true.
     pub speckle: bool,
-    /// How the beam's solid angle is integrated. Default [`BeamQuadrature::Jittered`] (every dataset simulated
-    /// before session 25, and what a `sim.json` without the field means).
+    /// How the beam's solid angle is integrated. Default [`BeamQuadrature::Jittered`] (also what a `sim.json`
+    /// without the field means).
     pub beam_quadrature: BeamQuadrature,
 }
 

@@ -393,8 +393,9 @@ pub struct WorldConfig {
     pub terrain_step_m: f64,
     /// Terrain extends this far from the road, m. Default 140.
     pub terrain_margin_m: f64,
-    /// Farm roads: a pole line and fence lines (see `World::place_rural_roadside`). Default true; false gives the
-    /// farm worlds of the generator before session 8 (the shipped model was trained on one).
+    /// Farm roads: a pole line and fence lines (see `World::place_rural_roadside`). Default true; false gives
+    /// farm roads with a fence post every ≈ 75 m and little else in radar range (one of the shipped model's
+    /// training worlds is such a farm).
     pub rural_roadside: bool,
 }
 

@@ -33,4 +33,12 @@ pub enum Command {
     OpenOutOfPlaneModel,
     /// Solve z, roll, pitch with the main model again.
     ClearOutOfPlaneModel,
+    /// Replace the localization settings with a preset's (the measured scans' filter is kept).
+    UsePreset(crate::localize::Preset),
+    /// Write the localization configuration as the JSON `drlisa localize --config` reads: to this path, or
+    /// through a save dialog when None.
+    SaveConfig(Option<PathBuf>),
+    /// Read such a file (laid over the `best` preset, as `localize --config` does): from this path, or through
+    /// an open dialog when None.
+    LoadConfig(Option<PathBuf>),
 }

@@ -14,7 +14,7 @@ pub mod worker;
 pub use command::Command;
 pub use dialogs::{Dialogs, NativeDialogs, QueuedDialogs};
 pub use state::{PanelKind, Settings};
-pub use worker::{Reply, Request, SessionInfo, Sources, Worker};
+pub use worker::{Reply, Request, Sources, Worker, WorkspaceInfo};
 
 use crate::localize::FrameRecord;
 use crate::localize::inspect::FrameInspection;
@@ -57,7 +57,7 @@ pub struct SliceMarkers {
 /// Everything the panels draw.
 pub struct AppState {
     pub settings: Settings,
-    pub info: Option<SessionInfo>,
+    pub info: Option<WorkspaceInfo>,
     pub frame: usize,
     pub azimuth: usize,
     pub playing: bool,
@@ -416,6 +416,34 @@ impl ViewerApp {
             | Command::OpenModel
             | Command::OpenOutOfPlaneModel
             | Command::ClearOutOfPlaneModel => self.open(c),
+            Command::UsePreset(preset) => {
+                self.state.settings.localize = crate::localize::LocalizeConfig::preset(preset);
+                self.apply(Command::ParamsChanged);
+            }
+            Command::SaveConfig(path) => {
+                let path =
+                    path.or_else(|| self.dialogs.save_file("Save the localization configuration", "localize.json"));
+                if let Some(p) = path
+                    && let Err(e) = save_config(&self.state.settings.config(), &p)
+                {
+                    self.state.errors.push(e);
+                }
+            }
+            Command::LoadConfig(path) => {
+                let path = path.or_else(|| self.dialogs.pick_file("Load a localization configuration", &["json"]));
+                if let Some(p) = path {
+                    match load_config(&p) {
+                        Ok(cfg) => {
+                            if let Some(f) = cfg.filter {
+                                self.state.settings.filter = f;
+                            }
+                            self.state.settings.localize = crate::localize::LocalizeConfig { filter: None, ..cfg };
+                            self.apply(Command::ParamsChanged);
+                        }
+                        Err(e) => self.state.errors.push(e),
+                    }
+                }
+            }
         }
     }
 
@@ -423,7 +451,7 @@ impl ViewerApp {
         self.state.info.as_ref().map_or("drlisa".into(), |i| i.sequence.clone())
     }
 
-    /// Changes the sources (a dialog's pick, or dropping the out-of-plane model) and restarts the session on them.
+    /// Changes the sources (a dialog's pick, or dropping the out-of-plane model) and restarts the workspace on them.
     fn open(&mut self, c: Command) {
         let mut s = self.sources.clone();
         match c {
@@ -620,6 +648,20 @@ impl ViewerApp {
                 {
                     self.pending.push(Command::OpenOutOfPlaneModel);
                 }
+                ui.separator();
+                ui.menu_button("Localization configuration", |ui| {
+                    for p in crate::localize::Preset::ALL {
+                        if ui.button(format!("{p} preset")).clicked() {
+                            self.pending.push(Command::UsePreset(p));
+                        }
+                    }
+                    if ui.button("Save…").on_hover_text("the JSON `drlisa localize --config` reads").clicked() {
+                        self.pending.push(Command::SaveConfig(None));
+                    }
+                    if ui.button("Load…").clicked() {
+                        self.pending.push(Command::LoadConfig(None));
+                    }
+                });
                 ui.separator();
                 ui.menu_button("Export", |ui| {
                     ui.horizontal(|ui| {
@@ -890,4 +932,18 @@ pub fn run(options: ViewerOptions) -> Result<(), String> {
         return Err(format!("{}: the window closed before the screenshot was taken", p.display()));
     }
     Ok(())
+}
+
+/// Writes `cfg` as the JSON `drlisa localize --config` reads.
+fn save_config(cfg: &crate::localize::LocalizeConfig, path: &Path) -> Result<(), String> {
+    let text = serde_json::to_string_pretty(cfg).map_err(|e| e.to_string())?;
+    std::fs::write(path, text + "\n").map_err(|e| format!("saving the configuration to {}: {e}", path.display()))
+}
+
+/// Reads a configuration file laid over the `best` preset, as `drlisa localize --config FILE` does.
+fn load_config(path: &Path) -> Result<crate::localize::LocalizeConfig, String> {
+    let bad = |e: String| format!("{}: not a localization configuration: {e}", path.display());
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let json: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    crate::localize::LocalizeConfig::default().overlay_json(&json).map_err(bad)
 }

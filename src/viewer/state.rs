@@ -36,7 +36,7 @@ impl Default for Settings {
         // The viewer localizes in the background while you browse, with the best configuration measured
         // (≈0.7–0.9 s a frame on two CPU cores). Every part of it is a switch in the parameter panel; the paper's
         // configuration is every box unticked, σ_yaw 0.05° and azimuth stride 1.
-        let localize = LocalizeConfig::best_measured();
+        let localize = LocalizeConfig::best();
         Settings {
             localize,
             filter: FilterConfig::default(),
@@ -57,7 +57,7 @@ impl Default for Settings {
 
 impl Settings {
     pub fn path() -> PathBuf {
-        crate::sim::demo::cache_dir().join("viewer-settings.json")
+        crate::runtime::cache_dir().join("viewer-settings.json")
     }
 
     /// The saved settings, or the defaults when there are none or they do not parse.

@@ -1,4 +1,4 @@
-//! Background work for the viewer. Two threads own the heavy state (sequence, map tracers, model): the *session*
+//! Background work for the viewer. Two threads own the heavy state (sequence, map tracers, model): the *workspace*
 //! thread answers requests for the current frame (predictions, cost slices, one-frame re-localization), the
 //! *tracker* thread localizes the whole sequence and sends each frame's record as it finishes. The UI thread only
 //! sends requests and drains replies; every job reports progress and can be cancelled.
@@ -63,9 +63,9 @@ impl JobProgress {
     }
 }
 
-/// What the session knows once it is open: enough to draw the timeline and trajectories without asking again.
+/// What the workspace knows once it is open: enough to draw the timeline and trajectories without asking again.
 #[derive(Clone, Debug)]
-pub struct SessionInfo {
+pub struct WorkspaceInfo {
     pub sequence: String,
     pub frames: usize,
     pub stamps_us: Vec<i64>,
@@ -84,7 +84,7 @@ pub struct SessionInfo {
     pub map: PathBuf,
 }
 
-/// Requests to the session thread.
+/// Requests to the workspace thread.
 pub enum Request {
     /// Predict frame k at the best pose known: the given one, else ground truth.
     /// With `preview_stride` n > 1, a preview from every n-th azimuth first, then the full prediction.
@@ -104,7 +104,7 @@ pub enum Request {
 
 /// Replies to the UI.
 pub enum Reply {
-    Ready(Box<SessionInfo>),
+    Ready(Box<WorkspaceInfo>),
     Inspection(Box<FrameInspection>),
     Slices {
         frame: usize,
@@ -143,14 +143,14 @@ impl Drop for Worker {
     }
 }
 
-struct Session {
+struct Workspace {
     seq: Sequence,
     maps: MapContext,
     model: LoadedModel,
     out_of_plane: Option<LoadedModel>,
 }
 
-/// A tracker with the session's models: the out-of-plane model joins only where the configuration can use it
+/// A tracker with the workspace's models: the out-of-plane model joins only where the configuration can use it
 /// (the drlisa method's planar warp with a z, roll, pitch budget), so that turning the warp off in the
 /// parameter panel does not fail every job.
 fn tracker<'a>(
@@ -207,7 +207,7 @@ fn pick_sequence(data: &std::path::Path, map: &std::path::Path) -> Result<PathBu
     dirs.into_iter().next().ok_or_else(|| format!("{}: no sequence folder with radar/ in it", data.display()))
 }
 
-fn open_session(sources: &Sources, progress: &JobProgress) -> Result<Session, String> {
+fn open_workspace(sources: &Sources, progress: &JobProgress) -> Result<Workspace, String> {
     let (seq_dir, map_dir, model_path) = match (&sources.data, &sources.map) {
         (None, None) => {
             let (s, m, w) = demo_sources(progress)?;
@@ -228,14 +228,14 @@ fn open_session(sources: &Sources, progress: &JobProgress) -> Result<Session, St
     let maps = MapContext::open(&map_dir).map_err(|e| e.to_string())?;
     let model = load_model(&model_path)?;
     let out_of_plane = sources.out_of_plane_model.as_deref().map(load_model).transpose()?;
-    Ok(Session { seq, maps, model, out_of_plane })
+    Ok(Workspace { seq, maps, model, out_of_plane })
 }
 
 fn load_model(path: &std::path::Path) -> Result<LoadedModel, String> {
     crate::model::load(path, crate::runtime::device()).map_err(|e| e.to_string())
 }
 
-fn session_info(s: &Session, model: &str, out_of_plane_model: Option<&std::path::Path>) -> SessionInfo {
+fn workspace_info(s: &Workspace, model: &str, out_of_plane_model: Option<&std::path::Path>) -> WorkspaceInfo {
     let gt: Vec<Option<DMat4>> =
         s.seq.radar.iter().map(|f| s.seq.gt_pose(crate::dataset::Sensor::Radar, f.timestamp_us)).collect();
     let gt_xy = gt.iter().map(|t| t.as_ref().map(xy)).collect();
@@ -250,7 +250,7 @@ fn session_info(s: &Session, model: &str, out_of_plane_model: Option<&std::path:
         _ => Vec::new(),
     };
     let vertex_poses: Vec<DMat4> = s.maps.map.vertices.iter().map(|v| v.pose()).collect();
-    SessionInfo {
+    WorkspaceInfo {
         sequence: s.seq.name.clone(),
         frames: s.seq.radar.len(),
         stamps_us: s.seq.radar.iter().map(|f| f.timestamp_us).collect(),
@@ -272,7 +272,7 @@ fn xy(t: &DMat4) -> (f64, f64) {
 }
 
 /// The vertex and ground-truth `T_rv` of frame k.
-fn gt_pose(s: &Session, tracker: &Tracker, k: usize) -> Option<(usize, DMat4)> {
+fn gt_pose(s: &Workspace, tracker: &Tracker, k: usize) -> Option<(usize, DMat4)> {
     let t_wr = s.seq.gt_pose(crate::dataset::Sensor::Radar, s.seq.radar.get(k)?.timestamp_us)?;
     let t_wl = t_wr * s.seq.calib.t_radar_lidar;
     let v = (0..s.maps.map.vertices.len())
@@ -281,7 +281,7 @@ fn gt_pose(s: &Session, tracker: &Tracker, k: usize) -> Option<(usize, DMat4)> {
 }
 
 impl Worker {
-    /// Starts the session thread (which opens the sources, then starts the tracker thread from `first_frame`).
+    /// Starts the workspace thread (which opens the sources, then starts the tracker thread from `first_frame`).
     pub fn start(sources: Sources, tracker_config: LocalizeConfig, first_frame: usize, localize_all: bool) -> Worker {
         let (req_tx, req_rx) = channel::<Request>();
         let (rep_tx, rep_rx) = channel::<Reply>();
@@ -290,9 +290,9 @@ impl Worker {
         let tracker_job = Arc::new(JobProgress::default());
         let (s2, f2, t2) = (setup.clone(), frame_job.clone(), tracker_job.clone());
         let thread = std::thread::Builder::new()
-            .name("drlisa-session".into())
+            .name("drlisa-workspace".into())
             .spawn(move || {
-                session_thread(sources, tracker_config, first_frame, localize_all, req_rx, rep_tx, s2, f2, t2)
+                workspace_thread(sources, tracker_config, first_frame, localize_all, req_rx, rep_tx, s2, f2, t2)
             })
             .ok();
         Worker { requests: req_tx, replies: rep_rx, setup, frame_job, tracker_job, thread }
@@ -300,7 +300,7 @@ impl Worker {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn session_thread(
+fn workspace_thread(
     sources: Sources,
     tracker_config: LocalizeConfig,
     first_frame: usize,
@@ -311,7 +311,7 @@ fn session_thread(
     frame_job: Arc<JobProgress>,
     tracker_job: Arc<JobProgress>,
 ) {
-    let mut session = match open_session(&sources, &setup) {
+    let mut workspace = match open_workspace(&sources, &setup) {
         Ok(s) => s,
         Err(e) => {
             let _ = replies.send(Reply::Error(format!("could not open the data: {e}")));
@@ -321,15 +321,15 @@ fn session_thread(
     let model_name =
         sources.model.as_ref().map_or(format!("shipped {}", crate::model::SHIPPED_MODEL), |p| p.display().to_string());
     setup.update("ready", 1, 1);
-    let info = session_info(&session, &model_name, sources.out_of_plane_model.as_deref());
+    let info = workspace_info(&workspace, &model_name, sources.out_of_plane_model.as_deref());
     let _ = replies.send(Reply::Ready(Box::new(info)));
     let mut tracker_handle = None;
     let pause = Arc::new(CancelFlag::default());
     if localize_all {
         let paths = TrackerPaths {
-            seq: session.seq.root.clone(),
-            map: session.maps.dir.clone(),
-            model: session_model_path(&sources),
+            seq: workspace.seq.root.clone(),
+            map: workspace.maps.dir.clone(),
+            model: workspace_model_path(&sources),
             out_of_plane_model: sources.out_of_plane_model.clone(),
         };
         let replies = replies.clone();
@@ -344,7 +344,7 @@ fn session_thread(
             })
             .ok();
     }
-    'session: while let Ok(first) = requests.recv() {
+    'workspace: while let Ok(first) = requests.recv() {
         let mut next = Some(first);
         // The background localization waits while the UI's job runs: that job is what the user is looking at.
         pause.cancel();
@@ -354,9 +354,9 @@ fn session_thread(
                 req = newer;
             }
             frame_job.cancel_reset();
-            let (reply, follow_up) = handle(&mut session, req, &frame_job);
+            let (reply, follow_up) = handle(&mut workspace, req, &frame_job);
             if replies.send(reply).is_err() {
-                break 'session; // the window closed
+                break 'workspace; // the window closed
             }
             next = follow_up;
         }
@@ -368,7 +368,7 @@ fn session_thread(
     }
 }
 
-fn session_model_path(sources: &Sources) -> PathBuf {
+fn workspace_model_path(sources: &Sources) -> PathBuf {
     sources.model.clone().or_else(|| crate::model::shipped_model().ok()).unwrap_or_default()
 }
 
@@ -379,9 +379,9 @@ impl JobProgress {
     }
 }
 
-/// Answers one request; a preview prediction comes with its follow-up (the full prediction), which the session
+/// Answers one request; a preview prediction comes with its follow-up (the full prediction), which the workspace
 /// loop runs next unless a newer request has arrived by then.
-fn handle(s: &mut Session, req: Request, job: &JobProgress) -> (Reply, Option<Request>) {
+fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<Request>) {
     match req {
         Request::Inspect { frame, pose, config, preview_stride } => {
             let what = if preview_stride > 1 { "preview of frame" } else { "predicting frame" };

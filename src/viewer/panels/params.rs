@@ -8,7 +8,7 @@ use crate::localize::{CoarseStage, PlanarWarpStage};
 use crate::patch::PatchMethod;
 use crate::viewer::{Command, Settings};
 
-/// `model` and `out_of_plane_model` name the session's forward models, for the panel to show where each acts.
+/// `model` and `out_of_plane_model` name the workspace's forward models, for the panel to show where each acts.
 pub fn ui(
     settings: &mut Settings,
     model: &str,

@@ -1,13 +1,13 @@
 //! Cost basins: on frames with ground truth, sweep the pose along each DoF around the truth and ask whether the
 //! photometric cost J_radar has its minimum there. The check of a forward model that matters for localization
-//! (issue "Forward model", cost basin), run by `drlisa basin` for one or more models on the same frames.
+//! (issue "Forward model", cost basin), run by `drlisa lab basin` for one or more models on the same frames.
 
-use super::cost::{ScanCost, half_squared_error};
-use super::slices::{AXIS_NAMES, offsets};
-use super::tracker::{InitialPose, LocalizeConfig, LocalizeError, MapContext, Tracker};
+use super::quality::BANDS_M;
 use crate::dataset::Sequence;
+use crate::localize::cost::{ScanCost, half_squared_error};
+use crate::localize::slices::{AXIS_NAMES, offsets};
+use crate::localize::tracker::{InitialPose, LocalizeConfig, LocalizeError, MapContext, Tracker};
 use crate::model::LoadedModel;
-use crate::model::quality::BANDS_M;
 use crate::progress::Progress;
 use crate::radar::FilterConfig;
 use crate::se3::Vec6;
@@ -244,7 +244,7 @@ impl BasinReport {
             std::array::from_fn(|j| frames.iter().filter(|f| config.within(j, f.argmin[j])).count());
         let within = within_frames.map(|k| k as f64 / n.max(1) as f64);
         let within_interval95 = within_frames.map(|k| wilson_interval(k, n));
-        // The upper median, so that an offset stays one of the sweep's samples (as every session reported it).
+        // The upper median, so that an offset stays one of the sweep's samples (as every report gives it).
         let median_abs = std::array::from_fn(|j| {
             let mut v: Vec<f64> = frames
                 .iter()
@@ -381,7 +381,7 @@ pub fn read_reports(path: &Path) -> Result<Vec<BasinReport>, LocalizeError> {
     let input = |problem: String| LocalizeError::Input { path: path.to_path_buf(), problem };
     let text = std::fs::read_to_string(path).map_err(|e| input(format!("cannot read the file: {e}")))?;
     let stored: Vec<StoredReport> =
-        serde_json::from_str(&text).map_err(|e| input(format!("not a `drlisa basin --json` report: {e}")))?;
+        serde_json::from_str(&text).map_err(|e| input(format!("not a `drlisa lab basin --json` report: {e}")))?;
     if stored.is_empty() {
         return Err(input("the file holds no report".into()));
     }
@@ -427,7 +427,7 @@ impl BasinReport {
     }
 }
 
-/// `drlisa basin-summary`: the reports of several `basin --json` files, one `(label, reports)` a drive, grouped
+/// `drlisa lab basin-summary`: the reports of several `basin --json` files, one `(label, reports)` a drive, grouped
 /// by model. Each model gets a row a drive, then, where it was swept on two drives or more, the row of all its
 /// frames pooled, and a last table says on how many of its drives it has most frames on each DoF. An error where
 /// the files' sweeps differ.
@@ -603,7 +603,12 @@ pub fn cost_basins(
 }
 
 /// `½ Σ‖m̃ − m‖²` over the range bins `bins` of `azimuths` of `scan` (predictions in their order).
-fn band_error(scan: &super::cost::MeasuredScan, azimuths: &[usize], pred: &[f32], bins: std::ops::Range<usize>) -> f64 {
+fn band_error(
+    scan: &crate::localize::cost::MeasuredScan,
+    azimuths: &[usize],
+    pred: &[f32],
+    bins: std::ops::Range<usize>,
+) -> f64 {
     let n_r = scan.n_r;
     let sum: f64 = azimuths
         .iter()
@@ -622,7 +627,7 @@ fn half_squared_change(a: &[f32], b: &[f32]) -> f64 {
 }
 
 /// `⟨m̃, m⟩ / (‖m̃‖‖m‖)` over `azimuths` of `scan` (predictions in their order), 0 where either is empty.
-fn correlation(scan: &super::cost::MeasuredScan, azimuths: &[usize], pred: &[f32]) -> f64 {
+fn correlation(scan: &crate::localize::cost::MeasuredScan, azimuths: &[usize], pred: &[f32]) -> f64 {
     let n_r = scan.n_r;
     let (mut mf, mut mm, mut ff) = (0.0, 0.0, 0.0);
     for (k, &i) in azimuths.iter().enumerate() {
@@ -689,7 +694,7 @@ pub fn oracle_basins(
             });
         }
         let (_, measured) = tracker.prepare_scan(k, &recorded)?;
-        let used = super::cost::strided_azimuths(measured.azimuths(), config.azimuth_stride);
+        let used = crate::localize::cost::strided_azimuths(measured.azimuths(), config.azimuth_stride);
         let n_r = measured.n_r;
         let mask = match basin.oracle_bins {
             OracleBins::All => None,
@@ -812,7 +817,7 @@ fn lidar_bins(
     tracker: &Tracker,
     maps: &mut MapContext,
     loaded: &LoadedModel,
-    measured: &super::cost::MeasuredScan,
+    measured: &crate::localize::cost::MeasuredScan,
     k: usize,
     config: &LocalizeConfig,
 ) -> Result<Vec<bool>, LocalizeError> {
@@ -925,7 +930,7 @@ mod tests {
     #[test]
     fn fractions_come_with_their_counts_and_wilson_intervals() {
         let close = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).abs() < 5e-4 && (a[1] - b[1]).abs() < 5e-4;
-        // 11 of 23 (session 29's z): 0.292–0.670, so "half the frames" cannot be told from "most".
+        // 11 of 23: 0.292–0.670, so "half the frames" cannot be told from "most".
         assert!(close(wilson_interval(11, 23), [0.2924, 0.6704]), "{:?}", wilson_interval(11, 23));
         // The ends stay inside [0, 1] and keep a width: 0 of 10 is not "never".
         assert!(close(wilson_interval(0, 10), [0.0, 0.2775]), "{:?}", wilson_interval(0, 10));
@@ -996,7 +1001,7 @@ mod tests {
         assert!(e.contains("bad.json") && e.contains("no report"), "{e}");
         std::fs::write(&bad, "{\"model\": 1}").unwrap();
         let e = read_reports(&bad).unwrap_err().to_string();
-        assert!(e.contains("bad.json") && e.contains("not a `drlisa basin --json` report"), "{e}");
+        assert!(e.contains("bad.json") && e.contains("not a `drlisa lab basin --json` report"), "{e}");
         let e = read_reports(&dir.join("missing.json")).unwrap_err().to_string();
         assert!(e.contains("missing.json") && e.contains("cannot read"), "{e}");
     }

@@ -3,10 +3,10 @@
 //! alone (the lidar occupancy of the whole patch). The mask is the paper's loss's, from that occupancy, whatever
 //! the model's skip branch, so that models with different branches are scored on the same bins.
 
-use super::train::{SequenceData, TrainConfig, TrainError, build_sequence};
-use super::{LoadedModel, occupancy};
 use crate::dataset::Sequence;
 use crate::map::SubmapMap;
+use crate::model::train::{SequenceData, TrainConfig, TrainError, build_sequence};
+use crate::model::{LoadedModel, occupancy};
 use crate::progress::Progress;
 use serde::Serialize;
 use std::path::Path;
@@ -78,7 +78,7 @@ pub fn evaluate(
 ) -> Result<QualityReport, TrainError> {
     let cfg = TrainConfig { azimuth_stride: stride, filter: loaded.sidecar.filter.enabled, ..TrainConfig::default() };
     let data: SequenceData =
-        build_sequence(seq, map, map_dir, &loaded.sidecar.patch, &loaded.sidecar.filter, &cfg, progress)?;
+        build_sequence(seq, map, map_dir, &loaded.sidecar.patch, &loaded.sidecar.filter, &cfg, None, progress)?;
     let mc = &loaded.model.config;
     let (n_r, s) = (mc.n_r as usize, mc.patch_size);
     let scale = loaded.sidecar.normalization_scale;

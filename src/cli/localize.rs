@@ -1,0 +1,314 @@
+//! `drlisa localize`: every radar frame of a repeat sequence against a teach map.
+//!
+//! The configuration is a preset (`--preset best|paper`), or a `--config` file laid over it, with the tuning
+//! flags laid over that; `--print-config` prints the result as the JSON `--config` reads.
+
+use super::{Bar, parse_frames, parse_list};
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use drlisa::localize::terrain::TerrainPrior;
+use drlisa::localize::{self, CoarseStage, InitialPose, LocalizeConfig, MapContext, PlanarWarpStage, Preset};
+use std::path::PathBuf;
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum Method {
+    /// Direct radar-lidar alignment (this paper).
+    Drlisa,
+    /// RLT&R-style baseline: CFAR points + ICP in SE(2).
+    Rltr,
+}
+
+/// A stage of the configuration switched off (`off`), on with its defaults (`on`, or the flag alone), or on
+/// with the given settings.
+#[derive(Clone, Copy, Debug)]
+enum Toggle<T> {
+    Off,
+    On(Option<T>),
+}
+
+impl<T: std::str::FromStr<Err = String>> std::str::FromStr for Toggle<T> {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "off" => Ok(Toggle::Off),
+            "on" => Ok(Toggle::On(None)),
+            _ => s.parse().map(|t| Toggle::On(Some(t))),
+        }
+    }
+}
+
+impl<T: Default> Toggle<T> {
+    fn apply(self, slot: &mut Option<T>) {
+        *slot = match self {
+            Toggle::Off => None,
+            Toggle::On(t) => Some(t.unwrap_or_default()),
+        };
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct LocalizeArgs {
+    /// Teach map folder.
+    #[arg(long, required_unless_present = "print_config")]
+    map: Option<PathBuf>,
+    /// Repeat sequence folder.
+    #[arg(long, required_unless_present = "print_config")]
+    seq: Option<PathBuf>,
+    /// Output folder: <sequence>.txt (pyboreas localization file), <sequence>.frames.csv (per-frame record),
+    /// <sequence>.summary.json (configuration and totals).
+    #[arg(long, required_unless_present = "print_config")]
+    out: Option<PathBuf>,
+    /// Forward-model file (.safetensors with its .json sidecar) [default: the shipped model]; the rltr method does
+    /// not use one.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Radar frames to localize, as A..B (half-open) [default: all].
+    #[arg(long, value_name = "A..B")]
+    frames: Option<String>,
+    /// Initial radar pose T_world_radar as 12 numbers (3×4 row-major, map world frame) instead of ground truth.
+    #[arg(long, value_name = "12 NUMBERS", allow_hyphen_values = true)]
+    init_pose: Option<String>,
+
+    /// The configuration to start from: best (the most accurate measured; docs/results.md) or paper (the
+    /// paper's 6-D solve on all 400 azimuths).
+    #[arg(long, value_name = "best|paper", default_value_t = Preset::default(), help_heading = "Configuration")]
+    preset: Preset,
+    /// A JSON configuration laid over the preset (the output of --print-config, or a <sequence>.summary.json's
+    /// "config"; fields it leaves out keep the preset's, an unknown field is an error). The flags below are
+    /// laid over the result.
+    #[arg(long, value_name = "FILE.json", help_heading = "Configuration")]
+    config: Option<PathBuf>,
+    /// Print the effective configuration as the JSON --config reads, and exit.
+    #[arg(long, help_heading = "Configuration")]
+    print_config: bool,
+
+    /// Localization method [default: the preset's, drlisa].
+    #[arg(long, value_enum, help_heading = "Tuning (laid over the configuration)")]
+    method: Option<Method>,
+    /// IMFIL evaluation budget per frame of the 6-D solve [paper: the reference's 60].
+    #[arg(long, value_name = "N", help_heading = "Tuning (laid over the configuration)")]
+    budget: Option<usize>,
+    /// Use every n-th azimuth in the cost [presets: 1, all 400].
+    #[arg(long, value_name = "N", help_heading = "Tuning (laid over the configuration)")]
+    azimuth_stride: Option<usize>,
+    /// Predict every --azimuth-stride azimuth once at the prior and solve x, y, yaw on that prediction warped
+    /// (milliseconds an evaluation), then z, roll, pitch on the model at every STRIDE-th azimuth with at most
+    /// BUDGET evaluations (0 keeps the prior's, e.g. with --terrain-prior); ROUNDS > 1 re-predicts at the
+    /// estimate and repeats. `on` takes the stage's defaults (8:12:1), `off` the 6-D solve [best: 8:0:1].
+    #[arg(
+        long,
+        value_name = "STRIDE[:BUDGET[:ROUNDS]]|on|off",
+        num_args = 0..=1,
+        default_missing_value = "on",
+        help_heading = "Tuning (laid over the configuration)"
+    )]
+    planar_warp: Option<Toggle<PlanarWarpStage>>,
+    /// Run IMFIL's coarse scales first on every STRIDE-th azimuth, up to scale LAST_SCALE with at most BUDGET
+    /// evaluations (out of --budget), then the finer scales on --azimuth-stride's; `on` takes 16:3:40. An
+    /// alternative to --planar-warp [presets: off].
+    #[arg(
+        long,
+        value_name = "STRIDE[:LAST_SCALE[:BUDGET]]|on|off",
+        num_args = 0..=1,
+        default_missing_value = "on",
+        help_heading = "Tuning (laid over the configuration)"
+    )]
+    coarse: Option<Toggle<CoarseStage>>,
+    /// With --planar-warp: solve z, roll, pitch with this forward model, on the scan prepared as it was trained
+    /// (e.g. assets/models/fast-unfiltered-low-heave.safetensors, trained on the unfiltered waveform, where the
+    /// ground clutter tells z, roll and pitch); x, y, yaw and the gating stay --model's.
+    #[arg(long, value_name = "MODEL.safetensors", help_heading = "Tuning (laid over the configuration)")]
+    out_of_plane_model: Option<PathBuf>,
+    /// Fuse the teach map's ground under the odometry prior into its z, roll and pitch, with σ SIGMA_Z_M and
+    /// SIGMA_TILT_DEG; `on` (or the flag alone) takes 0.02 m and 0.2°. An extension of the paper, whose
+    /// SE(2)-odometry prior carries them over from the last estimate [best: on, paper: off].
+    #[arg(
+        long,
+        value_name = "SIGMA_Z_M[:SIGMA_TILT_DEG]|on|off",
+        num_args = 0..=1,
+        default_missing_value = "on",
+        help_heading = "Tuning (laid over the configuration)"
+    )]
+    terrain_prior: Option<Toggle<TerrainPrior>>,
+    /// Grow each frame's prior σ from the last estimate's (σ² of the estimate plus the odometry's σ², capped at
+    /// half the box) instead of the fixed σ. An extension of the paper [best: true, paper: false].
+    #[arg(
+        long,
+        value_name = "BOOL",
+        num_args = 0..=1,
+        default_missing_value = "true",
+        help_heading = "Tuning (laid over the configuration)"
+    )]
+    propagate_prior: Option<bool>,
+    /// Patches by tracing every pixel's ray on its own (the plain reference) instead of rasterizing them.
+    #[arg(long, help_heading = "Tuning (laid over the configuration)")]
+    ray_by_ray: bool,
+    /// Prior weight λ in tracking [presets: 2.5].
+    #[arg(long, value_name = "L", help_heading = "Tuning (laid over the configuration)")]
+    lambda: Option<f64>,
+    /// Prior σ of x, y, z in metres, comma-separated [presets: 0.5,0.2,0.2].
+    #[arg(long, value_name = "X,Y,Z", help_heading = "Tuning (laid over the configuration)")]
+    sigma_m: Option<String>,
+    /// Prior σ of roll, pitch, yaw in degrees, comma-separated [best: 1,1,0.2, paper: 1,1,0.05].
+    #[arg(long, value_name = "R,P,Y", help_heading = "Tuning (laid over the configuration)")]
+    sigma_deg: Option<String>,
+    /// Turn pose gating (jump and coverage checks, recovery mode) off [presets: on].
+    #[arg(long, help_heading = "Tuning (laid over the configuration)")]
+    no_gating: bool,
+}
+
+impl LocalizeArgs {
+    /// The preset, the --config file over it, the flags over that; checked.
+    fn config(&self) -> Result<LocalizeConfig> {
+        let mut cfg = LocalizeConfig::preset(self.preset);
+        if let Some(p) = &self.config {
+            let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            let json: serde_json::Value =
+                serde_json::from_str(&text).with_context(|| format!("{}: not JSON", p.display()))?;
+            cfg = cfg
+                .overlay_json(&json)
+                .map_err(|e| anyhow::anyhow!("{}: not a localization configuration: {e}", p.display()))?;
+        }
+        if let Some(m) = self.method {
+            cfg.method = match m {
+                Method::Drlisa => localize::Method::Drlisa,
+                Method::Rltr => localize::Method::Rltr,
+            };
+        }
+        if let Some(b) = self.budget {
+            cfg.imfil.budget = b;
+        }
+        if let Some(s) = self.azimuth_stride {
+            cfg.azimuth_stride = s;
+        }
+        if let Some(t) = self.planar_warp {
+            t.apply(&mut cfg.planar_warp);
+            // The two staged solves are alternatives: asking for one drops the other (the preset's, say).
+            if cfg.planar_warp.is_some() && self.coarse.is_none() {
+                cfg.coarse = None;
+            }
+        }
+        if let Some(t) = self.coarse {
+            t.apply(&mut cfg.coarse);
+            if cfg.coarse.is_some() && self.planar_warp.is_none() {
+                cfg.planar_warp = None;
+            }
+        }
+        if let Some(t) = self.terrain_prior {
+            t.apply(&mut cfg.terrain);
+        }
+        if let Some(p) = self.propagate_prior {
+            cfg.propagate_prior = p;
+        }
+        if self.ray_by_ray {
+            cfg.patch_method = drlisa::patch::PatchMethod::RayByRay;
+        }
+        if let Some(l) = self.lambda {
+            cfg.prior.lambda = l;
+        }
+        if let Some(s) = &self.sigma_m {
+            cfg.prior.sigma_m = parse_list::<3>(s, "--sigma-m")?;
+        }
+        if let Some(s) = &self.sigma_deg {
+            cfg.prior.sigma_deg = parse_list::<3>(s, "--sigma-deg")?;
+        }
+        if self.no_gating {
+            cfg.gating.enabled = false;
+        }
+        cfg.validate().map_err(|e| anyhow::anyhow!("invalid settings: {e}"))?;
+        Ok(cfg)
+    }
+}
+
+pub fn run(args: &LocalizeArgs) -> Result<()> {
+    let cfg = args.config()?;
+    if args.print_config {
+        println!("{}", serde_json::to_string_pretty(&cfg)?);
+        return Ok(());
+    }
+    let (Some(map_dir), Some(seq_dir), Some(out)) = (&args.map, &args.seq, &args.out) else {
+        bail!("--map, --seq and --out are required to localize");
+    };
+    let init = match &args.init_pose {
+        None => InitialPose::GroundTruth,
+        Some(text) => {
+            let v = parse_list::<12>(text, "--init-pose")?;
+            let m = drlisa::se3::rows4([
+                [v[0], v[1], v[2], v[3]],
+                [v[4], v[5], v[6], v[7]],
+                [v[8], v[9], v[10], v[11]],
+                [0.0, 0.0, 0.0, 1.0],
+            ]);
+            if !drlisa::se3::is_rigid(&m, 1e-6) {
+                bail!("--init-pose is not a rigid transform (rotation not orthonormal)");
+            }
+            InitialPose::Given(m)
+        }
+    };
+    let frames = match &args.frames {
+        Some(f) => parse_frames(f)?,
+        None => 0..usize::MAX,
+    };
+    let seq = drlisa::Sequence::open(seq_dir).with_context(|| format!("opening sequence {}", seq_dir.display()))?;
+    let mut maps = MapContext::open(map_dir)?;
+    let model_path = match (&args.model, cfg.method) {
+        (Some(p), _) => Some(p.clone()),
+        (None, localize::Method::Drlisa) => Some(drlisa::model::shipped_model().map_err(|e| anyhow::anyhow!(e))?),
+        (None, localize::Method::Rltr) => None,
+    };
+    let loaded = match &model_path {
+        Some(p) => Some(drlisa::model::load(p, drlisa::runtime::device())?),
+        None => None,
+    };
+    let out_of_plane = match &args.out_of_plane_model {
+        Some(p) => Some(drlisa::model::load(p, drlisa::runtime::device())?),
+        None => None,
+    };
+    // The tracker checks the configuration before anything is written: a refused run leaves no files behind.
+    let mut tracker = localize::Tracker::new(&seq, loaded.as_ref(), cfg)?;
+    if let Some(m) = &out_of_plane {
+        tracker = tracker.with_out_of_plane_model(m)?;
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let frames = frames.start.min(seq.radar.len())..frames.end.min(seq.radar.len());
+    if frames.is_empty() {
+        bail!("{}: no radar frames in the requested range (the sequence has {})", seq.root.display(), seq.radar.len());
+    }
+    // The per-frame CSV grows as frames finish, so an interrupted run keeps what it did.
+    let csv = out.join(format!("{}.frames.csv", seq.name));
+    let mut csv_file = std::fs::File::create(&csv).with_context(|| format!("writing {}", csv.display()))?;
+    use std::io::Write as _;
+    writeln!(csv_file, "{}", localize::tracker::FRAMES_CSV_HEADER)?;
+    let bar = Bar::without_log();
+    let quiet_bar = !std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let start = std::time::Instant::now();
+    let mut records = Vec::new();
+    for (n, k) in frames.clone().enumerate() {
+        drlisa::progress::Progress::update(&bar, &format!("frame {k}"), n as u64, frames.len() as u64);
+        let r = tracker.step(&mut maps, k, init)?;
+        csv_file.write_all(localize::tracker::frames_csv_row(&r).as_bytes())?;
+        csv_file.flush()?;
+        if quiet_bar {
+            let err = r.error.map_or(String::new(), |e| {
+                format!(", error x {:+.3} y {:+.3} z {:+.3} m, yaw {:+.3}°", e[0], e[1], e[2], e[5])
+            });
+            eprintln!("frame {k}: {} ({} evaluations, {:.1} s{err})", r.status.name(), r.evaluations, r.times.frame_s);
+        }
+        records.push(r);
+    }
+    bar.finish();
+    let wall = start.elapsed().as_secs_f64();
+    let results = localize::tracker::result_rows(&records, cfg.covariance);
+    let txt = out.join(format!("{}.txt", seq.name));
+    results.write(&txt)?;
+    let mut summary = localize::tracker::Summary::new(&seq.name, &cfg, &records, wall);
+    summary.model = model_path.as_ref().map(|p| p.display().to_string());
+    summary.out_of_plane_model = args.out_of_plane_model.as_ref().map(|p| p.display().to_string());
+    let json = out.join(format!("{}.summary.json", seq.name));
+    std::fs::write(&json, serde_json::to_string_pretty(&summary)?)
+        .with_context(|| format!("writing {}", json.display()))?;
+    println!("{summary}");
+    println!("wrote {}, {} and {}", txt.display(), csv.display(), json.display());
+    Ok(())
+}

@@ -1,0 +1,48 @@
+//! `drlisa view`: the interactive debugging viewer (the default command).
+
+use anyhow::Result;
+use clap::Args;
+use std::path::PathBuf;
+
+#[derive(Args, Debug, Default)]
+pub struct ViewArgs {
+    /// Boreas dataset root (or one sequence folder) to open [default: the built-in demo data].
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Submap folder (with map.json) [default: the demo map].
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// Forward-model file (.safetensors with its .json sidecar) [default: the shipped model].
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// The planar warp's z, roll, pitch model, as `localize --out-of-plane-model`: re-localization and the
+    /// background localization use it while the planar warp (parameter panel) has a z, roll, pitch budget.
+    #[arg(long, value_name = "MODEL.safetensors")]
+    out_of_plane_model: Option<PathBuf>,
+    /// Radar frame to show first.
+    #[arg(long, default_value_t = 0)]
+    frame: usize,
+    /// Open the window, load the frame with every panel filled, save a PNG of the window to this file and exit.
+    #[arg(long, value_name = "FILE.png")]
+    screenshot: Option<PathBuf>,
+}
+
+pub fn run(args: &ViewArgs) -> Result<()> {
+    let options = drlisa::viewer::ViewerOptions {
+        sources: drlisa::viewer::Sources {
+            data: args.data.clone(),
+            map: args.map.clone(),
+            model: args.model.clone(),
+            out_of_plane_model: args.out_of_plane_model.clone(),
+        },
+        frame: args.frame,
+        screenshot: args.screenshot.clone(),
+        localize_all: true,
+        settings: None,
+    };
+    drlisa::viewer::run(options).map_err(|e| anyhow::anyhow!(e))?;
+    if let Some(p) = &args.screenshot {
+        println!("wrote {}", p.display());
+    }
+    Ok(())
+}
