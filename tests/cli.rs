@@ -164,15 +164,6 @@ fn bad_input_exits_nonzero_naming_the_file() {
         assert!(err.contains(says) && !err.contains("panicked"), "{err}");
     }
 
-    // Oracle targets need at least one reception.
-    let out = drlisa()
-        .args(["train", "--seq", "s", "--map", "m", "--out", "x.safetensors", "--targets", "oracle:0"])
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2));
-    let err = String::from_utf8(out.stderr).unwrap();
-    assert!(err.contains("oracle[:DRAWS]") && !err.contains("panicked"), "{err}");
-
     // The bench loads its model before any benchmark runs: a missing one fails at once, naming the file.
     let weights = dir.path().join("none.safetensors");
     let out = drlisa().args(["bench", "--model"]).arg(&weights).output().unwrap();
@@ -215,9 +206,6 @@ fn every_command_has_help_with_defaults() {
                 "--no-skip",
                 "--no-filter",
                 "pattern",
-                "--targets",
-                "default: measured",
-                "--pose-contrast",
                 "--patch-deg",
                 "--patch-elevation",
                 "--mse-weight",

@@ -4,9 +4,6 @@
 use drlisa::model::{self, ForwardModel, ModelConfig, SkipBranch, covisibility_loss, occupancy};
 use tch::{Device, Kind, Tensor, nn};
 
-/// The simulator's radar as the trainer's target oracle (the oracle-target tests need it; others ignore it).
-const ORACLES: Option<&dyn drlisa::model::train::OracleSource> = Some(&drlisa::sim::oracle::SimOracles);
-
 fn count(cfg: ModelConfig) -> i64 {
     let vs = nn::VarStore::new(Device::Cpu);
     let _m = ForwardModel::new(&vs.root(), cfg).unwrap();
@@ -246,9 +243,6 @@ fn model_files_round_trip_and_refuse_mismatches() {
         filter: Default::default(),
         loss: "covis".into(),
         mse_weight: 0.25,
-        targets: Default::default(),
-        pose_contrast: None,
-        pose_change: None,
         training_sequences: vec!["x".into()],
         epochs: 0,
         best_epoch: 0,
@@ -319,177 +313,13 @@ fn teach_with_map(
 }
 
 #[test]
-fn oracle_targets_are_the_mean_of_fresh_receptions_and_check_the_drive() {
-    use drlisa::model::train::{TargetSource, TrainConfig, build_sequence};
-    use drlisa::patch::PatchConfig;
-    use drlisa::progress::Silent;
-    use drlisa::radar::FilterConfig;
-    let (dir, out, seq, map, map_dir) = teach_with_map(23);
-    let filter = FilterConfig { output_bins: 700, ..FilterConfig::default() };
-    let patch = PatchConfig::default();
-    let measured = TrainConfig { azimuth_stride: 16, ..TrainConfig::default() };
-    let oracle = TrainConfig { targets: TargetSource::Oracle { draws: 8 }, ..measured.clone() };
-    let a = build_sequence(&seq, &map, &map_dir, &patch, &filter, &measured, ORACLES, &Silent).unwrap();
-    let b = build_sequence(&seq, &map, &map_dir, &patch, &filter, &oracle, ORACLES, &Silent).unwrap();
-    // Same patches, same recorded values for the normalization; other targets.
-    assert_eq!(a.measured, b.measured);
-    let dense = |t: &[(u16, f32)]| {
-        let mut row = vec![0f32; 700];
-        for &(j, v) in t {
-            row[j as usize] = v;
-        }
-        row
-    };
-    // Speckle makes one reception jump from bin to bin; the mean of 8 independent ones is smoother.
-    let (mut rough_a, mut rough_b, mut differ) = (0.0, 0.0, 0);
-    for (fa, fb) in a.frames.iter().zip(&b.frames) {
-        for (ea, eb) in fa.iter().zip(fb) {
-            assert_eq!(ea.patch, eb.patch);
-            let (ra, rb) = (dense(&ea.target), dense(&eb.target));
-            let measured_positive: Vec<f32> = ra.iter().copied().filter(|v| *v > 0.0).collect();
-            assert_eq!(measured_positive, ea.target.iter().map(|t| t.1).collect::<Vec<_>>());
-            differ += (ra != rb) as usize;
-            rough_a += ra.windows(2).map(|w| ((w[1] - w[0]) as f64).powi(2)).sum::<f64>();
-            rough_b += rb.windows(2).map(|w| ((w[1] - w[0]) as f64).powi(2)).sum::<f64>();
-        }
-    }
-    let examples: usize = a.frames.iter().map(|f| f.len()).sum();
-    println!("oracle targets: {differ} of {examples} rows differ; bin-to-bin roughness {rough_b:.3} vs {rough_a:.3}");
-    assert!(differ * 10 > examples * 9, "{differ} of {examples}");
-    assert!(rough_b < 0.7 * rough_a, "mean of 8 receptions {rough_b} vs one {rough_a}");
-
-    // Augmented copies: the ground-truth copy first, then one at a moved pose whose patches and targets move.
-    use drlisa::model::train::Augment;
-    let moved = TrainConfig {
-        augment: Some(Augment { half_m: 0.3, half_deg: 1.0, copies: 1 }),
-        targets: TargetSource::Oracle { draws: 2 },
-        ..measured.clone()
-    };
-    let c = build_sequence(&seq, &map, &map_dir, &patch, &filter, &moved, ORACLES, &Silent).unwrap();
-    assert_eq!(c.measured, a.measured, "the normalization stays the recorded scans'");
-    let (mut patches_moved, mut rows_moved, mut n, mut nonempty) = (0, 0, 0, 0);
-    for (fa, fc) in a.frames.iter().zip(&c.frames) {
-        assert_eq!(fc.len(), 2 * fa.len());
-        for (i, ea) in fa.iter().enumerate() {
-            assert_eq!(ea.patch, fc[i].patch, "the first copy is the ground truth's");
-            let m = &fc[fa.len() + i];
-            patches_moved += (m.patch != ea.patch) as usize;
-            // Rows with no return at either pose (open sky) stay empty.
-            if !(m.target.is_empty() && fc[i].target.is_empty()) {
-                rows_moved += (dense(&m.target) != dense(&fc[i].target)) as usize;
-                nonempty += 1;
-            }
-            n += 1;
-        }
-    }
-    assert!(patches_moved * 10 > n * 9, "{patches_moved} of {n} patches moved");
-    assert!(nonempty * 2 > n && rows_moved * 10 > nonempty * 9, "{rows_moved} of {nonempty} rows moved");
-    // A zero box moves nothing: the copy is the ground truth's, patches and (same draws) targets.
-    let still = TrainConfig { augment: Some(Augment { half_m: 0.0, half_deg: 0.0, copies: 1 }), ..moved.clone() };
-    let d = build_sequence(&seq, &map, &map_dir, &patch, &filter, &still, ORACLES, &Silent).unwrap();
-    for f in &d.frames {
-        let h = f.len() / 2;
-        assert!((0..h).all(|i| f[i].patch == f[h + i].patch && f[i].target == f[h + i].target));
-    }
-    // No scan was recorded at a moved pose: augmenting recorded targets is refused.
-    let e = drlisa::model::train::train(
-        &[(out.teach.clone(), map_dir.clone())],
-        &dir.path().join("x.safetensors"),
-        &TrainConfig { targets: TargetSource::Measured, ..moved },
-        ORACLES,
-        &Silent,
-    )
-    .err()
-    .unwrap()
-    .to_string();
-    assert!(e.contains("--targets oracle"), "{e}");
-
-    // The pose-change term: the beam's integral at the truth and at each frame's ±δ moves on z, roll and pitch,
-    // where the radar sees something else than at the truth.
-    use drlisa::model::train::PoseContrast;
-    let pc = PoseContrast { weight: 0.01, half_m: 0.3, half_deg: 1.0, azimuths: 8 };
-    let change = TrainConfig { pose_change: Some(pc), targets: TargetSource::Oracle { draws: 2 }, ..measured.clone() };
-    let p = build_sequence(&seq, &map, &map_dir, &patch, &filter, &change, ORACLES, &Silent).unwrap();
-    let (mut rows_moved, mut nonempty, mut pairs_differ, mut n) = (0, 0, 0, 0);
-    for (frame, moves) in p.frames.iter().zip(&p.contrast) {
-        let moves = moves.as_ref().expect("every frame has its moves");
-        assert_eq!((moves.eps.len(), moves.targets.len(), moves.reference.len()), (6, 6, frame.len()));
-        for (m, rows) in moves.targets.iter().enumerate() {
-            assert_eq!(rows.len(), frame.len());
-            for (a, (row, truth)) in rows.iter().zip(&moves.reference).enumerate() {
-                if !(row.is_empty() && truth.is_empty()) {
-                    rows_moved += (dense(row) != dense(truth)) as usize;
-                    nonempty += 1;
-                }
-                if m % 2 == 0 {
-                    pairs_differ += (dense(row) != dense(&moves.targets[m + 1][a])) as usize;
-                    n += 1;
-                }
-            }
-        }
-    }
-    assert!(nonempty > 0 && rows_moved * 10 > nonempty * 9, "{rows_moved} of {nonempty} rows moved");
-    assert!(pairs_differ * 2 > n, "+δ and −δ see different things: {pairs_differ} of {n}");
-    // Training with it: a scale from the targets, the starting model's figures and each epoch's, in the sidecar.
-    let w = dir.path().join("change.safetensors");
-    let pairs = [(out.teach.clone(), map_dir.clone())];
-    let log = drlisa::model::train::train(&pairs, &w, &TrainConfig { epochs: 1, ..change.clone() }, ORACLES, &Silent)
-        .unwrap();
-    let scale = log.pose_change_scale.expect("a scale");
-    assert!(scale.is_finite() && scale > 0.0 && log.pose_temperature.is_none(), "{scale}");
-    // Two draws: the floor is the noise of their mean's change. Measured 1.05 here: on this world two draws'
-    // change is nearly all noise (the floor is on the validation frame, the scale on the others, so it may pass
-    // 1; a floor left in prepared units, not over the normalization scale squared, would be over 3).
-    let floor = log.pose_change_floor.expect("a floor");
-    assert!(floor > 0.1 && floor < 2.0, "{floor}");
-    let initial = log.initial.as_ref().expect("the starting model's validation");
-    let e1 = &log.epochs[0];
-    for (loss, ranked) in
-        [(initial.val_pose_loss, initial.val_pose_ranked), (e1.val_pose_loss.unwrap(), e1.val_pose_ranked.unwrap())]
-    {
-        assert!(loss.is_finite() && loss > 0.0 && (0.0..=1.0).contains(&ranked), "{loss} {ranked}");
-    }
-    assert!(e1.train_pose_loss.is_some_and(f64::is_finite));
-    println!(
-        "pose-change term: scale {scale:.3e}, floor {floor:.3}, validation {} → {}",
-        initial.val_pose_loss,
-        e1.val_pose_loss.unwrap()
-    );
-    assert_eq!(drlisa::model::load(&w, tch::Device::Cpu).unwrap().sidecar.pose_change, Some(pc));
-    // It needs the oracle's targets, and one pose term at a time.
-    for (bad, why) in [
-        (TrainConfig { targets: TargetSource::Measured, ..change.clone() }, "--targets oracle"),
-        (TrainConfig { pose_contrast: Some(pc), ..change.clone() }, "one pose term"),
-    ] {
-        let e = drlisa::model::train::train(&pairs, &w, &bad, ORACLES, &Silent).err().unwrap().to_string();
-        assert!(e.contains(why), "{e}");
-    }
-
-    // A sequence the simulator did not write this way is refused, naming the file and why.
-    let sim_json = out.teach.join("sim.json");
-    let text = std::fs::read_to_string(&sim_json).unwrap();
-    let mut json: serde_json::Value = serde_json::from_str(&text).unwrap();
-    json["config"]["radar"]["ground_reflectance"] = serde_json::json!(0.6);
-    std::fs::write(&sim_json, serde_json::to_string(&json).unwrap()).unwrap();
-    let e = build_sequence(&seq, &map, &map_dir, &patch, &filter, &oracle, ORACLES, &Silent).err().unwrap().to_string();
-    assert!(e.contains(".png") && e.contains("byte for byte"), "{e}");
-    std::fs::remove_file(&sim_json).unwrap();
-    let e = build_sequence(&seq, &map, &map_dir, &patch, &filter, &oracle, ORACLES, &Silent).err().unwrap().to_string();
-    assert!(e.contains("sim.json"), "{e}");
-    // Without the simulator's radar to render them (the core alone, as on real data) oracle targets are refused.
-    let e = build_sequence(&seq, &map, &map_dir, &patch, &filter, &oracle, None, &Silent).err().unwrap().to_string();
-    assert!(e.contains("oracle targets need the simulator"), "{e}");
-    drop(dir);
-}
-
-#[test]
 fn short_training_run_learns_on_simulated_data() {
     use drlisa::model::train::{TrainConfig, train};
     use drlisa::progress::Silent;
-    let (dir, out, seq, map, map_dir) = teach_with_map(21);
+    let (dir, out, seq, _map, map_dir) = teach_with_map(21);
     let weights = dir.path().join("m.safetensors");
     let cfg = TrainConfig { epochs: 4, azimuth_stride: 8, batch: 32, ..TrainConfig::default() };
-    let log = train(&[(out.teach.clone(), map_dir)], &weights, &cfg, ORACLES, &Silent).unwrap();
+    let log = train(&[(out.teach.clone(), map_dir)], &weights, &cfg, &Silent).unwrap();
     let losses: Vec<f64> = log.epochs.iter().map(|e| e.train_loss).collect();
     println!("training losses {losses:?}, val {:?}", log.epochs.iter().map(|e| e.val_loss).collect::<Vec<_>>());
     assert_eq!(log.epochs.len(), 4);
@@ -504,10 +334,10 @@ fn short_training_run_learns_on_simulated_data() {
     let w2 = dir.path().join("r.safetensors");
     let map_dir = dir.path().join("map");
     let two = TrainConfig { epochs: 2, ..cfg.clone() };
-    let interrupted = train(&[(out.teach.clone(), map_dir.clone())], &w2, &two, ORACLES, &Silent).unwrap();
+    let interrupted = train(&[(out.teach.clone(), map_dir.clone())], &w2, &two, &Silent).unwrap();
     std::fs::copy(&w2, drlisa::model::train::last_path(&w2)).unwrap(); // as if stopped before cleaning up
     let three = TrainConfig { epochs: 3, resume: true, ..cfg };
-    let resumed = train(&[(out.teach.clone(), map_dir)], &w2, &three, ORACLES, &Silent).unwrap();
+    let resumed = train(&[(out.teach.clone(), map_dir)], &w2, &three, &Silent).unwrap();
     assert_eq!(resumed.epochs.iter().map(|e| e.epoch).collect::<Vec<_>>(), vec![1, 2, 3]);
     assert_eq!(resumed.epochs[0].train_loss, interrupted.epochs[0].train_loss, "finished epochs are kept, not redone");
     assert!(resumed.epochs[2].train_loss.is_finite());
@@ -516,106 +346,60 @@ fn short_training_run_learns_on_simulated_data() {
     let w3 = dir.path().join("f.safetensors");
     let map_dir = dir.path().join("map");
     let fine = TrainConfig { epochs: 1, resume: false, init: Some(weights.clone()), ..three };
-    let tuned = train(&[(out.teach.clone(), map_dir.clone())], &w3, &fine, ORACLES, &Silent).unwrap();
+    let tuned = train(&[(out.teach.clone(), map_dir.clone())], &w3, &fine, &Silent).unwrap();
     assert!(tuned.epochs[0].train_loss < losses[0], "{} vs a fresh start's {}", tuned.epochs[0].train_loss, losses[0]);
     // A fine-tune keeps its starting model's normalization where its own data's differs (every 5th azimuth
     // instead of every 8th), and records it in the sidecar.
     let w4 = dir.path().join("f5.safetensors");
     let pairs = [(out.teach.clone(), map_dir.clone())];
-    let kept = train(&pairs, &w4, &TrainConfig { azimuth_stride: 5, ..fine.clone() }, ORACLES, &Silent).unwrap();
+    let kept = train(&pairs, &w4, &TrainConfig { azimuth_stride: 5, ..fine.clone() }, &Silent).unwrap();
     let w6 = dir.path().join("fresh5.safetensors");
-    let fresh =
-        train(&pairs, &w6, &TrainConfig { azimuth_stride: 5, init: None, ..fine.clone() }, ORACLES, &Silent).unwrap();
+    let fresh = train(&pairs, &w6, &TrainConfig { azimuth_stride: 5, init: None, ..fine.clone() }, &Silent).unwrap();
     assert_ne!(fresh.normalization_scale, log.normalization_scale, "the check needs data of another scale");
     assert_eq!(kept.normalization_scale, log.normalization_scale);
     assert_eq!(model::load(&w4, Device::Cpu).unwrap().sidecar.normalization_scale, log.normalization_scale);
-    // The pose-ranking term: each frame's patches at ±δ along z, roll and pitch, |δ| within [half/4, half] ...
-    use drlisa::model::train::{CONTRAST_AXES, PoseContrast, build_sequence};
-    let pc = PoseContrast { weight: 1.0, half_m: 0.3, half_deg: 1.0, azimuths: 8 };
-    let ranking = TrainConfig { epochs: 1, pose_contrast: Some(pc), ..fine.clone() };
-    let filter = drlisa::radar::FilterConfig { output_bins: ModelConfig::fast().n_r as usize, ..Default::default() };
-    let data = build_sequence(&seq, &map, &map_dir, &Default::default(), &filter, &ranking, ORACLES, &Silent).unwrap();
-    let (mut differ, mut n) = (0, 0);
-    for (frame, moved) in data.frames.iter().zip(&data.contrast) {
-        let moved = moved.as_ref().expect("every frame has its moves");
-        assert_eq!(moved.eps.len(), 6);
-        for (m, eps) in moved.eps.iter().enumerate() {
-            let axis = CONTRAST_AXES[m / 2];
-            let half = if axis < 3 { 0.3 } else { 1f64.to_radians() };
-            assert!((0..6).all(|j| (j == axis) == (eps[j] != 0.0)), "{eps:?} moves axis {axis} only");
-            assert!(eps[axis].abs() >= 0.25 * half && eps[axis].abs() <= half, "{eps:?}");
-            assert_eq!(eps[axis], if m % 2 == 0 { 1.0 } else { -1.0 } * moved.eps[m & !1][axis], "±δ pairs");
-            assert_eq!(moved.patches[m].len(), frame.len());
-            for (p, e) in moved.patches[m].iter().zip(frame) {
-                differ += (*p != e.patch) as usize;
-                n += 1;
-            }
-        }
-    }
-    assert!(differ * 10 > n * 9, "{differ} of {n} moved patches differ from the truth's");
-    // ... and in training: its temperature, the starting model's ranking as epoch 0, each epoch's figures, and the
-    // sidecar records it.
-    let w5 = dir.path().join("p.safetensors");
-    let log = train(&[(out.teach.clone(), map_dir.clone())], &w5, &ranking, ORACLES, &Silent).unwrap();
-    let t = log.pose_temperature.expect("a temperature");
-    assert!(t.is_finite() && t > 0.0, "{t}");
-    let initial = log.initial.as_ref().expect("the starting model's validation");
-    let figures = std::iter::once((initial.val_pose_loss, initial.val_pose_ranked))
-        .chain(log.epochs.iter().map(|e| (e.val_pose_loss.unwrap(), e.val_pose_ranked.unwrap())));
-    for (loss, ranked) in figures.clone() {
-        assert!(loss.is_finite() && loss > 0.0 && (0.0..=1.0).contains(&ranked), "{loss} {ranked}");
-    }
-    assert!(log.epochs.iter().all(|e| e.train_pose_loss.is_some_and(f64::is_finite)));
-    println!("pose term: T {t:.3e}, validation (loss, ranked) {:?}", figures.collect::<Vec<_>>());
-    assert_eq!(model::load(&w5, Device::Cpu).unwrap().sidecar.pose_contrast, Some(pc));
-    // A resumed run must have the same term.
-    std::fs::copy(&w5, drlisa::model::train::last_path(&w5)).unwrap();
-    let other_term = TrainConfig {
+    // A resumed run must have the same settings: another loss is refused, naming the log.
+    std::fs::copy(&w4, drlisa::model::train::last_path(&w4)).unwrap();
+    let other_loss = TrainConfig {
         epochs: 2,
         resume: true,
-        init: None,
-        pose_contrast: Some(PoseContrast { weight: 2.0, ..pc }),
-        ..ranking
+        loss: drlisa::model::train::LossKind::Mse,
+        azimuth_stride: 5,
+        ..fine.clone()
     };
-    let e =
-        train(&[(out.teach.clone(), map_dir.clone())], &w5, &other_term, ORACLES, &Silent).err().unwrap().to_string();
-    assert!(e.contains("other settings"), "{e}");
+    let e = train(&pairs, &w4, &other_loss, &Silent).err().unwrap().to_string();
+    assert!(e.contains("f5.log.json") && e.contains("other settings"), "{e}");
     // Patches of another pixel spacing: the same weights start them, the sidecar records the spacing the
     // localizer must render; a spacing out of range is refused.
     let wide = TrainConfig { patch_deg: 0.2, ..fine.clone() };
     let w6 = dir.path().join("w.safetensors");
-    train(&[(out.teach.clone(), map_dir.clone())], &w6, &wide, ORACLES, &Silent).unwrap();
+    train(&[(out.teach.clone(), map_dir.clone())], &w6, &wide, &Silent).unwrap();
     assert_eq!(model::load(&w6, Device::Cpu).unwrap().sidecar.patch.resolution_deg, 0.2);
-    let e = train(
-        &[(out.teach.clone(), map_dir.clone())],
-        &w6,
-        &TrainConfig { patch_deg: 0.0, ..wide.clone() },
-        ORACLES,
-        &Silent,
-    )
-    .err()
-    .unwrap()
-    .to_string();
+    let e =
+        train(&[(out.teach.clone(), map_dir.clone())], &w6, &TrainConfig { patch_deg: 0.0, ..wide.clone() }, &Silent)
+            .err()
+            .unwrap()
+            .to_string();
     assert!(e.contains("pixel spacing"), "{e}");
     // Lowered patches (rows +2° … −10°): recorded for the localizer; beyond half the field of view refused.
     let low = TrainConfig { patch_elevation_deg: -4.0, ..wide };
     let w7 = dir.path().join("low.safetensors");
-    train(&[(out.teach.clone(), map_dir.clone())], &w7, &low, ORACLES, &Silent).unwrap();
+    train(&[(out.teach.clone(), map_dir.clone())], &w7, &low, &Silent).unwrap();
     let loaded = model::load(&w7, Device::Cpu).unwrap();
     assert_eq!((loaded.sidecar.patch.elevation_deg, loaded.sidecar.patch.resolution_deg), (-4.0, 0.2));
     assert_eq!(loaded.sidecar.config.beam.centre_elevation_deg, -4.0);
     let too_low = TrainConfig { patch_elevation_deg: -7.0, ..low };
-    let e = train(&[(out.teach.clone(), map_dir.clone())], &w7, &too_low, ORACLES, &Silent).err().unwrap().to_string();
+    let e = train(&[(out.teach.clone(), map_dir.clone())], &w7, &too_low, &Silent).err().unwrap().to_string();
     assert!(e.contains("elevation -7°"), "{e}");
     // The beam's skip branch has the binary one's weights: the binary model starts it.
     let beam = TrainConfig { skip: drlisa::model::SkipBranch::Beam, ..fine.clone() };
     let w4 = dir.path().join("b.safetensors");
-    let tuned = train(&[(out.teach.clone(), map_dir.clone())], &w4, &beam, ORACLES, &Silent).unwrap();
+    let tuned = train(&[(out.teach.clone(), map_dir.clone())], &w4, &beam, &Silent).unwrap();
     assert!(tuned.epochs[0].train_loss.is_finite());
     assert_eq!(model::load(&w4, Device::Cpu).unwrap().sidecar.config.skip, drlisa::model::SkipBranch::Beam);
     // A model of another architecture cannot start it: the error names the file.
     let other = TrainConfig { skip: drlisa::model::SkipBranch::Gaussian, ..fine };
-    let e = train(&[(out.teach.clone(), map_dir)], &w3, &other, ORACLES, &Silent).err().unwrap().to_string();
+    let e = train(&[(out.teach.clone(), map_dir)], &w3, &other, &Silent).err().unwrap().to_string();
     assert!(e.contains("m.safetensors") && e.contains("cannot start"), "{e}");
 }
 

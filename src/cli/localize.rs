@@ -71,7 +71,8 @@ pub struct LocalizeArgs {
     init_pose: Option<String>,
 
     /// The configuration to start from: best (the most accurate measured; docs/results.md) or paper (the
-    /// paper's 6-D solve on all 400 azimuths).
+    /// paper's 6-D solve on all 400 azimuths). The tuning flags' defaults are the configuration's: --print-config
+    /// shows them.
     #[arg(long, value_name = "best|paper", default_value_t = Preset::default(), help_heading = "Configuration")]
     preset: Preset,
     /// A JSON configuration laid over the preset (the output of --print-config, or a <sequence>.summary.json's
@@ -83,19 +84,19 @@ pub struct LocalizeArgs {
     #[arg(long, help_heading = "Configuration")]
     print_config: bool,
 
-    /// Localization method [default: the preset's, drlisa].
+    /// Localization method [default: the configuration's].
     #[arg(long, value_enum, help_heading = "Tuning (laid over the configuration)")]
     method: Option<Method>,
-    /// IMFIL evaluation budget per frame of the 6-D solve [paper: the reference's 60].
+    /// IMFIL evaluation budget per frame of the 6-D solve [default: the configuration's].
     #[arg(long, value_name = "N", help_heading = "Tuning (laid over the configuration)")]
     budget: Option<usize>,
-    /// Use every n-th azimuth in the cost [presets: 1, all 400].
+    /// Use every n-th azimuth in the cost [default: the configuration's].
     #[arg(long, value_name = "N", help_heading = "Tuning (laid over the configuration)")]
     azimuth_stride: Option<usize>,
     /// Predict every --azimuth-stride azimuth once at the prior and solve x, y, yaw on that prediction warped
     /// (milliseconds an evaluation), then z, roll, pitch on the model at every STRIDE-th azimuth with at most
     /// BUDGET evaluations (0 keeps the prior's, e.g. with --terrain-prior); ROUNDS > 1 re-predicts at the
-    /// estimate and repeats. `on` takes the stage's defaults (8:12:1), `off` the 6-D solve [best: 8:0:1].
+    /// estimate and repeats. `on` takes the stage's defaults, `off` the 6-D solve [default: the configuration's].
     #[arg(
         long,
         value_name = "STRIDE[:BUDGET[:ROUNDS]]|on|off",
@@ -105,8 +106,8 @@ pub struct LocalizeArgs {
     )]
     planar_warp: Option<Toggle<PlanarWarpStage>>,
     /// Run IMFIL's coarse scales first on every STRIDE-th azimuth, up to scale LAST_SCALE with at most BUDGET
-    /// evaluations (out of --budget), then the finer scales on --azimuth-stride's; `on` takes 16:3:40. An
-    /// alternative to --planar-warp [presets: off].
+    /// evaluations (out of --budget), then the finer scales on --azimuth-stride's; `on` takes the stage's defaults. An
+    /// alternative to --planar-warp [default: the configuration's].
     #[arg(
         long,
         value_name = "STRIDE[:LAST_SCALE[:BUDGET]]|on|off",
@@ -121,8 +122,8 @@ pub struct LocalizeArgs {
     #[arg(long, value_name = "MODEL.safetensors", help_heading = "Tuning (laid over the configuration)")]
     out_of_plane_model: Option<PathBuf>,
     /// Fuse the teach map's ground under the odometry prior into its z, roll and pitch, with σ SIGMA_Z_M and
-    /// SIGMA_TILT_DEG; `on` (or the flag alone) takes 0.02 m and 0.2°. An extension of the paper, whose
-    /// SE(2)-odometry prior carries them over from the last estimate [best: on, paper: off].
+    /// SIGMA_TILT_DEG; `on` (or the flag alone) takes the terrain prior's defaults. An extension of the paper, whose
+    /// SE(2)-odometry prior carries them over from the last estimate [default: the configuration's].
     #[arg(
         long,
         value_name = "SIGMA_Z_M[:SIGMA_TILT_DEG]|on|off",
@@ -132,7 +133,7 @@ pub struct LocalizeArgs {
     )]
     terrain_prior: Option<Toggle<TerrainPrior>>,
     /// Grow each frame's prior σ from the last estimate's (σ² of the estimate plus the odometry's σ², capped at
-    /// half the box) instead of the fixed σ. An extension of the paper [best: true, paper: false].
+    /// half the box) instead of the fixed σ. An extension of the paper [default: the configuration's].
     #[arg(
         long,
         value_name = "BOOL",
@@ -144,16 +145,16 @@ pub struct LocalizeArgs {
     /// Patches by tracing every pixel's ray on its own (the plain reference) instead of rasterizing them.
     #[arg(long, help_heading = "Tuning (laid over the configuration)")]
     ray_by_ray: bool,
-    /// Prior weight λ in tracking [presets: 2.5].
+    /// Prior weight λ in tracking [default: the configuration's].
     #[arg(long, value_name = "L", help_heading = "Tuning (laid over the configuration)")]
     lambda: Option<f64>,
-    /// Prior σ of x, y, z in metres, comma-separated [presets: 0.5,0.2,0.2].
+    /// Prior σ of x, y, z in metres, comma-separated [default: the configuration's].
     #[arg(long, value_name = "X,Y,Z", help_heading = "Tuning (laid over the configuration)")]
     sigma_m: Option<String>,
-    /// Prior σ of roll, pitch, yaw in degrees, comma-separated [best: 1,1,0.2, paper: 1,1,0.05].
+    /// Prior σ of roll, pitch, yaw in degrees, comma-separated [default: the configuration's].
     #[arg(long, value_name = "R,P,Y", help_heading = "Tuning (laid over the configuration)")]
     sigma_deg: Option<String>,
-    /// Turn pose gating (jump and coverage checks, recovery mode) off [presets: on].
+    /// Turn pose gating (jump and coverage checks, recovery mode) off [default: the configuration's].
     #[arg(long, help_heading = "Tuning (laid over the configuration)")]
     no_gating: bool,
 }

@@ -38,85 +38,71 @@ pub struct TrainArgs {
     #[arg(long)]
     out: PathBuf,
     /// Model size.
-    #[arg(long, value_enum, default_value_t = ModelPreset::Fast)]
+    #[arg(long, value_enum, default_value_t = ModelPreset::Fast, help_heading = "Model")]
     preset: ModelPreset,
     /// Training epochs (the paper uses 50).
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = drlisa::model::train::TrainConfig::default().epochs, help_heading = "Training")]
     epochs: usize,
     /// Training loss.
-    #[arg(long, value_enum, default_value_t = Loss::Covis)]
+    #[arg(long, value_enum, default_value_t = Loss::Covis, help_heading = "Training")]
     loss: Loss,
     /// Ablation: drop the geometry skip branch.
-    #[arg(long)]
+    #[arg(long, help_heading = "Model")]
     no_skip: bool,
     /// Ablation: train on unfiltered radar waveforms.
-    #[arg(long)]
+    #[arg(long, help_heading = "Training")]
     no_filter: bool,
     /// Skip branch variant: the paper's binary occupancy, the reference code's Gaussian prior, the binary
     /// occupancy of the beam's columns only, or the beam's two-way gain of each bin's hits.
-    #[arg(long, value_enum, default_value_t = SkipKind::Binary)]
+    #[arg(long, value_enum, default_value_t = SkipKind::Binary, help_heading = "Model")]
     skip: SkipKind,
     /// One-way half-power beamwidths in azimuth and elevation, degrees, of `--skip pattern` (Gaussian beams).
-    #[arg(long, value_name = "AZ,EL", value_delimiter = ',', default_values_t = [1.8, 3.0])]
+    #[arg(long, value_name = "AZ,EL", value_delimiter = ',', default_values_t = [drlisa::model::BeamPattern::default().azimuth_deg, drlisa::model::BeamPattern::default().elevation_deg], help_heading = "Model")]
     beam_deg: Vec<f64>,
     /// One-way elevation sidelobe floor of `--skip pattern`, dB (negative, e.g. -15): the near ground a fan
     /// beam sees through its sidelobes keeps a gain [default: the Gaussian main lobe only].
-    #[arg(long, value_name = "DB", allow_negative_numbers = true)]
+    #[arg(
+        long,
+        value_name = "DB",
+        allow_negative_numbers = true,
+        help_heading = "Experiments (measured, not adopted: docs/results.md)"
+    )]
     beam_sidelobe_db: Option<f64>,
     /// `--skip pattern` weighs elevation by its two-way gain in decibels over this range (1 on the axis, 0 at
     /// DB down) instead of linear power, as the waveform is log-compressed; azimuth stays linear [default:
     /// linear].
-    #[arg(long, value_name = "DB")]
+    #[arg(long, value_name = "DB", help_heading = "Experiments (measured, not adopted: docs/results.md)")]
     beam_elevation_db_range: Option<f64>,
     /// Feed the pattern of `--beam-sidelobe-db` / `--beam-elevation-db-range` as a skip channel of its own
     /// beside the plain main-lobe pattern (a model without it starts one with it, the new weights zero).
-    #[arg(long)]
+    #[arg(long, help_heading = "Experiments (measured, not adopted: docs/results.md)")]
     beam_near_ground_channel: bool,
     /// Use every n-th azimuth of each scan (1 = all 400).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = drlisa::model::train::TrainConfig::default().azimuth_stride, help_heading = "Training")]
     azimuth_stride: usize,
     /// Batch size.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = drlisa::model::train::TrainConfig::default().batch, help_heading = "Training")]
     batch: usize,
     /// Random seed (weights, shuffling, negative sampling).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = drlisa::model::train::TrainConfig::default().seed, help_heading = "Training")]
     seed: i64,
     /// Continue an interrupted run from OUT.last.safetensors and OUT.log.json.
-    #[arg(long)]
+    #[arg(long, help_heading = "Training")]
     resume: bool,
     /// Start from this model's weights (fine-tuning; same preset, skip branch and geometry) instead of a random
     /// initialization.
-    #[arg(long, value_name = "MODEL.safetensors", conflicts_with = "resume")]
+    #[arg(long, value_name = "MODEL.safetensors", conflicts_with = "resume", help_heading = "Training")]
     init: Option<PathBuf>,
-    /// Training targets: the recorded scans, or (simulated sequences) the simulator's mean prepared waveform over
-    /// DRAWS fresh speckle receptions of each scan (default 8), a noise-free target.
-    #[arg(long, value_name = "measured|oracle[:DRAWS]", default_value = "measured")]
-    targets: drlisa::model::train::TargetSource,
-    /// With oracle targets: COPIES more examples per frame (default 1) at poses moved uniformly within ±HALF_M on
-    /// x, y, z and ±HALF_DEG on roll, pitch, yaw, the oracle's waveform rendered at each.
-    #[arg(long, value_name = "HALF_M,HALF_DEG[,COPIES]")]
-    augment: Option<drlisa::model::train::Augment>,
-    /// A pose-ranking term beside the waveform loss (not the paper's): patches also at the truth moved by ±δ on z,
-    /// roll and pitch (|δ| in [HALF/4, HALF], default 0.3 m and 1°), and every step AZIMUTHS (default 16) of one
-    /// frame's azimuths must cost less at the truth than at its moves, weighted by WEIGHT.
-    #[arg(long, value_name = "WEIGHT[,HALF_M,HALF_DEG[,AZIMUTHS]]")]
-    pose_contrast: Option<drlisa::model::train::PoseContrast>,
-    /// A pose-change term beside the waveform loss (not the paper's; needs --targets oracle): the same moves as
-    /// --pose-contrast, the oracle's beam integral without speckle (DRAWS renders of fresh sub-rays) at the truth and at each, and
-    /// every step the change of AZIMUTHS (default 16) of one frame's predictions from the truth to each move must
-    /// fit the oracle's change, weighted by WEIGHT.
-    #[arg(long, value_name = "WEIGHT[,HALF_M,HALF_DEG[,AZIMUTHS]]", conflicts_with = "pose_contrast")]
-    pose_change: Option<drlisa::model::train::PoseContrast>,
     /// Add this weight times a plain MSE over every bin to a co-visibility loss (not the paper's): the mask
     /// leaves the model's mean level free where the radar returns and the lidar sees nothing, or nothing is seen.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = drlisa::model::train::TrainConfig::default().mse_weight, help_heading = "Experiments (measured, not adopted: docs/results.md)")]
     mse_weight: f64,
     /// Angular pixel spacing of the 61 × 61 patches, degrees (0.1: ±3°, the paper's; 0.2: ±6°).
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = drlisa::model::train::TrainConfig::default().patch_deg, help_heading = "Model")]
     patch_deg: f64,
     /// Elevation of the patches' centre row, degrees; negative looks down, towards the ground nearer the radar
     /// (e.g. −4 with --patch-deg 0.2: rows from +2° to −10°). Within half the field of view. Default 0 (the paper's).
-    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = drlisa::model::train::TrainConfig::default().patch_elevation_deg, allow_hyphen_values = true, help_heading = "Model")]
     patch_elevation: f64,
 }
 
@@ -182,10 +168,6 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         azimuth_stride: args.azimuth_stride,
         resume: args.resume,
         init: args.init.clone(),
-        targets: args.targets,
-        augment: args.augment,
-        pose_contrast: args.pose_contrast,
-        pose_change: args.pose_change,
         mse_weight: args.mse_weight,
         patch_deg: args.patch_deg,
         patch_elevation_deg: args.patch_elevation,
@@ -193,39 +175,14 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     };
     let pairs: Vec<_> = args.seq.iter().cloned().zip(args.map.iter().cloned()).collect();
     let bar = Bar::new();
-    let log = drlisa::model::train::train(&pairs, &args.out, &cfg, Some(&drlisa::sim::oracle::SimOracles), &bar)?;
+    let log = drlisa::model::train::train(&pairs, &args.out, &cfg, &bar)?;
     bar.finish();
     println!(
         "{} parameters, {} training / {} validation examples, normalization scale {:.4}, on {}",
         log.parameters, log.train_examples, log.val_examples, log.normalization_scale, log.device
     );
-    if let Some(t) = log.pose_temperature {
-        println!("pose-ranking term: temperature {t:.3e} (the starting model's median |D|)");
-    }
-    if let Some(c) = log.pose_change_scale {
-        println!("pose-change term: scale {c:.3e} (the oracle's mean squared change of an azimuth's waveform)");
-    }
-    if let Some(f) = log.pose_change_floor {
-        println!("pose-change term: floor {f:.4} on the validation frames (the oracle's own noise in its change)");
-    }
-    if let Some(i) = &log.initial {
-        println!(
-            "starting model: val {:.6}  pose: val {:.4}, {:.1} % of validation moves cost more than the truth",
-            i.val_loss,
-            i.val_pose_loss,
-            100.0 * i.val_pose_ranked
-        );
-    }
     for e in &log.epochs {
-        let pose = match (e.val_pose_loss, e.val_pose_ranked) {
-            (Some(l), Some(r)) => format!(
-                "  pose: train {}  val {l:.4}, {:.1} % of validation moves cost more than the truth",
-                e.train_pose_loss.map_or("-".into(), |t| format!("{t:.4}")),
-                100.0 * r
-            ),
-            _ => String::new(),
-        };
-        println!("epoch {:3}: train {:.6}  val {:.6}  ({:.1} s){pose}", e.epoch, e.train_loss, e.val_loss, e.seconds);
+        println!("epoch {:3}: train {:.6}  val {:.6}  ({:.1} s)", e.epoch, e.train_loss, e.val_loss, e.seconds);
     }
     println!("best weights: {} (sidecar {})", args.out.display(), drlisa::model::sidecar_path(&args.out).display());
     Ok(())

@@ -78,7 +78,7 @@ pub fn evaluate(
 ) -> Result<QualityReport, TrainError> {
     let cfg = TrainConfig { azimuth_stride: stride, filter: loaded.sidecar.filter.enabled, ..TrainConfig::default() };
     let data: SequenceData =
-        build_sequence(seq, map, map_dir, &loaded.sidecar.patch, &loaded.sidecar.filter, &cfg, None, progress)?;
+        build_sequence(seq, map, map_dir, &loaded.sidecar.patch, &loaded.sidecar.filter, &cfg, progress)?;
     let mc = &loaded.model.config;
     let (n_r, s) = (mc.n_r as usize, mc.patch_size);
     let scale = loaded.sidecar.normalization_scale;

@@ -791,34 +791,6 @@ pub fn mse_loss(pred: &Tensor, target: &Tensor) -> Tensor {
     (pred - target).square().mean(Kind::Float)
 }
 
-/// The pose-ranking loss (an addition to the paper's training, `drlisa train --pose-contrast`). `pred` `[S,A,N]`
-/// holds the predictions for the same A azimuths from patches rendered at S poses, the first of them the ground
-/// truth, and `target` `[A,N]` the measured waveforms. With `J_s = ½ Σ (m̃ − m_s)²` over the A azimuths (the
-/// localizer's J_radar on them) and `D_s = (J_s − J_0) / A`, the loss is the mean over s ≥ 1 of
-/// `softplus(−D_s / T)`: ln 2 where a moved pose costs what the truth costs, → 0 as it costs more by several T,
-/// growing linearly where it costs less. Returns the loss and `D` `[S−1]`.
-pub fn pose_ranking_loss(pred: &Tensor, target: &Tensor, temperature: f64) -> (Tensor, Tensor) {
-    let (s, a) = (pred.size()[0], target.size()[0] as f64);
-    let j = (pred - target.unsqueeze(0)).square().sum_dim_intlist([1i64, 2].as_slice(), false, Kind::Float) * 0.5;
-    let d = (j.narrow(0, 1, s - 1) - j.narrow(0, 0, 1)) / a;
-    let loss = (-&d / temperature.max(1e-12)).softplus().mean(Kind::Float);
-    (loss, d)
-}
-
-/// The pose-change loss (an addition to the paper's training, `drlisa train --pose-change`). `pred` `[S,A,N]`
-/// holds the predictions for the same A azimuths from patches rendered at S poses, the first of them the ground
-/// truth, and `target` `[S,A,N]` the simulator's mean waveforms at those poses. The loss is the squared error of
-/// the predictions' change, `(m̃_s − m̃_0) − (m̄_s − m̄_0)`, summed over bins and averaged over the moves s ≥ 1 and
-/// the azimuths, divided by `scale`. Where the change is right at every move, J_radar's curve around the truth
-/// is the physics' (J(ε) − J(0) = ½‖Δm̃‖² − ⟨m − m̃_0, Δm̃⟩), whatever the error at the truth. With `scale` the
-/// mean ‖m̄_s − m̄_0‖² of an azimuth, a model whose prediction does not move with the pose scores about 1.
-pub fn pose_change_loss(pred: &Tensor, target: &Tensor, scale: f64) -> Tensor {
-    let s = pred.size()[0];
-    let change = |t: &Tensor| t.narrow(0, 1, s - 1) - t.narrow(0, 0, 1);
-    let err = (change(pred) - change(target)).square().sum_dim_intlist([2i64].as_slice(), false, Kind::Float);
-    err.mean(Kind::Float) / scale.max(1e-12)
-}
-
 /// Everything a model file's JSON sidecar records.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelSidecar {
@@ -832,15 +804,6 @@ pub struct ModelSidecar {
     /// The weight of the plain MSE added to it (`drlisa train --mse-weight`; older sidecars and the paper's: 0).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub mse_weight: f64,
-    /// What the targets were: the recorded scans, or the simulator's mean waveform (older sidecars: recorded).
-    #[serde(default)]
-    pub targets: train::TargetSource,
-    /// The pose-ranking term it was trained with, if any (older sidecars: none).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub pose_contrast: Option<train::PoseContrast>,
-    /// The pose-change term it was trained with, if any (older sidecars: none).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub pose_change: Option<train::PoseContrast>,
     pub training_sequences: Vec<String>,
     pub epochs: usize,
     pub best_epoch: usize,

@@ -256,34 +256,3 @@ impl OnMesh<'_> {
 const DRAW_SALT: u64 = 0x9E37_79B9_7F4A_7C15;
 /// The same for the sub-rays' draws ([`Oracle::draws_resampled`]).
 const JITTER_SALT: u64 = 0xC2B2_AE3D_27D4_EB4F;
-
-/// The simulator's radar as the trainer's source of noise-free targets (`drlisa train --targets oracle`).
-pub struct SimOracles;
-
-impl crate::model::train::OracleSource for SimOracles {
-    fn open(&self, seq: &Path) -> Result<Box<dyn crate::model::train::TargetOracle>, String> {
-        Oracle::open(seq).map(|o| Box::new(o) as Box<dyn crate::model::train::TargetOracle>).map_err(|e| e.to_string())
-    }
-}
-
-impl crate::model::train::TargetOracle for Oracle {
-    fn frames(&self) -> usize {
-        Oracle::frames(self)
-    }
-
-    fn stamp(&self, k: usize) -> i64 {
-        Oracle::stamp(self, k)
-    }
-
-    fn draws(&self, k: usize, eps: &Vec6, draws: usize) -> Vec<RadarPng> {
-        Oracle::draws(self, k, eps, draws)
-    }
-
-    fn draws_checked(&self, k: usize, eps: &Vec6, draws: usize, recorded: &[u8]) -> Option<Vec<RadarPng>> {
-        Oracle::draws_checked(self, k, eps, draws, recorded)
-    }
-
-    fn expected_draws_resampled(&self, k: usize, eps: &Vec6, draws: usize) -> Vec<RadarPng> {
-        Oracle::expected_draws_resampled(self, k, eps, draws)
-    }
-}
