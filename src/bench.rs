@@ -456,6 +456,46 @@ pub fn run(
     });
     // Forward-model inference on one scan (400 patches) for both presets, against a large matmul's GFLOP/s.
     progress.update("model inference", 4, 5);
+    let (matmul_gflops, inference) = model_inference()?;
+
+    // Localization: the same frames of each world's repeat drive in every configuration, started at ground truth.
+    let localization = match &loaded {
+        Some(loaded) => Some(localization(loaded, worlds, &cfg, &dir, progress)?),
+        None => None,
+    };
+    let (faithful, fast, terrain, accuracy) = match localization {
+        Some((a, b, c, w)) => (Some(a), Some(b), Some(c), w),
+        None => (None, None, None, Vec::new()),
+    };
+    progress.update("done", 5, 5);
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(BenchReport {
+        device: crate::runtime::describe(),
+        threads: rayon::current_num_threads(),
+        comparisons,
+        bvh_build_s_median,
+        bvh_memory_mb_median,
+        submap_triangles_median,
+        rays_per_s: rays / t_scan,
+        rays_per_s_by_rays: rays / t_rays,
+        matmul_gflops,
+        inference,
+        fast_speedup: match (&faithful, &fast) {
+            (Some(a), Some(b)) => Some(a.frame_median_s / b.frame_median_s),
+            _ => None,
+        },
+        faithful,
+        fast,
+        terrain,
+        localization_model: localization_model.map(|w| w.display().to_string()),
+        worlds: accuracy,
+        peak_memory_mb: peak_memory_mb(),
+    })
+}
+
+/// Forward-model inference on one scan (400 patches) for both presets, and a 2048² matmul's GFLOP/s measured
+/// beside it.
+fn model_inference() -> Result<(f64, Vec<ModelTiming>), Box<dyn std::error::Error + Send + Sync>> {
     let _guard = tch::no_grad_guard();
     let device = crate::runtime::device();
     let a = tch::Tensor::randn([2048, 2048], (tch::Kind::Float, device));
@@ -499,76 +539,64 @@ pub fn run(
         });
     }
     drop(_guard);
+    Ok((matmul_gflops, inference))
+}
 
-    // Localization: the same frames of each world's repeat drive in every configuration, started at ground truth.
-    // Frame 2 starts at ground truth; 3..=11 are aligned (the faithful configuration is ≈ 41 s a frame here, so
-    // ≈ 5–6 min a world; fewer frames make the RMSE comparison a coin toss).
-    let (mut faithful, mut fast, mut terrain) = (None, None, None);
+/// The faithful, fast and terrain configurations' timings over all worlds' frames, and each world's RMSE.
+type Localized = (LocalizationTiming, LocalizationTiming, LocalizationTiming, Vec<WorldAccuracy>);
+
+/// The localization section: frame 2 of each world's repeat drive starts at ground truth, 3..=11 are aligned in
+/// every configuration (the faithful one takes ≈ 40 s a frame on two cores, so ≈ 5–6 min a world; fewer frames
+/// make the RMSE comparison a coin toss). The first world is the one `run` simulated into `dir`.
+fn localization(
+    loaded: &crate::model::LoadedModel,
+    worlds: usize,
+    cfg: &SimConfig,
+    dir: &std::path::Path,
+    progress: &dyn Progress,
+) -> Result<Localized, Box<dyn std::error::Error + Send + Sync>> {
     let mut accuracy = Vec::new();
-    if let Some(loaded) = &loaded {
-        let configs = [("faithful", faithful_config()), ("fast", fast_config()), ("terrain", terrain_config())];
-        let mut records: [Vec<crate::localize::FrameRecord>; 3] = Default::default();
-        for k in 0..worlds {
-            progress.update(&format!("localization, world {} of {worlds}", k + 1), 4, 5);
-            let (route, seed) = bench_world(k);
-            let wcfg = SimConfig { route, seed, ..cfg.clone() };
-            let (sim_dir, map_dir) = if k == 0 {
-                (dir.join("par"), dir.join("map"))
-            } else {
-                let sim_dir = dir.join(format!("world{k}"));
-                simulate(&wcfg, &sim_dir, &Silent)?;
-                let teach = Sequence::open(&sim_dir.join(format!("{}-teach", wcfg.prefix())))?;
-                let map_dir = dir.join(format!("map{k}"));
-                build_map(&teach, PoseSource::Gt, &MapConfig::default(), &map_dir, &Silent)?;
-                (sim_dir, map_dir)
-            };
-            let name = format!("{}-repeat1", wcfg.prefix());
-            let rseq = Sequence::open(&sim_dir.join(&name))?;
-            let mut rmse = [[0.0; 6]; 3];
-            let mut frames = 0;
-            for (j, (_, c)) in configs.iter().enumerate() {
-                let r = localization_records(&rseq, &map_dir, loaded, *c, 2..12, progress)?;
-                rmse[j] = rmse_of(&r);
-                frames = r.len();
-                records[j].extend(r);
-            }
-            accuracy.push(WorldAccuracy {
-                name,
-                frames,
-                faithful_rmse: rmse[0],
-                fast_rmse: rmse[1],
-                terrain_rmse: rmse[2],
-            });
+    let configs = [("faithful", faithful_config()), ("fast", fast_config()), ("terrain", terrain_config())];
+    let mut records: [Vec<crate::localize::FrameRecord>; 3] = Default::default();
+    for k in 0..worlds {
+        progress.update(&format!("localization, world {} of {worlds}", k + 1), 4, 5);
+        let (route, seed) = bench_world(k);
+        let wcfg = SimConfig { route, seed, ..cfg.clone() };
+        let (sim_dir, map_dir) = if k == 0 {
+            (dir.join("par"), dir.join("map"))
+        } else {
+            let sim_dir = dir.join(format!("world{k}"));
+            simulate(&wcfg, &sim_dir, &Silent)?;
+            let teach = Sequence::open(&sim_dir.join(format!("{}-teach", wcfg.prefix())))?;
+            let map_dir = dir.join(format!("map{k}"));
+            build_map(&teach, PoseSource::Gt, &MapConfig::default(), &map_dir, &Silent)?;
+            (sim_dir, map_dir)
+        };
+        let name = format!("{}-repeat1", wcfg.prefix());
+        let rseq = Sequence::open(&sim_dir.join(&name))?;
+        let mut rmse = [[0.0; 6]; 3];
+        let mut frames = 0;
+        for (j, (_, c)) in configs.iter().enumerate() {
+            let r = localization_records(&rseq, &map_dir, loaded, *c, 2..12, progress)?;
+            rmse[j] = rmse_of(&r);
+            frames = r.len();
+            records[j].extend(r);
         }
-        let [a, b, c] = records;
-        faithful = Some(LocalizationTiming::of(configs[0].0, &configs[0].1, &a));
-        fast = Some(LocalizationTiming::of(configs[1].0, &configs[1].1, &b));
-        terrain = Some(LocalizationTiming::of(configs[2].0, &configs[2].1, &c));
+        accuracy.push(WorldAccuracy {
+            name,
+            frames,
+            faithful_rmse: rmse[0],
+            fast_rmse: rmse[1],
+            terrain_rmse: rmse[2],
+        });
     }
-    progress.update("done", 5, 5);
-    let _ = std::fs::remove_dir_all(&dir);
-    Ok(BenchReport {
-        device: crate::runtime::describe(),
-        threads: rayon::current_num_threads(),
-        comparisons,
-        bvh_build_s_median,
-        bvh_memory_mb_median,
-        submap_triangles_median,
-        rays_per_s: rays / t_scan,
-        rays_per_s_by_rays: rays / t_rays,
-        matmul_gflops,
-        inference,
-        fast_speedup: match (&faithful, &fast) {
-            (Some(a), Some(b)) => Some(a.frame_median_s / b.frame_median_s),
-            _ => None,
-        },
-        faithful,
-        fast,
-        terrain,
-        localization_model: localization_model.map(|w| w.display().to_string()),
-        worlds: accuracy,
-        peak_memory_mb: peak_memory_mb(),
-    })
+    let [a, b, c] = records;
+    Ok((
+        LocalizationTiming::of(configs[0].0, &configs[0].1, &a),
+        LocalizationTiming::of(configs[1].0, &configs[1].1, &b),
+        LocalizationTiming::of(configs[2].0, &configs[2].1, &c),
+        accuracy,
+    ))
 }
 
 /// The paper-faithful localization configuration: all 400 azimuths, every pixel's ray traced on its own, the
