@@ -22,7 +22,7 @@ pub struct SimulateArgs {
     #[arg(long)]
     seed: u64,
     /// Radar frames per sequence.
-    #[arg(long, default_value_t = 40)]
+    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().frames)]
     frames: usize,
     /// Follow this Boreas applanix pose CSV (e.g. a real drive's applanix/radar_poses.csv): the road is laid
     /// along its path and driven with its speed profile; the world around it is generated for --route.
@@ -35,16 +35,16 @@ pub struct SimulateArgs {
     #[arg(long)]
     out: PathBuf,
     /// Repeat sequences to generate.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().repeats)]
     repeats: usize,
     /// Range bins per radar azimuth (0.04381 m each; Boreas-RT rows have up to 6848).
-    #[arg(long, default_value_t = 3000)]
+    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().radar.bins)]
     radar_bins: usize,
     /// Lidar firings per revolution (128 beams each).
-    #[arg(long, default_value_t = 1024)]
+    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().lidar.columns)]
     lidar_columns: usize,
     /// Lidar scans per second.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().lidar.rate_hz)]
     lidar_hz: f64,
     /// Also write lidar scans for the repeat sequences (teach always has them).
     #[arg(long)]

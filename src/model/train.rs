@@ -353,10 +353,7 @@ pub fn train(
             .map_err(|e| TrainError::Data(format!("{}: cannot copy its weights ({e})", init.display())))?;
     }
     if let Some(previous) = previous {
-        let (a, b) = (&previous.config, cfg);
-        if (&a.preset, a.skip, &a.beam, a.loss, a.mse_weight, a.patch_deg, a.patch_elevation_deg)
-            != (&b.preset, b.skip, &b.beam, b.loss, b.mse_weight, b.patch_deg, b.patch_elevation_deg)
-        {
+        if !same_training(&previous.config, cfg) {
             return Err(TrainError::Data(format!(
                 "{}: the interrupted run used other settings",
                 log_path(out).display()
@@ -427,10 +424,7 @@ pub fn train(
                 normalization_scale: scale,
                 patch,
                 filter: FilterConfig { enabled: cfg.filter, normalization: scale, ..filter },
-                loss: serde_json::to_value(cfg.loss)
-                    .ok()
-                    .and_then(|v| v.as_str().map(String::from))
-                    .unwrap_or_default(),
+                loss: loss_name(cfg.loss),
                 mse_weight: cfg.mse_weight,
                 training_sequences: data.iter().map(|d| d.name.clone()).collect(),
                 epochs: cfg.epochs,
@@ -447,7 +441,12 @@ pub fn train(
     }
     // The run finished: the resume point is no longer needed.
     let _ = std::fs::remove_file(&last);
-    // The sidecar of the best checkpoint records the training's end too.
+    record_final_loss(out, &log);
+    Ok(log)
+}
+
+/// The sidecar of the best checkpoint records the training's end too: the last epoch's training loss.
+fn record_final_loss(out: &Path, log: &TrainLog) {
     let side = super::sidecar_path(out);
     if let Ok(text) = std::fs::read_to_string(&side)
         && let Ok(mut sc) = serde_json::from_str::<ModelSidecar>(&text)
@@ -455,7 +454,17 @@ pub fn train(
         sc.final_train_loss = log.epochs.last().map_or(f64::NAN, |e| e.train_loss);
         let _ = std::fs::write(&side, serde_json::to_string_pretty(&sc).expect("plain data"));
     }
-    Ok(log)
+}
+
+/// Whether an interrupted run's settings are those of the run that would resume it (what the weights depend on).
+fn same_training(a: &TrainConfig, b: &TrainConfig) -> bool {
+    (&a.preset, a.skip, &a.beam, a.loss, a.mse_weight, a.patch_deg, a.patch_elevation_deg)
+        == (&b.preset, b.skip, &b.beam, b.loss, b.mse_weight, b.patch_deg, b.patch_elevation_deg)
+}
+
+/// The loss's name as the sidecar records it (`covis`, `covis-occupied`, …).
+fn loss_name(loss: LossKind) -> String {
+    serde_json::to_value(loss).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default()
 }
 
 /// The model's configuration and the patches' geometry that `cfg` asks for, checked.
