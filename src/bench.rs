@@ -422,38 +422,7 @@ pub fn run(
 
     // Preprocessing a full-width scan (400 × 6848): corrections + filter, against a direct textbook convolution.
     progress.update("preprocessing", 3, 5);
-    let mut rng = crate::sim::rng::Rng::new(3);
-    let wide = PolarScan {
-        timestamps_us: (0..400).collect(),
-        azimuths_rad: azimuths.clone(),
-        up_chirp: (0..400).map(|i| i % 2 == 0).collect(),
-        power: (0..400 * 6848).map(|_| (0.2 + 0.05 * rng.normal()).clamp(0.0, 1.0) as f32).collect(),
-        bins: 6848,
-        resolution_m: 0.04381,
-    };
-    let fcfg = FilterConfig::default();
-    let v = |_: usize| glam::DVec3::new(10.0, 0.0, 0.0);
-    let t_pre = time_median(9, || {
-        let c = correct_ranges(&wide, -0.31, 0.05024, Some(&v));
-        std::hint::black_box(preprocess(&c, &fcfg));
-    });
-    let kernel = filter::gaussian_kernel(fcfg.sigma_bins, 4.0);
-    let t_naive = one.install(|| {
-        time_median(3, || {
-            let c = correct_ranges(&wide, -0.31, 0.05024, Some(&v));
-            for i in 0..400 {
-                std::hint::black_box(naive_smooth(c.row(i), &kernel, fcfg.output_bins + kernel.len() / 2));
-            }
-        })
-    });
-    comparisons.push(Comparison {
-        what: "preprocessing: one 400 × 6848 scan".into(),
-        unit: "s".into(),
-        value: t_pre,
-        baseline_name: "direct convolution, 1 thread".into(),
-        baseline: t_naive,
-        speedup: t_naive / t_pre,
-    });
+    comparisons.push(preprocessing(&azimuths, &one));
     // Forward-model inference on one scan (400 patches) for both presets, against a large matmul's GFLOP/s.
     progress.update("model inference", 4, 5);
     let (matmul_gflops, inference) = model_inference()?;
@@ -491,6 +460,43 @@ pub fn run(
         worlds: accuracy,
         peak_memory_mb: peak_memory_mb(),
     })
+}
+
+/// Range/Doppler correction and the filter of a full-width scan (400 × 6848, noise), against a direct textbook
+/// convolution on one thread (`one`).
+fn preprocessing(azimuths: &[f64], one: &rayon::ThreadPool) -> Comparison {
+    let mut rng = crate::rng::Rng::new(3);
+    let wide = PolarScan {
+        timestamps_us: (0..400).collect(),
+        azimuths_rad: azimuths.to_vec(),
+        up_chirp: (0..400).map(|i| i % 2 == 0).collect(),
+        power: (0..400 * 6848).map(|_| (0.2 + 0.05 * rng.normal()).clamp(0.0, 1.0) as f32).collect(),
+        bins: 6848,
+        resolution_m: 0.04381,
+    };
+    let fcfg = FilterConfig::default();
+    let v = |_: usize| glam::DVec3::new(10.0, 0.0, 0.0);
+    let t_pre = time_median(9, || {
+        let c = correct_ranges(&wide, -0.31, 0.05024, Some(&v));
+        std::hint::black_box(preprocess(&c, &fcfg));
+    });
+    let kernel = filter::gaussian_kernel(fcfg.sigma_bins, 4.0);
+    let t_naive = one.install(|| {
+        time_median(3, || {
+            let c = correct_ranges(&wide, -0.31, 0.05024, Some(&v));
+            for i in 0..400 {
+                std::hint::black_box(naive_smooth(c.row(i), &kernel, fcfg.output_bins + kernel.len() / 2));
+            }
+        })
+    });
+    Comparison {
+        what: "preprocessing: one 400 × 6848 scan".into(),
+        unit: "s".into(),
+        value: t_pre,
+        baseline_name: "direct convolution, 1 thread".into(),
+        baseline: t_naive,
+        speedup: t_naive / t_pre,
+    }
 }
 
 /// Forward-model inference on one scan (400 patches) for both presets, and a 2048² matmul's GFLOP/s measured

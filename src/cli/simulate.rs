@@ -22,51 +22,51 @@ pub struct SimulateArgs {
     #[arg(long)]
     seed: u64,
     /// Radar frames per sequence.
-    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().frames)]
+    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().frames, help_heading = "Drive")]
     frames: usize,
     /// Follow this Boreas applanix pose CSV (e.g. a real drive's applanix/radar_poses.csv): the road is laid
     /// along its path and driven with its speed profile; the world around it is generated for --route.
-    #[arg(long, value_name = "POSES.csv")]
+    #[arg(long, value_name = "POSES.csv", help_heading = "Drive")]
     trajectory: Option<PathBuf>,
     /// Seconds into the --trajectory recording where the simulated drive starts.
-    #[arg(long, value_name = "SECONDS", default_value_t = 0.0, requires = "trajectory")]
+    #[arg(long, value_name = "SECONDS", default_value_t = 0.0, requires = "trajectory", help_heading = "Drive")]
     trajectory_start: f64,
     /// Output root; writes sim-<route>-s<seed>-{teach,repeat1,...,world}/ under it.
     #[arg(long)]
     out: PathBuf,
     /// Repeat sequences to generate.
-    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().repeats)]
+    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().repeats, help_heading = "Drive")]
     repeats: usize,
     /// Range bins per radar azimuth (0.04381 m each; Boreas-RT rows have up to 6848).
-    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().radar.bins)]
+    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().radar.bins, help_heading = "Sensors")]
     radar_bins: usize,
     /// Lidar firings per revolution (128 beams each).
-    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().lidar.columns)]
+    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().lidar.columns, help_heading = "Sensors")]
     lidar_columns: usize,
     /// Lidar scans per second.
-    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().lidar.rate_hz)]
+    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().lidar.rate_hz, help_heading = "Sensors")]
     lidar_hz: f64,
     /// Also write lidar scans for the repeat sequences (teach always has them).
-    #[arg(long)]
+    #[arg(long, help_heading = "Sensors")]
     repeat_lidar: bool,
     /// Farm: leave out the pole line and fence lines (a fence post every ≈ 75 m and little else in range).
-    #[arg(long)]
+    #[arg(long, help_heading = "World")]
     no_roadside: bool,
     /// Moving vehicles in each repeat drive (seen by the radar, never in the map; their own random stream, so the
     /// world and the drive do not change with it).
-    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().traffic)]
+    #[arg(long, default_value_t = drlisa::sim::SimConfig::default().traffic, help_heading = "Drive")]
     traffic: usize,
     /// Suspension roll and pitch amplitude, degrees (the vehicle's attitude beside the terrain's; more gives
     /// training drives more out-of-plane variety).
-    #[arg(long, default_value_t = drlisa::sim::DriveConfig::default().suspension_deg)]
+    #[arg(long, default_value_t = drlisa::sim::DriveConfig::default().suspension_deg, help_heading = "Drive")]
     suspension_deg: f64,
     /// Suspension heave amplitude, m.
-    #[arg(long, default_value_t = drlisa::sim::DriveConfig::default().heave_m)]
+    #[arg(long, default_value_t = drlisa::sim::DriveConfig::default().heave_m, help_heading = "Drive")]
     heave_m: f64,
     /// How the radar integrates its beam: one jittered sub-ray per beam cell (Monte-Carlo ground clutter),
     /// or a deterministic elevation grid whose cells spread their power over the range between their edges'
     /// hits (continuous ground clutter; speckle the only noise).
-    #[arg(long, value_enum, default_value_t = BeamQuadrature::Jittered)]
+    #[arg(long, value_enum, default_value_t = BeamQuadrature::Jittered, help_heading = "Sensors")]
     beam_quadrature: BeamQuadrature,
 }
 

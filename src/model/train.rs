@@ -262,42 +262,20 @@ pub fn train(
     let (model_cfg, patch) = model_and_patch(cfg)?;
     let filter = FilterConfig { output_bins: model_cfg.n_r as usize, ..FilterConfig::default() };
     let data = training_data(pairs, &patch, &filter, cfg, progress)?;
-    // Temporal split per sequence: the first (1 − val) of the frames train, the rest validate.
-    let training_frames = |d: &SequenceData| {
-        (((d.frames.len() as f64) * (1.0 - cfg.val_fraction)).round() as usize).clamp(1, d.frames.len())
-    };
-    let mut train_set: Vec<&Example> = Vec::new();
-    let mut val_set: Vec<&Example> = Vec::new();
-    for d in &data {
-        let n_train = training_frames(d);
-        for (k, f) in d.frames.iter().enumerate() {
-            if k < n_train { train_set.extend(f.iter()) } else { val_set.extend(f.iter()) }
-        }
-    }
-    if val_set.is_empty() {
-        val_set = train_set.clone();
-    }
+    let (train_set, val_set) = split(&data, cfg.val_fraction);
     let device = crate::runtime::device();
     let starting = match cfg.init.as_ref().filter(|_| !cfg.resume) {
         Some(init) => Some((init, super::load(init, device)?)),
         None => None,
     };
-    let previous: Option<TrainLog> = if cfg.resume {
-        let text = std::fs::read_to_string(log_path(out)).map_err(|e| DatasetError::io(&log_path(out), e))?;
-        Some(
-            serde_json::from_str(&text)
-                .map_err(|e| TrainError::Data(format!("{}: not a training log ({e})", log_path(out).display())))?,
-        )
-    } else {
-        None
-    };
+    let previous = if cfg.resume { Some(read_log(out)?) } else { None };
     // A fine-tune keeps its starting model's normalization, as a resumed run keeps the interrupted one's: the
     // output layer is calibrated to it, and a scale taken afresh from other training data would start the model
     // too bright or too dark by their ratio (farm 108 alone gives 0.53 against the nine worlds' 0.69).
     let scale = match (&previous, &starting) {
         (Some(p), _) => p.normalization_scale,
         (None, Some((_, loaded))) => loaded.sidecar.normalization_scale,
-        (None, None) => normalization_scale(&data, training_frames)?,
+        (None, None) => normalization_scale(&data, cfg.val_fraction)?,
     };
 
     tch::manual_seed(cfg.seed);
@@ -513,15 +491,39 @@ fn training_data(
     Ok(data)
 }
 
+/// How many of a sequence's frames train: the first (1 − val) of them, the rest validate (a temporal split).
+fn training_frames(d: &SequenceData, val_fraction: f64) -> usize {
+    (((d.frames.len() as f64) * (1.0 - val_fraction)).round() as usize).clamp(1, d.frames.len())
+}
+
+/// The training and validation examples of every sequence (validation is the training set where no frame is left).
+fn split(data: &[SequenceData], val_fraction: f64) -> (Vec<&Example>, Vec<&Example>) {
+    let (mut train_set, mut val_set) = (Vec::new(), Vec::new());
+    for d in data {
+        let n_train = training_frames(d, val_fraction);
+        for (k, f) in d.frames.iter().enumerate() {
+            if k < n_train { train_set.extend(f.iter()) } else { val_set.extend(f.iter()) }
+        }
+    }
+    if val_set.is_empty() {
+        val_set = train_set.clone();
+    }
+    (train_set, val_set)
+}
+
+/// The log of the interrupted run `--resume` continues.
+fn read_log(out: &Path) -> Result<TrainLog, TrainError> {
+    let path = log_path(out);
+    let text = std::fs::read_to_string(&path).map_err(|e| DatasetError::io(&path, e))?;
+    serde_json::from_str(&text).map_err(|e| TrainError::Data(format!("{}: not a training log ({e})", path.display())))
+}
+
 /// The normalization: the 99.9th percentile of the training frames' positive filtered values, so that targets
 /// fill [0, 1].
-fn normalization_scale(
-    data: &[SequenceData],
-    training_frames: impl Fn(&SequenceData) -> usize,
-) -> Result<f64, TrainError> {
+fn normalization_scale(data: &[SequenceData], val_fraction: f64) -> Result<f64, TrainError> {
     let mut values: Vec<f32> = Vec::new();
     for d in data {
-        values.extend(d.measured[..training_frames(d)].iter().flatten());
+        values.extend(d.measured[..training_frames(d, val_fraction)].iter().flatten());
     }
     if values.is_empty() {
         return Err(TrainError::Data("the filtered radar targets are all zero".into()));
