@@ -84,14 +84,21 @@ pub struct LocalizeArgs {
     #[arg(long, help_heading = "Configuration")]
     print_config: bool,
 
+    #[command(flatten, next_help_heading = "Tuning (laid over the configuration)")]
+    tuning: TuningArgs,
+}
+
+/// The flags laid over the preset and the --config file; each defaults to the configuration's value.
+#[derive(Args, Debug)]
+struct TuningArgs {
     /// Localization method [default: the configuration's].
-    #[arg(long, value_enum, help_heading = "Tuning (laid over the configuration)")]
+    #[arg(long, value_enum)]
     method: Option<Method>,
     /// IMFIL evaluation budget per frame of the 6-D solve [default: the configuration's].
-    #[arg(long, value_name = "N", help_heading = "Tuning (laid over the configuration)")]
+    #[arg(long, value_name = "N")]
     budget: Option<usize>,
     /// Use every n-th azimuth in the cost [default: the configuration's].
-    #[arg(long, value_name = "N", help_heading = "Tuning (laid over the configuration)")]
+    #[arg(long, value_name = "N")]
     azimuth_stride: Option<usize>,
     /// Predict every --azimuth-stride azimuth once at the prior and solve x, y, yaw on that prediction warped
     /// (milliseconds an evaluation), then z, roll, pitch on the model at every STRIDE-th azimuth with at most
@@ -101,8 +108,7 @@ pub struct LocalizeArgs {
         long,
         value_name = "STRIDE[:BUDGET[:ROUNDS]]|on|off",
         num_args = 0..=1,
-        default_missing_value = "on",
-        help_heading = "Tuning (laid over the configuration)"
+        default_missing_value = "on"
     )]
     planar_warp: Option<Toggle<PlanarWarpStage>>,
     /// Run IMFIL's coarse scales first on every STRIDE-th azimuth, up to scale LAST_SCALE with at most BUDGET
@@ -112,14 +118,13 @@ pub struct LocalizeArgs {
         long,
         value_name = "STRIDE[:LAST_SCALE[:BUDGET]]|on|off",
         num_args = 0..=1,
-        default_missing_value = "on",
-        help_heading = "Tuning (laid over the configuration)"
+        default_missing_value = "on"
     )]
     coarse: Option<Toggle<CoarseStage>>,
     /// With --planar-warp: solve z, roll, pitch with this forward model, on the scan prepared as it was trained
     /// (e.g. assets/models/fast-unfiltered-low-heave.safetensors, trained on the unfiltered waveform, where the
     /// ground clutter tells z, roll and pitch); x, y, yaw and the gating stay --model's.
-    #[arg(long, value_name = "MODEL.safetensors", help_heading = "Tuning (laid over the configuration)")]
+    #[arg(long, value_name = "MODEL.safetensors")]
     out_of_plane_model: Option<PathBuf>,
     /// Fuse the teach map's ground under the odometry prior into its z, roll and pitch, with σ SIGMA_Z_M and
     /// SIGMA_TILT_DEG; `on` (or the flag alone) takes the terrain prior's defaults. An extension of the paper, whose
@@ -128,8 +133,7 @@ pub struct LocalizeArgs {
         long,
         value_name = "SIGMA_Z_M[:SIGMA_TILT_DEG]|on|off",
         num_args = 0..=1,
-        default_missing_value = "on",
-        help_heading = "Tuning (laid over the configuration)"
+        default_missing_value = "on"
     )]
     terrain_prior: Option<Toggle<TerrainPrior>>,
     /// Grow each frame's prior σ from the last estimate's (σ² of the estimate plus the odometry's σ², capped at
@@ -138,83 +142,78 @@ pub struct LocalizeArgs {
         long,
         value_name = "BOOL",
         num_args = 0..=1,
-        default_missing_value = "true",
-        help_heading = "Tuning (laid over the configuration)"
+        default_missing_value = "true"
     )]
     propagate_prior: Option<bool>,
     /// Patches by tracing every pixel's ray on its own (the plain reference) instead of rasterizing them.
-    #[arg(long, help_heading = "Tuning (laid over the configuration)")]
+    #[arg(long)]
     ray_by_ray: bool,
     /// Prior weight λ in tracking [default: the configuration's].
-    #[arg(long, value_name = "L", help_heading = "Tuning (laid over the configuration)")]
+    #[arg(long, value_name = "L")]
     lambda: Option<f64>,
     /// Prior σ of x, y, z in metres, comma-separated [default: the configuration's].
-    #[arg(long, value_name = "X,Y,Z", help_heading = "Tuning (laid over the configuration)")]
+    #[arg(long, value_name = "X,Y,Z")]
     sigma_m: Option<String>,
     /// Prior σ of roll, pitch, yaw in degrees, comma-separated [default: the configuration's].
-    #[arg(long, value_name = "R,P,Y", help_heading = "Tuning (laid over the configuration)")]
+    #[arg(long, value_name = "R,P,Y")]
     sigma_deg: Option<String>,
     /// Turn pose gating (jump and coverage checks, recovery mode) off [default: the configuration's].
-    #[arg(long, help_heading = "Tuning (laid over the configuration)")]
+    #[arg(long)]
     no_gating: bool,
 }
 
 impl LocalizeArgs {
     /// The preset, the --config file over it, the flags over that; checked.
     fn config(&self) -> Result<LocalizeConfig> {
+        let flags = &self.tuning;
         let mut cfg = LocalizeConfig::preset(self.preset);
         if let Some(p) = &self.config {
-            let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            let json: serde_json::Value =
-                serde_json::from_str(&text).with_context(|| format!("{}: not JSON", p.display()))?;
-            cfg = cfg
-                .overlay_json(&json)
-                .map_err(|e| anyhow::anyhow!("{}: not a localization configuration: {e}", p.display()))?;
+            cfg = cfg.overlay_file(p).map_err(anyhow::Error::msg)?;
         }
-        if let Some(m) = self.method {
+        if let Some(m) = flags.method {
             cfg.method = match m {
                 Method::Drlisa => localize::Method::Drlisa,
                 Method::Rltr => localize::Method::Rltr,
             };
         }
-        if let Some(b) = self.budget {
+        if let Some(b) = flags.budget {
             cfg.imfil.budget = b;
         }
-        if let Some(s) = self.azimuth_stride {
+        if let Some(s) = flags.azimuth_stride {
             cfg.azimuth_stride = s;
         }
-        if let Some(t) = self.planar_warp {
+        if let Some(t) = flags.planar_warp {
             t.apply(&mut cfg.planar_warp);
             // The two staged solves are alternatives: asking for one drops the other (the preset's, say).
-            if cfg.planar_warp.is_some() && self.coarse.is_none() {
+            if cfg.planar_warp.is_some() && flags.coarse.is_none() {
                 cfg.coarse = None;
             }
         }
-        if let Some(t) = self.coarse {
+        if let Some(t) = flags.coarse {
             t.apply(&mut cfg.coarse);
-            if cfg.coarse.is_some() && self.planar_warp.is_none() {
+            if cfg.coarse.is_some() && flags.planar_warp.is_none() {
                 cfg.planar_warp = None;
             }
         }
-        if let Some(t) = self.terrain_prior {
+        if let Some(t) = flags.terrain_prior {
             t.apply(&mut cfg.terrain);
         }
-        if let Some(p) = self.propagate_prior {
+        if let Some(p) = flags.propagate_prior {
             cfg.propagate_prior = p;
         }
-        if self.ray_by_ray {
+        if flags.ray_by_ray {
             cfg.patch_method = drlisa::patch::PatchMethod::RayByRay;
         }
-        if let Some(l) = self.lambda {
+        if let Some(l) = flags.lambda {
             cfg.prior.lambda = l;
         }
-        if let Some(s) = &self.sigma_m {
+        if let Some(s) = &flags.sigma_m {
             cfg.prior.sigma_m = parse_list::<3>(s, "--sigma-m")?;
         }
-        if let Some(s) = &self.sigma_deg {
+        if let Some(s) = &flags.sigma_deg {
             cfg.prior.sigma_deg = parse_list::<3>(s, "--sigma-deg")?;
         }
-        if self.no_gating {
+        if flags.no_gating {
             cfg.gating.enabled = false;
         }
         cfg.validate().map_err(|e| anyhow::anyhow!("invalid settings: {e}"))?;
@@ -262,7 +261,7 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
         Some(p) => Some(drlisa::model::load(p, drlisa::runtime::device())?),
         None => None,
     };
-    let out_of_plane = match &args.out_of_plane_model {
+    let out_of_plane = match &args.tuning.out_of_plane_model {
         Some(p) => Some(drlisa::model::load(p, drlisa::runtime::device())?),
         None => None,
     };
@@ -305,7 +304,7 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
     results.write(&txt)?;
     let mut summary = localize::tracker::Summary::new(&seq.name, &cfg, &records, wall);
     summary.model = model_path.as_ref().map(|p| p.display().to_string());
-    summary.out_of_plane_model = args.out_of_plane_model.as_ref().map(|p| p.display().to_string());
+    summary.out_of_plane_model = args.tuning.out_of_plane_model.as_ref().map(|p| p.display().to_string());
     let json = out.join(format!("{}.summary.json", seq.name));
     std::fs::write(&json, serde_json::to_string_pretty(&summary)?)
         .with_context(|| format!("writing {}", json.display()))?;

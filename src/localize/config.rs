@@ -429,6 +429,17 @@ impl LocalizeConfig {
     }
 }
 
+impl LocalizeConfig {
+    /// `self` with the configuration file at `path` laid over it (as [`LocalizeConfig::overlay_json`]); the error
+    /// names the file.
+    pub fn overlay_file(&self, path: &std::path::Path) -> Result<LocalizeConfig, String> {
+        let bad = |e: String| format!("{}: not a localization configuration: {e}", path.display());
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let json: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        self.overlay_json(&json).map_err(bad)
+    }
+}
+
 /// Lays `top` over `base` object by object; `path` names the field for errors.
 fn overlay(base: &mut serde_json::Value, top: &serde_json::Value, path: &str) -> Result<(), String> {
     use serde_json::Value;

@@ -432,7 +432,8 @@ impl ViewerApp {
             Command::LoadConfig(path) => {
                 let path = path.or_else(|| self.dialogs.pick_file("Load a localization configuration", &["json"]));
                 if let Some(p) = path {
-                    match load_config(&p) {
+                    // Laid over the `best` preset, as `drlisa localize --config FILE` does.
+                    match crate::localize::LocalizeConfig::default().overlay_file(&p) {
                         Ok(cfg) => {
                             if let Some(f) = cfg.filter {
                                 self.state.settings.filter = f;
@@ -938,12 +939,4 @@ pub fn run(options: ViewerOptions) -> Result<(), String> {
 fn save_config(cfg: &crate::localize::LocalizeConfig, path: &Path) -> Result<(), String> {
     let text = serde_json::to_string_pretty(cfg).map_err(|e| e.to_string())?;
     std::fs::write(path, text + "\n").map_err(|e| format!("saving the configuration to {}: {e}", path.display()))
-}
-
-/// Reads a configuration file laid over the `best` preset, as `drlisa localize --config FILE` does.
-fn load_config(path: &Path) -> Result<crate::localize::LocalizeConfig, String> {
-    let bad = |e: String| format!("{}: not a localization configuration: {e}", path.display());
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let json: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
-    crate::localize::LocalizeConfig::default().overlay_json(&json).map_err(bad)
 }
