@@ -9,6 +9,7 @@
 //! - [`localize`]: the cost and SE(3) prior, IMFIL, the sequence tracker, the RLT&R baseline, cost slices.
 //! - [`map`]: teach submaps (vertices, reconstruction, map.json, submap selection).
 //! - [`model`]: the forward model in tch, its losses, model files and training.
+//! - [`odometry`]: SE(2) radar odometry from the scans (after DRO), with or without a gyro.
 //! - [`patch`]: 61×61 lidar range patches per radar azimuth.
 //! - [`radar`]: polar scans, range/Doppler correction, the per-azimuth filter, CFAR points.
 //! - [`sim`]: the simulator of procedural worlds and Boreas-layout sequences.
@@ -27,6 +28,7 @@ pub mod localize;
 pub mod map;
 pub mod mesh;
 pub mod model;
+pub mod odometry;
 pub mod patch;
 pub mod progress;
 pub mod radar;

@@ -33,6 +33,8 @@ enum Command {
     Map(cli::map::MapArgs),
     /// Train the lidar-to-radar forward model.
     Train(cli::train::TrainArgs),
+    /// Radar odometry of a sequence from its scans (and gyro): pyboreas and drlisa odometry files.
+    Odometry(cli::odometry::OdometryCommandArgs),
     /// Localize every radar frame of a repeat sequence against a teach map.
     Localize(cli::localize::LocalizeArgs),
     /// Print the localization error table (as pyboreas eval_local computes it).
@@ -81,6 +83,7 @@ fn run(cli: Cli) -> Result<()> {
         Some(Command::Simulate(args)) => cli::simulate::run(&args),
         Some(Command::Map(args)) => cli::map::run(&args),
         Some(Command::Train(args)) => cli::train::run(&args),
+        Some(Command::Odometry(args)) => cli::odometry::run(&args),
         Some(Command::Localize(args)) => cli::localize::run(&args),
         Some(Command::Eval(args)) => cli::eval::run(&args),
         Some(Command::Export(args)) => cli::export::run(&args),

@@ -9,6 +9,7 @@ pub mod info;
 pub mod lab;
 pub mod localize;
 pub mod map;
+pub mod odometry;
 pub mod simulate;
 pub mod train;
 pub mod view;

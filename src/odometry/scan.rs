@@ -1,0 +1,186 @@
+//! One radar scan prepared for registration, after DRO: per-azimuth times and chirp signs, and the row filter
+//! (subtract the row's mean plus `z` standard deviations, clip at 0, blur along range, divide by the row's
+//! maximum) over the ranges the odometry uses.
+
+use super::OdometryConfig;
+use crate::dataset::RadarPng;
+use crate::dataset::radar_png::ENCODER_SIZE;
+use crate::radar::filter::{convolve_reflect, gaussian_kernel};
+use glam::DVec2;
+use rayon::prelude::*;
+
+/// Unix time (µs) from which Boreas radar rows carry an up/down chirp byte (`radar-processing.md`); older scans
+/// are single-chirp and every row shifts like an up-chirp.
+pub const CHIRP_BYTES_SINCE_US: i64 = 1_733_248_400_000_000;
+
+/// A nonzero pixel of the filtered image inside the odometry's range window.
+#[derive(Clone, Copy, Debug)]
+pub struct Pixel {
+    pub row: u32,
+    /// Measured range with the calibrated offset applied, m (the Doppler shift is not yet removed).
+    pub range_m: f32,
+    pub weight: f32,
+}
+
+/// A filtered scan and what registration and the map update need of it.
+pub struct PreparedScan {
+    /// The frame's stamp: the reference azimuth's, as the file name.
+    pub stamp_us: i64,
+    pub reference_row: usize,
+    /// Per-row stamps, µs.
+    pub times_us: Vec<i64>,
+    /// Per-row seconds since the first azimuth.
+    pub tau_s: Vec<f64>,
+    /// Per-row beam direction `û = (cos a, sin a)` in the radar frame.
+    pub beam: Vec<DVec2>,
+    pub azimuth_rad: Vec<f64>,
+    /// Per-row sign of the Doppler range shift: +1 up-chirp, −1 down-chirp (single-chirp scans: all +1).
+    pub chirp_sign: Vec<f64>,
+    /// Filtered power, `[row][bin − first_bin]`, rows × `bins`.
+    pub image: Vec<f32>,
+    pub bins: usize,
+    /// The raw bin of the image's column 0.
+    pub first_bin: usize,
+    pub resolution_m: f64,
+    pub range_offset_m: f64,
+    pub pixels: Vec<Pixel>,
+    /// Rows sorted by azimuth, and for every encoder count the position in that order of the last row at or
+    /// before it (wrapping): the readout's azimuth lookup.
+    pub by_azimuth: Vec<usize>,
+    azimuth_table: Vec<u16>,
+}
+
+impl PreparedScan {
+    /// Prepares `png`; `Err` says why the scan cannot be registered (azimuth stamps or encoders out of order,
+    /// repeated or missing), and the caller flags the frame.
+    pub fn new(
+        png: &RadarPng,
+        resolution_m: f64,
+        range_offset_m: f64,
+        cfg: &OdometryConfig,
+    ) -> Result<PreparedScan, String> {
+        let rows = png.azimuths();
+        if rows < 16 {
+            return Err(format!("{rows} azimuth rows"));
+        }
+        if let Some(i) = png.timestamps_us.windows(2).position(|w| w[1] <= w[0]) {
+            return Err(format!(
+                "azimuth stamps not increasing: row {} at {} µs after row {i} at {} µs",
+                i + 1,
+                png.timestamps_us[i + 1],
+                png.timestamps_us[i]
+            ));
+        }
+        let t0 = png.timestamps_us[0];
+        let span = png.timestamps_us[rows - 1] - t0;
+        let nominal = span as f64 / (rows - 1) as f64;
+        if let Some(i) = png.timestamps_us.windows(2).position(|w| (w[1] - w[0]) as f64 > 4.0 * nominal) {
+            return Err(format!(
+                "azimuth stamps jump {} µs after row {i} (nominal {nominal:.0} µs): rows missing",
+                png.timestamps_us[i + 1] - png.timestamps_us[i]
+            ));
+        }
+        // Encoder counts rise through the sweep with at most one wrap.
+        let wraps = png.encoders.windows(2).filter(|w| w[1] <= w[0]).count();
+        if wraps > 1 {
+            return Err(format!("encoder counts out of order ({wraps} decreases in one sweep)"));
+        }
+        let azimuth_rad: Vec<f64> = (0..rows).map(|i| png.azimuth_rad(i)).collect();
+        let beam = azimuth_rad.iter().map(|a| DVec2::new(a.cos(), a.sin())).collect();
+        let chirp_sign = (0..rows)
+            .map(|i| if png.timestamps_us[i] < CHIRP_BYTES_SINCE_US || png.is_up_chirp(i) { 1.0 } else { -1.0 })
+            .collect();
+
+        let first_bin = (((cfg.min_range_m - range_offset_m) / resolution_m).ceil().max(0.0)) as usize;
+        let last_bin = (((cfg.max_range_m - range_offset_m) / resolution_m).floor() as usize).min(png.bins);
+        if last_bin <= first_bin + 16 {
+            return Err(format!("{} bins reach no further than {:.1} m", png.bins, cfg.min_range_m));
+        }
+        let bins = last_bin - first_bin;
+        let kernel = gaussian_kernel(cfg.blur_sigma_bins, 4.0 / cfg.blur_sigma_bins.max(1e-3) + 0.01);
+        let mut image = vec![0f32; rows * bins];
+        image.par_chunks_mut(bins).enumerate().for_each(|(i, out)| {
+            let raw: Vec<f32> = png.power_row(i)[first_bin..last_bin].iter().map(|&b| b as f32 / 255.0).collect();
+            let n = raw.len() as f64;
+            let mean = raw.iter().map(|&v| v as f64).sum::<f64>() / n;
+            let var = raw.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
+            let floor = (mean + cfg.noise_z * var.sqrt()) as f32;
+            let clipped: Vec<f32> = raw.iter().map(|&v| (v - floor).max(0.0)).collect();
+            convolve_reflect(&clipped, &kernel, out);
+            let max = out.iter().cloned().fold(0.0f32, f32::max);
+            if max > 0.0 {
+                out.iter_mut().for_each(|v| *v /= max);
+            }
+        });
+        let stride = cfg.range_stride.max(1);
+        let pixels: Vec<Pixel> = (0..rows)
+            .flat_map(|i| {
+                let row = &image[i * bins..(i + 1) * bins];
+                (0..bins).step_by(stride).filter(move |&j| row[j] > cfg.min_pixel).map(move |j| Pixel {
+                    row: i as u32,
+                    range_m: ((first_bin + j) as f64 * resolution_m + range_offset_m) as f32,
+                    weight: row[j],
+                })
+            })
+            .collect();
+
+        let mut by_azimuth: Vec<usize> = (0..rows).collect();
+        by_azimuth.sort_by_key(|&i| png.encoders[i]);
+        let mut azimuth_table = vec![0u16; ENCODER_SIZE as usize];
+        let mut k = 0usize;
+        for (e, slot) in azimuth_table.iter_mut().enumerate() {
+            while k < rows && png.encoders[by_azimuth[k]] as usize <= e {
+                k += 1;
+            }
+            // k rows lie at or before e: the last of them, or the last row overall (wrapping) when none does.
+            *slot = if k == 0 { (rows - 1) as u16 } else { (k - 1) as u16 };
+        }
+        Ok(PreparedScan {
+            stamp_us: png.reference_time_us(),
+            reference_row: (rows / 2).saturating_sub(1),
+            tau_s: png.timestamps_us.iter().map(|&t| (t - t0) as f64 * 1e-6).collect(),
+            times_us: png.timestamps_us.clone(),
+            beam,
+            azimuth_rad,
+            chirp_sign,
+            image,
+            bins,
+            first_bin,
+            resolution_m,
+            range_offset_m,
+            pixels,
+            by_azimuth,
+            azimuth_table,
+        })
+    }
+
+    pub fn rows(&self) -> usize {
+        self.times_us.len()
+    }
+
+    /// The rows bracketing azimuth `a` (rad, any turn) and the fraction of the way from the first to the second.
+    pub fn bracket(&self, a: f64) -> (usize, usize, f64) {
+        let tau = std::f64::consts::TAU;
+        let a = a.rem_euclid(tau);
+        let e = ((a / tau * ENCODER_SIZE as f64) as usize).min(ENCODER_SIZE as usize - 1);
+        let k = self.azimuth_table[e] as usize;
+        let n = self.by_azimuth.len();
+        let (lo, hi) = (self.by_azimuth[k], self.by_azimuth[(k + 1) % n]);
+        let gap = (self.azimuth_rad[hi] - self.azimuth_rad[lo]).rem_euclid(tau);
+        let along = (a - self.azimuth_rad[lo]).rem_euclid(tau);
+        let t = if gap > 0.0 { (along / gap).clamp(0.0, 1.0) } else { 0.0 };
+        (lo, hi, t)
+    }
+
+    /// The filtered power of `row` at measured range `r` (m, offset applied), linear in range; 0 outside.
+    pub fn sample(&self, row: usize, r: f64) -> f32 {
+        let b = (r - self.range_offset_m) / self.resolution_m - self.first_bin as f64;
+        if b < 0.0 || b >= (self.bins - 1) as f64 {
+            return 0.0;
+        }
+        let j = b as usize;
+        let t = (b - j as f64) as f32;
+        let base = row * self.bins + j;
+        self.image[base] * (1.0 - t) + self.image[base + 1] * t
+    }
+}
