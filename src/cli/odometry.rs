@@ -85,10 +85,10 @@ pub fn compute(
         run.frames.len(),
         secs[secs.len() / 2.min(n)],
         gyro_frames,
-        run.frames.last().filter(|_| gyro_frames > 0).map_or(String::new(), |f| format!(
-            " (bias {:.2e} rad/s)",
-            f.gyro_bias
-        ))
+        run.frames
+            .last()
+            .filter(|_| gyro_frames > 0)
+            .map_or(String::new(), |f| format!(" (bias {:.2e} rad/s)", f.gyro_bias))
     );
     println!(
         "  standstill {}, yaw-rate guard {}, acceleration guard {}, predicted {}, problems {}",

@@ -34,7 +34,10 @@ impl Gyro {
         }
         let calib_path = seq.root.join(CALIB_PATH);
         if !calib_path.exists() {
-            return Err(DatasetError::Missing { path: calib_path, what: "the DMU's calibration, needed to use its gyro" });
+            return Err(DatasetError::Missing {
+                path: calib_path,
+                what: "the DMU's calibration, needed to use its gyro",
+            });
         }
         let t_applanix_dmu = calib::read_matrix4(&calib_path)?;
         let t_radar_applanix = seq.calib.t_radar_lidar * se3::inverse(&seq.calib.t_applanix_lidar);

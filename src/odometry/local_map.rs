@@ -160,7 +160,8 @@ impl LocalMap {
         let (x, y) = (u.x as usize, u.y as usize);
         let (tx, ty) = ((u.x - x as f64) as f32, (u.y - y as f64) as f32);
         let i = y * self.size + x;
-        let (a, b, c, d) = (self.smooth[i], self.smooth[i + 1], self.smooth[i + self.size], self.smooth[i + self.size + 1]);
+        let (a, b, c, d) =
+            (self.smooth[i], self.smooth[i + 1], self.smooth[i + self.size], self.smooth[i + self.size + 1]);
         let top = a + (b - a) * tx;
         let bottom = c + (d - c) * tx;
         let v = top + (bottom - top) * ty;

@@ -42,6 +42,8 @@ pub struct OdometryConfig {
     /// Range window of the pixels registered and of the map, m. Defaults 4 and 120 (DRO's old-Boreas window).
     pub min_range_m: f64,
     pub max_range_m: f64,
+    /// Subtract the scan's mean power per range bin before the row filter. Default true.
+    pub subtract_range_profile: bool,
     /// Row filter: subtract mean + `noise_z`·std of the row. Default 2.
     pub noise_z: f64,
     /// Row filter: Gaussian blur along range, σ in bins. Default 3.
@@ -85,6 +87,7 @@ impl Default for OdometryConfig {
         OdometryConfig {
             min_range_m: 4.0,
             max_range_m: 120.0,
+            subtract_range_profile: true,
             noise_z: 2.0,
             blur_sigma_bins: 3.0,
             range_stride: 2,
@@ -169,6 +172,8 @@ pub struct Estimator<'a> {
     bias_samples: usize,
     /// The pose at frame 0's stamp: output poses are relative to it.
     origin: Option<Pose2>,
+    /// The last two reference (mid-sweep) poses and their times, for [`Estimator::predict`].
+    references: Vec<(i64, Pose2)>,
 }
 
 impl<'a> Estimator<'a> {
@@ -184,6 +189,7 @@ impl<'a> Estimator<'a> {
             gyro_bias: 0.0,
             bias_samples: 0,
             origin: None,
+            references: Vec::new(),
         }
     }
 
@@ -197,11 +203,34 @@ impl<'a> Estimator<'a> {
 
     /// The pose at `t_us` from the last sweep's start, its velocity and (when it covers) the gyro.
     fn predict(&self, t_us: i64) -> Pose2 {
+        if let [(ta, a), (tb, b)] = self.references[..] {
+            return self.extrapolate((ta, a), (tb, b), t_us);
+        }
         let Some((t0, start, s)) = self.last else { return Pose2::default() };
         let tau = (t_us - t0) as f64 * 1e-6;
         match self.gyro_yaw(&[t0, t_us]) {
             Some(y) if s.v != DVec2::ZERO => start.compose(&motion::gyro(&s, &y, 1).0),
             _ => start.compose(&motion::constant_rate(&s, tau).0),
+        }
+    }
+
+    /// The pose at `t_us` continuing the motion between the last two reference poses (the mid-sweep poses,
+    /// which registration determines best), the yaw from the gyro where it covers. Predicting from a sweep's
+    /// start and its registered velocity instead turns a start error `e` into `−e` at the next sweep (the
+    /// velocity absorbs it), an oscillation that never decays.
+    fn extrapolate(&self, (ta, a): (i64, Pose2), (tb, b): (i64, Pose2), t_us: i64) -> Pose2 {
+        let Some(s) = velocity_between((ta, a), (tb, b)) else { return b };
+        let tau = (t_us - tb) as f64 * 1e-6;
+        match self.gyro_yaw(&[tb, t_us]) {
+            Some(y) if tau > 0.0 => b.compose(&motion::gyro(&s, &y, 1).0),
+            _ => b.compose(&motion::constant_rate(&s, tau).0),
+        }
+    }
+
+    fn remember_reference(&mut self, t_us: i64, pose: Pose2) {
+        self.references.push((t_us, pose));
+        if self.references.len() > 2 {
+            self.references.remove(0);
         }
     }
 
@@ -215,16 +244,17 @@ impl<'a> Estimator<'a> {
     ) -> (OdometryRecord, FrameStatus) {
         let clock = std::time::Instant::now();
         let mut st = FrameStatus { frame, time_us: stamp_us, gyro_bias: self.gyro_bias, ..FrameStatus::default() };
-        let prepared = scan.and_then(|png| {
-            PreparedScan::new(png, resolution_for_stamp(stamp_us), self.range_offset_m, &self.config)
-        });
+        let prepared = scan
+            .and_then(|png| PreparedScan::new(png, resolution_for_stamp(stamp_us), self.range_offset_m, &self.config));
         let pose = match prepared {
             Err(problem) => {
                 st.problem = problem;
                 st.predicted = true;
                 let s = self.last.map_or(State { v: DVec2::ZERO, omega: 0.0 }, |l| l.2);
                 (st.vx, st.vy, st.omega) = (s.v.x, s.v.y, s.omega);
-                self.predict(stamp_us)
+                let pose = self.predict(stamp_us);
+                self.remember_reference(stamp_us, pose);
+                pose
             }
             Ok(p) => self.register(p, &mut st),
         };
@@ -253,6 +283,7 @@ impl<'a> Estimator<'a> {
         }
         st.gyro = gyro_yaw.is_some();
         let first_sweep = self.map.is_none() || self.last.is_none();
+        let mut corrected_start = None;
         let mut state = if first_sweep {
             State { v: DVec2::ZERO, omega: 0.0 }
         } else {
@@ -261,7 +292,9 @@ impl<'a> Estimator<'a> {
                 None => self.last.map(|l| l.2).unwrap_or(State { v: DVec2::ZERO, omega: 0.0 }),
             };
             let sweep = Sweep { scan: &scan, start: self.predict(t0), gyro: gyro_yaw.as_ref(), beta: self.beta };
-            self.solve(&sweep, init, t0, st)
+            let (s, start) = self.solve(&sweep, init, st);
+            corrected_start = Some(start);
+            s
         };
         if !first_sweep && state.v.length() < cfg.standstill_speed {
             st.standstill = true;
@@ -270,7 +303,8 @@ impl<'a> Estimator<'a> {
         }
         // Standing still, the gyro's yaw is its noise: the pose holds.
         let yaw = if st.standstill { None } else { gyro_yaw.as_ref() };
-        let sweep = Sweep { scan: &scan, start: self.predict(t0), gyro: yaw, beta: self.beta };
+        let start = if st.standstill { self.predict(t0) } else { corrected_start.unwrap_or_else(|| self.predict(t0)) };
+        let sweep = Sweep { scan: &scan, start, gyro: yaw, beta: self.beta };
         let geometry = sweep.geometry(&state);
         let last_tau = *scan.tau_s.last().unwrap_or(&0.0);
         st.omega = match yaw {
@@ -287,34 +321,44 @@ impl<'a> Estimator<'a> {
         }
         let pose = geometry.pose[scan.reference_row];
         self.last = Some((t0, sweep.start, state));
+        self.remember_reference(scan.times_us[scan.reference_row], pose);
         if first_sweep {
             self.first_scan = Some(scan);
         }
         pose
     }
 
-    /// Registers `sweep` from `init` and applies the guards.
-    fn solve(&self, sweep: &Sweep, init: State, t0: i64, st: &mut FrameStatus) -> State {
+    /// Registers `sweep` and applies the guards; its velocity and corrected start pose. The sweep is first
+    /// registered rigidly (its start pose corrected, the motion within it held at `init`); the velocity is then
+    /// the motion from the last reference pose to this sweep's, and a second registration deskews with it.
+    fn solve(&self, sweep: &Sweep, init: State, st: &mut FrameStatus) -> (State, Pose2) {
         let cfg = &self.config;
-        let Some(map) = self.map.as_ref() else { return init };
-        let mut reg = register::register(sweep, map, init, true, cfg.max_iterations);
-        st.iterations = reg.iterations;
-        if sweep.gyro.is_none() && reg.state.omega.abs() > cfg.max_yaw_rate(reg.state.v.length()) {
+        let Some(map) = self.map.as_ref() else { return (init, sweep.start) };
+        let rigid = [false, false, false, true, true, sweep.gyro.is_none()];
+        let first = register::register(sweep, map, init, rigid, cfg.max_iterations);
+        let reference = sweep.scan.reference_row;
+        let mid = Sweep { start: first.start, ..*sweep }.geometry(&init).pose[reference];
+        let t_mid = sweep.scan.times_us[reference];
+        let mut v = self.references.last().and_then(|&a| velocity_between(a, (t_mid, mid))).unwrap_or(init);
+        if sweep.gyro.is_none() && v.omega.abs() > cfg.max_yaw_rate(v.v.length()) {
             st.yaw_rate_guard = true;
-            let held = State { omega: init.omega, ..reg.state };
-            reg = register::register(sweep, map, held, false, cfg.max_iterations);
-            st.iterations += reg.iterations;
+            v.omega = init.omega;
         }
-        st.on_map = reg.on_map;
-        let dt = (t0 - self.last.map_or(t0, |l| l.0)) as f64 * 1e-6;
-        let max_dv = cfg.max_acceleration * dt.max(0.05);
-        let s = reg.state;
-        if !(s.v.is_finite() && s.omega.is_finite()) || (s.v.length() - init.v.length()).abs() > max_dv {
+        let dt = self.references.last().map_or(0.25, |&(t, _)| (t_mid - t) as f64 * 1e-6);
+        if !(v.v.is_finite() && v.omega.is_finite())
+            || (v.v.length() - init.v.length()).abs() > cfg.max_acceleration * dt.max(0.05)
+        {
             st.acceleration_guard = true;
-            st.predicted = true;
-            return init;
+            v = init;
         }
-        s
+        let second = register::register(sweep, map, v, rigid, cfg.max_iterations);
+        st.iterations = first.iterations + second.iterations;
+        st.on_map = second.on_map;
+        if !(second.start.p.is_finite() && second.start.yaw.is_finite()) {
+            st.predicted = true;
+            return (init, sweep.start);
+        }
+        (v, second.start)
     }
 
     /// A standstill sweep's mean gyro rate is the bias: the first sets it, later ones blend in.
@@ -359,11 +403,16 @@ impl<'a> Estimator<'a> {
             if yaw.is_some() { vec![0.0] } else { (-n..=n).map(|k| centre + k as f64 * step).collect() }
         };
         let mut best = (f64::MIN, State { v: DVec2::ZERO, omega: 0.0 });
+        // With alternating chirps the Doppler separation gives the velocity: only the yaw rate is searched.
+        let doppler = scan::doppler_velocity(first, self.beta, cfg.search_max_speed);
         let steps = (cfg.search_max_speed / cfg.search_step).round() as i64;
-        let coarse = (0..=steps).map(|k| k as f64 * cfg.search_step);
+        let coarse: Vec<f64> = match doppler {
+            Some(v) => vec![v.x],
+            None => (0..=steps).map(|k| k as f64 * cfg.search_step).collect(),
+        };
         for vx in coarse {
             for &w in &yaw_rates(0.0, cfg.search_yaw_step, (cfg.search_max_yaw_rate / cfg.search_yaw_step) as i64) {
-                let s = State { v: DVec2::new(vx, 0.0), omega: w };
+                let s = State { v: doppler.unwrap_or(DVec2::new(vx, 0.0)), omega: w };
                 let v = score(&s);
                 if v > best.0 {
                     best = (v, s);
@@ -371,10 +420,12 @@ impl<'a> Estimator<'a> {
             }
         }
         let centre = best.1;
-        for k in -4..=4 {
+        let speeds = if doppler.is_some() { 0..=0 } else { -4..=4 };
+        for k in speeds {
             let vx = centre.v.x + k as f64 * cfg.search_step / 4.0;
             for &w in &yaw_rates(centre.omega, cfg.search_yaw_step / 4.0, 4) {
-                let s = State { v: DVec2::new(vx.max(0.0), 0.0), omega: w };
+                let v = if doppler.is_some() { centre.v } else { DVec2::new(vx.max(0.0), 0.0) };
+                let s = State { v, omega: w };
                 let v = score(&s);
                 if v > best.0 {
                     best = (v, s);
@@ -384,12 +435,30 @@ impl<'a> Estimator<'a> {
         let s = best.1;
         self.map = Some(build(&s, cfg.map_cell_m));
         self.last = Some((t_first, Pose2::default(), s));
+        // The first sweep's reference pose, and with it the output's origin, at the speed found.
+        let sweep = Sweep { scan: first, start: Pose2::default(), gyro: first_yaw.as_ref(), beta: self.beta };
+        let reference = sweep.geometry(&s).pose[first.reference_row];
+        self.references = vec![(first.times_us[first.reference_row], reference)];
+        self.origin = Some(reference);
         s
     }
 
     pub fn gyro_bias(&self) -> f64 {
         self.gyro_bias
     }
+}
+
+/// The constant body velocity and yaw rate that move pose `a` to pose `b` (stamped µs) along an arc.
+fn velocity_between((ta, a): (i64, Pose2), (tb, b): (i64, Pose2)) -> Option<State> {
+    let dt = (tb - ta) as f64 * 1e-6;
+    if dt <= 0.0 {
+        return None;
+    }
+    let delta = a.inverse().compose(&b);
+    let half = 0.5 * delta.yaw;
+    let sinc = if half.abs() < 1e-6 { 1.0 } else { half.sin() / half };
+    let v = glam::DMat2::from_angle(-half) * delta.p / (dt * sinc);
+    Some(State { v, omega: delta.yaw / dt })
 }
 
 /// The radar odometry of every frame of `seq`.

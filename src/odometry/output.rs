@@ -97,10 +97,7 @@ pub fn frames_csv(frames: &[FrameStatus]) -> String {
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
-    let tmp = path.with_extension(format!(
-        "{}.partial",
-        path.extension().and_then(|e| e.to_str()).unwrap_or("tmp")
-    ));
+    let tmp = path.with_extension(format!("{}.partial", path.extension().and_then(|e| e.to_str()).unwrap_or("tmp")));
     crate::dataset::write_bytes(&tmp, bytes)?;
     std::fs::rename(&tmp, path).map_err(|e| DatasetError::io(path, e))
 }

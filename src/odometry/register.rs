@@ -69,11 +69,23 @@ impl Sweep<'_> {
     }
 }
 
-/// The score `Σ w·M̂(x)` of a sweep's pixels and its gradient over `(vx, vy, ω)`.
+/// Parameters of a registration: the sweep's velocity `(vx, vy, ω)` and a correction `(dx, dy, dθ)` of its
+/// predicted start pose (odometry frame). The start is free because under a fixed start a position error turns
+/// into a velocity error of the opposite sign at the next sweep, which oscillates without decaying.
+pub const PARAMETERS: usize = 6;
+
+fn apply(init: &State, start: &Pose2, x: &[f64; PARAMETERS]) -> (State, Pose2) {
+    (
+        State { v: init.v + DVec2::new(x[0], x[1]), omega: init.omega + x[2] },
+        Pose2 { yaw: start.yaw + x[5], p: start.p + DVec2::new(x[3], x[4]) },
+    )
+}
+
+/// The score `Σ w·M̂(x)` of a sweep's pixels and its gradient over the [`PARAMETERS`].
 #[derive(Clone, Copy, Default)]
 struct Score {
     value: f64,
-    grad: [f64; 3],
+    grad: [f64; PARAMETERS],
     on_map: usize,
 }
 
@@ -81,7 +93,7 @@ impl Score {
     fn add(mut self, o: Score) -> Score {
         self.value += o.value;
         self.on_map += o.on_map;
-        for i in 0..3 {
+        for i in 0..PARAMETERS {
             self.grad[i] += o.grad[i];
         }
         self
@@ -91,6 +103,7 @@ impl Score {
 fn evaluate(sweep: &Sweep, map: &LocalMap, s: &State) -> Score {
     let g = sweep.geometry(s);
     let scan = sweep.scan;
+    let origin = sweep.start.p;
     scan.pixels
         .par_chunks(4096)
         .map(|chunk| {
@@ -110,9 +123,11 @@ fn evaluate(sweep: &Sweep, map: &LocalMap, s: &State) -> Score {
                 let along = grad.dot(e) * scan.chirp_sign[i] * sweep.beta;
                 let dv = scan.beam[i] * along + g.dp_dv[i].transpose() * grad;
                 let dw = g.dth_dw[i] * r * grad.dot(DVec2::new(-e.y, e.x)) + grad.dot(g.dp_dw[i]);
-                acc.grad[0] += w * dv.x;
-                acc.grad[1] += w * dv.y;
-                acc.grad[2] += w * dw;
+                let arm = x - origin;
+                let dth = grad.dot(DVec2::new(-arm.y, arm.x));
+                for (k, d) in [dv.x, dv.y, dw, grad.x, grad.y, dth].into_iter().enumerate() {
+                    acc.grad[k] += w * d;
+                }
             }
             acc
         })
@@ -123,6 +138,8 @@ fn evaluate(sweep: &Sweep, map: &LocalMap, s: &State) -> Score {
 #[derive(Clone, Copy, Debug)]
 pub struct Registration {
     pub state: State,
+    /// The corrected start pose.
+    pub start: Pose2,
     pub score: f64,
     pub iterations: usize,
     /// Pixels that landed where the map has a gradient.
@@ -130,77 +147,111 @@ pub struct Registration {
 }
 
 /// Finite-difference steps of the Hessian, per parameter: 0.05 m/s moves a pixel 1.25 cm over a sweep, 2 mrad/s
-/// turns the far end of the window by 6 cm.
-const HESSIAN_STEP: [f64; 3] = [0.05, 0.05, 0.002];
+/// turns the far end of the window by 6 cm, 1 cm and 0.2 mrad likewise.
+const HESSIAN_STEP: [f64; PARAMETERS] = [0.05, 0.05, 0.002, 0.01, 0.01, 2e-4];
 /// The largest step a Newton iteration takes, per parameter.
-const MAX_STEP: [f64; 3] = [1.0, 1.0, 0.05];
+const MAX_STEP: [f64; PARAMETERS] = [1.0, 1.0, 0.05, 0.3, 0.3, 0.005];
 
-/// Maximizes the score from `init` by Newton's method on the analytic gradient and a finite-difference Hessian,
-/// halving a step that does not raise the score; ω is held when `omega_free` is false (gyro, or a guard's
-/// re-solve).
-pub fn register(sweep: &Sweep, map: &LocalMap, init: State, omega_free: bool, max_iterations: usize) -> Registration {
-    let free = if omega_free && sweep.gyro.is_none() { 3 } else { 2 };
-    let with = |s: &State, j: usize, d: f64| {
-        let mut v = [s.v.x, s.v.y, s.omega];
-        v[j] += d;
-        State { v: DVec2::new(v[0], v[1]), omega: v[2] }
+/// Maximizes the score from `init` and the sweep's predicted start by Newton's method on the analytic gradient
+/// and a finite-difference Hessian, halving a step that does not raise the score. `free` says which
+/// [`PARAMETERS`] move (with a gyro, or in a guard's re-solve, ω and the start's yaw are held).
+pub fn register(
+    sweep: &Sweep,
+    map: &LocalMap,
+    init: State,
+    free: [bool; PARAMETERS],
+    max_iterations: usize,
+) -> Registration {
+    let idx: Vec<usize> = (0..PARAMETERS).filter(|&k| free[k]).collect();
+    let n = idx.len();
+    let eval = |x: &[f64; PARAMETERS]| {
+        let (s, start) = apply(&init, &sweep.start, x);
+        evaluate(&Sweep { start, ..*sweep }, map, &s)
     };
-    let mut s = init;
-    let mut cur = evaluate(sweep, map, &s);
+    let mut x = [0.0; PARAMETERS];
+    let mut cur = eval(&x);
     let mut iterations = 0;
     while iterations < max_iterations {
         iterations += 1;
-        let mut h = glam::DMat3::IDENTITY;
-        for j in 0..free {
-            let o = evaluate(sweep, map, &with(&s, j, HESSIAN_STEP[j]));
-            for i in 0..free {
-                h.col_mut(j)[i] = (o.grad[i] - cur.grad[i]) / HESSIAN_STEP[j];
+        // H[a][b] = ∂grad_a/∂x_b by forward differences, symmetrized.
+        let mut h = vec![vec![0.0; n]; n];
+        for (b, &kb) in idx.iter().enumerate() {
+            let mut xp = x;
+            xp[kb] += HESSIAN_STEP[kb];
+            let o = eval(&xp);
+            for (a, &ka) in idx.iter().enumerate() {
+                h[a][b] = (o.grad[ka] - cur.grad[ka]) / HESSIAN_STEP[kb];
             }
         }
-        let h = (h + h.transpose()) * 0.5;
-        let g = glam::DVec3::new(cur.grad[0], cur.grad[1], if free == 3 { cur.grad[2] } else { 0.0 });
-        // Newton where the score is concave; otherwise a gradient step scaled to the largest step.
-        let newton = (free == 3 && is_negative_definite(&h))
-            .then(|| -(h.inverse() * g))
-            .or_else(|| (free == 2 && h.x_axis.x < 0.0 && h.x_axis.x * h.y_axis.y - h.y_axis.x * h.x_axis.y > 0.0)
-                .then(|| {
-                    let det = h.x_axis.x * h.y_axis.y - h.y_axis.x * h.x_axis.y;
-                    glam::DVec3::new(
-                        -(h.y_axis.y * g.x - h.y_axis.x * g.y) / det,
-                        -(h.x_axis.x * g.y - h.x_axis.y * g.x) / det,
-                        0.0,
-                    )
-                }));
-        let mut step = newton.unwrap_or_else(|| {
-            let scale = (0..free).map(|i| MAX_STEP[i] * 0.1 / g[i].abs().max(1e-300)).fold(f64::MAX, f64::min);
-            g * scale
+        for a in 0..n {
+            for b in 0..a {
+                let m = 0.5 * (h[a][b] + h[b][a]);
+                h[a][b] = m;
+                h[b][a] = m;
+            }
+        }
+        let g: Vec<f64> = idx.iter().map(|&k| cur.grad[k]).collect();
+        // Newton where the score is concave (−H positive definite); otherwise a scaled gradient step.
+        let neg: Vec<Vec<f64>> = h.iter().map(|r| r.iter().map(|v| -v).collect()).collect();
+        let mut step: Vec<f64> = cholesky_solve(&neg, &g).unwrap_or_else(|| {
+            let scale =
+                idx.iter().zip(&g).map(|(&k, gk)| 0.1 * MAX_STEP[k] / gk.abs().max(1e-300)).fold(f64::MAX, f64::min);
+            g.iter().map(|v| v * scale).collect()
         });
-        let over = (0..3).map(|i| step[i].abs() / MAX_STEP[i]).fold(0.0, f64::max);
+        let over = idx.iter().zip(&step).map(|(&k, d)| d.abs() / MAX_STEP[k]).fold(0.0, f64::max);
         if over > 1.0 {
-            step /= over;
+            step.iter_mut().for_each(|d| *d /= over);
         }
         let mut accepted = false;
         for _ in 0..5 {
-            let trial = State { v: s.v + DVec2::new(step.x, step.y), omega: s.omega + step.z };
-            let next = evaluate(sweep, map, &trial);
+            let mut xt = x;
+            for (&k, d) in idx.iter().zip(&step) {
+                xt[k] += d;
+            }
+            let next = eval(&xt);
             if next.value > cur.value {
-                s = trial;
+                x = xt;
                 cur = next;
                 accepted = true;
                 break;
             }
-            step *= 0.5;
+            step.iter_mut().for_each(|d| *d *= 0.5);
         }
-        if !accepted || (step.x.hypot(step.y) < 1e-3 && step.z.abs() < 1e-5) {
+        let small = idx.iter().zip(&step).all(|(&k, d)| d.abs() < 1e-3 * MAX_STEP[k]);
+        if !accepted || small {
             break;
         }
     }
-    Registration { state: s, score: cur.value, iterations, on_map: cur.on_map }
+    let (state, start) = apply(&init, &sweep.start, &x);
+    Registration { state, start, score: cur.value, iterations, on_map: cur.on_map }
 }
 
-fn is_negative_definite(h: &glam::DMat3) -> bool {
-    let (a, b, d) = (h.x_axis.x, h.y_axis.x, h.y_axis.y);
-    a < 0.0 && a * d - b * b > 0.0 && h.determinant() < 0.0
+/// Solves `A·x = b` for symmetric positive definite `A`; `None` when it is not.
+fn cholesky_solve(a: &[Vec<f64>], b: &[f64]) -> Option<Vec<f64>> {
+    let n = b.len();
+    let mut l = vec![vec![0.0; n]; n];
+    for i in 0..n {
+        for j in 0..=i {
+            let s: f64 = a[i][j] - (0..j).map(|k| l[i][k] * l[j][k]).sum::<f64>();
+            if i == j {
+                if s <= 0.0 || !s.is_finite() {
+                    return None;
+                }
+                l[i][i] = s.sqrt();
+            } else {
+                l[i][j] = s / l[j][j];
+            }
+        }
+    }
+    let mut y = vec![0.0; n];
+    for i in 0..n {
+        y[i] = (b[i] - (0..i).map(|k| l[i][k] * y[k]).sum::<f64>()) / l[i][i];
+    }
+    let mut x = vec![0.0; n];
+    for i in (0..n).rev() {
+        x[i] = (y[i] - (i + 1..n).map(|k| l[k][i] * x[k]).sum::<f64>()) / l[i][i];
+    }
+    x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
 /// `Σ w·M̂` of the sweep's pixels under `s`: the score of the coarse velocity search at a moving start.

@@ -1,6 +1,6 @@
 //! One radar scan prepared for registration, after DRO: per-azimuth times and chirp signs, and the row filter
 //! (subtract the row's mean plus `z` standard deviations, clip at 0, blur along range, divide by the row's
-//! maximum) over the ranges the odometry uses.
+//! maximum) over the ranges the odometry uses, after removing the scan's mean range profile.
 
 use super::OdometryConfig;
 use crate::dataset::RadarPng;
@@ -98,9 +98,25 @@ impl PreparedScan {
         }
         let bins = last_bin - first_bin;
         let kernel = gaussian_kernel(cfg.blur_sigma_bins, 4.0 / cfg.blur_sigma_bins.max(1e-3) + 0.01);
+        // The scan's mean power per range bin: what is the same at every azimuth (the receiver's near-range
+        // noise, the ground clutter of level terrain) moves with the radar and would pull every registration
+        // toward standing still.
+        let mut profile = vec![0f32; bins];
+        if cfg.subtract_range_profile {
+            for i in 0..rows {
+                for (p, &b) in profile.iter_mut().zip(&png.power_row(i)[first_bin..last_bin]) {
+                    *p += b as f32;
+                }
+            }
+            profile.iter_mut().for_each(|p| *p /= 255.0 * rows as f32);
+        }
         let mut image = vec![0f32; rows * bins];
         image.par_chunks_mut(bins).enumerate().for_each(|(i, out)| {
-            let raw: Vec<f32> = png.power_row(i)[first_bin..last_bin].iter().map(|&b| b as f32 / 255.0).collect();
+            let raw: Vec<f32> = png.power_row(i)[first_bin..last_bin]
+                .iter()
+                .zip(&profile)
+                .map(|(&b, &p)| b as f32 / 255.0 - p)
+                .collect();
             let n = raw.len() as f64;
             let mean = raw.iter().map(|&v| v as f64).sum::<f64>() / n;
             let var = raw.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
@@ -183,4 +199,75 @@ impl PreparedScan {
         let base = row * self.bins + j;
         self.image[base] * (1.0 - t) + self.image[base + 1] * t
     }
+}
+
+/// The radar's velocity from the Doppler separation of consecutive up- and down-chirp rows (after Lisus et al.):
+/// the same scene appears `2β(v·û)` further in a down-chirp row than in the up-chirp row beside it. Every
+/// opposite pair's cross-correlation over the plausible shifts is computed once; the velocity is the one whose
+/// predicted shifts collect the most correlation over all pairs together (a grid over forward and lateral speed,
+/// then a finer one around its best). Summing correlation instead of fitting each pair's peak keeps speckle and
+/// ground clutter, whose single-pair peaks are noise, from pulling the speed toward zero. `None` on a
+/// single-chirp scan or with too few pairs.
+pub fn doppler_velocity(scan: &PreparedScan, beta: f64, max_speed: f64) -> Option<DVec2> {
+    if beta <= 0.0 {
+        return None;
+    }
+    let max_lag = ((2.0 * beta * max_speed / scan.resolution_m).ceil() as usize + 2).min(scan.bins / 4) as i64;
+    let rows = scan.rows();
+    let pairs: Vec<(DVec2, f64, Vec<f64>)> = (0..rows - 1)
+        .into_par_iter()
+        .filter(|&i| scan.chirp_sign[i] != scan.chirp_sign[i + 1])
+        .map(|i| {
+            let a = &scan.image[i * scan.bins..(i + 1) * scan.bins];
+            let b = &scan.image[(i + 1) * scan.bins..(i + 2) * scan.bins];
+            let corr = |lag: i64| -> f64 {
+                let (a0, b0) = if lag >= 0 { (0, lag as usize) } else { ((-lag) as usize, 0) };
+                let n = scan.bins - lag.unsigned_abs() as usize;
+                a[a0..a0 + n].iter().zip(&b[b0..b0 + n]).map(|(x, y)| (x * y) as f64).sum()
+            };
+            let c: Vec<f64> = (-max_lag..=max_lag).map(corr).collect();
+            let norm = c.iter().cloned().fold(0.0, f64::max);
+            let c = if norm > 0.0 { c.into_iter().map(|v| v / norm).collect() } else { c };
+            let u = (scan.beam[i] + scan.beam[i + 1]).normalize_or_zero();
+            // Bins of shift per m/s along û.
+            (u, 2.0 * scan.chirp_sign[i] * beta / scan.resolution_m, c)
+        })
+        .collect();
+    if pairs.len() < 20 {
+        return None;
+    }
+    let score = |v: DVec2| -> f64 {
+        pairs
+            .iter()
+            .map(|(u, k, c)| {
+                let x = k * u.dot(v) + max_lag as f64;
+                let j = x.floor();
+                if j < 0.0 || j as usize + 1 >= c.len() {
+                    return 0.0;
+                }
+                let t = x - j;
+                c[j as usize] * (1.0 - t) + c[j as usize + 1] * t
+            })
+            .sum()
+    };
+    let mut best = (f64::MIN, DVec2::ZERO);
+    let mut search = |centre: DVec2, step: DVec2, n: (i64, i64)| {
+        let mut b = best;
+        for i in -n.0..=n.0 {
+            for j in -n.1..=n.1 {
+                let v = centre + DVec2::new(i as f64 * step.x, j as f64 * step.y);
+                let s = score(v);
+                if s > b.0 {
+                    b = (s, v);
+                }
+            }
+        }
+        best = b;
+        b.1
+    };
+    let half = max_speed / 2.0;
+    let c = search(DVec2::new(half, 0.0), DVec2::new(0.25, 0.5), ((half / 0.25) as i64, 4));
+    let c = search(c, DVec2::new(0.05, 0.1), (5, 5));
+    let v = search(c, DVec2::new(0.01, 0.02), (5, 5));
+    v.is_finite().then_some(v)
 }
