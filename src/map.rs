@@ -42,7 +42,8 @@ fn first_reconstruction() -> u32 {
 pub enum PoseSource {
     /// Ground-truth applanix lidar poses.
     Gt,
-    /// The sequence's radar odometry (`odometry/radar_odometry.csv`), anchored at the first ground-truth pose.
+    /// The sequence's radar odometry (computed from its scans, [`crate::odometry::cached`]), anchored at the first
+    /// ground-truth pose.
     Odometry,
 }
 
@@ -213,8 +214,9 @@ fn lidar_poses(seq: &Sequence, source: PoseSource) -> Result<PoseTable, MapError
     match source {
         PoseSource::Gt => Ok(gt.clone()),
         PoseSource::Odometry => {
-            let path = seq.root.join(crate::dataset::odometry::RELATIVE_PATH);
-            let odo = crate::dataset::Odometry::read(&path)?;
+            let path = seq.root.join("radar");
+            let odo = crate::odometry::cached(seq, &crate::progress::Silent)
+                .map_err(|e| MapError::Invalid { path: path.clone(), problem: format!("radar odometry: {e}") })?;
             let first =
                 odo.rows.first().ok_or_else(|| MapError::Invalid { path: path.clone(), problem: "no rows".into() })?;
             let radar_gt = seq.radar_poses.as_ref().ok_or_else(|| DatasetError::Missing {

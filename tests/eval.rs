@@ -90,3 +90,68 @@ eval_local(sys.argv[1], sys.argv[2], sys.argv[3], ref_sensor="lidar", test_senso
     check(numbers(lines[2]), &ours.overall);
     assert!(ours.overall.lateral_m > 0.05 && ours.overall.lateral_m < 0.5);
 }
+
+/// `drlisa eval --odometry` prints the drift that pyboreas' odometry evaluation computes for a radar result, on
+/// the real Boreas trajectory (18.6 min, its stops and turns) with a prediction that drifts in scale and heading.
+#[test]
+fn odometry_drift_matches_pyboreas_eval_odom() {
+    use drlisa::dataset::odometry::{Odometry, OdometryRecord};
+    let dir = tempfile::tempdir().unwrap();
+    let name = "boreas-2021-08-05-13-34";
+    let gt_root = dir.path().join("gt");
+    let src = common::real_boreas().join("applanix/radar_poses.csv");
+    std::fs::create_dir_all(gt_root.join(name).join("applanix")).unwrap();
+    std::fs::copy(&src, gt_root.join(name).join("applanix/radar_poses.csv")).unwrap();
+    let table = PoseTable::read(&src).unwrap();
+    // Planar truth relative to the first frame, then a drifting copy: +0.8 % scale, heading creeping.
+    // The radar frame's z points down (roll ≈ π): rounding roll and pitch to multiples of π, as pyboreas does,
+    // keeps that.
+    let round = |a: f64| (a / std::f64::consts::PI).round() * std::f64::consts::PI;
+    let planar = |r: &drlisa::dataset::PoseRecord| {
+        let c = se3::yaw_pitch_roll_to_rot(r.heading, round(r.pitch), round(r.roll));
+        se3::from_rt(c, glam::DVec3::new(r.easting, r.northing, 0.0))
+    };
+    let mut rng = Rng::new(9);
+    let mut pose = glam::DMat4::IDENTITY;
+    let mut rows = Vec::new();
+    for (k, r) in table.rows.iter().enumerate() {
+        if k > 0 {
+            let step = se3::inverse(&planar(&table.rows[k - 1])) * planar(r);
+            let (dx, dy, dyaw) = drlisa::sim::odometry::planar(&step);
+            let yaw = dyaw + 2e-5 + 1e-4 * rng.normal();
+            pose *= se3::from_rt(glam::DMat3::from_rotation_z(yaw), glam::DVec3::new(dx * 1.008, dy * 1.008, 0.0));
+        }
+        let (x, y, yaw) = drlisa::sim::odometry::planar(&pose);
+        rows.push(OdometryRecord { time_us: r.time_us, x, y, yaw, vx: 0.0, vy: 0.0, omega: 0.0 });
+    }
+    let pred = dir.path().join("pred");
+    std::fs::create_dir_all(&pred).unwrap();
+    let text = drlisa::odometry::output::pyboreas_text(&Odometry { rows });
+    std::fs::write(pred.join(format!("{name}.txt")), text).unwrap();
+    let ours = drlisa::eval::odometry::evaluate(&pred, &gt_root).unwrap();
+    println!("{ours}");
+    let printed = common::run_python(
+        r#"
+import sys, io, contextlib
+from pyboreas.utils.odometry import get_sequences, get_sequence_poses, get_sequence_poses_gt, compute_kitti_metrics
+# eval_odom(pred, gt, radar=True) without its plots.
+pred, gt = sys.argv[1], sys.argv[2]
+seq = get_sequences(pred, ".txt")
+T_pred, _, lp = get_sequence_poses(pred, seq)
+T_gt, _, lg, crop = get_sequence_poses_gt(gt, seq, 2)
+with contextlib.redirect_stdout(io.StringIO()):
+    t, r, _ = compute_kitti_metrics(T_gt, T_pred, lg, lp, seq, "", 2, crop)
+print(float(t), float(r))
+"#,
+        &[pred.to_str().unwrap(), gt_root.to_str().unwrap()],
+    );
+    let v: Vec<f64> = printed.split_whitespace().map(|w| w.parse().unwrap()).collect();
+    let (t, r) = (v[0], v[1] * 100.0);
+    assert!((t - ours.translation_pct).abs() <= 1e-6 * t.abs(), "pyboreas {t} % vs drlisa {}", ours.translation_pct);
+    assert!(
+        (r - ours.rotation_deg_per_100m).abs() <= 1e-6 * r.abs(),
+        "pyboreas {r} °/100 m vs drlisa {}",
+        ours.rotation_deg_per_100m
+    );
+    assert!(t > 0.5 && t < 3.0, "{t}");
+}

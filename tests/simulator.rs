@@ -68,7 +68,7 @@ fn generated_sequences_read_in_drlisa_and_pyboreas() {
         let summary = seq.summary().unwrap();
         assert!(summary.sensors.iter().all(|s| s.frames_without_pose.unwrap_or(0) == 0));
         assert!(summary.radar.as_ref().unwrap().alternating_chirps);
-        let odo = drlisa::dataset::Odometry::read(&seq_dir.join("odometry/radar_odometry.csv")).unwrap();
+        let odo = drlisa::dataset::Odometry::read(&seq_dir.join(drlisa::sim::SYNTHETIC_ODOMETRY)).unwrap();
         assert_eq!(
             odo.rows.iter().map(|r| r.time_us).collect::<Vec<_>>(),
             seq.radar.iter().map(|f| f.timestamp_us).collect::<Vec<_>>()

@@ -101,14 +101,9 @@ pub fn run(args: &ExportArgs) -> Result<()> {
             let png = drlisa::dataset::RadarPng::read(&frame.path)?;
             let res = drlisa::dataset::radar_png::resolution_for_stamp(frame.timestamp_us);
             let scan = PolarScan::from_png(&png, res);
-            // Doppler from the sequence's radar odometry when it has one.
-            let odo_path = seq.root.join(drlisa::dataset::odometry::RELATIVE_PATH);
-            let velocity = if odo_path.exists() {
-                let odo = drlisa::dataset::Odometry::read(&odo_path)?;
-                odo.find(frame.timestamp_us).map(|r| glam::DVec3::new(r.vx, r.vy, 0.0))
-            } else {
-                None
-            };
+            // Doppler from the sequence's radar odometry.
+            let odo = drlisa::localize::tracker::read_odometry(&seq)?;
+            let velocity = odo.find(frame.timestamp_us).map(|r| glam::DVec3::new(r.vx, r.vy, 0.0));
             let v = |_: usize| velocity.unwrap_or_default();
             let misc = seq.calib.misc;
             let corrected = correct_ranges(

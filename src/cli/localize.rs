@@ -63,6 +63,13 @@ pub struct LocalizeArgs {
     /// not use one.
     #[arg(long)]
     model: Option<PathBuf>,
+    /// Radar odometry for the prior between frames, in drlisa's odometry format (a <sequence>.csv of `drlisa
+    /// odometry`, or a simulated sequence's synthetic_odometry.csv). Without it, the radar odometry is computed
+    /// from the scans into OUT/odometry/ first, or reused from there when it was computed with the same settings.
+    #[arg(long, value_name = "FILE.csv")]
+    odometry: Option<PathBuf>,
+    #[command(flatten)]
+    odometry_settings: super::odometry::OdometryArgs,
     /// Radar frames to localize, as A..B (half-open) [default: all].
     #[arg(long, value_name = "A..B")]
     frames: Option<String>,
@@ -265,8 +272,17 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
         Some(p) => Some(drlisa::model::load(p, drlisa::runtime::device())?),
         None => None,
     };
-    // The tracker checks the configuration before anything is written: a refused run leaves no files behind.
-    let mut tracker = localize::Tracker::new(&seq, loaded.as_ref(), cfg)?;
+    let odometry = match &args.odometry {
+        Some(path) => drlisa::dataset::Odometry::read(path)?,
+        None => {
+            let dir = out.join("odometry");
+            eprintln!("radar odometry of {} (no --odometry given): {}", seq.name, dir.display());
+            let settings = &args.odometry_settings;
+            super::odometry::compute(&seq, &settings.config()?, settings.gyro, &dir, false)?.odometry
+        }
+    };
+    // The tracker checks the configuration before anything else is written: a refused run leaves no results.
+    let mut tracker = localize::Tracker::with_odometry(&seq, loaded.as_ref(), cfg, odometry)?;
     if let Some(m) = &out_of_plane {
         tracker = tracker.with_out_of_plane_model(m)?;
     }

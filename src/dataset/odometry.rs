@@ -1,4 +1,5 @@
-//! Radar odometry per radar frame: `SEQ/odometry/radar_odometry.csv`.
+//! Radar odometry per radar frame, as `drlisa odometry` writes it (`<sequence>.csv`) and the simulator writes its
+//! synthetic odometry ([`crate::sim::SYNTHETIC_ODOMETRY`]).
 //!
 //! ```text
 //! time_us,x,y,yaw,vx,vy,omega
@@ -15,8 +16,6 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 pub const HEADER: &str = "time_us,x,y,yaw,vx,vy,omega";
-/// Where a sequence keeps its radar odometry.
-pub const RELATIVE_PATH: &str = "odometry/radar_odometry.csv";
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct OdometryRecord {

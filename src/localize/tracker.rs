@@ -44,6 +44,8 @@ pub enum LocalizeError {
     Input { path: PathBuf, problem: String },
     #[error("invalid configuration: {0}")]
     Config(String),
+    #[error(transparent)]
+    Odometry(#[from] crate::odometry::OdometryError),
     #[error("localization cancelled")]
     Cancelled(#[from] Cancelled),
 }
@@ -170,31 +172,40 @@ pub struct Tracker<'a> {
     pause: Option<std::sync::Arc<crate::progress::CancelFlag>>,
 }
 
-/// Reads the sequence's radar odometry, naming what it needs when absent.
+/// The sequence's radar odometry, computed from its scans (and gyro) on first use and cached
+/// ([`crate::odometry::cached`]).
 pub fn read_odometry(seq: &Sequence) -> Result<Odometry, LocalizeError> {
-    let path = seq.root.join(crate::dataset::odometry::RELATIVE_PATH);
-    if !path.exists() {
-        return Err(LocalizeError::Input {
-            path,
-            problem: "missing: localization needs the radar odometry of the repeat sequence (one row per radar frame: \
-                      time_us,x,y,yaw,vx,vy,omega; `drlisa simulate` writes it)"
-                .into(),
-        });
-    }
-    Ok(Odometry::read(&path)?)
+    Ok(crate::odometry::cached(seq, &crate::progress::Silent)?)
 }
 
 impl<'a> Tracker<'a> {
+    /// A tracker on the sequence's computed radar odometry ([`read_odometry`]).
     pub fn new(
         seq: &'a Sequence,
         model: Option<&'a LoadedModel>,
         config: LocalizeConfig,
     ) -> Result<Tracker<'a>, LocalizeError> {
+        Self::check(model, &config)?;
+        Tracker::with_odometry(seq, model, config, read_odometry(seq)?)
+    }
+
+    fn check(model: Option<&LoadedModel>, config: &LocalizeConfig) -> Result<(), LocalizeError> {
         config.validate().map_err(LocalizeError::Config)?;
         if config.method == Method::Drlisa && model.is_none() {
             return Err(LocalizeError::Config("the drlisa method needs a forward model (--model)".into()));
         }
-        let odometry = read_odometry(seq)?;
+        Ok(())
+    }
+
+    /// A tracker whose prior between frames comes from `odometry` (one row per radar frame, e.g. a file of
+    /// `drlisa odometry` or the simulator's synthetic odometry).
+    pub fn with_odometry(
+        seq: &'a Sequence,
+        model: Option<&'a LoadedModel>,
+        config: LocalizeConfig,
+        odometry: Odometry,
+    ) -> Result<Tracker<'a>, LocalizeError> {
+        Self::check(model, &config)?;
         Ok(Tracker {
             seq,
             odometry,
@@ -255,8 +266,8 @@ impl<'a> Tracker<'a> {
     fn odometry_index(&self, k: usize) -> Result<usize, LocalizeError> {
         let t = self.seq.radar[k].timestamp_us;
         self.odometry.rows.binary_search_by_key(&t, |r| r.time_us).map_err(|_| LocalizeError::Input {
-            path: self.seq.root.join(crate::dataset::odometry::RELATIVE_PATH),
-            problem: format!("no odometry row for radar frame {k} ({t} µs)"),
+            path: self.seq.root.join("radar"),
+            problem: format!("the radar odometry has no row for radar frame {k} ({t} µs)"),
         })
     }
 

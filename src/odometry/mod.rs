@@ -22,7 +22,7 @@ pub mod register;
 pub mod scan;
 
 pub use gyro::Gyro;
-pub use output::{OdometryRun, load_or_compute};
+pub use output::{OdometryRun, cached, load_or_compute};
 
 use crate::dataset::odometry::{Odometry, OdometryRecord};
 use crate::dataset::radar_png::resolution_for_stamp;

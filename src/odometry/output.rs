@@ -28,6 +28,9 @@ pub struct RunKey {
     pub frames: usize,
     pub first_us: i64,
     pub last_us: i64,
+    /// Sizes and modification times of the radar files and the gyro file, hashed: a sequence written again
+    /// under the same name and stamps is not taken for the old one.
+    pub fingerprint: String,
 }
 
 /// A finished run.
@@ -48,7 +51,31 @@ pub fn key(seq: &Sequence, config: &OdometryConfig, gyro: bool) -> RunKey {
         frames: seq.radar.len(),
         first_us: seq.radar.first().map_or(0, |f| f.timestamp_us),
         last_us: seq.radar.last().map_or(0, |f| f.timestamp_us),
+        fingerprint: fingerprint(seq),
     }
+}
+
+fn fingerprint(seq: &Sequence) -> String {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    let gyro = seq.root.join(super::gyro::RELATIVE_PATH);
+    for path in seq.radar.iter().map(|f| f.path.as_path()).chain(std::iter::once(gyro.as_path())) {
+        if let Ok(m) = std::fs::metadata(path) {
+            m.len().hash(&mut h);
+            m.modified().ok().and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok()).hash(&mut h);
+        }
+    }
+    format!("{:016x}", h.finish())
+}
+
+/// The radar odometry of `seq` with the default settings and its gyro, computed on first use into the cache
+/// folder (one folder per sequence path, [`crate::runtime::cache_dir`]) and read back after.
+pub fn cached(seq: &Sequence, progress: &dyn Progress) -> Result<Odometry, OdometryError> {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    seq.root.canonicalize().unwrap_or_else(|_| seq.root.clone()).hash(&mut h);
+    let dir = crate::runtime::cache_dir().join("odometry").join(format!("{}-{:016x}", seq.name, h.finish()));
+    Ok(load_or_compute(seq, &OdometryConfig::default(), true, &dir, progress)?.odometry)
 }
 
 /// pyboreas' odometry rows: stamp, then `T_rk_r0`'s top 3×4.

@@ -3,13 +3,18 @@
 //! `simulate` writes, under the output root:
 //! ```text
 //! sim-<route>-s<seed>-world/      ground-truth meshes (static.obj, <sequence>-changeable.obj) and sim.json
-//! sim-<route>-s<seed>-teach/      radar/, lidar/, applanix/, calib/, odometry/, sim.json
-//! sim-<route>-s<seed>-repeat<k>/  radar/, applanix/, calib/, odometry/ (lidar/ with `repeat_lidar`), sim.json
+//! sim-<route>-s<seed>-teach/      radar/, lidar/, applanix/, imu/, calib/, sim.json, synthetic_odometry.csv
+//! sim-<route>-s<seed>-repeat<k>/  radar/, applanix/, imu/, calib/ (lidar/ with `repeat_lidar`), sim.json,
+//!                                 synthetic_odometry.csv
 //! ```
+//! A sequence holds what a downloaded Boreas one does plus the simulator's files: `sim.json` and
+//! [`SYNTHETIC_ODOMETRY`], the true motion with drift and noise, which nothing reads unless asked to
+//! (`localize --odometry`), so that every command computes its radar odometry as on real data.
 //! The output is a deterministic function of the configuration: the same seed gives byte-identical files.
 
 pub mod demo;
 pub mod drive;
+pub mod gyro;
 pub mod lidar;
 pub mod odometry;
 pub mod oracle;
@@ -20,6 +25,9 @@ pub mod scene;
 pub mod world;
 
 pub use world::Route;
+
+/// The simulator's synthetic radar odometry (true motion plus drift and noise), in drlisa's odometry format.
+pub const SYNTHETIC_ODOMETRY: &str = "synthetic_odometry.csv";
 
 use crate::dataset::{Calibration, DatasetError, MiscCalibration, PoseRecord, PoseTable};
 use crate::mesh::MeshError;
@@ -68,6 +76,7 @@ pub struct SimConfig {
     pub radar: radar::RadarConfig,
     pub lidar: lidar::LidarConfig,
     pub odometry: odometry::OdometryConfig,
+    pub gyro: gyro::GyroConfig,
     /// Drive a recorded trajectory instead of a generated road (`--trajectory`); the world around it is still
     /// generated for `route`, and `enu_origin` becomes the recording's position where the road starts.
     pub trajectory: Option<recorded::TrajectorySource>,
@@ -93,6 +102,7 @@ impl Default for SimConfig {
             radar: radar::RadarConfig::default(),
             lidar: lidar::LidarConfig::default(),
             odometry: odometry::OdometryConfig::default(),
+            gyro: gyro::GyroConfig::default(),
             trajectory: None,
         }
     }
@@ -386,7 +396,21 @@ fn write_drive(
     }
     PoseTable { rows: radar_rows }.write(&dir.join("applanix/radar_poses.csv"))?;
     odometry::simulate(&cfg.odometry, &odo_times, &odo_poses, &odo_vel, cfg.seed ^ s.t0_us as u64)
-        .write(&dir.join(crate::dataset::odometry::RELATIVE_PATH))?;
+        .write(&dir.join(SYNTHETIC_ODOMETRY))?;
+    if cfg.gyro.enabled {
+        let t_vehicle_applanix = rig.t_vehicle_lidar * se3::inverse(&rig.t_applanix_lidar);
+        let end = s.t0_us + cfg.frames as i64 * cfg.radar.scan_period_us();
+        let rows = gyro::simulate(
+            &cfg.gyro,
+            s.t0_us,
+            end,
+            &|t| s.drive.vehicle_pose(world, t) * t_vehicle_applanix,
+            &|t| s.drive.sensor_velocity(world, &t_vehicle_applanix, t).1,
+            cfg.seed ^ s.t0_us as u64,
+        );
+        crate::odometry::gyro::write(&dir.join(crate::odometry::gyro::RELATIVE_PATH), &rows)?;
+        crate::dataset::calib::write_matrix4(&dir.join(crate::odometry::gyro::CALIB_PATH), &DMat4::IDENTITY)?;
+    }
 
     if s.with_lidar {
         let period = cfg.lidar.period_us();

@@ -225,6 +225,8 @@ fn open_workspace(sources: &Sources, progress: &JobProgress) -> Result<Workspace
     };
     progress.update("opening", 0, 1);
     let seq = Sequence::open(&seq_dir).map_err(|e| e.to_string())?;
+    // Computed once here, with progress, and read back from the cache by every job's tracker.
+    crate::odometry::cached(&seq, progress).map_err(|e| e.to_string())?;
     let maps = MapContext::open(&map_dir).map_err(|e| e.to_string())?;
     let model = load_model(&model_path)?;
     let out_of_plane = sources.out_of_plane_model.as_deref().map(load_model).transpose()?;

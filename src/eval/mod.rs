@@ -11,6 +11,8 @@
 //! localizer's search box (any translation beyond [`FAILURE_M`] or rotation beyond [`FAILURE_DEG`]) are counted as
 //! failures: from there a bounded search around the prior cannot come back by itself.
 
+pub mod odometry;
+
 use crate::dataset::{DatasetError, FormatError, LocalizationResults, PoseTable, calib};
 use crate::se3;
 use serde::Serialize;
