@@ -377,19 +377,18 @@ fn bad_cases_are_flagged_not_crashes() {
     let records = localize_sequence(&seq, &mut maps, None, cfg, 0..3, InitialPose::Given(far), &Silent).unwrap();
     assert!(records[1..].iter().all(|r| r.status == FrameStatus::NoSubmap), "{:?}", records[1].reasons);
 
-    // The drlisa method without a model, and missing odometry, are clear errors.
+    // The drlisa method without a model, and an odometry without a row for a frame, are clear errors.
     let e = localize_sequence(&seq, &mut maps, None, LocalizeConfig::paper(), 0..3, InitialPose::GroundTruth, &Silent)
         .err()
         .unwrap()
         .to_string();
     assert!(e.contains("forward model"), "{e}");
-    std::fs::remove_file(repeat.join(drlisa::dataset::odometry::RELATIVE_PATH)).unwrap();
-    let seq = Sequence::open(&repeat).unwrap();
-    let e = localize_sequence(&seq, &mut maps, None, cfg, 0..3, InitialPose::GroundTruth, &Silent)
-        .err()
-        .unwrap()
-        .to_string();
-    assert!(e.contains("radar_odometry.csv") && e.contains("missing"), "{e}");
+    let mut odometry = drlisa::dataset::Odometry::read(&repeat.join(drlisa::sim::SYNTHETIC_ODOMETRY)).unwrap();
+    odometry.rows.remove(2);
+    let mut tracker = drlisa::localize::Tracker::with_odometry(&seq, None, cfg, odometry).unwrap();
+    let e =
+        (0..3).map(|k| tracker.step(&mut maps, k, InitialPose::GroundTruth)).find_map(Result::err).unwrap().to_string();
+    assert!(e.contains("no row for radar frame 2"), "{e}");
 
     // The command line refuses a NaN initial pose and an empty frame range, naming the problem.
     let out = drlisa()

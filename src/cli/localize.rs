@@ -272,7 +272,12 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
         Some(p) => Some(drlisa::model::load(p, drlisa::runtime::device())?),
         None => None,
     };
-    let odometry = match &args.odometry {
+    // The tracker checks the configuration before anything is written: a refused run leaves no files behind.
+    let mut tracker = localize::Tracker::with_odometry(&seq, loaded.as_ref(), cfg, Default::default())?;
+    if let Some(m) = &out_of_plane {
+        tracker = tracker.with_out_of_plane_model(m)?;
+    }
+    tracker.odometry = match &args.odometry {
         Some(path) => drlisa::dataset::Odometry::read(path)?,
         None => {
             let dir = out.join("odometry");
@@ -281,11 +286,6 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
             super::odometry::compute(&seq, &settings.config()?, settings.gyro, &dir, false)?.odometry
         }
     };
-    // The tracker checks the configuration before anything else is written: a refused run leaves no results.
-    let mut tracker = localize::Tracker::with_odometry(&seq, loaded.as_ref(), cfg, odometry)?;
-    if let Some(m) = &out_of_plane {
-        tracker = tracker.with_out_of_plane_model(m)?;
-    }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let frames = frames.start.min(seq.radar.len())..frames.end.min(seq.radar.len());
     if frames.is_empty() {

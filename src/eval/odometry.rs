@@ -81,9 +81,12 @@ pub fn read_prediction(path: &Path) -> Result<Vec<(i64, DMat4)>, DatasetError> {
                 return Err(err(format!("value {} is {}", k + 1, f[k + 1])));
             }
         }
-        let m = se3::rows4([[v[0], v[1], v[2], v[3]], [v[4], v[5], v[6], v[7]], [v[8], v[9], v[10], v[11]], [
-            0.0, 0.0, 0.0, 1.0,
-        ]]);
+        let m = se3::rows4([
+            [v[0], v[1], v[2], v[3]],
+            [v[4], v[5], v[6], v[7]],
+            [v[8], v[9], v[10], v[11]],
+            [0.0, 0.0, 0.0, 1.0],
+        ]);
         rows.push((t, enforce_orthog(m)));
     }
     Ok(rows)
@@ -188,6 +191,10 @@ impl std::fmt::Display for DriftReport {
                 s.sequence, s.frames, s.segments, s.translation_pct, s.rotation_deg_per_100m
             )?;
         }
-        write!(f, "{:<36} {:>7} {:>9} {:>12.4} {:>14.4}", "overall", "", "", self.translation_pct, self.rotation_deg_per_100m)
+        write!(
+            f,
+            "{:<36} {:>7} {:>9} {:>12.4} {:>14.4}",
+            "overall", "", "", self.translation_pct, self.rotation_deg_per_100m
+        )
     }
 }

@@ -10,15 +10,21 @@ use rayon::prelude::*;
 
 pub struct LocalMap {
     pub cell_m: f64,
+    /// Travel from the centre allowed before the grid moves, m.
+    pub margin_m: f64,
     /// Cells per side.
     pub size: usize,
     /// Odometry-frame position of cell (0, 0)'s centre.
     pub origin: DVec2,
     raw: Vec<f32>,
-    /// Blurred and normalized `raw`.
+    /// `raw` blurred by a 3×3 binomial kernel; the map registration samples is `smooth · inv_max`.
     smooth: Vec<f32>,
+    smooth_max: f32,
+    inv_max: f32,
     /// The map is `raw·gain` (see [`LocalMap::update`]).
     gain: f32,
+    /// Scratch of [`LocalMap::update`]: the largest pixel drawn into each cell, zero between updates.
+    drawn: Vec<f32>,
     pub updates: usize,
 }
 
@@ -29,11 +35,15 @@ impl LocalMap {
         let half = (size / 2) as f64 * cell_m;
         LocalMap {
             cell_m,
+            margin_m,
             size,
             origin: centre - DVec2::splat(half),
             raw: vec![0.0; size * size],
             smooth: vec![0.0; size * size],
             gain: 1.0,
+            smooth_max: 0.0,
+            inv_max: 0.0,
+            drawn: Vec::new(),
             updates: 0,
         }
     }
@@ -42,9 +52,12 @@ impl LocalMap {
         self.origin + DVec2::splat((self.size / 2) as f64 * self.cell_m)
     }
 
-    /// Moves the grid by whole cells so that its centre is within a cell of `p` (cells leaving are dropped,
-    /// cells entering are empty).
+    /// Once `p` is more than half the margin from the centre, moves the grid by whole cells so that its centre
+    /// is within a cell of `p` (cells leaving are dropped, cells entering are empty).
     pub fn recentre(&mut self, p: DVec2) {
+        if (p - self.centre()).abs().max_element() < 0.5 * self.margin_m {
+            return;
+        }
         let d = ((p - self.centre()) / self.cell_m).round();
         let (dx, dy) = (d.x as i64, d.y as i64);
         if dx == 0 && dy == 0 {
@@ -69,6 +82,8 @@ impl LocalMap {
         };
         self.raw = shift(&self.raw);
         self.smooth = shift(&self.smooth);
+        self.smooth_max = self.smooth.par_iter().cloned().reduce(|| 0.0, f32::max);
+        self.inv_max = if self.smooth_max > 0.0 { 1.0 / self.smooth_max } else { 0.0 };
         self.origin += DVec2::new(dx as f64, dy as f64) * self.cell_m;
     }
 
@@ -82,72 +97,98 @@ impl LocalMap {
         let (n, h, origin) = (self.size, self.cell_m, self.origin);
         let rows = scan.rows();
         let arc = std::f64::consts::TAU / rows as f64;
-        let mut drawn: Vec<(u32, f32)> = Vec::with_capacity(scan.pixels.len() * 8);
+        // Bins finer than half a cell add nothing to the drawing.
+        let stride = ((0.5 * h / scan.resolution_m).floor() as usize).max(1);
+        self.drawn.resize(n * n, 0.0);
+        let mut touched: Vec<u32> = Vec::with_capacity(scan.pixels.len() * 8);
         for i in 0..rows {
             let row = &scan.image[i * scan.bins..(i + 1) * scan.bins];
             let pose = row_pose[i];
-            let a = scan.azimuth_rad[i];
-            for (j, &v) in row.iter().enumerate() {
+            let a = scan.azimuth_rad[i] + pose.yaw;
+            for j in (0..scan.bins).step_by(stride) {
+                let v = row[j];
                 if v <= 0.0 {
                     continue;
                 }
                 let r = (scan.first_bin + j) as f64 * scan.resolution_m + scan.range_offset_m + doppler_m[i];
                 let samples = ((r * arc / (0.5 * h)).ceil() as usize).max(1);
-                for k in 0..samples {
-                    let t = (k as f64 + 0.5) / samples as f64 - 0.5;
-                    let aa = a + t * arc;
-                    let w = pose.apply(DVec2::new(aa.cos(), aa.sin()) * r);
-                    let u = ((w - origin) / h).round();
+                // Directions across the arc by repeated rotation from its first.
+                let step = arc / samples as f64;
+                let first = a - 0.5 * arc + 0.5 * step;
+                let (mut dir, turn) = (DVec2::new(first.cos(), first.sin()), DVec2::new(step.cos(), step.sin()));
+                for _ in 0..samples {
+                    let u = ((pose.p + dir * r - origin) / h).round();
+                    dir = DVec2::new(dir.x * turn.x - dir.y * turn.y, dir.x * turn.y + dir.y * turn.x);
                     if u.x >= 0.0 && u.y >= 0.0 && (u.x as usize) < n && (u.y as usize) < n {
-                        drawn.push(((u.y as usize * n + u.x as usize) as u32, v));
+                        let c = u.y as usize * n + u.x as usize;
+                        let d = &mut self.drawn[c];
+                        if *d == 0.0 {
+                            touched.push(c as u32);
+                        }
+                        *d = d.max(v);
                     }
                 }
             }
         }
-        drawn.sort_unstable_by_key(|d| d.0);
         if self.updates == 0 {
             self.gain = 1.0;
-            for d in drawn.chunk_by(|a, b| a.0 == b.0) {
-                self.raw[d[0].0 as usize] = d.iter().map(|x| x.1).fold(0.0, f32::max);
+            for &c in &touched {
+                self.raw[c as usize] = self.drawn[c as usize];
             }
         } else {
             // raw·gain is the map: decaying the gain decays every cell; a drawn cell moves toward its value.
             self.gain *= 1.0 - alpha;
-            for d in drawn.chunk_by(|a, b| a.0 == b.0) {
-                let s = d.iter().map(|x| x.1).fold(0.0, f32::max);
-                self.raw[d[0].0 as usize] += alpha * s / self.gain;
+            for &c in &touched {
+                self.raw[c as usize] += alpha * self.drawn[c as usize] / self.gain;
             }
             if self.gain < 1e-3 {
                 let g = self.gain;
                 self.raw.par_iter_mut().for_each(|v| *v *= g);
+                self.smooth.par_iter_mut().for_each(|v| *v *= g);
+                self.smooth_max *= g;
                 self.gain = 1.0;
             }
         }
         self.updates += 1;
-        self.refresh_smooth();
+        self.refresh_smooth(&touched);
     }
 
-    fn refresh_smooth(&mut self) {
+    /// Re-blurs the cells around `touched` (their drawn values are cleared here). `raw` only grows between
+    /// rescalings (the decay lives in the gain), so the maximum of the blurred map can only grow too.
+    fn refresh_smooth(&mut self, touched: &[u32]) {
         let n = self.size;
-        let mut tmp = vec![0f32; n * n];
-        tmp.par_chunks_mut(n).enumerate().for_each(|(y, out)| {
-            let src = &self.raw[y * n..(y + 1) * n];
-            for x in 0..n {
-                let l = src[x.saturating_sub(1)];
-                let r = src[(x + 1).min(n - 1)];
-                out[x] = 0.25 * l + 0.5 * src[x] + 0.25 * r;
+        let mut dirty = Vec::with_capacity(touched.len() * 3);
+        for &c in touched {
+            self.drawn[c as usize] = 0.0;
+            let (x, y) = ((c as usize % n) as i64, (c as usize / n) as i64);
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    let (xx, yy) = (x + dx, y + dy);
+                    if xx < 0 || yy < 0 || xx >= n as i64 || yy >= n as i64 {
+                        continue;
+                    }
+                    let i = yy as usize * n + xx as usize;
+                    // The scratch marks a queued cell with −1; a touched cell not yet cleared queues itself later.
+                    if self.drawn[i] == 0.0 {
+                        self.drawn[i] = -1.0;
+                        dirty.push(i);
+                    }
+                }
             }
-        });
-        let raw_max = self.raw.par_iter().cloned().reduce(|| 0.0, f32::max);
-        self.smooth.par_chunks_mut(n).enumerate().for_each(|(y, out)| {
-            let (a, b, c) = (y.saturating_sub(1), y, (y + 1).min(n - 1));
-            for x in 0..n {
-                out[x] = 0.25 * tmp[a * n + x] + 0.5 * tmp[b * n + x] + 0.25 * tmp[c * n + x];
+        }
+        const W: [f32; 3] = [0.25, 0.5, 0.25];
+        for &i in &dirty {
+            self.drawn[i] = 0.0;
+            let (x, y) = (i % n, i / n);
+            let mut acc = 0.0;
+            for (wy, yy) in W.iter().zip([y.saturating_sub(1), y, (y + 1).min(n - 1)]) {
+                let row = &self.raw[yy * n..(yy + 1) * n];
+                acc += wy * (W[0] * row[x.saturating_sub(1)] + W[1] * row[x] + W[2] * row[(x + 1).min(n - 1)]);
             }
-        });
-        let max = self.smooth.par_iter().cloned().reduce(|| 0.0, f32::max);
-        let scale = if max > 0.0 && raw_max > 0.0 { 1.0 / max } else { 0.0 };
-        self.smooth.par_iter_mut().for_each(|v| *v *= scale);
+            self.smooth[i] = acc;
+            self.smooth_max = self.smooth_max.max(acc);
+        }
+        self.inv_max = if self.smooth_max > 0.0 { 1.0 / self.smooth_max } else { 0.0 };
     }
 
     /// The normalized map at `w` (bilinear) and its gradient; 0 outside.
@@ -160,8 +201,13 @@ impl LocalMap {
         let (x, y) = (u.x as usize, u.y as usize);
         let (tx, ty) = ((u.x - x as f64) as f32, (u.y - y as f64) as f32);
         let i = y * self.size + x;
-        let (a, b, c, d) =
-            (self.smooth[i], self.smooth[i + 1], self.smooth[i + self.size], self.smooth[i + self.size + 1]);
+        let k = self.inv_max;
+        let (a, b, c, d) = (
+            self.smooth[i] * k,
+            self.smooth[i + 1] * k,
+            self.smooth[i + self.size] * k,
+            self.smooth[i + self.size + 1] * k,
+        );
         let top = a + (b - a) * tx;
         let bottom = c + (d - c) * tx;
         let v = top + (bottom - top) * ty;

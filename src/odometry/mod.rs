@@ -351,7 +351,7 @@ impl<'a> Estimator<'a> {
             st.acceleration_guard = true;
             v = init;
         }
-        let second = register::register(sweep, map, v, rigid, cfg.max_iterations);
+        let second = register::register(&Sweep { start: first.start, ..*sweep }, map, v, rigid, cfg.max_iterations);
         st.iterations = first.iterations + second.iterations;
         st.on_map = second.on_map;
         if !(second.start.p.is_finite() && second.start.yaw.is_finite()) {

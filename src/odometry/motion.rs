@@ -51,18 +51,20 @@ pub struct State {
 }
 
 /// The pose at time `tau` (s since the first azimuth) under constant body velocity and constant yaw rate, with
-/// its derivatives: `∂p/∂v` exactly, `∂p/∂ω` and `∂θ/∂ω = τ` (the chord's length factor held fixed).
+/// its derivatives `∂p/∂v`, `∂p/∂ω` and `∂θ/∂ω = τ`.
 pub fn constant_rate(state: &State, tau: f64) -> (Pose2, DMat2, DVec2, f64) {
     let theta = state.omega * tau;
-    let half = 0.5 * theta;
+    let u = 0.5 * theta;
     // The chord of an arc turning by θ points along θ/2 and is sinc(θ/2) of its length.
-    let sinc = if half.abs() < 1e-6 { 1.0 - half * half / 6.0 } else { half.sin() / half };
-    let k = tau * sinc;
-    let r_half = DMat2::from_angle(half);
-    let dp_dv = r_half * k;
+    let (sinc, dsinc) =
+        if u.abs() < 1e-4 { (1.0 - u * u / 6.0, -u / 3.0) } else { (u.sin() / u, (u * u.cos() - u.sin()) / (u * u)) };
+    let r_half = DMat2::from_angle(u);
+    let dp_dv = r_half * (tau * sinc);
     let p = dp_dv * state.v;
-    let perp = DVec2::new(-p.y, p.x);
-    (Pose2 { yaw: theta, p }, dp_dv, perp * (0.5 * tau), tau)
+    let rv = r_half * state.v;
+    // d/dω of τ·sinc(u)·R(u)·v with du/dω = τ/2.
+    let dp_dw = (rv * dsinc + DVec2::new(-rv.y, rv.x) * sinc) * (0.5 * tau * tau);
+    (Pose2 { yaw: theta, p }, dp_dv, dp_dw, tau)
 }
 
 /// The pose at query `i` of a gyro yaw profile, with `∂p/∂v = A`.
@@ -110,11 +112,11 @@ mod tests {
         let (p, _, dpw, dth) = constant_rate(&s, 0.25);
         let (q, ..) = gyro(&s, &g, 250);
         assert!((p.yaw - q.yaw).abs() < 1e-12 && (p.p - q.p).length() < 1e-6, "{p:?} {q:?}");
-        // ∂p/∂ω against a central difference (the chord's length factor is second order).
+        // ∂p/∂ω against a central difference.
         let h = 1e-5;
         let f = |w: f64| constant_rate(&State { omega: w, ..s }, 0.25).0.p;
         let num = (f(0.6 + h) - f(0.6 - h)) / (2.0 * h);
-        assert!((num - dpw).length() < 0.01 * num.length(), "{num:?} {dpw:?}");
+        assert!((num - dpw).length() < 1e-6 * num.length(), "{num:?} {dpw:?}");
         assert_eq!(dth, 0.25);
         let a = Pose2 { yaw: 0.3, p: DVec2::new(1.0, -2.0) };
         let id = a.compose(&a.inverse());

@@ -171,25 +171,31 @@ pub fn register(
     let mut x = [0.0; PARAMETERS];
     let mut cur = eval(&x);
     let mut iterations = 0;
+    // The Hessian is computed at the start and again only after a step that had to be halved: near the
+    // optimum it changes little, and each computation costs a pass over the pixels per free parameter.
+    let mut hessian: Option<Vec<Vec<f64>>> = None;
     while iterations < max_iterations {
         iterations += 1;
-        // H[a][b] = ∂grad_a/∂x_b by forward differences, symmetrized.
-        let mut h = vec![vec![0.0; n]; n];
-        for (b, &kb) in idx.iter().enumerate() {
-            let mut xp = x;
-            xp[kb] += HESSIAN_STEP[kb];
-            let o = eval(&xp);
-            for (a, &ka) in idx.iter().enumerate() {
-                h[a][b] = (o.grad[ka] - cur.grad[ka]) / HESSIAN_STEP[kb];
+        let h = hessian.get_or_insert_with(|| {
+            // H[a][b] = ∂grad_a/∂x_b by forward differences, symmetrized.
+            let mut h = vec![vec![0.0; n]; n];
+            for (b, &kb) in idx.iter().enumerate() {
+                let mut xp = x;
+                xp[kb] += HESSIAN_STEP[kb];
+                let o = eval(&xp);
+                for (a, &ka) in idx.iter().enumerate() {
+                    h[a][b] = (o.grad[ka] - cur.grad[ka]) / HESSIAN_STEP[kb];
+                }
             }
-        }
-        for a in 0..n {
-            for b in 0..a {
-                let m = 0.5 * (h[a][b] + h[b][a]);
-                h[a][b] = m;
-                h[b][a] = m;
+            for a in 0..n {
+                for b in 0..a {
+                    let m = 0.5 * (h[a][b] + h[b][a]);
+                    h[a][b] = m;
+                    h[b][a] = m;
+                }
             }
-        }
+            h
+        });
         let g: Vec<f64> = idx.iter().map(|&k| cur.grad[k]).collect();
         // Newton where the score is concave (−H positive definite); otherwise a scaled gradient step.
         let neg: Vec<Vec<f64>> = h.iter().map(|r| r.iter().map(|v| -v).collect()).collect();
@@ -203,6 +209,7 @@ pub fn register(
             step.iter_mut().for_each(|d| *d /= over);
         }
         let mut accepted = false;
+        let mut halved = false;
         for _ in 0..5 {
             let mut xt = x;
             for (&k, d) in idx.iter().zip(&step) {
@@ -216,10 +223,14 @@ pub fn register(
                 break;
             }
             step.iter_mut().for_each(|d| *d *= 0.5);
+            halved = true;
         }
         let small = idx.iter().zip(&step).all(|(&k, d)| d.abs() < 1e-3 * MAX_STEP[k]);
         if !accepted || small {
             break;
+        }
+        if halved {
+            hessian = None;
         }
     }
     let (state, start) = apply(&init, &sweep.start, &x);

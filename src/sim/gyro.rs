@@ -56,8 +56,10 @@ pub fn simulate(
     let mut rows = Vec::new();
     let mut t = t0_us;
     while t <= t1_us {
+        // Central differences kept inside the drive (its pose is not defined before its start).
         let h = 5_000;
-        let accel_local = (position(t + h) - 2.0 * position(t) + position(t - h)) / (h as f64 * 1e-6).powi(2);
+        let tc = t.clamp(t0_us + h, (t1_us - h).max(t0_us + h));
+        let accel_local = (position(tc + h) - 2.0 * position(tc) + position(tc - h)) / (h as f64 * 1e-6).powi(2);
         let c = crate::se3::rotation(&pose(t));
         let force = c.transpose() * (accel_local + DVec3::new(0.0, 0.0, 9.81));
         let noise = DVec3::new(rng.normal(), rng.normal(), rng.normal()) * white;
