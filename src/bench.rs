@@ -423,6 +423,8 @@ pub fn run(
     // Preprocessing a full-width scan (400 × 6848): corrections + filter, against a direct textbook convolution.
     progress.update("preprocessing", 3, 5);
     comparisons.push(preprocessing(&azimuths, &one));
+    // Radar odometry of the repeat drive, per scan, all threads against one.
+    comparisons.push(odometry_per_scan(&Sequence::open(&repeat)?, &one)?);
     // Forward-model inference on one scan (400 patches) for both presets, against a large matmul's GFLOP/s.
     progress.update("model inference", 4, 5);
     let (matmul_gflops, inference) = model_inference()?;
@@ -464,6 +466,34 @@ pub fn run(
 
 /// Range/Doppler correction and the filter of a full-width scan (400 × 6848, noise), against a direct textbook
 /// convolution on one thread (`one`).
+/// The radar odometry's median time a scan over a drive (the first two sweeps, which search the speed of a
+/// moving start, left out), with the sequence's gyro, against the same on one thread.
+fn odometry_per_scan(
+    seq: &Sequence,
+    one: &rayon::ThreadPool,
+) -> Result<Comparison, Box<dyn std::error::Error + Send + Sync>> {
+    let gyro = crate::odometry::Gyro::for_sequence(seq)?;
+    let config = crate::odometry::OdometryConfig::default();
+    let per_scan = || -> Result<f64, crate::odometry::OdometryError> {
+        let (_, frames) = crate::odometry::estimate(seq, &config, gyro.as_ref(), &Silent)?;
+        Ok(median(frames.iter().skip(2).map(|f| f.seconds).collect()))
+    };
+    let all = per_scan()?;
+    let single = one.install(per_scan)?;
+    Ok(Comparison {
+        what: format!(
+            "radar odometry, median a scan ({} frames{})",
+            seq.radar.len(),
+            if gyro.is_some() { ", gyro" } else { "" }
+        ),
+        unit: "s".into(),
+        value: all,
+        baseline_name: "same, 1 thread".into(),
+        baseline: single,
+        speedup: single / all,
+    })
+}
+
 fn preprocessing(azimuths: &[f64], one: &rayon::ThreadPool) -> Comparison {
     let mut rng = crate::rng::Rng::new(3);
     let wide = PolarScan {
