@@ -281,8 +281,10 @@ fn the_main_help_lists_the_user_commands_and_lab_holds_the_diagnostics() {
         .filter_map(|l| l.split_whitespace().next())
         .collect();
     println!("{commands:?}");
-    assert!(commands.len() <= 12, "{commands:?}");
-    for c in ["view", "demo", "simulate", "map", "train", "localize", "eval", "export", "bench", "info", "lab"] {
+    assert!(commands.len() <= 13, "{commands:?}");
+    for c in
+        ["view", "demo", "simulate", "map", "train", "odometry", "localize", "eval", "export", "bench", "info", "lab"]
+    {
         assert!(commands.contains(&c), "{c} missing from {commands:?}");
     }
     for c in ["basin", "basin-summary", "quality"] {
