@@ -36,7 +36,7 @@ enum Command {
     /// Radar odometry of a sequence from its scans (and gyro): pyboreas and drlisa odometry files.
     Odometry(cli::odometry::OdometryCommandArgs),
     /// Localize every radar frame of a repeat sequence against a teach map.
-    Localize(cli::localize::LocalizeArgs),
+    Localize(Box<cli::localize::LocalizeArgs>),
     /// Print the localization error table (as pyboreas eval_local computes it).
     Eval(cli::eval::EvalArgs),
     /// Export a figure from core data, headless.

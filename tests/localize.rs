@@ -261,8 +261,11 @@ fn the_out_of_plane_stage_takes_its_own_model_and_scan() {
     let (seq, mut maps, loaded) = repeat_map_model();
     let warp = PlanarWarpStage { out_of_plane_stride: 20, out_of_plane_budget: 8, ..PlanarWarpStage::default() };
     let cfg = LocalizeConfig { azimuth_stride: 4, planar_warp: Some(warp), ..LocalizeConfig::paper() };
+    // The simulator's synthetic odometry as the prior, so that the frames' priors are fixed inputs of this test of
+    // the second model's plumbing (its cost comparisons below were set on them).
+    let synthetic = drlisa::dataset::Odometry::read(&seq.root.join(drlisa::sim::SYNTHETIC_ODOMETRY)).unwrap();
     let run = |maps: &mut MapContext, second: Option<&drlisa::model::LoadedModel>| {
-        let mut t = Tracker::new(&seq, Some(&loaded), cfg).unwrap();
+        let mut t = Tracker::with_odometry(&seq, Some(&loaded), cfg, synthetic.clone()).unwrap();
         if let Some(m) = second {
             t = t.with_out_of_plane_model(m).unwrap();
         }

@@ -187,13 +187,7 @@ pub fn register(
                     h[a][b] = (o.grad[ka] - cur.grad[ka]) / HESSIAN_STEP[kb];
                 }
             }
-            for a in 0..n {
-                for b in 0..a {
-                    let m = 0.5 * (h[a][b] + h[b][a]);
-                    h[a][b] = m;
-                    h[b][a] = m;
-                }
-            }
+            symmetrize(&mut h);
             h
         });
         let g: Vec<f64> = idx.iter().map(|&k| cur.grad[k]).collect();
@@ -235,6 +229,18 @@ pub fn register(
     }
     let (state, start) = apply(&init, &sweep.start, &x);
     Registration { state, start, score: cur.value, iterations, on_map: cur.on_map }
+}
+
+/// `H ← (H + Hᵀ)/2`.
+#[allow(clippy::needless_range_loop)] // both triangles are indexed at once
+fn symmetrize(h: &mut [Vec<f64>]) {
+    for a in 0..h.len() {
+        for b in 0..a {
+            let m = 0.5 * (h[a][b] + h[b][a]);
+            h[a][b] = m;
+            h[b][a] = m;
+        }
+    }
 }
 
 /// Solves `A·x = b` for symmetric positive definite `A`; `None` when it is not.
