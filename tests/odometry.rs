@@ -151,3 +151,25 @@ fn stationary_start_corrupt_scan_and_a_gappy_gyro_are_flagged_not_fatal() {
     let (t, yaw) = end_error(&seq, &odo);
     assert!(t < 0.02 && yaw.abs() < 0.5, "end error {:.2} % of the path, yaw {yaw:.3}°", 100.0 * t);
 }
+
+/// A scan with repeated, out-of-order or missing azimuth stamps is refused by the scan preparation with the
+/// reason (the estimator flags the frame and continues on the prediction); a well-formed one is prepared.
+#[test]
+fn bad_azimuth_stamps_are_named() {
+    use drlisa::odometry::scan::PreparedScan;
+    let cfg = OdometryConfig::default();
+    let good = common::radar_scan(common::T0_US, 3000, 1);
+    let prepare = |png: &drlisa::dataset::RadarPng| PreparedScan::new(png, 0.04381, -0.31, &cfg).map(|_| ());
+    assert!(prepare(&good).is_ok());
+    let mut repeated = good.clone();
+    repeated.timestamps_us[10] = repeated.timestamps_us[9];
+    assert!(prepare(&repeated).unwrap_err().contains("not increasing"));
+    let mut backwards = good.clone();
+    backwards.timestamps_us.swap(20, 21);
+    assert!(prepare(&backwards).unwrap_err().contains("not increasing"));
+    let mut missing = good.clone();
+    for t in missing.timestamps_us[200..].iter_mut() {
+        *t += 50_000;
+    }
+    assert!(prepare(&missing).unwrap_err().contains("rows missing"));
+}
