@@ -73,7 +73,6 @@ pub fn compute(
         eprintln!("radar odometry: reusing {} (same sequence and settings)", run.csv.display());
         return Ok(run);
     }
-    let n = run.frames.len().max(1);
     let mut secs: Vec<f64> = run.frames.iter().map(|f| f.seconds).collect();
     secs.sort_by(f64::total_cmp);
     let count = |f: &dyn Fn(&odometry::FrameStatus) -> bool| run.frames.iter().filter(|s| f(s)).count();
@@ -83,7 +82,7 @@ pub fn compute(
         "radar odometry of {}: {} frames, median {:.3} s a scan, {} with the gyro{}",
         seq.name,
         run.frames.len(),
-        secs[secs.len() / 2.min(n)],
+        secs.get(secs.len() / 2).copied().unwrap_or(0.0),
         gyro_frames,
         run.frames
             .last()

@@ -215,9 +215,4 @@ impl LocalMap {
         let gy = bottom - top;
         (v, DVec2::new(gx as f64, gy as f64) / self.cell_m)
     }
-
-    /// Whether nothing has been blended in yet.
-    pub fn is_empty(&self) -> bool {
-        self.updates == 0
-    }
 }

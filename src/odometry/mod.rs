@@ -442,10 +442,6 @@ impl<'a> Estimator<'a> {
         self.origin = Some(reference);
         s
     }
-
-    pub fn gyro_bias(&self) -> f64 {
-        self.gyro_bias
-    }
 }
 
 /// The constant body velocity and yaw rate that move pose `a` to pose `b` (stamped µs) along an arc.

@@ -180,8 +180,9 @@ pub fn load_or_compute(
     dir: &Path,
     progress: &dyn Progress,
 ) -> Result<OdometryRun, OdometryError> {
-    let gyro = if use_gyro { Gyro::for_sequence(seq)? } else { None };
-    let key = key(seq, config, gyro.is_some());
+    // Whether a gyro is used decides the key; it is read only when the odometry has to be computed.
+    let has_gyro = use_gyro && seq.root.join(super::gyro::RELATIVE_PATH).exists();
+    let key = key(seq, config, has_gyro);
     if let Some(odometry) = reusable(dir, &key) {
         return Ok(OdometryRun {
             odometry,
@@ -190,6 +191,7 @@ pub fn load_or_compute(
             reused: true,
         });
     }
+    let gyro = if has_gyro { Gyro::for_sequence(seq)? } else { None };
     let (odometry, frames) = estimate(seq, config, gyro.as_ref(), progress)?;
     let csv = write(dir, seq, &key, &odometry, &frames)?;
     Ok(OdometryRun { odometry, frames, csv, reused: false })

@@ -62,11 +62,6 @@ impl Sweep<'_> {
         }
         g
     }
-
-    /// The pose at seconds `tau` after the first azimuth (beyond the sweep: extrapolated at constant velocity).
-    pub fn pose_at(&self, s: &State, tau: f64) -> Pose2 {
-        self.start.compose(&motion::constant_rate(s, tau).0)
-    }
 }
 
 /// Parameters of a registration: the sweep's velocity `(vx, vy, ω)` and a correction `(dx, dy, dθ)` of its

@@ -4,7 +4,6 @@
 
 use super::OdometryConfig;
 use crate::dataset::RadarPng;
-use crate::dataset::radar_png::ENCODER_SIZE;
 use crate::radar::filter::{convolve_reflect, gaussian_kernel};
 use glam::DVec2;
 use rayon::prelude::*;
@@ -44,10 +43,6 @@ pub struct PreparedScan {
     pub resolution_m: f64,
     pub range_offset_m: f64,
     pub pixels: Vec<Pixel>,
-    /// Rows sorted by azimuth, and for every encoder count the position in that order of the last row at or
-    /// before it (wrapping): the readout's azimuth lookup.
-    pub by_azimuth: Vec<usize>,
-    azimuth_table: Vec<u16>,
 }
 
 impl PreparedScan {
@@ -140,17 +135,6 @@ impl PreparedScan {
             })
             .collect();
 
-        let mut by_azimuth: Vec<usize> = (0..rows).collect();
-        by_azimuth.sort_by_key(|&i| png.encoders[i]);
-        let mut azimuth_table = vec![0u16; ENCODER_SIZE as usize];
-        let mut k = 0usize;
-        for (e, slot) in azimuth_table.iter_mut().enumerate() {
-            while k < rows && png.encoders[by_azimuth[k]] as usize <= e {
-                k += 1;
-            }
-            // k rows lie at or before e: the last of them, or the last row overall (wrapping) when none does.
-            *slot = if k == 0 { (rows - 1) as u16 } else { (k - 1) as u16 };
-        }
         Ok(PreparedScan {
             stamp_us: png.reference_time_us(),
             reference_row: (rows / 2).saturating_sub(1),
@@ -165,39 +149,11 @@ impl PreparedScan {
             resolution_m,
             range_offset_m,
             pixels,
-            by_azimuth,
-            azimuth_table,
         })
     }
 
     pub fn rows(&self) -> usize {
         self.times_us.len()
-    }
-
-    /// The rows bracketing azimuth `a` (rad, any turn) and the fraction of the way from the first to the second.
-    pub fn bracket(&self, a: f64) -> (usize, usize, f64) {
-        let tau = std::f64::consts::TAU;
-        let a = a.rem_euclid(tau);
-        let e = ((a / tau * ENCODER_SIZE as f64) as usize).min(ENCODER_SIZE as usize - 1);
-        let k = self.azimuth_table[e] as usize;
-        let n = self.by_azimuth.len();
-        let (lo, hi) = (self.by_azimuth[k], self.by_azimuth[(k + 1) % n]);
-        let gap = (self.azimuth_rad[hi] - self.azimuth_rad[lo]).rem_euclid(tau);
-        let along = (a - self.azimuth_rad[lo]).rem_euclid(tau);
-        let t = if gap > 0.0 { (along / gap).clamp(0.0, 1.0) } else { 0.0 };
-        (lo, hi, t)
-    }
-
-    /// The filtered power of `row` at measured range `r` (m, offset applied), linear in range; 0 outside.
-    pub fn sample(&self, row: usize, r: f64) -> f32 {
-        let b = (r - self.range_offset_m) / self.resolution_m - self.first_bin as f64;
-        if b < 0.0 || b >= (self.bins - 1) as f64 {
-            return 0.0;
-        }
-        let j = b as usize;
-        let t = (b - j as f64) as f32;
-        let base = row * self.bins + j;
-        self.image[base] * (1.0 - t) + self.image[base + 1] * t
     }
 }
 
