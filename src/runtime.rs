@@ -19,6 +19,13 @@ pub fn describe() -> String {
     )
 }
 
+/// The sum of a parallel iterator's values in their order, whatever the thread count and however rayon split
+/// the work: rayon's own `sum` adds in the order its threads finish, so the last bits of a result would change
+/// from run to run, and a resumed or parallel run would not reproduce an uninterrupted one.
+pub fn ordered_sum<I: rayon::iter::IndexedParallelIterator<Item = f64>>(values: I) -> f64 {
+    values.collect::<Vec<f64>>().iter().sum()
+}
+
 /// The libtorch version tch 0.26 is built against (torch-sys refuses any other).
 pub const LIBTORCH_VERSION: &str = "2.13.0";
 

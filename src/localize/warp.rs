@@ -256,17 +256,14 @@ impl<'c> PlanarWarp<'c> {
     pub fn residual_exact(&self, eps: &Vec6) -> f64 {
         let n_r = self.scan.n_r;
         let rows = self.rows(eps);
-        let sum: f64 = rows
-            .par_iter()
-            .map_init(
-                || vec![0.0f32; n_r],
-                |buf, w| {
-                    self.warp_row(w, buf);
-                    let m = self.scan.row(self.azimuths[w.k]);
-                    m.iter().zip(buf.iter()).map(|(a, b)| (a - b) * (a - b)).sum::<f32>() as f64
-                },
-            )
-            .sum();
+        let sum = crate::runtime::ordered_sum(rows.par_iter().map_init(
+            || vec![0.0f32; n_r],
+            |buf, w| {
+                self.warp_row(w, buf);
+                let m = self.scan.row(self.azimuths[w.k]);
+                m.iter().zip(buf.iter()).map(|(a, b)| (a - b) * (a - b)).sum::<f32>() as f64
+            },
+        ));
         0.5 * sum * self.scan.azimuths() as f64 / self.azimuths.len().max(1) as f64
     }
 
@@ -283,37 +280,34 @@ impl<'c> PlanarWarp<'c> {
         let (j_split, j_end) = self.far_bins;
         let (near_edge, far_edge) = (j_split as f32 - 0.5, j_end as f32 + 0.5);
         let rows = self.rows(eps);
-        let sum: f64 = rows
-            .par_iter()
-            .map(|w| {
-                let s = self.sampler(w);
-                let margin = (w.c2.sqrt() / self.res_m) as usize + 2;
-                // A bin reads the cell of one bin about the range r it samples; the part of that cell beyond the
-                // moments' range counts here, so that the two sums meet without a gap or an overlap as bins cross
-                // the edges (a whole-bin cut made the residual a saw-tooth over moves of a bin: up to ±0.2 on a
-                // cost whose minimum is a few units deep, enough to pull the minimum by a centimetre).
-                let mut exact = 0.0f32;
-                for j in 0..(j_split + margin).min(n_r) {
-                    let (v, r) = s.at(j);
-                    let share = (near_edge - r + 0.5).clamp(0.0, 1.0);
-                    if share > 0.0 {
-                        exact += share * v * v;
-                    }
+        let sum = crate::runtime::ordered_sum(rows.par_iter().map(|w| {
+            let s = self.sampler(w);
+            let margin = (w.c2.sqrt() / self.res_m) as usize + 2;
+            // A bin reads the cell of one bin about the range r it samples; the part of that cell beyond the
+            // moments' range counts here, so that the two sums meet without a gap or an overlap as bins cross
+            // the edges (a whole-bin cut made the residual a saw-tooth over moves of a bin: up to ±0.2 on a
+            // cost whose minimum is a few units deep, enough to pull the minimum by a centimetre).
+            let mut exact = 0.0f32;
+            for j in 0..(j_split + margin).min(n_r) {
+                let (v, r) = s.at(j);
+                let share = (near_edge - r + 0.5).clamp(0.0, 1.0);
+                if share > 0.0 {
+                    exact += share * v * v;
                 }
-                for j in j_end.saturating_sub(margin)..n_r {
-                    let (v, r) = s.at(j);
-                    let share = (r + 0.5 - far_edge).clamp(0.0, 1.0);
-                    if share > 0.0 {
-                        exact += share * v * v;
-                    }
+            }
+            for j in j_end.saturating_sub(margin)..n_r {
+                let (v, r) = s.at(j);
+                let share = (r + 0.5 - far_edge).clamp(0.0, 1.0);
+                if share > 0.0 {
+                    exact += share * v * v;
                 }
-                let (from, to) = (self.evidence_start[w.k], self.evidence_start[w.k + 1]);
-                let cross: f32 = self.evidence[from..to].iter().map(|&(j, m)| m * s.at(j as usize).0).sum();
-                let [a0, a1, a2] = self.moments[w.k];
-                let far = a0 + w.c_along * a1 + (1.5 * w.c_along * w.c_along - 0.5 * w.c2) * a2;
-                self.measured_energy[w.k] - 2.0 * cross as f64 + exact as f64 + far
-            })
-            .sum();
+            }
+            let (from, to) = (self.evidence_start[w.k], self.evidence_start[w.k + 1]);
+            let cross: f32 = self.evidence[from..to].iter().map(|&(j, m)| m * s.at(j as usize).0).sum();
+            let [a0, a1, a2] = self.moments[w.k];
+            let far = a0 + w.c_along * a1 + (1.5 * w.c_along * w.c_along - 0.5 * w.c2) * a2;
+            self.measured_energy[w.k] - 2.0 * cross as f64 + exact as f64 + far
+        }));
         0.5 * sum * self.scan.azimuths() as f64 / self.azimuths.len().max(1) as f64
     }
 }

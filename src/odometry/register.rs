@@ -126,7 +126,10 @@ fn evaluate(sweep: &Sweep, map: &LocalMap, s: &State) -> Score {
             }
             acc
         })
-        .reduce(Score::default, Score::add)
+        // Combined in chunk order, so that the score does not depend on how the threads shared the chunks.
+        .collect::<Vec<Score>>()
+        .into_iter()
+        .fold(Score::default(), Score::add)
 }
 
 /// The result of one registration.
@@ -269,19 +272,14 @@ fn cholesky_solve(a: &[Vec<f64>], b: &[f64]) -> Option<Vec<f64>> {
 /// `Σ w·M̂` of the sweep's pixels under `s`: the score of the coarse velocity search at a moving start.
 pub fn score(sweep: &Sweep, map: &LocalMap, s: &State) -> f64 {
     let g = sweep.geometry(s);
-    sweep
-        .scan
-        .pixels
-        .par_chunks(4096)
-        .map(|chunk| {
-            chunk
-                .iter()
-                .map(|px| {
-                    let i = px.row as usize;
-                    let x = g.dir[i] * (px.range_m as f64 + g.doppler_m[i]) + g.pose[i].p;
-                    px.weight as f64 * map.sample(x).0 as f64
-                })
-                .sum::<f64>()
-        })
-        .sum()
+    crate::runtime::ordered_sum(sweep.scan.pixels.par_chunks(4096).map(|chunk| {
+        chunk
+            .iter()
+            .map(|px| {
+                let i = px.row as usize;
+                let x = g.dir[i] * (px.range_m as f64 + g.doppler_m[i]) + g.pose[i].p;
+                px.weight as f64 * map.sample(x).0 as f64
+            })
+            .sum::<f64>()
+    }))
 }
