@@ -19,7 +19,7 @@ pub type Vec6 = [f64; 6];
 const SMALL_ANGLE: f64 = 1e-2;
 
 /// A dense 6×6 matrix in row-major order (adjoints, Jacobians, covariances).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Mat6(pub [[f64; 6]; 6]);
 
 impl Mat6 {

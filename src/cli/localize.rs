@@ -1,14 +1,17 @@
-//! `drlisa localize`: every radar frame of a repeat sequence against a teach map.
+//! `drlisa localize`: every radar frame of a repeat sequence against a teach map, or of every repeat of a data
+//! root (`--data`, [`super::localize_data`]).
 //!
 //! The configuration is a preset (`--preset best|paper`), or a `--config` file laid over it, with the tuning
-//! flags laid over that; `--print-config` prints the result as the JSON `--config` reads.
+//! flags laid over that; `--print-config` prints the result as the JSON `--config` reads. A run resumes after
+//! the last frame it finished ([`drlisa::localize::run`]).
 
 use super::{Bar, parse_frames, parse_list};
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
+use drlisa::localize::run::{self, FileId, RunFiles, RunKey, RunWriter, Start};
 use drlisa::localize::terrain::TerrainPrior;
 use drlisa::localize::{self, CoarseStage, InitialPose, LocalizeConfig, MapContext, PlanarWarpStage, Preset};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
 enum Method {
@@ -51,14 +54,18 @@ impl<T: Default> Toggle<T> {
 pub struct LocalizeArgs {
     /// Teach map folder.
     #[arg(long, required_unless_present = "print_config")]
-    map: Option<PathBuf>,
+    pub(super) map: Option<PathBuf>,
     /// Repeat sequence folder.
-    #[arg(long, required_unless_present = "print_config")]
+    #[arg(long, required_unless_present_any = ["print_config", "data"], conflicts_with = "data")]
     seq: Option<PathBuf>,
-    /// Output folder: <sequence>.txt (pyboreas localization file), <sequence>.frames.csv (per-frame record),
-    /// <sequence>.summary.json (configuration and totals).
+    /// Output folder: per sequence <sequence>.txt (pyboreas localization file), <sequence>.frames.csv
+    /// (per-frame record), <sequence>.records.jsonl (full records, what a restarted run resumes from) and
+    /// <sequence>.summary.json (configuration and totals; written last).
     #[arg(long, required_unless_present = "print_config")]
-    out: Option<PathBuf>,
+    pub(super) out: Option<PathBuf>,
+    /// Recompute a sequence whose results (finished or partial) are in --out, instead of skipping or resuming it.
+    #[arg(long)]
+    pub(super) force: bool,
     /// Forward-model file (.safetensors with its .json sidecar) [default: the shipped model]; the rltr method does
     /// not use one.
     #[arg(long)]
@@ -67,12 +74,12 @@ pub struct LocalizeArgs {
     /// odometry`, or a simulated sequence's synthetic_odometry.csv). Without it, the radar odometry is computed
     /// from the scans into OUT/odometry/ first, or reused from there when it was computed with the same settings.
     #[arg(long, value_name = "FILE.csv")]
-    odometry: Option<PathBuf>,
+    pub(super) odometry: Option<PathBuf>,
     #[command(flatten)]
     odometry_settings: super::odometry::OdometryArgs,
     /// Radar frames to localize, as A..B (half-open) [default: all].
     #[arg(long, value_name = "A..B")]
-    frames: Option<String>,
+    pub(super) frames: Option<String>,
     /// Initial radar pose T_world_radar as 12 numbers (3×4 row-major, map world frame) instead of ground truth.
     #[arg(long, value_name = "12 NUMBERS", allow_hyphen_values = true)]
     init_pose: Option<String>,
@@ -93,6 +100,9 @@ pub struct LocalizeArgs {
 
     #[command(flatten, next_help_heading = "Tuning (laid over the configuration)")]
     tuning: TuningArgs,
+
+    #[command(flatten, next_help_heading = "A whole data root")]
+    pub(super) data: super::localize_data::DataArgs,
 }
 
 /// The flags laid over the preset and the --config file; each defaults to the configuration's value.
@@ -228,84 +238,164 @@ impl LocalizeArgs {
     }
 }
 
+/// The forward models of a run, loaded once for all its sequences.
+pub(super) struct Models {
+    path: Option<PathBuf>,
+    loaded: Option<drlisa::model::LoadedModel>,
+    out_of_plane: Option<drlisa::model::LoadedModel>,
+    /// The files they were read from, for the run key.
+    ids: Vec<FileId>,
+    out_of_plane_ids: Vec<FileId>,
+}
+
+impl Models {
+    pub(super) fn load(args: &LocalizeArgs, cfg: &LocalizeConfig) -> Result<Models> {
+        let path = match (&args.model, cfg.method) {
+            (Some(p), _) => Some(p.clone()),
+            (None, localize::Method::Drlisa) => Some(drlisa::model::shipped_model().map_err(|e| anyhow::anyhow!(e))?),
+            (None, localize::Method::Rltr) => None,
+        };
+        let ids_of = |p: &Path| -> Result<Vec<FileId>> {
+            let sidecar = p.with_extension("json");
+            let mut ids = vec![FileId::of(p)?];
+            if sidecar.exists() {
+                ids.push(FileId::of(&sidecar)?);
+            }
+            Ok(ids)
+        };
+        let device = drlisa::runtime::device();
+        let oop = &args.tuning.out_of_plane_model;
+        Ok(Models {
+            loaded: path.as_ref().map(|p| drlisa::model::load(p, device)).transpose()?,
+            out_of_plane: oop.as_ref().map(|p| drlisa::model::load(p, device)).transpose()?,
+            ids: path.as_deref().map(ids_of).transpose()?.unwrap_or_default(),
+            out_of_plane_ids: oop.as_deref().map(ids_of).transpose()?.unwrap_or_default(),
+            path,
+        })
+    }
+}
+
+/// The first frame's pose, from --init-pose.
+pub(super) fn initial_pose(args: &LocalizeArgs) -> Result<InitialPose> {
+    let Some(text) = &args.init_pose else { return Ok(InitialPose::GroundTruth) };
+    let v = parse_list::<12>(text, "--init-pose")?;
+    let m = drlisa::se3::rows4([
+        [v[0], v[1], v[2], v[3]],
+        [v[4], v[5], v[6], v[7]],
+        [v[8], v[9], v[10], v[11]],
+        [0.0, 0.0, 0.0, 1.0],
+    ]);
+    if !drlisa::se3::is_rigid(&m, 1e-6) {
+        bail!("--init-pose is not a rigid transform (rotation not orthonormal)");
+    }
+    Ok(InitialPose::Given(m))
+}
+
 pub fn run(args: &LocalizeArgs) -> Result<()> {
     let cfg = args.config()?;
     if args.print_config {
         println!("{}", serde_json::to_string_pretty(&cfg)?);
         return Ok(());
     }
-    let (Some(map_dir), Some(seq_dir), Some(out)) = (&args.map, &args.seq, &args.out) else {
+    if args.data.root.is_some() {
+        return super::localize_data::run(args, &cfg);
+    }
+    let (Some(seq_dir), Some(out)) = (&args.seq, &args.out) else {
         bail!("--map, --seq and --out are required to localize");
     };
-    let init = match &args.init_pose {
-        None => InitialPose::GroundTruth,
-        Some(text) => {
-            let v = parse_list::<12>(text, "--init-pose")?;
-            let m = drlisa::se3::rows4([
-                [v[0], v[1], v[2], v[3]],
-                [v[4], v[5], v[6], v[7]],
-                [v[8], v[9], v[10], v[11]],
-                [0.0, 0.0, 0.0, 1.0],
-            ]);
-            if !drlisa::se3::is_rigid(&m, 1e-6) {
-                bail!("--init-pose is not a rigid transform (rotation not orthonormal)");
-            }
-            InitialPose::Given(m)
-        }
-    };
+    let models = Models::load(args, &cfg)?;
+    localize_one(args, &cfg, &models, seq_dir, out, false).map(|_| ())
+}
+
+/// What became of one sequence.
+pub(super) enum Outcome {
+    Done,
+    /// Finished earlier with the same key.
+    Skipped,
+}
+
+/// Localizes one sequence into `out`, resuming a partial run of the same key, skipping a finished one.
+/// `quiet`: no bar (the caller shows one per sequence).
+pub(super) fn localize_one(
+    args: &LocalizeArgs,
+    cfg: &LocalizeConfig,
+    models: &Models,
+    seq_dir: &Path,
+    out: &Path,
+    quiet: bool,
+) -> Result<Outcome> {
+    let Some(map_dir) = &args.map else { bail!("--map is required to localize") };
+    let init = initial_pose(args)?;
     let frames = match &args.frames {
         Some(f) => parse_frames(f)?,
         None => 0..usize::MAX,
     };
     let seq = drlisa::Sequence::open(seq_dir).with_context(|| format!("opening sequence {}", seq_dir.display()))?;
     let mut maps = MapContext::open(map_dir)?;
-    let model_path = match (&args.model, cfg.method) {
-        (Some(p), _) => Some(p.clone()),
-        (None, localize::Method::Drlisa) => Some(drlisa::model::shipped_model().map_err(|e| anyhow::anyhow!(e))?),
-        (None, localize::Method::Rltr) => None,
-    };
-    let loaded = match &model_path {
-        Some(p) => Some(drlisa::model::load(p, drlisa::runtime::device())?),
-        None => None,
-    };
-    let out_of_plane = match &args.tuning.out_of_plane_model {
-        Some(p) => Some(drlisa::model::load(p, drlisa::runtime::device())?),
-        None => None,
-    };
     // The tracker checks the configuration before anything is written: a refused run leaves no files behind.
-    let mut tracker = localize::Tracker::with_odometry(&seq, loaded.as_ref(), cfg, Default::default())?;
-    if let Some(m) = &out_of_plane {
+    let mut tracker = localize::Tracker::with_odometry(&seq, models.loaded.as_ref(), *cfg, Default::default())?;
+    if let Some(m) = &models.out_of_plane {
         tracker = tracker.with_out_of_plane_model(m)?;
     }
-    tracker.odometry = match &args.odometry {
-        Some(path) => drlisa::dataset::Odometry::read(path)?,
-        None => {
-            let dir = out.join("odometry");
-            eprintln!("radar odometry of {} (no --odometry given): {}", seq.name, dir.display());
-            let settings = &args.odometry_settings;
-            super::odometry::compute(&seq, &settings.config()?, settings.gyro, &dir, false)?.odometry
-        }
-    };
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let frames = frames.start.min(seq.radar.len())..frames.end.min(seq.radar.len());
     if frames.is_empty() {
         bail!("{}: no radar frames in the requested range (the sequence has {})", seq.root.display(), seq.radar.len());
     }
-    // The per-frame CSV grows as frames finish, so an interrupted run keeps what it did.
-    let csv = out.join(format!("{}.frames.csv", seq.name));
-    let mut csv_file = std::fs::File::create(&csv).with_context(|| format!("writing {}", csv.display()))?;
-    use std::io::Write as _;
-    writeln!(csv_file, "{}", localize::tracker::FRAMES_CSV_HEADER)?;
+    let odometry_csv = match &args.odometry {
+        Some(path) => path.clone(),
+        None => {
+            let dir = out.join("odometry");
+            eprintln!("radar odometry of {} (no --odometry given): {}", seq.name, dir.display());
+            let settings = &args.odometry_settings;
+            super::odometry::compute(&seq, &settings.config()?, settings.gyro, &dir, false)?.csv
+        }
+    };
+    tracker.odometry = drlisa::dataset::Odometry::read(&odometry_csv)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let key = RunKey {
+        sequence: seq.name.clone(),
+        config: serde_json::to_value(cfg)?,
+        model: models.ids.clone(),
+        out_of_plane_model: models.out_of_plane_ids.clone(),
+        odometry: FileId::of(&odometry_csv)?,
+        frames: (frames.start, frames.end),
+        init: match init {
+            InitialPose::GroundTruth => "ground truth".into(),
+            InitialPose::Given(_) => args.init_pose.clone().unwrap_or_default(),
+        },
+    };
+    let files = RunFiles::new(out, &seq.name);
+    let _lock = run::lock(&files)?;
+    let (mut records, state) = match run::open(&files, &key, args.force)? {
+        Start::Finished => {
+            eprintln!(
+                "{}: {} ({}): skipped; --force recomputes it",
+                seq.name,
+                super::localize_data::SKIPPED,
+                files.summary.display()
+            );
+            return Ok(Outcome::Skipped);
+        }
+        Start::From { records, tracker } => (records, tracker),
+    };
+    if let (Some(last), Some(state)) = (records.last(), &state) {
+        eprintln!("{}: resuming after frame {} ({} frames done)", seq.name, last.frame, records.len());
+        tracker.restore(state);
+    }
+    let mut writer = RunWriter::start(&files, &key, &records)?;
+    let todo: Vec<usize> = frames.clone().filter(|&k| records.last().is_none_or(|r| k > r.frame)).collect();
     let bar = Bar::without_log();
-    let quiet_bar = !std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let plain = quiet || !std::io::IsTerminal::is_terminal(&std::io::stderr());
     let start = std::time::Instant::now();
-    let mut records = Vec::new();
-    for (n, k) in frames.clone().enumerate() {
-        drlisa::progress::Progress::update(&bar, &format!("frame {k}"), n as u64, frames.len() as u64);
+    let earlier_s: f64 = records.iter().map(|r| r.times.frame_s).sum();
+    for &k in &todo {
+        if !quiet {
+            let done = (records.len()) as u64;
+            drlisa::progress::Progress::update(&bar, &format!("frame {k}"), done, frames.len() as u64);
+        }
         let r = tracker.step(&mut maps, k, init)?;
-        csv_file.write_all(localize::tracker::frames_csv_row(&r).as_bytes())?;
-        csv_file.flush()?;
-        if quiet_bar {
+        writer.push(&r, &tracker.checkpoint())?;
+        if plain {
             let err = r.error.map_or(String::new(), |e| {
                 format!(", error x {:+.3} y {:+.3} z {:+.3} m, yaw {:+.3}°", e[0], e[1], e[2], e[5])
             });
@@ -314,17 +404,12 @@ pub fn run(args: &LocalizeArgs) -> Result<()> {
         records.push(r);
     }
     bar.finish();
-    let wall = start.elapsed().as_secs_f64();
-    let results = localize::tracker::result_rows(&records, cfg.covariance);
-    let txt = out.join(format!("{}.txt", seq.name));
-    results.write(&txt)?;
-    let mut summary = localize::tracker::Summary::new(&seq.name, &cfg, &records, wall);
-    summary.model = model_path.as_ref().map(|p| p.display().to_string());
+    let wall = earlier_s + start.elapsed().as_secs_f64();
+    let mut summary = localize::tracker::Summary::new(&seq.name, cfg, &records, wall);
+    summary.model = models.path.as_ref().map(|p| p.display().to_string());
     summary.out_of_plane_model = args.tuning.out_of_plane_model.as_ref().map(|p| p.display().to_string());
-    let json = out.join(format!("{}.summary.json", seq.name));
-    std::fs::write(&json, serde_json::to_string_pretty(&summary)?)
-        .with_context(|| format!("writing {}", json.display()))?;
+    writer.finish(&records, cfg.covariance, &key, &summary)?;
     println!("{summary}");
-    println!("wrote {}, {} and {}", txt.display(), csv.display(), json.display());
-    Ok(())
+    println!("wrote {}, {} and {}", files.txt.display(), files.frames_csv.display(), files.summary.display());
+    Ok(Outcome::Done)
 }

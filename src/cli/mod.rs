@@ -8,6 +8,7 @@ pub mod export;
 pub mod info;
 pub mod lab;
 pub mod localize;
+pub mod localize_data;
 pub mod map;
 pub mod odometry;
 pub mod simulate;

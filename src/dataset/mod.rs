@@ -88,6 +88,14 @@ pub(crate) fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), DatasetError>
     std::fs::write(path, bytes).map_err(|e| DatasetError::io(path, e))
 }
 
+/// Writes `bytes` to `path` through a `.partial` file renamed into place: `path` is either its old self or
+/// complete, never half-written.
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
+    let tmp = path.with_extension(format!("{}.partial", path.extension().and_then(|e| e.to_str()).unwrap_or("tmp")));
+    write_bytes(&tmp, bytes)?;
+    std::fs::rename(&tmp, path).map_err(|e| DatasetError::io(path, e))
+}
+
 /// The timestamp a Boreas file name (or pose row) encodes, converted to integer microseconds. Like pyboreas
 /// `get_time_from_filename`, a 16-digit stamp is µs and a longer one (e.g. 19 digits, ns) is scaled by its digit
 /// count; shorter ones (≤ 10 digits) are seconds. Stamps with leading zeros, or that convert to a time outside

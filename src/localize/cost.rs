@@ -121,7 +121,7 @@ pub fn intra_scan_motion(body_velocity: &Vec6, dt_us: i64) -> DMat4 {
 }
 
 /// Wall-clock split of one evaluation, s.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct EvalTimes {
     pub render_s: f64,
     pub inference_s: f64,

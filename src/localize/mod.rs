@@ -12,6 +12,7 @@ pub mod imfil;
 pub mod inspect;
 pub mod record;
 pub mod rltr;
+pub mod run;
 pub mod slices;
 mod solve;
 pub mod terrain;
@@ -23,5 +24,5 @@ pub use cost::{EvalTimes, Evaluation, MeasuredScan, Prior, ScanCost};
 pub use imfil::{ImfilOptions, ImfilResult, minimize};
 pub use tracker::{
     CoarseStage, FrameRecord, FrameStatus, InitialPose, LocalizeConfig, LocalizeError, MapContext, Method,
-    PlanarWarpStage, TrackState, Tracker, localize_sequence,
+    PlanarWarpStage, TrackState, Tracker, TrackerState, localize_sequence,
 };

@@ -18,7 +18,7 @@ pub enum TrackState {
 }
 
 /// What became of a frame.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FrameStatus {
     /// The first frame, placed at its initial pose without alignment.
@@ -53,7 +53,7 @@ impl FrameStatus {
 }
 
 /// Wall-clock split of a frame, s.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct FrameTimes {
     pub preprocess_s: f64,
     /// Summed over the evaluations.
@@ -67,16 +67,18 @@ pub struct FrameTimes {
 }
 
 /// Prediction coverage of one evaluation, for gating.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Coverage {
     /// Share of used azimuths whose prediction is active.
+    #[serde(with = "nan_as_null")]
     pub active_fraction: f64,
     /// Share of the measured evidence that lies on inactive azimuths.
+    #[serde(with = "nan_as_null")]
     pub mismatch: f64,
 }
 
-/// One frame of the per-frame record.
-#[derive(Clone, Debug, Serialize)]
+/// One frame of the per-frame record. Its JSON form restores it exactly (`<sequence>.records.jsonl`, [`super::run`]).
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct FrameRecord {
     pub frame: usize,
     pub radar_us: i64,
@@ -91,8 +93,10 @@ pub struct FrameRecord {
     /// The correction found, ε = [ρ (m); φ (rad)] (before gating).
     pub eps: Vec6,
     /// J at the prior and at the estimate, on the last stage's azimuths (with the planar warp: the z, roll,
-    /// pitch solve's, weighted as it weighs them).
+    /// pitch solve's, weighted as it weighs them). NaN where the frame was not aligned.
+    #[serde(with = "nan_as_null")]
     pub cost_prior: f64,
+    #[serde(with = "nan_as_null")]
     pub cost_final: f64,
     /// Model evaluations (render + inference).
     pub evaluations: usize,
@@ -103,7 +107,6 @@ pub struct FrameRecord {
     pub coverage_prior: Coverage,
     pub coverage_final: Coverage,
     /// Inverse covariance of `T̂` in left-perturbation coordinates, when estimated.
-    #[serde(skip)]
     pub inv_cov: Option<Mat6>,
     /// Errors of the prior and of the estimate against ground truth when the sequence has it:
     /// `[x, y, z (m), roll, pitch, yaw (°)]` of `log(T̂ · T_gt⁻¹)` in the radar frame.
@@ -112,6 +115,19 @@ pub struct FrameRecord {
     /// (`propagate_prior`), or shrunk by the terrain on z, roll, pitch.
     pub prior_sigma: Vec6,
     pub error: Option<[f64; 6]>,
+}
+
+/// JSON has no NaN: a NaN is written as `null` and read back as NaN.
+mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_nan() { s.serialize_none() } else { s.serialize_f64(*v) }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
 }
 
 impl FrameRecord {

@@ -172,6 +172,18 @@ pub struct Tracker<'a> {
     pause: Option<std::sync::Arc<crate::progress::CancelFlag>>,
 }
 
+/// What the tracker carries from one frame to the next. Restored after frame k ([`Tracker::restore`]), the
+/// tracker localizes frame k+1 exactly as it would have without stopping.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrackerState {
+    pub mode: TrackState,
+    pub rejections: usize,
+    pub accepts: usize,
+    /// The last frame, its vertex and its estimate `T̂_rv` (rows).
+    pub last: Option<(usize, usize, [[f64; 4]; 4])>,
+    pub last_sigma: Option<Vec6>,
+}
+
 /// The sequence's radar odometry, computed from its scans (and gyro) on first use and cached
 /// ([`crate::odometry::cached`]).
 pub fn read_odometry(seq: &Sequence) -> Result<Odometry, LocalizeError> {
@@ -256,6 +268,26 @@ impl<'a> Tracker<'a> {
 
     fn cancelled(&self) -> bool {
         self.cancel.as_ref().is_some_and(|c| c.is_set())
+    }
+
+    /// The state to resume from after the frame just stepped.
+    pub fn checkpoint(&self) -> TrackerState {
+        TrackerState {
+            mode: self.state,
+            rejections: self.rejections,
+            accepts: self.accepts,
+            last: self.last.map(|(k, v, t)| (k, v, se3::to_rows4(&t))),
+            last_sigma: self.last_sigma,
+        }
+    }
+
+    /// Continues from a [`Tracker::checkpoint`].
+    pub fn restore(&mut self, s: &TrackerState) {
+        self.state = s.mode;
+        self.rejections = s.rejections;
+        self.accepts = s.accepts;
+        self.last = s.last.map(|(k, v, t)| (k, v, se3::rows4(t)));
+        self.last_sigma = s.last_sigma;
     }
 
     /// Continues as if frame `k_prev` had been localized at `t_rv` against `vertex` (to re-run one frame).

@@ -11,7 +11,7 @@
 
 use super::{FrameStatus, Gyro, OdometryConfig, OdometryError, estimate};
 use crate::dataset::odometry::Odometry;
-use crate::dataset::{DatasetError, Sequence};
+use crate::dataset::{DatasetError, Sequence, write_atomic};
 use crate::progress::Progress;
 use crate::se3;
 use serde::{Deserialize, Serialize};
@@ -121,12 +121,6 @@ pub fn frames_csv(frames: &[FrameStatus]) -> String {
         );
     }
     s
-}
-
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
-    let tmp = path.with_extension(format!("{}.partial", path.extension().and_then(|e| e.to_str()).unwrap_or("tmp")));
-    crate::dataset::write_bytes(&tmp, bytes)?;
-    std::fs::rename(&tmp, path).map_err(|e| DatasetError::io(path, e))
 }
 
 /// Writes the four files of a run into `dir`; refuses the sequence's own folder.

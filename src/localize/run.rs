@@ -1,0 +1,272 @@
+//! One sequence's localization run in an output folder, resumable after any frame.
+//!
+//! A run writes, for sequence S:
+//! - `S.records.jsonl`: a first line with the run's key (what produced it), then one line per finished frame
+//!   with its full [`FrameRecord`] and the [`TrackerState`] after it. Each line is written whole and synced
+//!   before the frame counts as done; it is what a resumed run continues from and what the viewer loads.
+//! - `S.frames.csv`: the per-frame CSV, one row per line above.
+//! - `S.txt` (the pyboreas localization file) and then `S.summary.json`, each written atomically when the last
+//!   frame is done. A summary whose key matches marks the run finished.
+//!
+//! A run holds `S.lock` (an advisory lock the system drops when the process ends, however it ends), so that two
+//! processes never write one sequence's files at once.
+//!
+//! A run restarted with the same key continues after the last complete line (a torn last line is cut off) and
+//! writes what an uninterrupted run writes: the tracker is deterministic and the records restore bit for bit.
+//! A folder holding a run of another key is refused, never mixed.
+
+use super::record::{FrameRecord, Summary, frames_csv, frames_csv_row, result_rows};
+use super::tracker::{LocalizeError, TrackerState};
+use crate::dataset::{DatasetError, write_atomic};
+use serde::{Deserialize, Serialize};
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+/// The files of sequence `sequence`'s run in `dir`.
+#[derive(Clone, Debug)]
+pub struct RunFiles {
+    pub records: PathBuf,
+    pub frames_csv: PathBuf,
+    pub txt: PathBuf,
+    pub summary: PathBuf,
+    pub lock: PathBuf,
+}
+
+impl RunFiles {
+    pub fn new(dir: &Path, sequence: &str) -> RunFiles {
+        RunFiles {
+            records: dir.join(format!("{sequence}.records.jsonl")),
+            frames_csv: dir.join(format!("{sequence}.frames.csv")),
+            txt: dir.join(format!("{sequence}.txt")),
+            summary: dir.join(format!("{sequence}.summary.json")),
+            lock: dir.join(format!("{sequence}.lock")),
+        }
+    }
+
+    fn all(&self) -> [&PathBuf; 4] {
+        [&self.records, &self.frames_csv, &self.txt, &self.summary]
+    }
+}
+
+/// The lock of a sequence's run: held while it lives.
+pub struct RunLock {
+    _file: std::fs::File,
+}
+
+/// Takes the lock of the run of `files`; refused while another process holds it.
+pub fn lock(files: &RunFiles) -> Result<RunLock, LocalizeError> {
+    let p = &files.lock;
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(p)
+        .map_err(|e| DatasetError::io(p, e))?;
+    match file.try_lock() {
+        Ok(()) => Ok(RunLock { _file: file }),
+        Err(std::fs::TryLockError::WouldBlock) => Err(LocalizeError::Input {
+            path: p.clone(),
+            problem: "another drlisa process is localizing this sequence into this folder".into(),
+        }),
+        Err(std::fs::TryLockError::Error(e)) => Err(DatasetError::io(p, e).into()),
+    }
+}
+
+/// A file a run depends on, by name and content.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FileId {
+    pub name: String,
+    pub bytes: u64,
+    /// FNV-1a 64 of the content, hex: stable across builds and machines.
+    pub fnv64: String,
+}
+
+impl FileId {
+    pub fn of(path: &Path) -> Result<FileId, DatasetError> {
+        let bytes = std::fs::read(path).map_err(|e| DatasetError::io(path, e))?;
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for b in &bytes {
+            h = (h ^ *b as u64).wrapping_mul(0x0000_0100_0000_01b3);
+        }
+        Ok(FileId {
+            name: path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned()),
+            bytes: bytes.len() as u64,
+            fnv64: format!("{h:016x}"),
+        })
+    }
+}
+
+/// What a run's results depend on; two runs with equal keys write the same results.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunKey {
+    pub sequence: String,
+    /// The localization configuration, as `--print-config` prints it.
+    pub config: serde_json::Value,
+    /// The forward model's weights and sidecar, and the out-of-plane model's.
+    pub model: Vec<FileId>,
+    pub out_of_plane_model: Vec<FileId>,
+    /// The odometry file the prior came from.
+    pub odometry: FileId,
+    /// The frames asked for, half-open.
+    pub frames: (usize, usize),
+    /// The first frame's pose: "ground truth", or the 12 numbers given.
+    pub init: String,
+}
+
+/// One line of `S.records.jsonl` after the key.
+#[derive(Serialize, Deserialize)]
+struct Line {
+    record: FrameRecord,
+    tracker: TrackerState,
+}
+
+#[derive(Serialize, Deserialize)]
+struct Header {
+    key: RunKey,
+}
+
+/// Where a run stands when it is opened.
+pub enum Start {
+    /// A summary with this key exists: the run is done.
+    Finished,
+    /// Continue after these frames (none for a fresh run); the tracker's state after the last.
+    From { records: Vec<FrameRecord>, tracker: Option<Box<TrackerState>> },
+}
+
+fn refused(path: &Path, what: &str) -> LocalizeError {
+    LocalizeError::Input {
+        path: path.to_path_buf(),
+        problem: format!(
+            "holds {what} of another configuration, model, odometry or frame range; \
+             pass --force to replace it, or choose another --out"
+        ),
+    }
+}
+
+/// Opens the run of `key` in the folder of `files`: finished, to resume, or fresh. With `force` any earlier
+/// files of the sequence are removed first.
+pub fn open(files: &RunFiles, key: &RunKey, force: bool) -> Result<Start, LocalizeError> {
+    if force {
+        for p in files.all() {
+            if p.exists() {
+                std::fs::remove_file(p).map_err(|e| DatasetError::io(p, e))?;
+            }
+        }
+    }
+    if files.summary.exists() {
+        let text = std::fs::read_to_string(&files.summary).map_err(|e| DatasetError::io(&files.summary, e))?;
+        let run = serde_json::from_str::<serde_json::Value>(&text).ok().and_then(|v| v.get("run").cloned());
+        let same = run.and_then(|r| serde_json::from_value::<RunKey>(r).ok()).is_some_and(|k| &k == key);
+        if same && files.txt.exists() {
+            return Ok(Start::Finished);
+        }
+        if !same {
+            return Err(refused(&files.summary, "a finished run"));
+        }
+    }
+    if !files.records.exists() {
+        return Ok(Start::From { records: Vec::new(), tracker: None });
+    }
+    let text = std::fs::read(&files.records).map_err(|e| DatasetError::io(&files.records, e))?;
+    let mut lines = text.split_inclusive(|&b| b == b'\n');
+    let header =
+        lines.next().filter(|l| l.ends_with(b"\n")).and_then(|l| serde_json::from_slice::<Header>(l).ok()).ok_or_else(
+            || LocalizeError::Input {
+                path: files.records.clone(),
+                problem: "its first line is not a run key: not a drlisa records file, or torn; pass --force".into(),
+            },
+        )?;
+    if header.key != *key {
+        return Err(refused(&files.records, "a partial run"));
+    }
+    let mut records: Vec<FrameRecord> = Vec::new();
+    let mut tracker = None;
+    for line in lines {
+        // A line without its newline, or one that does not parse, was being written when the run stopped:
+        // it and anything after it do not count.
+        let Some(l) = line.strip_suffix(b"\n") else { break };
+        let Ok(l) = serde_json::from_slice::<Line>(l) else { break };
+        if records.last().is_some_and(|r| r.frame >= l.record.frame) {
+            return Err(LocalizeError::Input {
+                path: files.records.clone(),
+                problem: format!("frame {} comes after frame {}", l.record.frame, records[records.len() - 1].frame),
+            });
+        }
+        records.push(l.record);
+        tracker = Some(Box::new(l.tracker));
+    }
+    Ok(Start::From { records, tracker })
+}
+
+/// Appends frames to a run and finishes it.
+pub struct RunWriter {
+    files: RunFiles,
+    records_file: std::fs::File,
+    csv_file: std::fs::File,
+}
+
+impl RunWriter {
+    /// Starts writing after `done` (the frames [`open`] returned): the records file is rewritten to its key and
+    /// those frames (cutting off a torn line), the CSV regenerated from them, both atomically.
+    pub fn start(files: &RunFiles, key: &RunKey, done: &[FrameRecord]) -> Result<RunWriter, LocalizeError> {
+        let mut text =
+            serde_json::to_string(&Header { key: key.clone() }).map_err(|e| json_error(&files.records, e))?;
+        text.push('\n');
+        if !done.is_empty() {
+            // The lines [`open`] read, as they are on disk.
+            let existing = std::fs::read(&files.records).map_err(|e| DatasetError::io(&files.records, e))?;
+            for line in existing.split_inclusive(|&b| b == b'\n').skip(1).take(done.len()) {
+                text.push_str(
+                    std::str::from_utf8(line).map_err(|_| LocalizeError::Input {
+                        path: files.records.clone(),
+                        problem: "not UTF-8".into(),
+                    })?,
+                );
+            }
+        }
+        write_atomic(&files.records, text.as_bytes())?;
+        write_atomic(&files.frames_csv, frames_csv(done).as_bytes())?;
+        let append = |p: &Path| {
+            std::fs::OpenOptions::new().append(true).open(p).map_err(|e| LocalizeError::from(DatasetError::io(p, e)))
+        };
+        Ok(RunWriter {
+            files: files.clone(),
+            records_file: append(&files.records)?,
+            csv_file: append(&files.frames_csv)?,
+        })
+    }
+
+    /// Records a finished frame: its line, synced, then its CSV row.
+    pub fn push(&mut self, record: &FrameRecord, tracker: &TrackerState) -> Result<(), LocalizeError> {
+        let line = Line { record: record.clone(), tracker: tracker.clone() };
+        let mut text = serde_json::to_string(&line).map_err(|e| json_error(&self.files.records, e))?;
+        text.push('\n');
+        let (records, csv) = (&self.files.records, &self.files.frames_csv);
+        let io = |p: &Path, e| LocalizeError::from(DatasetError::io(p, e));
+        self.records_file.write_all(text.as_bytes()).map_err(|e| io(records, e))?;
+        self.records_file.sync_data().map_err(|e| io(records, e))?;
+        self.csv_file.write_all(frames_csv_row(record).as_bytes()).map_err(|e| io(csv, e))?;
+        self.csv_file.flush().map_err(|e| io(csv, e))
+    }
+
+    /// Writes the pyboreas file and then the summary, which carries the key and marks the run finished.
+    pub fn finish(
+        self,
+        records: &[FrameRecord],
+        with_covariance: bool,
+        key: &RunKey,
+        summary: &Summary,
+    ) -> Result<(), LocalizeError> {
+        let txt = result_rows(records, with_covariance).to_text();
+        write_atomic(&self.files.txt, txt.as_bytes())?;
+        let mut value = serde_json::to_value(summary).map_err(|e| json_error(&self.files.summary, e))?;
+        value["run"] = serde_json::to_value(key).map_err(|e| json_error(&self.files.summary, e))?;
+        let text = serde_json::to_string_pretty(&value).map_err(|e| json_error(&self.files.summary, e))?;
+        write_atomic(&self.files.summary, text.as_bytes())?;
+        Ok(())
+    }
+}
+
+fn json_error(path: &Path, e: serde_json::Error) -> LocalizeError {
+    LocalizeError::Input { path: path.to_path_buf(), problem: format!("JSON: {e}") }
+}
