@@ -82,7 +82,9 @@ fn csv_without_timings(path: &Path) -> Vec<String> {
     let timing: Vec<usize> = (0..header.len()).filter(|&i| header[i].ends_with("_s")).collect();
     assert_eq!(timing.len(), 6, "{header:?}");
     text.lines()
-        .map(|l| l.split(',').enumerate().filter(|(i, _)| !timing.contains(i)).map(|(_, f)| f).collect::<Vec<_>>().join(","))
+        .map(|l| {
+            l.split(',').enumerate().filter(|(i, _)| !timing.contains(i)).map(|(_, f)| f).collect::<Vec<_>>().join(",")
+        })
         .collect()
 }
 

@@ -24,10 +24,23 @@ fn max_diff(a: &[[f64; 4]; 4], b: &[[f64; 4]; 4]) -> f64 {
 
 #[test]
 fn radar_png_written_by_drlisa_decodes_identically_in_pyboreas() {
+    use drlisa::dataset::radar_png::{RESOLUTION_UPGRADE_S, resolution_for_stamp};
     let dir = tempfile::tempdir().unwrap();
-    for (bins, salt) in [(3360usize, 1u64), (6848, 2)] {
-        let scan = radar_scan(T0_US, bins, salt);
-        let path = dir.path().join(format!("{T0_US}.png"));
+    // A data root of many drives holds both range resolutions (Boreas changed it on 2021-09-21) and both chirp
+    // parities (the first row's chirp swaps between scans): every scan says its own, by its stamp and its rows.
+    let upgrade_us = RESOLUTION_UPGRADE_S * 1_000_000;
+    for (stamp, bins, salt, swapped) in [
+        (T0_US, 3360usize, 1u64, false),
+        (T0_US + 250_000, 6848, 2, true),
+        (upgrade_us - 86_400_000_000, 3360, 3, false),
+        (upgrade_us, 3360, 4, true),
+        (upgrade_us + 1, 3360, 5, false),
+    ] {
+        let mut scan = radar_scan(stamp, bins, salt);
+        if swapped {
+            scan.chirp.iter_mut().for_each(|c| *c = 255 - *c);
+        }
+        let path = dir.path().join(format!("{stamp}.png"));
         scan.write(&path).unwrap();
         let raw = dir.path().join("power.u8");
         let out = run_python(
@@ -50,10 +63,10 @@ print(json.dumps({"ts": ts.ravel().tolist(), "az": az.ravel().astype(float).toli
         for (i, a) in az.iter().enumerate() {
             assert!((a - scan.azimuth_rad(i)).abs() < 1e-6, "azimuth {i}: {a} vs {}", scan.azimuth_rad(i));
         }
-        assert_eq!(v["res"].as_f64().unwrap(), drlisa::dataset::radar_png::RESOLUTION);
+        assert_eq!(v["res"].as_f64().unwrap(), resolution_for_stamp(stamp), "resolution of the scan at {stamp} µs");
         assert_eq!(v["shape"], serde_json::json!([400, bins]));
         // pyboreas zeroes the first round(2.5 m / res) bins; everything else must be the very same bytes.
-        let zeroed = (2.5f64 / 0.04381).round() as usize;
+        let zeroed = (2.5f64 / resolution_for_stamp(stamp)).round() as usize;
         let py = std::fs::read(&raw).unwrap();
         for i in 0..400 {
             let ours = scan.power_row(i);

@@ -37,6 +37,7 @@ fn harness(dialogs: QueuedDialogs) -> Harness<'static, ViewerApp> {
             map: Some(w.map_dir.clone()),
             model: Some(model_path()),
             out_of_plane_model: None,
+            ..Sources::default()
         },
         frame: 2,
         screenshot: None,
@@ -218,6 +219,7 @@ fn failed_workspace(
             map: Some(map.to_path_buf()),
             model: Some(model_path()),
             out_of_plane_model,
+            ..Sources::default()
         },
         frame: 0,
         screenshot: None,
@@ -370,6 +372,7 @@ fn the_background_localization_solves_z_roll_pitch_with_the_out_of_plane_model()
             map: Some(w.map_dir.clone()),
             model: Some(model_path()),
             out_of_plane_model,
+            ..Sources::default()
         };
         let worker = drlisa::viewer::Worker::start(sources, config, 2, true);
         let mut records = Vec::new();

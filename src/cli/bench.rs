@@ -20,6 +20,126 @@ pub struct BenchArgs {
     /// Forward model the localization section runs with (default: the shipped model).
     #[arg(long, value_name = "MODEL.safetensors", conflicts_with = "no_localization")]
     model: Option<PathBuf>,
+    /// Skip the data-root section (`localize --data` over four repeats of three frames, one after the other
+    /// and with --jobs 2; ≈ 1.5 min here).
+    #[arg(long)]
+    no_data_root: bool,
+}
+
+/// `localize --data` over a teach and four repeats: one after the other, then two at a time.
+#[derive(Debug, serde::Serialize)]
+pub struct DataRootTiming {
+    pub repeats: usize,
+    pub frames_per_repeat: usize,
+    pub sequential_s: f64,
+    pub jobs2_s: f64,
+    /// CPU seconds (user + system) of the sequential run's process over its wall time: the cores it kept busy.
+    pub sequential_cores_busy: f64,
+    pub cores: usize,
+    /// Every repeat's pyboreas file is the same byte for byte in both runs.
+    pub identical: bool,
+}
+
+impl std::fmt::Display for DataRootTiming {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "localize --data, {} repeats × {} frames: --jobs 2 {:.1} s against {:.1} s one after the other = {:.2} of \
+             the time; outputs identical: {}",
+            self.repeats,
+            self.frames_per_repeat,
+            self.jobs2_s,
+            self.sequential_s,
+            self.jobs2_s / self.sequential_s,
+            if self.identical { "yes" } else { "NO" }
+        )?;
+        write!(
+            f,
+            "  one after the other kept {:.2} of {} cores busy, so two at a time can take at best {:.2} of its time",
+            self.sequential_cores_busy,
+            self.cores,
+            (self.sequential_cores_busy / self.cores as f64).min(1.0)
+        )
+    }
+}
+
+/// CPU seconds of this process's finished, waited-for children (Linux `/proc/self/stat` cutime + cstime, in
+/// the kernel's fixed 100 ticks a second); 0 elsewhere.
+fn children_cpu_s() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else { return 0.0 };
+    // Fields after the command name in parentheses: state is field 3, cutime 16, cstime 17.
+    let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else { return 0.0 };
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| fields.get(i - 3).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    (ticks(16) + ticks(17)) / 100.0
+}
+
+/// Simulates a teach and four repeats, maps the teach, and times `localize --data` over them one after the
+/// other and with `--jobs 2`, each a process of this executable.
+fn data_root(bar: &Bar) -> Result<DataRootTiming> {
+    use drlisa::progress::{Progress, Silent};
+    const REPEATS: usize = 4;
+    const FRAMES: usize = 3;
+    let dir = std::env::temp_dir().join(format!("drlisa-bench-data-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    bar.update("data root: simulating", 0, 3);
+    let mut sim = drlisa::sim::SimConfig {
+        route: drlisa::sim::Route::Suburbs,
+        seed: 7,
+        frames: FRAMES + 1,
+        repeats: REPEATS,
+        ..Default::default()
+    };
+    sim.lidar.columns = 512;
+    sim.lidar.rate_hz = 5.0;
+    let root = dir.join("root");
+    let out = drlisa::sim::simulate(&sim, &root, &Silent).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let map = dir.join("map");
+    let teach = drlisa::Sequence::open(&out.teach)?;
+    drlisa::map::build_map(&teach, drlisa::map::PoseSource::Gt, &Default::default(), &map, &Silent)?;
+    let exe = std::env::current_exe()?;
+    let run = |name: &str, extra: &[&str]| -> Result<(f64, f64)> {
+        let cpu = children_cpu_s();
+        let t = std::time::Instant::now();
+        let status = std::process::Command::new(&exe)
+            .args(["localize", "--frames", &format!("0..{FRAMES}"), "--ref", &teach.name])
+            .arg("--data")
+            .arg(&root)
+            .arg("--map")
+            .arg(&map)
+            .arg("--out")
+            .arg(dir.join(name))
+            .args(extra)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::fs::File::create(dir.join(format!("{name}.log")))?)
+            .status()?;
+        anyhow::ensure!(
+            status.success(),
+            "localize --data {extra:?} failed: {}",
+            dir.join(format!("{name}.log")).display()
+        );
+        Ok((t.elapsed().as_secs_f64(), children_cpu_s() - cpu))
+    };
+    bar.update("data root: one after the other", 1, 3);
+    let (sequential_s, cpu_s) = run("sequential", &[])?;
+    bar.update("data root: --jobs 2", 2, 3);
+    let (jobs2_s, _) = run("jobs2", &["--jobs", "2"])?;
+    let identical = out.repeats.iter().all(|r| {
+        let name = format!("{}.txt", r.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
+        let a = std::fs::read(dir.join("sequential").join(&name));
+        let b = std::fs::read(dir.join("jobs2").join(&name));
+        matches!((a, b), (Ok(a), Ok(b)) if a == b)
+    });
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(DataRootTiming {
+        repeats: REPEATS,
+        frames_per_repeat: FRAMES,
+        sequential_s,
+        jobs2_s,
+        sequential_cores_busy: cpu_s / sequential_s,
+        cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        identical,
+    })
 }
 
 pub fn run(args: &BenchArgs) -> Result<()> {
@@ -27,10 +147,16 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     let report =
         drlisa::bench::run(&bar, if args.no_localization { 0 } else { args.worlds as usize }, args.model.as_deref())
             .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let data = if args.no_data_root { None } else { Some(data_root(&bar)?) };
     bar.finish();
     println!("{report}");
+    if let Some(d) = &data {
+        println!("{d}");
+    }
     if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&report)?)
+        let mut value = serde_json::to_value(&report)?;
+        value["data_root"] = serde_json::to_value(&data)?;
+        std::fs::write(path, serde_json::to_string_pretty(&value)?)
             .with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());
     }

@@ -9,6 +9,14 @@ pub struct ViewArgs {
     /// Boreas dataset root (or one sequence folder) to open [default: the built-in demo data].
     #[arg(long)]
     data: Option<PathBuf>,
+    /// The sequence of a --data root to open, by folder name [default: its first repeat]; the Sequence menu
+    /// switches between them.
+    #[arg(long, value_name = "NAME", requires = "data")]
+    seq: Option<String>,
+    /// A `drlisa localize` output folder: the sequence's estimates and errors are read from it instead of being
+    /// computed.
+    #[arg(long, value_name = "DIR")]
+    results: Option<PathBuf>,
     /// Submap folder (with map.json) [default: the demo map].
     #[arg(long)]
     map: Option<PathBuf>,
@@ -31,6 +39,8 @@ pub fn run(args: &ViewArgs) -> Result<()> {
     let options = drlisa::viewer::ViewerOptions {
         sources: drlisa::viewer::Sources {
             data: args.data.clone(),
+            sequence: args.seq.clone(),
+            results: args.results.clone(),
             map: args.map.clone(),
             model: args.model.clone(),
             out_of_plane_model: args.out_of_plane_model.clone(),

@@ -167,18 +167,30 @@ pub fn open(files: &RunFiles, key: &RunKey, force: bool) -> Result<Start, Locali
     if !files.records.exists() {
         return Ok(Start::From { records: Vec::new(), tracker: None });
     }
-    let text = std::fs::read(&files.records).map_err(|e| DatasetError::io(&files.records, e))?;
+    let (header, records, tracker) = read(&files.records)?;
+    if header.key != *key {
+        return Err(refused(&files.records, "a partial run"));
+    }
+    Ok(Start::From { records, tracker })
+}
+
+/// The frames of a records file (its key aside), up to a torn last line: what the viewer shows of a run.
+pub fn read_records(path: &Path) -> Result<Vec<FrameRecord>, LocalizeError> {
+    Ok(read(path)?.1)
+}
+
+type Contents = (Header, Vec<FrameRecord>, Option<Box<TrackerState>>);
+
+fn read(path: &Path) -> Result<Contents, LocalizeError> {
+    let text = std::fs::read(path).map_err(|e| DatasetError::io(path, e))?;
     let mut lines = text.split_inclusive(|&b| b == b'\n');
     let header =
         lines.next().filter(|l| l.ends_with(b"\n")).and_then(|l| serde_json::from_slice::<Header>(l).ok()).ok_or_else(
             || LocalizeError::Input {
-                path: files.records.clone(),
+                path: path.to_path_buf(),
                 problem: "its first line is not a run key: not a drlisa records file, or torn; pass --force".into(),
             },
         )?;
-    if header.key != *key {
-        return Err(refused(&files.records, "a partial run"));
-    }
     let mut records: Vec<FrameRecord> = Vec::new();
     let mut tracker = None;
     for line in lines {
@@ -188,14 +200,14 @@ pub fn open(files: &RunFiles, key: &RunKey, force: bool) -> Result<Start, Locali
         let Ok(l) = serde_json::from_slice::<Line>(l) else { break };
         if records.last().is_some_and(|r| r.frame >= l.record.frame) {
             return Err(LocalizeError::Input {
-                path: files.records.clone(),
+                path: path.to_path_buf(),
                 problem: format!("frame {} comes after frame {}", l.record.frame, records[records.len() - 1].frame),
             });
         }
         records.push(l.record);
         tracker = Some(Box::new(l.tracker));
     }
-    Ok(Start::From { records, tracker })
+    Ok((header, records, tracker))
 }
 
 /// Appends frames to a run and finishes it.

@@ -27,6 +27,11 @@ pub enum Command {
     /// Export a panel: to this path, or through a save dialog when None.
     Export(PanelKind, Option<PathBuf>),
     OpenData,
+    /// Open this sequence of the data root (the sequence picker).
+    OpenSequence(String),
+    /// Show a `drlisa localize` output folder's records instead of localizing: from this folder, or through a
+    /// dialog when None.
+    OpenResults(Option<PathBuf>),
     OpenMap,
     OpenModel,
     /// Pick the model of the planar warp's z, roll, pitch stage (`view --out-of-plane-model`).

@@ -412,6 +412,8 @@ impl ViewerApp {
                 }
             }
             Command::OpenData
+            | Command::OpenSequence(_)
+            | Command::OpenResults(_)
             | Command::OpenMap
             | Command::OpenModel
             | Command::OpenOutOfPlaneModel
@@ -457,9 +459,33 @@ impl ViewerApp {
         let mut s = self.sources.clone();
         match c {
             Command::OpenData => match self.dialogs.pick_folder("Open a sequence or dataset root") {
-                Some(p) => s.data = Some(p),
+                Some(p) => {
+                    s.data = Some(p);
+                    s.sequence = None;
+                }
                 None => return,
             },
+            Command::OpenSequence(name) => {
+                if s.sequence.as_deref() == Some(name.as_str()) && self.state.info.is_some() {
+                    return;
+                }
+                // A lone sequence folder, or the demo in its cache folder: open the root it lies in, with the
+                // map that is open.
+                let Some(info) = &self.state.info else { return };
+                if let Some(root) =
+                    info.root.clone().filter(|_| s.data.as_ref().is_none_or(|d| d.join("radar").is_dir()))
+                {
+                    s.data = Some(root);
+                    s.map = Some(info.map.clone());
+                }
+                s.sequence = Some(name);
+            }
+            Command::OpenResults(dir) => {
+                match dir.or_else(|| self.dialogs.pick_folder("Open a `drlisa localize` output folder")) {
+                    Some(p) => s.results = Some(p),
+                    None => return,
+                }
+            }
             Command::OpenMap => match self.dialogs.pick_folder("Open a submap folder (map.json)") {
                 Some(p) => s.map = Some(p),
                 None => return,
@@ -639,6 +665,13 @@ impl ViewerApp {
                 if ui.button("Open map…").clicked() {
                     self.pending.push(Command::OpenMap);
                 }
+                if ui
+                    .button("Open localization results…")
+                    .on_hover_text("a `drlisa localize --out` folder: its estimates are shown, not recomputed")
+                    .clicked()
+                {
+                    self.pending.push(Command::OpenResults(None));
+                }
                 if ui.button("Open model…").clicked() {
                     self.pending.push(Command::OpenModel);
                 }
@@ -679,6 +712,24 @@ impl ViewerApp {
                     }
                 });
             });
+            if let Some(info) = &self.state.info {
+                ui.menu_button("Sequence", |ui| {
+                    for e in &info.sequences {
+                        let mark = if e.name == info.sequence { "▶ " } else { "" };
+                        let what = match (e.teach, e.localized) {
+                            (true, _) => ", teach",
+                            (false, true) => ", localized",
+                            (false, false) => "",
+                        };
+                        let label = format!("{mark}{} ({} frames{what})", e.name, e.frames);
+                        let hover =
+                            if e.teach { "the map's teach drive: not localized against itself" } else { "open it" };
+                        if ui.add_enabled(!e.teach, egui::Button::new(label)).on_hover_text(hover).clicked() {
+                            self.pending.push(Command::OpenSequence(e.name.clone()));
+                        }
+                    }
+                });
+            }
             ui.menu_button("View", |ui| {
                 if ui.button("Cartesian / polar").clicked() {
                     self.pending.push(Command::ToggleCartesian);
@@ -715,6 +766,9 @@ impl ViewerApp {
                     self.pending.push(Command::CancelTracker);
                 }
             });
+        }
+        if let Some(dir) = self.state.info.as_ref().and_then(|i| i.results.as_ref()) {
+            ui.label(format!("estimates loaded from {} ({} frames)", dir.display(), self.state.records.len()));
         }
         let mut dismiss = None;
         for (k, e) in self.state.errors.iter().enumerate() {

@@ -19,7 +19,12 @@ use std::sync::{Arc, Mutex};
 /// What to open: a repeat sequence, its teach map and a model (None: the built-in demo).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Sources {
+    /// A sequence folder, or a data root with several.
     pub data: Option<PathBuf>,
+    /// In a data root: the sequence to open, by folder name [default: the first repeat in name order].
+    pub sequence: Option<String>,
+    /// A `drlisa localize` output folder: its records of the sequence are shown instead of localizing it.
+    pub results: Option<PathBuf>,
     pub map: Option<PathBuf>,
     pub model: Option<PathBuf>,
     /// The planar warp's z, roll, pitch model (`localize --out-of-plane-model`): used by re-localization and the
@@ -82,6 +87,22 @@ pub struct WorkspaceInfo {
     pub model: String,
     pub out_of_plane_model: Option<String>,
     pub map: PathBuf,
+    /// The data root the sequence lies in (its folder's parent), and its sequences for the picker.
+    pub root: Option<PathBuf>,
+    pub sequences: Vec<SequenceEntry>,
+    /// Where the shown records came from, when they were loaded rather than computed.
+    pub results: Option<PathBuf>,
+}
+
+/// A sequence of the open data root.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SequenceEntry {
+    pub name: String,
+    pub frames: usize,
+    /// The map's teach sequence (not localized against itself).
+    pub teach: bool,
+    /// The results folder holds a localization of it.
+    pub localized: bool,
 }
 
 /// Requests to the workspace thread.
@@ -191,11 +212,19 @@ fn demo_sources(progress: &JobProgress) -> Result<(PathBuf, PathBuf, PathBuf), S
     Ok((repeat, map_dir, crate::model::shipped_model()?))
 }
 
-/// A dataset root or a sequence folder → the sequence to localize (the first with radar that is not the map's
-/// teach sequence).
-fn pick_sequence(data: &std::path::Path, map: &std::path::Path) -> Result<PathBuf, String> {
+/// A dataset root or a sequence folder → the sequence to localize: `chosen` by name, else the first with radar
+/// that is not the map's teach sequence.
+fn pick_sequence(data: &std::path::Path, map: &std::path::Path, chosen: Option<&str>) -> Result<PathBuf, String> {
     if data.join("radar").is_dir() {
         return Ok(data.to_path_buf());
+    }
+    if let Some(name) = chosen {
+        let p = data.join(name);
+        return if p.join("radar").is_dir() {
+            Ok(p)
+        } else {
+            Err(format!("{}: no sequence {name} with radar/ in it", data.display()))
+        };
     }
     let teach = crate::map::SubmapMap::read(map).map(|m| m.teach_sequence).unwrap_or_default();
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(data)
@@ -218,7 +247,7 @@ fn open_workspace(sources: &Sources, progress: &JobProgress) -> Result<Workspace
                 Some(p) => p.clone(),
                 None => crate::model::shipped_model()?,
             };
-            (pick_sequence(d, m)?, m.clone(), model)
+            (pick_sequence(d, m, sources.sequence.as_deref())?, m.clone(), model)
         }
         (Some(_), None) => return Err("a dataset needs its teach map too (--map)".into()),
         (None, Some(_)) => return Err("a map needs the sequence to localize (--data)".into()),
@@ -237,7 +266,34 @@ fn load_model(path: &std::path::Path) -> Result<LoadedModel, String> {
     crate::model::load(path, crate::runtime::device()).map_err(|e| e.to_string())
 }
 
-fn workspace_info(s: &Workspace, model: &str, out_of_plane_model: Option<&std::path::Path>) -> WorkspaceInfo {
+/// The sequences beside `seq` in its data root (the folders with radar/), with frame counts and whether
+/// `results` holds a localization of each.
+fn sequence_entries(seq: &Sequence, teach: &str, results: Option<&std::path::Path>) -> Vec<SequenceEntry> {
+    let localized = |name: &str| results.is_some_and(|r| crate::localize::run::RunFiles::new(r, name).records.exists());
+    let entry =
+        |name: String, frames: usize| SequenceEntry { teach: name == teach, localized: localized(&name), name, frames };
+    let root = seq.root.parent().filter(|p| !p.as_os_str().is_empty());
+    let mut entries: Vec<SequenceEntry> = root
+        .and_then(|r| std::fs::read_dir(r).ok())
+        .map(|dir| {
+            dir.filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.join("radar").is_dir())
+                .filter_map(|p| {
+                    let frames = std::fs::read_dir(p.join("radar")).ok()?.filter(|e| e.is_ok()).count();
+                    Some(entry(p.file_name()?.to_string_lossy().into_owned(), frames))
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    if !entries.iter().any(|e| e.name == seq.name) {
+        entries.push(entry(seq.name.clone(), seq.radar.len()));
+    }
+    entries.sort_by(|a, b| a.name.cmp(&b.name));
+    entries
+}
+
+fn workspace_info(s: &Workspace, model: &str, sources: &Sources) -> WorkspaceInfo {
+    let out_of_plane_model = sources.out_of_plane_model.as_deref();
     let gt: Vec<Option<DMat4>> =
         s.seq.radar.iter().map(|f| s.seq.gt_pose(crate::dataset::Sensor::Radar, f.timestamp_us)).collect();
     let gt_xy = gt.iter().map(|t| t.as_ref().map(xy)).collect();
@@ -265,6 +321,9 @@ fn workspace_info(s: &Workspace, model: &str, out_of_plane_model: Option<&std::p
         model: model.to_string(),
         out_of_plane_model: out_of_plane_model.map(|p| p.display().to_string()),
         map: s.maps.dir.clone(),
+        root: s.seq.root.parent().filter(|p| !p.as_os_str().is_empty()).map(PathBuf::from),
+        sequences: sequence_entries(&s.seq, &s.maps.map.teach_sequence, sources.results.as_deref()),
+        results: sources.results.clone(),
     }
 }
 
@@ -323,11 +382,16 @@ fn workspace_thread(
     let model_name =
         sources.model.as_ref().map_or(format!("shipped {}", crate::model::SHIPPED_MODEL), |p| p.display().to_string());
     setup.update("ready", 1, 1);
-    let info = workspace_info(&workspace, &model_name, sources.out_of_plane_model.as_deref());
+    let info = workspace_info(&workspace, &model_name, &sources);
     let _ = replies.send(Reply::Ready(Box::new(info)));
     let mut tracker_handle = None;
     let pause = Arc::new(CancelFlag::default());
-    if localize_all {
+    // A results folder with this sequence's records: they are shown, and nothing is localized again.
+    let loaded = match &sources.results {
+        Some(dir) => load_results(dir, &workspace.seq.name, &replies),
+        None => false,
+    };
+    if localize_all && !loaded {
         let paths = TrackerPaths {
             seq: workspace.seq.root.clone(),
             map: workspace.maps.dir.clone(),
@@ -367,6 +431,35 @@ fn workspace_thread(
     tracker_job.cancel.cancel();
     if let Some(t) = tracker_handle {
         let _ = t.join();
+    }
+}
+
+/// Sends the records `drlisa localize` wrote for `sequence` in `dir`, then the tracker's end; false (and an
+/// error shown) when there are none or they cannot be read.
+fn load_results(dir: &std::path::Path, sequence: &str, replies: &Sender<Reply>) -> bool {
+    let path = crate::localize::run::RunFiles::new(dir, sequence).records;
+    if !path.exists() {
+        let _ = replies.send(Reply::Error(format!(
+            "{}: no localization of {sequence} there ({} missing): localizing it instead",
+            dir.display(),
+            path.display()
+        )));
+        return false;
+    }
+    match crate::localize::run::read_records(&path) {
+        Ok(records) => {
+            for r in records {
+                if replies.send(Reply::Record(Box::new(r))).is_err() {
+                    return true;
+                }
+            }
+            let _ = replies.send(Reply::TrackerDone);
+            true
+        }
+        Err(e) => {
+            let _ = replies.send(Reply::Error(format!("could not load the results: {e}; localizing instead")));
+            false
+        }
     }
 }
 
