@@ -392,3 +392,72 @@ fn the_background_localization_solves_z_roll_pitch_with_the_out_of_plane_model()
         assert!(b.cost_prior > 2.0 * a.cost_prior, "frame {}: {} against {}", a.frame, b.cost_prior, a.cost_prior);
     }
 }
+
+/// A data root with several sequences: the Sequence menu lists them with their frame counts, the teach not
+/// selectable and the localized one marked; a `drlisa localize` output folder's records are shown instead of
+/// being recomputed; a sequence that is not there is an error, and the viewer goes on to open another.
+#[test]
+fn the_sequence_picker_and_a_results_folder() {
+    let w = common::small_world();
+    let repeat = w.out.repeats[0].file_name().unwrap().to_string_lossy().into_owned();
+    let teach = w.out.teach.file_name().unwrap().to_string_lossy().into_owned();
+    let root = w.out.repeats[0].parent().unwrap().to_path_buf();
+    let dir = tempfile::tempdir().unwrap();
+    let results = dir.path().join("results");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_drlisa"))
+        .args(["localize", "--frames", "0..3", "--azimuth-stride", "20", "--budget", "12"])
+        .arg("--seq")
+        .arg(&w.out.repeats[0])
+        .arg("--map")
+        .arg(&w.map_dir)
+        .arg("--out")
+        .arg(&results)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let expected = drlisa::localize::run::read_records(&results.join(format!("{repeat}.records.jsonl"))).unwrap();
+    assert_eq!(expected.len(), 3);
+
+    let options = ViewerOptions {
+        sources: Sources {
+            data: Some(root),
+            results: Some(results.clone()),
+            map: Some(w.map_dir.clone()),
+            model: Some(model_path()),
+            ..Sources::default()
+        },
+        frame: 1,
+        screenshot: None,
+        localize_all: true,
+        settings: Some(test_settings()),
+    };
+    let app = ViewerApp::new(options, Box::new(QueuedDialogs::default()));
+    let mut h = Harness::builder()
+        .with_size(egui::Vec2::new(1400.0, 1000.0))
+        .wgpu()
+        .build_ui_state(|ui, app: &mut ViewerApp| app.draw(ui), app);
+    step_until(&mut h, 120, "the loaded records", |a| a.state.tracker_done && a.state.records.len() == 3);
+    h.run_steps(5);
+    // The file's estimates, and no more: the tracker, had it run, would go on through all ten frames.
+    assert_eq!(h.state().state.records.len(), 3);
+    for r in &expected {
+        assert_eq!(h.state().state.records[&r.frame].estimate, r.estimate, "frame {}", r.frame);
+        assert_eq!(h.state().state.records[&r.frame].error, r.error, "frame {}", r.frame);
+    }
+    h.get_by_label_contains("estimates loaded from");
+    h.get_by_label("Sequence");
+    let info = h.state().state.info.clone().unwrap();
+    assert_eq!(info.sequence, repeat);
+    let entry = |name: &str| info.sequences.iter().find(|e| e.name == name).unwrap_or_else(|| panic!("{name}"));
+    assert!(entry(&teach).teach && !entry(&teach).localized);
+    assert!(!entry(&repeat).teach && entry(&repeat).localized);
+    assert_eq!(entry(&repeat).frames, 10);
+    assert_eq!(info.sequences.len(), 2, "the world and map folders are not sequences: {:?}", info.sequences);
+
+    h.state_mut().send(Command::OpenSequence("no-such-sequence".into()));
+    step_until(&mut h, 60, "the error", |a| a.state.errors.iter().any(|e| e.contains("no-such-sequence")));
+    h.state_mut().send(Command::OpenSequence(repeat.clone()));
+    step_until(&mut h, 120, "the repeat again", |a| {
+        a.state.info.as_ref().is_some_and(|i| i.sequence == repeat) && a.state.records.len() == 3
+    });
+}

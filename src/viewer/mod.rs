@@ -471,11 +471,9 @@ impl ViewerApp {
                 }
                 // A lone sequence folder, or the demo in its cache folder: open the root it lies in, with the
                 // map that is open.
-                let Some(info) = &self.state.info else { return };
-                if let Some(root) =
-                    info.root.clone().filter(|_| s.data.as_ref().is_none_or(|d| d.join("radar").is_dir()))
-                {
-                    s.data = Some(root);
+                let lone = s.data.as_ref().is_none_or(|d| d.join("radar").is_dir());
+                if let Some(info) = self.state.info.as_ref().filter(|_| lone) {
+                    s.data = info.root.clone();
                     s.map = Some(info.map.clone());
                 }
                 s.sequence = Some(name);
