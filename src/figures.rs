@@ -676,7 +676,7 @@ pub mod panels {
         }
         let pts = |f: &dyn Fn(usize) -> f64| s.offsets.iter().enumerate().map(|(k, &o)| (unit(o), f(k))).collect();
         LinePlot {
-            title: format!("cost along {}", AXIS_NAMES[s.axis]),
+            title: format!("cost along {}{}", AXIS_NAMES[s.axis], if s.warped { " (warped)" } else { "" }),
             x_label: if angular { "offset (°)".into() } else { "offset (m)".into() },
             y_label: "J".into(),
             series: vec![
@@ -721,7 +721,12 @@ pub mod panels {
         }
         let label = |axis: usize| format!("{} offset ({})", AXIS_NAMES[axis], if axis >= 3 { "°" } else { "m" });
         LinePlot {
-            title: format!("J radar over {}–{}", AXIS_NAMES[a], AXIS_NAMES[b]),
+            title: format!(
+                "J radar over {}–{}{}",
+                AXIS_NAMES[a],
+                AXIS_NAMES[b],
+                if s.warped { " (warped)" } else { "" }
+            ),
             x_label: label(a),
             y_label: label(b),
             heatmap: Some(Heatmap {

@@ -177,11 +177,24 @@ fn step_frames_select_an_azimuth_change_a_parameter_and_export() {
     assert_eq!(pairs, vec![(0, 1), (5, 0), (4, 2)]);
     assert!(s.slices_2d.iter().all(|x| x.radar.len() == 3 && x.radar.iter().flatten().all(|v| v.is_finite())));
     assert_eq!(h.state().textures().slices_2d.len(), 3);
+    // x, y, yaw and the planar pairs from one prediction moved by the planar warp; z, roll, pitch on the model.
+    let warped: Vec<bool> = s.slices.iter().map(|x| x.warped).collect();
+    assert_eq!(warped, vec![true, true, false, false, false, true]);
+    assert_eq!(s.slices_2d.iter().map(|x| x.warped).collect::<Vec<_>>(), vec![true, true, false]);
     let cost_svg = dir.path().join("cost.svg");
     h.state_mut().send(Command::Export(PanelKind::Cost, Some(cost_svg.clone())));
     h.step();
     let svg = std::fs::read_to_string(&cost_svg).unwrap();
     assert_eq!(svg.matches("J radar over").count(), 3, "the 2-D slices are in the exported figure");
+    assert_eq!(svg.matches("(warped)").count(), 5, "the exported figure says which slices were warped");
+    // The toggle puts every slice on the model, for comparison.
+    h.get_by_label("x, y, yaw on the model").click();
+    h.run_steps(2);
+    h.get_by_label("compute").click();
+    step_until(&mut h, 300, "the slices on the model", |a| {
+        a.state.slices.as_ref().is_some_and(|s| s.slices.iter().all(|x| !x.warped)) && !a.busy()
+    });
+    assert!(h.state().state.slices.as_ref().unwrap().slices_2d.iter().all(|x| !x.warped));
 
     // The terrain prior, switched on in the parameter panel, goes into the re-localization.
     h.get_by_label("pose prior").click();

@@ -16,6 +16,8 @@ pub struct Slice1d {
     pub offsets: Vec<f64>,
     pub radar: Vec<f64>,
     pub prior: Vec<f64>,
+    /// From one prediction at the centre resampled by the planar warp ([`slices_warped`]), not the model.
+    pub warped: bool,
 }
 
 impl Slice1d {
@@ -35,6 +37,8 @@ pub struct Slice2d {
     pub offsets_a: Vec<f64>,
     pub offsets_b: Vec<f64>,
     pub radar: Vec<Vec<f64>>,
+    /// From the planar warp, as [`Slice1d::warped`].
+    pub warped: bool,
 }
 
 /// Symmetric offsets `−half … +half` in `steps` (odd: the centre is included).
@@ -84,7 +88,7 @@ pub fn slices_1d(
             done += 1;
             progress.update(&format!("cost slice {}", AXIS_NAMES[axis]), done, total);
         }
-        out.push(Slice1d { axis, offsets: offs, radar, prior });
+        out.push(Slice1d { axis, offsets: offs, radar, prior, warped: false });
     }
     Ok(out)
 }
@@ -115,5 +119,77 @@ pub fn slice_2d(
         }
         radar.push(row);
     }
-    Ok(Slice2d { axes, offsets_a: oa, offsets_b: ob, radar })
+    Ok(Slice2d { axes, offsets_a: oa, offsets_b: ob, radar, warped: false })
+}
+
+/// Why [`slices_warped`] gave nothing.
+#[derive(Debug, thiserror::Error)]
+pub enum WarpedSlicesError {
+    #[error("cost slices cancelled")]
+    Cancelled,
+    /// The warp cannot be built on this cost's azimuths (not evenly spaced): slice on the model instead.
+    #[error("no planar warp: {0}")]
+    Warp(String),
+}
+
+/// Whether an axis lies in the radar's plane (x, y, yaw): the planar warp can move a prediction along it.
+pub fn planar(axis: usize) -> bool {
+    matches!(axis, 0 | 1 | 5)
+}
+
+/// The slices of x, y and yaw, and of the pairs among `pairs` that lie in the plane, from one prediction at
+/// `centre` resampled by the planar warp ([`super::warp::PlanarWarp`]): one model evaluation, then
+/// milliseconds a sample, where the model takes seconds.
+pub fn slices_warped(
+    cost: &ScanCost,
+    centre: &Vec6,
+    half: &Vec6,
+    steps: usize,
+    pairs: &[(usize, usize)],
+    steps_2d: usize,
+    progress: &dyn Progress,
+) -> Result<(Vec<Slice1d>, Vec<Slice2d>), WarpedSlicesError> {
+    progress.update("cost slices: predicting the centre", 0, 1);
+    let (_, pred, _) = cost.predict(&cost.pose(centre));
+    if progress.cancelled() {
+        return Err(WarpedSlicesError::Cancelled);
+    }
+    let warp = super::warp::PlanarWarp::new(cost, *centre, pred).map_err(WarpedSlicesError::Warp)?;
+    let at = |eps: &Vec6| warp.residual(eps);
+    let axes: Vec<usize> = (0..6).filter(|&a| planar(a)).collect();
+    let mut out = Vec::new();
+    for &axis in &axes {
+        let offs = offsets(half[axis], steps);
+        let (mut radar, mut prior) = (Vec::new(), Vec::new());
+        for &o in &offs {
+            let mut eps = *centre;
+            eps[axis] += o;
+            radar.push(at(&eps));
+            prior.push(cost.prior.cost(&eps));
+        }
+        out.push(Slice1d { axis, offsets: offs, radar, prior, warped: true });
+        progress.update(&format!("cost slice {} (warped)", AXIS_NAMES[axis]), out.len() as u64, axes.len() as u64);
+    }
+    let mut out_2d = Vec::new();
+    for &(a, b) in pairs.iter().filter(|(a, b)| planar(*a) && planar(*b)) {
+        if progress.cancelled() {
+            return Err(WarpedSlicesError::Cancelled);
+        }
+        let (oa, ob) = (offsets(half[a], steps_2d), offsets(half[b], steps_2d));
+        let radar = oa
+            .iter()
+            .map(|&da| {
+                ob.iter()
+                    .map(|&db| {
+                        let mut eps = *centre;
+                        eps[a] += da;
+                        eps[b] += db;
+                        at(&eps)
+                    })
+                    .collect()
+            })
+            .collect();
+        out_2d.push(Slice2d { axes: (a, b), offsets_a: oa, offsets_b: ob, radar, warped: true });
+    }
+    Ok((out, out_2d))
 }

@@ -21,6 +21,8 @@ pub enum Command {
     ComputeSlices,
     /// Add or remove a DoF pair of the 2-D cost slices (computed with the next slices).
     ToggleSlicePair((usize, usize)),
+    /// Slice x, y and yaw on the model instead of the planar warp (with the next slices).
+    ToggleSlicesOnModel,
     /// Cancel the current frame job (prediction, slices, re-localization).
     CancelFrameJob,
     CancelTracker,

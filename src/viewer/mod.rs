@@ -311,10 +311,11 @@ impl ViewerApp {
                         }
                     }
                 }
-                Reply::Slices { frame, slices, slices_2d, centre } => {
+                Reply::Slices { frame, slices, slices_2d, centre, complete } => {
                     self.state.slices = Some(SliceResult { frame, slices, slices_2d, centre });
                     self.slices_id += 1;
-                    self.waiting = false;
+                    // The warped slices come first; the model's follow in the same job.
+                    self.waiting = !complete;
                 }
                 Reply::Record(r) => {
                     let current = r.frame == self.state.frame;
@@ -381,8 +382,13 @@ impl ViewerApp {
                     steps: self.state.settings.slice_steps,
                     pairs: self.state.settings.slice_pairs.clone(),
                     steps_2d: self.state.settings.slice_steps_2d,
+                    on_model: self.state.settings.slices_on_model,
+                    warped: None,
                 });
                 self.waiting = true;
+            }
+            Command::ToggleSlicesOnModel => {
+                self.state.settings.slices_on_model = !self.state.settings.slices_on_model;
             }
             Command::ToggleSlicePair(pair) => {
                 let pairs = &mut self.state.settings.slice_pairs;

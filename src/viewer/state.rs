@@ -21,6 +21,9 @@ pub struct Settings {
     /// DoF pairs of the 2-D cost slices (0–5: x, y, z, roll, pitch, yaw) and samples per side.
     pub slice_pairs: Vec<(usize, usize)>,
     pub slice_steps_2d: usize,
+    /// Compute x, y and yaw slices on the model too, instead of warping one prediction (for comparison: minutes
+    /// instead of seconds).
+    pub slices_on_model: bool,
     /// A new prediction shows every n-th azimuth first (about n× sooner), then all of them; 1: all at once.
     pub preview_stride: usize,
     /// Size of exported panels, px.
@@ -46,6 +49,7 @@ impl Default for Settings {
             // The paper's pairs of interest: x–y, yaw–x, pitch–z.
             slice_pairs: vec![(0, 1), (5, 0), (4, 2)],
             slice_steps_2d: 7,
+            slices_on_model: false,
             preview_stride: 4,
             export_width: 1600,
             export_height: 600,

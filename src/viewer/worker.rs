@@ -5,7 +5,9 @@
 
 use crate::Sequence;
 use crate::localize::inspect::{FrameInspection, inspect_frame};
-use crate::localize::slices::{Slice1d, Slice2d, default_half_widths, slice_2d, slices_1d};
+use crate::localize::slices::{
+    Slice1d, Slice2d, WarpedSlicesError, default_half_widths, slice_2d, slices_1d, slices_warped,
+};
 use crate::localize::{FrameRecord, InitialPose, LocalizeConfig, MapContext, Method, Tracker};
 use crate::model::LoadedModel;
 use crate::progress::{CancelFlag, Progress};
@@ -118,6 +120,10 @@ pub enum Request {
         steps: usize,
         pairs: Vec<(usize, usize)>,
         steps_2d: usize,
+        /// Every slice on the model, x, y and yaw too (for comparison with the warped ones).
+        on_model: bool,
+        /// The second pass: the warped slices already sent, to which the model's (z, roll, pitch) are added.
+        warped: Option<Box<(Vec<Slice1d>, Vec<Slice2d>)>>,
     },
     /// Re-localize frame k from the previous frame's estimate (or ground truth) with new parameters.
     Relocalize { frame: usize, previous: Option<Box<FrameRecord>>, config: LocalizeConfig },
@@ -132,6 +138,8 @@ pub enum Reply {
         slices: Vec<Slice1d>,
         slices_2d: Vec<Slice2d>,
         centre: (usize, DMat4),
+        /// False for the warped slices sent first: the model's follow.
+        complete: bool,
     },
     Record(Box<FrameRecord>),
     Relocalized(Box<FrameRecord>),
@@ -503,7 +511,7 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
                 Err(e) => (Reply::Error(e), None),
             }
         }
-        Request::Slices { frame, pose, config, steps, pairs, steps_2d } => {
+        Request::Slices { frame, pose, config, steps, pairs, steps_2d, on_model, warped } => {
             let r = (|| {
                 let tracker = Tracker::new(&s.seq, Some(&s.model), config).map_err(|e| e.to_string())?;
                 let (v, t) = pose
@@ -514,15 +522,44 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
                 let cost = crate::localize::ScanCost::new(tracer, &s.model, &scan, t, &config);
                 let half = default_half_widths();
                 let cancelled = |_| "cost slices cancelled".to_string();
-                let slices = slices_1d(&cost, &[0.0; 6], &[0, 1, 2, 3, 4, 5], &half, steps, job).map_err(cancelled)?;
-                let slices_2d = pairs
-                    .iter()
-                    .map(|&p| slice_2d(&cost, &[0.0; 6], p, &half, steps_2d, job))
-                    .collect::<Result<Vec<_>, _>>()
-                    .map_err(cancelled)?;
-                Ok::<_, String>(Reply::Slices { frame, slices, slices_2d, centre: (v, t) })
+                let centre = (v, t);
+                // First x, y, yaw from one prediction warped (seconds), sent at once; then z, roll, pitch on the
+                // model, added to them. Where the warp cannot be built, or asked to, everything on the model.
+                let first = match (&warped, on_model) {
+                    (None, false) => match slices_warped(&cost, &[0.0; 6], &half, steps, &pairs, steps_2d, job) {
+                        Ok(w) => Some(w),
+                        Err(WarpedSlicesError::Cancelled) => return Err("cost slices cancelled".to_string()),
+                        Err(WarpedSlicesError::Warp(_)) => None,
+                    },
+                    _ => None,
+                };
+                if let Some((slices, slices_2d)) = first {
+                    let follow_up = Request::Slices {
+                        frame,
+                        pose,
+                        config,
+                        steps,
+                        pairs,
+                        steps_2d,
+                        on_model,
+                        warped: Some(Box::new((slices.clone(), slices_2d.clone()))),
+                    };
+                    return Ok((Reply::Slices { frame, slices, slices_2d, centre, complete: false }, Some(follow_up)));
+                }
+                let (mut slices, mut slices_2d) = warped.map(|w| *w).unwrap_or_default();
+                let done = |a: usize| slices.iter().any(|s| s.axis == a);
+                let axes: Vec<usize> = (0..6).filter(|&a| !done(a)).collect();
+                slices.extend(slices_1d(&cost, &[0.0; 6], &axes, &half, steps, job).map_err(cancelled)?);
+                slices.sort_by_key(|s| s.axis);
+                for &p in &pairs {
+                    if !slices_2d.iter().any(|s| s.axes == p) {
+                        slices_2d.push(slice_2d(&cost, &[0.0; 6], p, &half, steps_2d, job).map_err(cancelled)?);
+                    }
+                }
+                slices_2d.sort_by_key(|s| pairs.iter().position(|p| *p == s.axes));
+                Ok::<_, String>((Reply::Slices { frame, slices, slices_2d, centre, complete: true }, None))
             })();
-            (r.unwrap_or_else(Reply::Error), None)
+            r.unwrap_or_else(|e| (Reply::Error(e), None))
         }
         Request::Relocalize { frame, previous, config } => {
             job.update(&format!("re-localizing frame {frame}"), 0, 1);

@@ -33,6 +33,14 @@ pub fn ui(state: &AppState, textures: &Textures, ui: &mut egui::Ui, cmds: &mut V
                 cmds.push(Command::ToggleSlicePair(pair));
             }
         }
+        let mut on_model = state.settings.slices_on_model;
+        if ui
+            .checkbox(&mut on_model, "x, y, yaw on the model")
+            .on_hover_text("off: from one prediction at the centre moved by the planar warp (seconds, marked warped)")
+            .changed()
+        {
+            cmds.push(Command::ToggleSlicesOnModel);
+        }
         match &state.slices {
             Some(s) if s.frame == state.frame => ui.label("current frame"),
             Some(s) => ui.label(format!("from frame {}", s.frame)),
@@ -52,7 +60,8 @@ pub fn ui(state: &AppState, textures: &Textures, ui: &mut egui::Ui, cmds: &mut V
             let total: Vec<[f64; 2]> =
                 sl.offsets.iter().enumerate().map(|(i, o)| [unit(a, *o), sl.radar[i] + sl.prior[i]]).collect();
             ui.vertical(|ui| {
-                ui.small(format!("{} ({})", AXIS_NAMES[a], unit_name(a)));
+                let how = if sl.warped { " · warped" } else { "" };
+                ui.small(format!("{} ({}){how}", AXIS_NAMES[a], unit_name(a)));
                 egui_plot::Plot::new(("slice", k)).width(w1).height(72.0).show_axes([true, false]).show(ui, |p| {
                     p.line(line("J radar", [220, 60, 40], radar));
                     p.line(line("J + prior", [30, 110, 200], total));
@@ -83,11 +92,12 @@ pub fn ui(state: &AppState, textures: &Textures, ui: &mut egui::Ui, cmds: &mut V
                 .fold((f64::MAX, f64::MIN), |(l, h), v| (l.min(*v), h.max(*v)));
             ui.vertical(|ui| {
                 ui.small(format!(
-                    "{} ({}) across, {} ({}) up",
+                    "{} ({}) across, {} ({}) up{}",
                     AXIS_NAMES[a],
                     unit_name(a),
                     AXIS_NAMES[b],
-                    unit_name(b)
+                    unit_name(b),
+                    if s2.warped { " · warped" } else { "" }
                 ))
                 .on_hover_text(format!("J radar from {lo:.3} (dark) to {hi:.3} (bright)"));
                 egui_plot::Plot::new(("slice2d", k)).width(w1).height(120.0).show(ui, |p| {
