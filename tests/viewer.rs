@@ -88,6 +88,20 @@ fn step_frames_select_an_azimuth_change_a_parameter_and_export() {
     h.key_press_modifiers(egui::Modifiers::SHIFT, egui::Key::ArrowLeft);
     h.step();
     assert_eq!(h.state().state.frame, 0);
+    // End and Home go to the last and the first frame; ? lists the shortcuts, Esc closes the list.
+    h.key_press(egui::Key::End);
+    h.step();
+    assert_eq!(h.state().state.frame, 9);
+    h.key_press(egui::Key::Home);
+    h.step();
+    assert_eq!(h.state().state.frame, 0);
+    h.key_press(egui::Key::Questionmark);
+    h.run_steps(2);
+    assert!(h.state().state.help);
+    h.get_by_label("first / last frame");
+    h.key_press(egui::Key::Escape);
+    h.run_steps(2);
+    assert!(!h.state().state.help);
     h.get_by_label(">").click();
     h.step();
     assert_eq!(h.state().state.frame, 1);
@@ -458,7 +472,13 @@ fn the_sequence_picker_and_a_results_folder() {
         assert_eq!(h.state().state.records[&r.frame].error, r.error, "frame {}", r.frame);
     }
     h.get_by_label_contains("estimates loaded from");
-    h.get_by_label("Sequence");
+    // The menu draws every entry: the open repeat marked and localized, the teach greyed out.
+    h.get_by_label("Sequence").click();
+    h.run_steps(2);
+    h.get_by_label(&format!("(open) {repeat} (10 frames, localized)"));
+    h.get_by_label(&format!("{teach} (10 frames, teach)"));
+    h.key_press(egui::Key::Escape);
+    h.run_steps(2);
     let info = h.state().state.info.clone().unwrap();
     assert_eq!(info.sequence, repeat);
     let entry = |name: &str| info.sequences.iter().find(|e| e.name == name).unwrap_or_else(|| panic!("{name}"));

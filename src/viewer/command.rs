@@ -4,12 +4,24 @@
 use super::state::PanelKind;
 use std::path::PathBuf;
 
+/// The keyboard shortcuts, as the help overlay (`?`) lists them; `ViewerApp::keyboard` maps the keys.
+pub const SHORTCUTS: [(&str, &str); 6] = [
+    ("Left / Right", "previous / next frame"),
+    ("Shift + Left / Right", "ten frames back / on"),
+    ("Home / End", "first / last frame"),
+    ("Space", "play / pause"),
+    ("?", "this list"),
+    ("Esc", "close this list"),
+];
+
 #[derive(Clone, Debug, PartialEq)]
 pub enum Command {
     /// Move by this many frames (←/→, Shift ×10).
     Step(i64),
     SetFrame(usize),
     TogglePlay,
+    /// Show or hide the keyboard shortcuts (`?`).
+    ToggleHelp,
     SelectAzimuth(usize),
     /// Set the shared colour range from the current scan (one shot; the range stays locked afterwards).
     AutoRange,

@@ -70,6 +70,8 @@ pub struct AppState {
     pub errors: Vec<String>,
     pub exported: Vec<PathBuf>,
     pub tracker_done: bool,
+    /// The keyboard-shortcut overlay is open.
+    pub help: bool,
     /// Logged timings: the last UI frame's CPU time (drawing + applying commands), its running mean, and the time
     /// from the last parameter change to its prediction on screen (the preview, then every azimuth), s.
     pub ui_frame_s: f64,
@@ -219,6 +221,7 @@ impl ViewerApp {
                 errors: note.into_iter().collect(),
                 exported: Vec::new(),
                 tracker_done: !options.localize_all,
+                help: false,
                 ui_frame_s: 0.0,
                 ui_frame_mean_s: 0.0,
                 repredict_s: None,
@@ -354,6 +357,7 @@ impl ViewerApp {
             Command::Step(d) => self.set_frame((self.state.frame as i64 + d).max(0) as usize),
             Command::SetFrame(k) => self.set_frame(k),
             Command::TogglePlay => self.state.playing = !self.state.playing,
+            Command::ToggleHelp => self.state.help = !self.state.help,
             Command::SelectAzimuth(a) => self.state.azimuth = a,
             Command::AutoRange => {
                 if let Some(fi) = &self.state.inspection {
@@ -639,6 +643,7 @@ impl ViewerApp {
         }
     }
 
+    /// The keys of [`command::SHORTCUTS`] as commands.
     fn keyboard(&mut self, ctx: &egui::Context) {
         let (left, right, space, shift) = ctx.input(|i| {
             (
@@ -648,6 +653,23 @@ impl ViewerApp {
                 i.modifiers.shift,
             )
         });
+        let (home, end, help, escape) = ctx.input(|i| {
+            (
+                i.key_pressed(egui::Key::Home),
+                i.key_pressed(egui::Key::End),
+                i.key_pressed(egui::Key::Questionmark),
+                i.key_pressed(egui::Key::Escape),
+            )
+        });
+        if home {
+            self.pending.push(Command::SetFrame(0));
+        }
+        if end {
+            self.pending.push(Command::SetFrame(usize::MAX));
+        }
+        if help || (escape && self.state.help) {
+            self.pending.push(Command::ToggleHelp);
+        }
         let step = if shift { 10 } else { 1 };
         if left {
             self.pending.push(Command::Step(-step));
@@ -719,7 +741,7 @@ impl ViewerApp {
             if let Some(info) = &self.state.info {
                 ui.menu_button("Sequence", |ui| {
                     for e in &info.sequences {
-                        let mark = if e.name == info.sequence { "▶ " } else { "" };
+                        let mark = if e.name == info.sequence { "(open) " } else { "" };
                         let what = match (e.teach, e.localized) {
                             (true, _) => ", teach",
                             (false, true) => ", localized",
@@ -740,6 +762,11 @@ impl ViewerApp {
                 }
                 if ui.button("Auto colour range").clicked() {
                     self.pending.push(Command::AutoRange);
+                }
+            });
+            ui.menu_button("Help", |ui| {
+                if ui.button("Keyboard shortcuts (?)").clicked() {
+                    self.pending.push(Command::ToggleHelp);
                 }
             });
         });
@@ -867,6 +894,21 @@ impl ViewerApp {
         self.update_textures(&ctx);
         let mut cmds = std::mem::take(&mut self.pending);
         egui::Panel::top("menu").show(ui, |ui| self.menu(ui));
+        if self.state.help {
+            let mut open = true;
+            egui::Window::new("Keyboard shortcuts").open(&mut open).collapsible(false).show(&ctx, |ui| {
+                egui::Grid::new("shortcuts").striped(true).show(ui, |ui| {
+                    for (key, what) in command::SHORTCUTS {
+                        ui.strong(key);
+                        ui.label(what);
+                        ui.end_row();
+                    }
+                });
+            });
+            if !open {
+                cmds.push(Command::ToggleHelp);
+            }
+        }
         egui::Panel::bottom("timeline").show(ui, |ui| {
             panels::timeline::ui(&self.state, ui, &mut cmds);
             self.jobs(ui);
