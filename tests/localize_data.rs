@@ -24,15 +24,17 @@ struct Data {
     reference: PathBuf,
 }
 
+/// `drlisa localize --map MAP --out OUT` on `input`: `("--data", ROOT)` or `("--seq", SEQ)`.
+fn localize_cmd(data: &Data, input: (&str, &Path), out: &Path) -> Command {
+    let mut c = drlisa();
+    c.arg("localize").arg(input.0).arg(input.1).arg("--map").arg(&data.map).arg("--out").arg(out);
+    c
+}
+
+/// `localize --data` over the reference root, `FRAMES` of each repeat.
 fn localize(data: &Data, out: &Path, extra: &[&str]) -> std::process::Output {
-    drlisa()
-        .args(["localize", "--ref", TEACH, "--frames", FRAMES])
-        .arg("--data")
-        .arg(&data.root)
-        .arg("--map")
-        .arg(&data.map)
-        .arg("--out")
-        .arg(out)
+    localize_cmd(data, ("--data", &data.root), out)
+        .args(["--ref", TEACH, "--frames", FRAMES])
         .args(extra)
         .output()
         .unwrap()
@@ -146,14 +148,8 @@ fn killed_runs_resume_to_the_uninterrupted_results() {
     let out = dir.path().join("killed");
     let repeat = &data.repeats[1];
     let start = || {
-        drlisa()
-            .args(["localize", "--frames", FRAMES])
-            .arg("--seq")
-            .arg(data.root.join(repeat))
-            .arg("--map")
-            .arg(&data.map)
-            .arg("--out")
-            .arg(&out)
+        localize_cmd(data, ("--seq", &data.root.join(repeat)), &out)
+            .args(["--frames", FRAMES])
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::null())
             .spawn()
@@ -200,15 +196,7 @@ fn bad_sequences_are_named_and_the_others_finish() {
     let dir = tempfile::tempdir().unwrap();
     // A root without the teach named: refused before anything runs.
     let out = dir.path().join("out");
-    let missing = drlisa()
-        .args(["localize", "--ref", "no-such-teach", "--data"])
-        .arg(&data.root)
-        .arg("--map")
-        .arg(&data.map)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let missing = localize_cmd(data, ("--data", &data.root), &out).args(["--ref", "no-such-teach"]).output().unwrap();
     let err = String::from_utf8_lossy(&missing.stderr);
     assert!(!missing.status.success() && err.contains("no teach sequence no-such-teach"), "{err}");
     assert!(!out.exists(), "nothing written");
@@ -222,27 +210,13 @@ fn bad_sequences_are_named_and_the_others_finish() {
         std::os::unix::fs::symlink(e.path(), root.join(e.file_name())).unwrap();
     }
     let other = &data.repeats[0];
-    let partial = drlisa()
-        .args(["localize", "--frames", "0..2", "--budget", "20"])
-        .arg("--seq")
-        .arg(data.root.join(other))
-        .arg("--map")
-        .arg(&data.map)
-        .arg("--out")
-        .arg(&out)
+    let partial = localize_cmd(data, ("--seq", &data.root.join(other)), &out)
+        .args(["--frames", "0..2", "--budget", "20"])
         .output()
         .unwrap();
     assert!(partial.status.success(), "{}", String::from_utf8_lossy(&partial.stderr));
     let before = std::fs::read(out.join(format!("{other}.txt"))).unwrap();
-    let run = drlisa()
-        .args(["localize", "--ref", TEACH, "--frames", FRAMES, "--data"])
-        .arg(&root)
-        .arg("--map")
-        .arg(&data.map)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    let run = localize_cmd(data, ("--data", &root), &out).args(["--ref", TEACH, "--frames", FRAMES]).output().unwrap();
     let text = format!("{}\n{}", String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr));
     assert!(!run.status.success(), "exits non-zero: {text}");
     let line = |name: &str| text.lines().find(|l| l.starts_with(name) && l.contains("FAILED")).map(str::to_string);

@@ -366,7 +366,7 @@ pub(super) fn localize_one(
     };
     let files = RunFiles::new(out, &seq.name);
     let _lock = run::lock(&files)?;
-    let (mut records, state) = match run::open(&files, &key, args.force)? {
+    let resume = match run::open(&files, &key, args.force)? {
         Start::Finished => {
             eprintln!(
                 "{}: {} ({}): skipped; --force recomputes it",
@@ -376,13 +376,14 @@ pub(super) fn localize_one(
             );
             return Ok(Outcome::Skipped);
         }
-        Start::From { records, tracker } => (records, tracker),
+        Start::From(resume) => resume,
     };
-    if let (Some(last), Some(state)) = (records.last(), &state) {
-        eprintln!("{}: resuming after frame {} ({} frames done)", seq.name, last.frame, records.len());
+    if let (Some(last), Some(state)) = (resume.records.last(), &resume.tracker) {
+        eprintln!("{}: resuming after frame {} ({} frames done)", seq.name, last.frame, resume.records.len());
         tracker.restore(state);
     }
-    let mut writer = RunWriter::start(&files, &key, &records)?;
+    let mut writer = RunWriter::start(&files, key, &resume)?;
+    let mut records = resume.records;
     let todo: Vec<usize> = frames.clone().filter(|&k| records.last().is_none_or(|r| k > r.frame)).collect();
     let bar = Bar::without_log();
     let plain = quiet || !std::io::IsTerminal::is_terminal(&std::io::stderr());
@@ -390,7 +391,7 @@ pub(super) fn localize_one(
     let earlier_s: f64 = records.iter().map(|r| r.times.frame_s).sum();
     for &k in &todo {
         if !quiet {
-            let done = (records.len()) as u64;
+            let done = records.len() as u64;
             drlisa::progress::Progress::update(&bar, &format!("frame {k}"), done, frames.len() as u64);
         }
         let r = tracker.step(&mut maps, k, init)?;
@@ -408,7 +409,7 @@ pub(super) fn localize_one(
     let mut summary = localize::tracker::Summary::new(&seq.name, cfg, &records, wall);
     summary.model = models.path.as_ref().map(|p| p.display().to_string());
     summary.out_of_plane_model = args.tuning.out_of_plane_model.as_ref().map(|p| p.display().to_string());
-    writer.finish(&records, cfg.covariance, &key, &summary)?;
+    writer.finish(&records, cfg.covariance, &summary)?;
     println!("{summary}");
     println!("wrote {}, {} and {}", files.txt.display(), files.frames_csv.display(), files.summary.display());
     Ok(Outcome::Done)

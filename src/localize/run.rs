@@ -129,8 +129,16 @@ struct Header {
 pub enum Start {
     /// A summary with this key exists: the run is done.
     Finished,
-    /// Continue after these frames (none for a fresh run); the tracker's state after the last.
-    From { records: Vec<FrameRecord>, tracker: Option<Box<TrackerState>> },
+    /// Continue after these frames (none for a fresh run).
+    From(Resume),
+}
+
+/// The frames a run finished before, and the tracker's state after the last.
+pub struct Resume {
+    pub records: Vec<FrameRecord>,
+    pub tracker: Option<Box<TrackerState>>,
+    /// Bytes of the records file up to the end of its last complete line; 0 for a fresh run.
+    complete_bytes: u64,
 }
 
 fn refused(path: &Path, what: &str) -> LocalizeError {
@@ -165,23 +173,21 @@ pub fn open(files: &RunFiles, key: &RunKey, force: bool) -> Result<Start, Locali
         }
     }
     if !files.records.exists() {
-        return Ok(Start::From { records: Vec::new(), tracker: None });
+        return Ok(Start::From(Resume { records: Vec::new(), tracker: None, complete_bytes: 0 }));
     }
-    let (header, records, tracker) = read(&files.records)?;
+    let (header, resume) = read(&files.records)?;
     if header.key != *key {
         return Err(refused(&files.records, "a partial run"));
     }
-    Ok(Start::From { records, tracker })
+    Ok(Start::From(resume))
 }
 
 /// The frames of a records file (its key aside), up to a torn last line: what the viewer shows of a run.
 pub fn read_records(path: &Path) -> Result<Vec<FrameRecord>, LocalizeError> {
-    Ok(read(path)?.1)
+    Ok(read(path)?.1.records)
 }
 
-type Contents = (Header, Vec<FrameRecord>, Option<Box<TrackerState>>);
-
-fn read(path: &Path) -> Result<Contents, LocalizeError> {
+fn read(path: &Path) -> Result<(Header, Resume), LocalizeError> {
     let text = std::fs::read(path).map_err(|e| DatasetError::io(path, e))?;
     let mut lines = text.split_inclusive(|&b| b == b'\n');
     let header =
@@ -193,6 +199,7 @@ fn read(path: &Path) -> Result<Contents, LocalizeError> {
         )?;
     let mut records: Vec<FrameRecord> = Vec::new();
     let mut tracker = None;
+    let mut complete_bytes = text.split_inclusive(|&b| b == b'\n').next().map_or(0, |l| l.len() as u64);
     for line in lines {
         // A line without its newline, or one that does not parse, was being written when the run stopped:
         // it and anything after it do not count.
@@ -206,43 +213,38 @@ fn read(path: &Path) -> Result<Contents, LocalizeError> {
         }
         records.push(l.record);
         tracker = Some(Box::new(l.tracker));
+        complete_bytes += line.len() as u64;
     }
-    Ok((header, records, tracker))
+    Ok((header, Resume { records, tracker, complete_bytes }))
 }
 
 /// Appends frames to a run and finishes it.
 pub struct RunWriter {
     files: RunFiles,
+    key: RunKey,
     records_file: std::fs::File,
     csv_file: std::fs::File,
 }
 
 impl RunWriter {
-    /// Starts writing after `done` (the frames [`open`] returned): the records file is rewritten to its key and
-    /// those frames (cutting off a torn line), the CSV regenerated from them, both atomically.
-    pub fn start(files: &RunFiles, key: &RunKey, done: &[FrameRecord]) -> Result<RunWriter, LocalizeError> {
-        let mut text =
-            serde_json::to_string(&Header { key: key.clone() }).map_err(|e| json_error(&files.records, e))?;
-        text.push('\n');
-        if !done.is_empty() {
-            // The lines [`open`] read, as they are on disk.
-            let existing = std::fs::read(&files.records).map_err(|e| DatasetError::io(&files.records, e))?;
-            for line in existing.split_inclusive(|&b| b == b'\n').skip(1).take(done.len()) {
-                text.push_str(
-                    std::str::from_utf8(line).map_err(|_| LocalizeError::Input {
-                        path: files.records.clone(),
-                        problem: "not UTF-8".into(),
-                    })?,
-                );
-            }
+    /// Starts writing after the frames [`open`] found: a fresh records file gets its key line (atomically); an
+    /// earlier one is cut after its last complete line. The CSV is regenerated from those frames.
+    pub fn start(files: &RunFiles, key: RunKey, resume: &Resume) -> Result<RunWriter, LocalizeError> {
+        let io = |p: &Path, e| LocalizeError::from(DatasetError::io(p, e));
+        if resume.complete_bytes == 0 {
+            let mut text =
+                serde_json::to_string(&Header { key: key.clone() }).map_err(|e| json_error(&files.records, e))?;
+            text.push('\n');
+            write_atomic(&files.records, text.as_bytes())?;
+        } else {
+            let f = std::fs::OpenOptions::new().write(true).open(&files.records).map_err(|e| io(&files.records, e))?;
+            f.set_len(resume.complete_bytes).and_then(|()| f.sync_data()).map_err(|e| io(&files.records, e))?;
         }
-        write_atomic(&files.records, text.as_bytes())?;
-        write_atomic(&files.frames_csv, frames_csv(done).as_bytes())?;
-        let append = |p: &Path| {
-            std::fs::OpenOptions::new().append(true).open(p).map_err(|e| LocalizeError::from(DatasetError::io(p, e)))
-        };
+        write_atomic(&files.frames_csv, frames_csv(&resume.records).as_bytes())?;
+        let append = |p: &Path| std::fs::OpenOptions::new().append(true).open(p).map_err(|e| io(p, e));
         Ok(RunWriter {
             files: files.clone(),
+            key,
             records_file: append(&files.records)?,
             csv_file: append(&files.frames_csv)?,
         })
@@ -266,13 +268,12 @@ impl RunWriter {
         self,
         records: &[FrameRecord],
         with_covariance: bool,
-        key: &RunKey,
         summary: &Summary,
     ) -> Result<(), LocalizeError> {
         let txt = result_rows(records, with_covariance).to_text();
         write_atomic(&self.files.txt, txt.as_bytes())?;
         let mut value = serde_json::to_value(summary).map_err(|e| json_error(&self.files.summary, e))?;
-        value["run"] = serde_json::to_value(key).map_err(|e| json_error(&self.files.summary, e))?;
+        value["run"] = serde_json::to_value(&self.key).map_err(|e| json_error(&self.files.summary, e))?;
         let text = serde_json::to_string_pretty(&value).map_err(|e| json_error(&self.files.summary, e))?;
         write_atomic(&self.files.summary, text.as_bytes())?;
         Ok(())

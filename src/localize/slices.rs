@@ -61,6 +61,51 @@ pub fn default_half_widths() -> Vec6 {
     [1.0, 1.0, 1.0, r, r, r]
 }
 
+/// The slice along `axis` through `centre`, `eval` giving J radar and the prior at a pose.
+fn along<E>(
+    axis: usize,
+    centre: &Vec6,
+    half: &Vec6,
+    steps: usize,
+    warped: bool,
+    mut eval: impl FnMut(&Vec6) -> Result<(f64, f64), E>,
+) -> Result<Slice1d, E> {
+    let offs = offsets(half[axis], steps);
+    let (mut radar, mut prior) = (Vec::new(), Vec::new());
+    for &o in &offs {
+        let mut eps = *centre;
+        eps[axis] += o;
+        let (r, p) = eval(&eps)?;
+        radar.push(r);
+        prior.push(p);
+    }
+    Ok(Slice1d { axis, offsets: offs, radar, prior, warped })
+}
+
+/// The slice over `axes` through `centre`, `eval` giving J radar at a pose.
+fn over<E>(
+    axes: (usize, usize),
+    centre: &Vec6,
+    half: &Vec6,
+    steps: usize,
+    warped: bool,
+    mut eval: impl FnMut(&Vec6) -> Result<f64, E>,
+) -> Result<Slice2d, E> {
+    let (oa, ob) = (offsets(half[axes.0], steps), offsets(half[axes.1], steps));
+    let mut radar = Vec::new();
+    for &a in &oa {
+        let mut row = Vec::new();
+        for &b in &ob {
+            let mut eps = *centre;
+            eps[axes.0] += a;
+            eps[axes.1] += b;
+            row.push(eval(&eps)?);
+        }
+        radar.push(row);
+    }
+    Ok(Slice2d { axes, offsets_a: oa, offsets_b: ob, radar, warped })
+}
+
 /// 1-D slices through `centre` for the given axes.
 pub fn slices_1d(
     cost: &ScanCost,
@@ -72,25 +117,19 @@ pub fn slices_1d(
 ) -> Result<Vec<Slice1d>, Cancelled> {
     let total = (axes.len() * (steps.max(2) | 1)) as u64;
     let mut done = 0;
-    let mut out = Vec::new();
-    for &axis in axes {
-        let offs = offsets(half[axis], steps);
-        let (mut radar, mut prior) = (Vec::new(), Vec::new());
-        for &o in &offs {
-            if progress.cancelled() {
-                return Err(Cancelled);
-            }
-            let mut eps = *centre;
-            eps[axis] += o;
-            let e = cost.evaluate(&eps);
-            radar.push(e.radar);
-            prior.push(e.prior);
-            done += 1;
-            progress.update(&format!("cost slice {}", AXIS_NAMES[axis]), done, total);
-        }
-        out.push(Slice1d { axis, offsets: offs, radar, prior, warped: false });
-    }
-    Ok(out)
+    axes.iter()
+        .map(|&axis| {
+            along(axis, centre, half, steps, false, |eps| {
+                if progress.cancelled() {
+                    return Err(Cancelled);
+                }
+                let e = cost.evaluate(eps);
+                done += 1;
+                progress.update(&format!("cost slice {}", AXIS_NAMES[axis]), done, total);
+                Ok((e.radar, e.prior))
+            })
+        })
+        .collect()
 }
 
 /// A 2-D slice of the radar term through `centre` over axes `(a, b)`.
@@ -102,24 +141,17 @@ pub fn slice_2d(
     steps: usize,
     progress: &dyn Progress,
 ) -> Result<Slice2d, Cancelled> {
-    let (oa, ob) = (offsets(half[axes.0], steps), offsets(half[axes.1], steps));
-    let total = (oa.len() * ob.len()) as u64;
-    let mut radar = Vec::new();
-    for (i, &a) in oa.iter().enumerate() {
-        let mut row = Vec::new();
-        for (j, &b) in ob.iter().enumerate() {
-            if progress.cancelled() {
-                return Err(Cancelled);
-            }
-            let mut eps = *centre;
-            eps[axes.0] += a;
-            eps[axes.1] += b;
-            row.push(cost.evaluate(&eps).radar);
-            progress.update("cost slice 2-D", (i * ob.len() + j + 1) as u64, total);
+    let n = steps.max(2) | 1;
+    let total = (n * n) as u64;
+    let mut done = 0;
+    over(axes, centre, half, steps, false, |eps| {
+        if progress.cancelled() {
+            return Err(Cancelled);
         }
-        radar.push(row);
-    }
-    Ok(Slice2d { axes, offsets_a: oa, offsets_b: ob, radar, warped: false })
+        done += 1;
+        progress.update("cost slice 2-D", done, total);
+        Ok(cost.evaluate(eps).radar)
+    })
 }
 
 /// Why [`slices_warped`] gave nothing.
@@ -155,41 +187,21 @@ pub fn slices_warped(
         return Err(WarpedSlicesError::Cancelled);
     }
     let warp = super::warp::PlanarWarp::new(cost, *centre, pred).map_err(WarpedSlicesError::Warp)?;
-    let at = |eps: &Vec6| warp.residual(eps);
     let axes: Vec<usize> = (0..6).filter(|&a| planar(a)).collect();
     let mut out = Vec::new();
     for &axis in &axes {
-        let offs = offsets(half[axis], steps);
-        let (mut radar, mut prior) = (Vec::new(), Vec::new());
-        for &o in &offs {
-            let mut eps = *centre;
-            eps[axis] += o;
-            radar.push(at(&eps));
-            prior.push(cost.prior.cost(&eps));
-        }
-        out.push(Slice1d { axis, offsets: offs, radar, prior, warped: true });
+        let warped = along(axis, centre, half, steps, true, |eps| {
+            Ok::<_, WarpedSlicesError>((warp.residual(eps), cost.prior.cost(eps)))
+        })?;
+        out.push(warped);
         progress.update(&format!("cost slice {} (warped)", AXIS_NAMES[axis]), out.len() as u64, axes.len() as u64);
     }
     let mut out_2d = Vec::new();
-    for &(a, b) in pairs.iter().filter(|(a, b)| planar(*a) && planar(*b)) {
+    for &p in pairs.iter().filter(|(a, b)| planar(*a) && planar(*b)) {
         if progress.cancelled() {
             return Err(WarpedSlicesError::Cancelled);
         }
-        let (oa, ob) = (offsets(half[a], steps_2d), offsets(half[b], steps_2d));
-        let radar = oa
-            .iter()
-            .map(|&da| {
-                ob.iter()
-                    .map(|&db| {
-                        let mut eps = *centre;
-                        eps[a] += da;
-                        eps[b] += db;
-                        at(&eps)
-                    })
-                    .collect()
-            })
-            .collect();
-        out_2d.push(Slice2d { axes: (a, b), offsets_a: oa, offsets_b: ob, radar, warped: true });
+        out_2d.push(over(p, centre, half, steps_2d, true, |eps| Ok::<_, WarpedSlicesError>(warp.residual(eps)))?);
     }
     Ok((out, out_2d))
 }

@@ -4,6 +4,7 @@
 //! sends requests and drains replies; every job reports progress and can be cancelled.
 
 use crate::Sequence;
+use crate::dataset::Odometry;
 use crate::localize::inspect::{FrameInspection, inspect_frame};
 use crate::localize::slices::{
     Slice1d, Slice2d, WarpedSlicesError, default_half_widths, slice_2d, slices_1d, slices_warped,
@@ -174,6 +175,8 @@ impl Drop for Worker {
 
 struct Workspace {
     seq: Sequence,
+    /// The sequence's radar odometry, computed (or read from the cache) once when the workspace opens.
+    odometry: Odometry,
     maps: MapContext,
     model: LoadedModel,
     out_of_plane: Option<LoadedModel>,
@@ -184,11 +187,12 @@ struct Workspace {
 /// parameter panel does not fail every job.
 fn tracker<'a>(
     seq: &'a Sequence,
+    odometry: &Odometry,
     model: Option<&'a LoadedModel>,
     out_of_plane: Option<&'a LoadedModel>,
     config: LocalizeConfig,
 ) -> Result<Tracker<'a>, String> {
-    let tracker = Tracker::new(seq, model, config).map_err(|e| e.to_string())?;
+    let tracker = Tracker::with_odometry(seq, model, config, odometry.clone()).map_err(|e| e.to_string())?;
     match out_of_plane {
         Some(m) if uses_out_of_plane_model(&config) => tracker.with_out_of_plane_model(m).map_err(|e| e.to_string()),
         _ => Ok(tracker),
@@ -262,12 +266,12 @@ fn open_workspace(sources: &Sources, progress: &JobProgress) -> Result<Workspace
     };
     progress.update("opening", 0, 1);
     let seq = Sequence::open(&seq_dir).map_err(|e| e.to_string())?;
-    // Computed once here, with progress, and read back from the cache by every job's tracker.
-    crate::odometry::cached(&seq, progress).map_err(|e| e.to_string())?;
+    // Computed once here, with progress; every job's tracker takes a copy.
+    let odometry = crate::odometry::cached(&seq, progress).map_err(|e| e.to_string())?;
     let maps = MapContext::open(&map_dir).map_err(|e| e.to_string())?;
     let model = load_model(&model_path)?;
     let out_of_plane = sources.out_of_plane_model.as_deref().map(load_model).transpose()?;
-    Ok(Workspace { seq, maps, model, out_of_plane })
+    Ok(Workspace { seq, odometry, maps, model, out_of_plane })
 }
 
 fn load_model(path: &std::path::Path) -> Result<LoadedModel, String> {
@@ -307,13 +311,14 @@ fn workspace_info(s: &Workspace, model: &str, sources: &Sources) -> WorkspaceInf
     let gt_xy = gt.iter().map(|t| t.as_ref().map(xy)).collect();
     let t_radar_lidar = s.seq.calib.t_radar_lidar;
     let gt_attitude = gt.iter().map(|t| t.map(|t| se3::z_roll_pitch(&(t * t_radar_lidar)))).collect();
-    let odometry_xy = match (crate::localize::tracker::read_odometry(&s.seq), s.seq.radar.first()) {
-        (Ok(odo), Some(first)) => {
+    let odometry_xy = match s.seq.radar.first() {
+        Some(first) => {
             let anchor = s.seq.gt_pose(crate::dataset::Sensor::Radar, first.timestamp_us).unwrap_or(DMat4::IDENTITY);
-            let base = odo.rows.first().map(|r| se3::inverse(&r.pose())).unwrap_or(DMat4::IDENTITY);
-            odo.rows.iter().map(|r| xy(&(anchor * base * r.pose()))).collect()
+            let rows = &s.odometry.rows;
+            let base = rows.first().map(|r| se3::inverse(&r.pose())).unwrap_or(DMat4::IDENTITY);
+            rows.iter().map(|r| xy(&(anchor * base * r.pose()))).collect()
         }
-        _ => Vec::new(),
+        None => Vec::new(),
     };
     let vertex_poses: Vec<DMat4> = s.maps.map.vertices.iter().map(|v| v.pose()).collect();
     WorkspaceInfo {
@@ -402,6 +407,7 @@ fn workspace_thread(
     if localize_all && !loaded {
         let paths = TrackerPaths {
             seq: workspace.seq.root.clone(),
+            odometry: workspace.odometry.clone(),
             map: workspace.maps.dir.clone(),
             model: workspace_model_path(&sources),
             out_of_plane_model: sources.out_of_plane_model.clone(),
@@ -490,7 +496,8 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
             let what = if preview_stride > 1 { "preview of frame" } else { "predicting frame" };
             job.update(&format!("{what} {frame}"), 0, 1);
             let r = (|| {
-                let tracker = Tracker::new(&s.seq, Some(&s.model), config).map_err(|e| e.to_string())?;
+                let tracker = Tracker::with_odometry(&s.seq, Some(&s.model), config, s.odometry.clone())
+                    .map_err(|e| e.to_string())?;
                 let (v, t) = pose
                     .or_else(|| gt_pose(s, &tracker, frame))
                     .ok_or_else(|| format!("frame {frame}: no pose to predict at (no estimate and no ground truth)"))?;
@@ -513,7 +520,8 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
         }
         Request::Slices { frame, pose, config, steps, pairs, steps_2d, on_model, warped } => {
             let r = (|| {
-                let tracker = Tracker::new(&s.seq, Some(&s.model), config).map_err(|e| e.to_string())?;
+                let tracker = Tracker::with_odometry(&s.seq, Some(&s.model), config, s.odometry.clone())
+                    .map_err(|e| e.to_string())?;
                 let (v, t) = pose
                     .or_else(|| gt_pose(s, &tracker, frame))
                     .ok_or_else(|| format!("frame {frame}: no pose for the cost slices"))?;
@@ -563,7 +571,7 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
         }
         Request::Relocalize { frame, previous, config } => {
             job.update(&format!("re-localizing frame {frame}"), 0, 1);
-            let mut tracker = match tracker(&s.seq, Some(&s.model), s.out_of_plane.as_ref(), config) {
+            let mut tracker = match tracker(&s.seq, &s.odometry, Some(&s.model), s.out_of_plane.as_ref(), config) {
                 Ok(t) => t,
                 Err(e) => return (Reply::Error(e), None),
             };
@@ -598,6 +606,7 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
 /// What the background localization opens for itself.
 struct TrackerPaths {
     seq: PathBuf,
+    odometry: Odometry,
     map: PathBuf,
     model: PathBuf,
     out_of_plane_model: Option<PathBuf>,
@@ -622,7 +631,7 @@ fn tracker_thread(
         Some(p) if uses_out_of_plane_model(&config) => Some(load_model(p)?),
         _ => None,
     };
-    let mut tracker = tracker(&seq, model.as_ref(), out_of_plane.as_ref(), config)?;
+    let mut tracker = tracker(&seq, &paths.odometry, model.as_ref(), out_of_plane.as_ref(), config)?;
     tracker.set_cancel(job.cancel_flag());
     tracker.set_pause(pause);
     let n = seq.radar.len();
