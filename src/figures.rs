@@ -109,6 +109,9 @@ pub fn preprocessing_stages(
     out
 }
 
+/// The far end of the range colormap of patches, m: the patch panel, its export and the 3-D scene's hits.
+pub const PATCH_COLOUR_MAX_M: f32 = 120.0;
+
 /// Colormaps with explicit ranges, shared by the viewer and the exports so both show the same colours.
 pub mod colormap {
     /// Perceptually ordered dark→bright ("inferno"-like) for intensities: `t` in [0, 1].

@@ -17,6 +17,9 @@ pub struct FrameInspection {
     pub vertex: usize,
     /// `T_radar←vertex` the prediction was made at.
     pub pose: DMat4,
+    /// `T_radar←vertex` of each azimuth's patch: `pose` moved by the scan's motion compensation to the moment
+    /// the azimuth was measured (so a patch's pixel r, c looks along `R_vr(a)·Rz(azimuth)·direction(r, c)`).
+    pub beam_poses: Vec<DMat4>,
     pub azimuths_rad: Vec<f64>,
     pub n_r: usize,
     pub resolution_m: f64,
@@ -84,6 +87,7 @@ pub fn inspect_frame(
         radar_us: tracker.seq.radar[k].timestamp_us,
         vertex,
         pose: *pose,
+        beam_poses: scan.delta.iter().map(|d| *d * *pose).collect(),
         azimuths_rad: scan.azimuths_rad.clone(),
         n_r: scan.n_r,
         resolution_m: mc.resolution_m,

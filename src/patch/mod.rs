@@ -110,18 +110,22 @@ impl PatchConfig {
         Ok(())
     }
 
+    /// Unit direction at azimuth offset θ and elevation φ (radians, φ physically up) in the radar frame of
+    /// azimuth 0: `(cos φ cos θ, cos φ sin θ, s · sin φ)`.
+    pub fn direction(&self, theta: f64, phi: f64) -> DVec3 {
+        let s = if self.radar_z_down { -1.0 } else { 1.0 };
+        let ((sp, cp), (st, ct)) = (phi.sin_cos(), theta.sin_cos());
+        DVec3::new(cp * ct, cp * st, s * sp)
+    }
+
+    /// The direction pixel (row r, column c) looks along, in the radar frame of azimuth 0.
+    pub fn pixel_direction(&self, r: usize, c: usize) -> DVec3 {
+        self.direction(self.column_angle(c), self.row_angle(r))
+    }
+
     /// Unit directions of every pixel in the frame of azimuth 0 (row-major).
     fn local_directions(&self) -> Vec<Vec3A> {
-        let s = if self.radar_z_down { -1.0 } else { 1.0 };
-        let mut dirs = Vec::with_capacity(self.pixels());
-        for r in 0..self.size {
-            let (sp, cp) = self.row_angle(r).sin_cos();
-            for c in 0..self.size {
-                let (st, ct) = self.column_angle(c).sin_cos();
-                dirs.push(DVec3::new(cp * ct, cp * st, s * sp).as_vec3().into());
-            }
-        }
-        dirs
+        (0..self.pixels()).map(|i| self.pixel_direction(i / self.size, i % self.size).as_vec3().into()).collect()
     }
 }
 

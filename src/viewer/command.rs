@@ -23,6 +23,13 @@ pub enum Command {
     /// Show or hide the keyboard shortcuts (`?`).
     ToggleHelp,
     SelectAzimuth(usize),
+    /// Mark a pixel (row, column) of the patch, in the patch panel and the 3-D scene (None: unmark).
+    PickPatchPixel(Option<(usize, usize)>),
+    /// The 3-D scene's camera after a drag, a scroll or a view button.
+    SetSceneCamera(crate::viewer::scene::Camera),
+    SetSceneOptions(crate::viewer::scene::SceneOptions),
+    /// Turn the 3-D scene around continuously (and measure the window's frame rate while it does).
+    ToggleSceneSpin,
     /// Set the shared colour range from the current scan (one shot; the range stays locked afterwards).
     AutoRange,
     ToggleCartesian,

@@ -8,6 +8,7 @@
 pub mod command;
 pub mod dialogs;
 pub mod panels;
+pub mod scene;
 pub mod state;
 pub mod worker;
 
@@ -72,6 +73,13 @@ pub struct AppState {
     pub tracker_done: bool,
     /// The keyboard-shortcut overlay is open.
     pub help: bool,
+    /// The 3-D scene's submap (the last vertex predicted at), camera, the patch pixel marked, and whether the view
+    /// spins, with the window's frame rate measured while it does.
+    pub submap: Option<Arc<scene::SubmapMesh>>,
+    pub camera: scene::Camera,
+    pub patch_pixel: Option<(usize, usize)>,
+    pub scene_spin: bool,
+    pub scene_fps: Option<f64>,
     /// Logged timings: the last UI frame's CPU time (drawing + applying commands), its running mean, and the time
     /// from the last parameter change to its prediction on screen (the preview, then every azimuth), s.
     pub ui_frame_s: f64,
@@ -142,6 +150,25 @@ impl AppState {
             .collect()
     }
 
+    /// The prior and ground truth of the inspected frame's record, as `T_radar←vertex` of the inspection's vertex.
+    pub fn scene_poses(&self) -> scene::ScenePoses {
+        let (Some(fi), Some(info)) = (&self.inspection, &self.info) else { return Default::default() };
+        let Some(r) = self.records.get(&fi.frame) else { return Default::default() };
+        // T_r←v(fi) = T_r←v(r) · T_v(r)←w · T_w←v(fi)
+        let to_fi = |t_rv: DMat4| {
+            if r.vertex == fi.vertex {
+                return Some(t_rv);
+            }
+            let (a, b) = (info.vertex_poses.get(r.vertex)?, info.vertex_poses.get(fi.vertex)?);
+            Some(t_rv * se3::inverse(a) * *b)
+        };
+        let truth = r.error.and_then(|e| {
+            let xi = [e[0], e[1], e[2], e[3].to_radians(), e[4].to_radians(), e[5].to_radians()];
+            to_fi(se3::inverse(&se3::se3_exp(&xi)) * r.estimate_pose())
+        });
+        scene::ScenePoses { prior: to_fi(r.prior_pose()), truth }
+    }
+
     pub fn errors_by_frame(&self) -> Vec<(usize, [f64; 6])> {
         self.records.values().filter_map(|r| r.error.map(|e| (r.frame, e))).collect()
     }
@@ -163,6 +190,28 @@ pub struct Textures {
     slices_key: Option<u64>,
 }
 
+/// The 3-D scene's GPU-side inputs, rebuilt when what they show changes.
+pub struct SceneCache {
+    /// Whether the window's wgpu renderer carries the scene's (else why not).
+    pub gpu: Result<(), String>,
+    pub mesh: Option<(u64, Arc<scene::SubmapMesh>)>,
+    pub overlay: Option<(u64, Arc<scene::Overlay>)>,
+    key: Option<(u64, usize, Option<(usize, usize)>, scene::SceneOptions, bool)>,
+    next_id: u64,
+}
+
+impl Default for SceneCache {
+    fn default() -> Self {
+        SceneCache {
+            gpu: Err("the 3-D scene needs the wgpu renderer, and this window has none".into()),
+            mesh: None,
+            overlay: None,
+            key: None,
+            next_id: 0,
+        }
+    }
+}
+
 struct Screenshot {
     path: PathBuf,
     requested: bool,
@@ -175,6 +224,10 @@ pub struct ViewerApp {
     pub state: AppState,
     worker: Worker,
     textures: Textures,
+    scene: SceneCache,
+    /// The window's GPU (the 3-D scene's export renders on it).
+    gpu: Option<eframe::egui_wgpu::RenderState>,
+    last_spin_frame: Option<Instant>,
     dialogs: Box<dyn Dialogs>,
     sources: Sources,
     persist: bool,
@@ -222,6 +275,11 @@ impl ViewerApp {
                 exported: Vec::new(),
                 tracker_done: !options.localize_all,
                 help: false,
+                submap: None,
+                camera: scene::Camera::default(),
+                patch_pixel: None,
+                scene_spin: false,
+                scene_fps: None,
                 ui_frame_s: 0.0,
                 ui_frame_mean_s: 0.0,
                 repredict_s: None,
@@ -229,6 +287,9 @@ impl ViewerApp {
             },
             worker,
             textures: Textures::default(),
+            scene: SceneCache::default(),
+            gpu: None,
+            last_spin_frame: None,
             dialogs,
             sources: options.sources.clone(),
             persist,
@@ -251,6 +312,23 @@ impl ViewerApp {
         };
         app.state.azimuth = 100;
         app
+    }
+
+    /// Gives the 3-D scene the window's GPU: its renderer goes into egui's callback resources. Without one (a
+    /// window on another renderer) the scene panel says so and the others work as before.
+    pub fn attach_gpu(&mut self, render_state: Option<&eframe::egui_wgpu::RenderState>) {
+        match render_state {
+            Some(rs) => {
+                scene::gpu::install(rs);
+                self.gpu = Some(rs.clone());
+                self.scene.gpu = Ok(());
+            }
+            None => self.scene.gpu = Err("no wgpu render state in this window: the 3-D scene is off".into()),
+        }
+    }
+
+    pub fn scene(&self) -> &SceneCache {
+        &self.scene
     }
 
     /// Queues a command as if a menu, key or button had sent it (tests drive the app this way too).
@@ -328,6 +406,11 @@ impl ViewerApp {
                         self.request_inspection();
                     }
                 }
+                Reply::Submap(m) => {
+                    self.scene.next_id += 1;
+                    self.scene.mesh = Some((self.scene.next_id, m.clone()));
+                    self.state.submap = Some(m);
+                }
                 Reply::Relocalized(r) => {
                     self.state.relocalized = Some(*r);
                     self.waiting = false;
@@ -359,6 +442,13 @@ impl ViewerApp {
             Command::TogglePlay => self.state.playing = !self.state.playing,
             Command::ToggleHelp => self.state.help = !self.state.help,
             Command::SelectAzimuth(a) => self.state.azimuth = a,
+            Command::PickPatchPixel(p) => self.state.patch_pixel = p,
+            Command::SetSceneCamera(c) => self.state.camera = c,
+            Command::SetSceneOptions(o) => self.state.settings.scene = o,
+            Command::ToggleSceneSpin => {
+                self.state.scene_spin = !self.state.scene_spin;
+                self.last_spin_frame = None;
+            }
             Command::AutoRange => {
                 if let Some(fi) = &self.state.inspection {
                     self.state.settings.colour_max = crate::figures::panels::auto_range(fi);
@@ -529,6 +619,8 @@ impl ViewerApp {
         self.state.slices = None;
         self.state.tracker_done = false;
         self.textures = Textures::default();
+        self.scene = SceneCache { gpu: self.scene.gpu.clone(), ..SceneCache::default() };
+        self.state.submap = None;
     }
 
     /// Writes a panel from core data (PNG or SVG by extension) and a JSON sidecar of what it shows.
@@ -548,7 +640,7 @@ impl ViewerApp {
                 let fi = need()?;
                 let a = s.azimuth.min(fi.azimuths().saturating_sub(1));
                 let scale = (w.min(h) / fi.patches.size as u32).max(1);
-                figures::save_raster(&figures::range_patch(fi.patches.patch(a), fi.patches.size, 120.0, scale), path)
+                figures::save_raster(&figures::range_patch(fi.patches.patch(a), fi.patches.size, figures::PATCH_COLOUR_MAX_M, scale), path)
                     .map_err(io)?
             }
             PanelKind::Waveform => {
@@ -579,6 +671,12 @@ impl ViewerApp {
                 let plots: Vec<_> = (0..3).map(|k| fp::tracking_plot(&rows, k)).collect();
                 figures::save_plot_grid(&plots, 1, path, w, h).map_err(io)?
             }
+            PanelKind::Scene => {
+                if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("svg")) {
+                    return Err("the 3-D scene exports as PNG only".into());
+                }
+                self.scene_image(w, h)?.save(path).map_err(|e| e.to_string())?
+            }
             PanelKind::Errors => {
                 let e = s.errors_by_frame();
                 figures::save_plot_grid(&[fp::error_plot(&e, false), fp::error_plot(&e, true)], 1, path, w, h)
@@ -599,6 +697,50 @@ impl ViewerApp {
         let side = path.with_extension(format!("{}.json", path.extension().and_then(|e| e.to_str()).unwrap_or("png")));
         std::fs::write(&side, serde_json::to_string_pretty(&sidecar).unwrap_or_default())
             .map_err(|e| format!("{}: {e}", side.display()))
+    }
+
+    /// Rebuilds the 3-D scene's overlay when the frame, azimuth, marked pixel, options or record changed.
+    fn update_scene(&mut self) {
+        let Some(fi) = &self.state.inspection else {
+            self.scene.overlay = None;
+            return;
+        };
+        let s = &self.state;
+        let key = (self.inspection_id, s.azimuth, s.patch_pixel, s.settings.scene, s.records.contains_key(&fi.frame));
+        if self.scene.key == Some(key) {
+            return;
+        }
+        let o = scene::overlay(fi, s.azimuth, s.patch_pixel, &s.scene_poses(), &s.settings.scene);
+        self.scene.next_id += 1;
+        self.scene.overlay = Some((self.scene.next_id, Arc::new(o)));
+        self.scene.key = Some(key);
+    }
+
+    /// Renders the 3-D scene at the export size, on the window's GPU or a device of its own.
+    fn scene_image(&self, w: u32, h: u32) -> Result<image::RgbaImage, String> {
+        let fi = self.state.inspection.as_ref().ok_or("the frame is not computed yet")?;
+        let (_, overlay) = self.scene.overlay.as_ref().ok_or("the frame is not computed yet")?;
+        let own;
+        let (device, queue) = match &self.gpu {
+            Some(rs) => (&rs.device, &rs.queue),
+            None => {
+                own = scene::gpu::headless_device()?;
+                (&own.0, &own.1)
+            }
+        };
+        let mut r = scene::gpu::SceneRenderer::new(device, queue, None);
+        if let Some(m) = self.state.submap.as_ref().filter(|m| m.vertex == fi.vertex) {
+            r.set_mesh(device, 1, m);
+        }
+        r.set_overlay(device, 1, overlay);
+        let view_proj = self.state.camera.view_proj(w as f32 / h as f32, overlay.radar, overlay.beam);
+        let view = scene::gpu::View {
+            view_proj,
+            radar: overlay.radar,
+            colour_by_range: self.state.settings.scene.colour_by_range,
+            size: [w, h],
+        };
+        r.render_image(device, queue, &view)
     }
 
     fn update_textures(&mut self, ctx: &egui::Context) {
@@ -636,7 +778,7 @@ impl ViewerApp {
         }
         let a = self.state.azimuth.min(fi.azimuths().saturating_sub(1));
         if self.textures.patch_key != Some((self.inspection_id, a)) {
-            let img = crate::figures::range_patch(fi.patches.patch(a), fi.patches.size, 120.0, 4);
+            let img = crate::figures::range_patch(fi.patches.patch(a), fi.patches.size, crate::figures::PATCH_COLOUR_MAX_M, 4);
             let c = egui::ColorImage::from_rgb([img.width() as usize, img.height() as usize], img.as_raw());
             self.textures.patch = Some(ctx.load_texture("patch", c, egui::TextureOptions::NEAREST));
             self.textures.patch_key = Some((self.inspection_id, a));
@@ -846,7 +988,9 @@ impl ViewerApp {
                 && s.slices.as_ref().is_some_and(|x| x.frame == s.frame)
                 && (s.tracker_done || s.records.contains_key(&s.frame))
                 && !self.waiting
-                && self.textures.measured.is_some());
+                && self.textures.measured.is_some()
+                && (self.scene.gpu.is_err()
+                    || s.submap.as_ref().zip(s.inspection.as_ref()).is_some_and(|(m, i)| m.vertex == i.vertex)));
         // Slices are part of "every panel filled": ask once the prediction is in.
         if s.info.is_some() && s.inspection.is_some() && s.slices.is_none() && !self.waiting {
             self.pending.push(Command::ComputeSlices);
@@ -892,6 +1036,17 @@ impl ViewerApp {
             }
         }
         self.update_textures(&ctx);
+        self.update_scene();
+        if self.state.scene_spin {
+            self.state.camera.orbit(4.0, 0.0);
+            let now = Instant::now();
+            if let Some(t) = self.last_spin_frame {
+                let fps = 1.0 / now.duration_since(t).as_secs_f64().max(1e-6);
+                self.state.scene_fps = Some(self.state.scene_fps.map_or(fps, |f| 0.9 * f + 0.1 * fps));
+            }
+            self.last_spin_frame = Some(now);
+            ctx.request_repaint();
+        }
         let mut cmds = std::mem::take(&mut self.pending);
         egui::Panel::top("menu").show(ui, |ui| self.menu(ui));
         if self.state.help {
@@ -929,9 +1084,14 @@ impl ViewerApp {
                 ui.horizontal(|ui| {
                     ui.vertical(|ui| {
                         ui.set_width(230.0);
-                        panels::patch::ui(&self.state, &self.textures, ui);
+                        panels::patch::ui(&self.state, &self.textures, ui, &mut cmds);
                     });
-                    ui.vertical(|ui| panels::waveform::ui(&self.state, ui));
+                    let rest = ui.available_width();
+                    ui.vertical(|ui| {
+                        ui.set_width(0.42 * rest);
+                        panels::waveform::ui(&self.state, ui);
+                    });
+                    ui.vertical(|ui| panels::scene::ui(&self.state, &self.scene, ui, &mut cmds));
                 });
                 ui.separator();
                 // Cost slices beside the poses, so one window shows every panel.
@@ -999,8 +1159,9 @@ pub fn run(options: ViewerOptions) -> Result<(), String> {
     eframe::run_native(
         "drlisa",
         native,
-        Box::new(move |_cc| {
-            let app = ViewerApp::new(options, Box::new(NativeDialogs));
+        Box::new(move |cc| {
+            let mut app = ViewerApp::new(options, Box::new(NativeDialogs));
+            app.attach_gpu(cc.wgpu_render_state.as_ref());
             let shared = app.screenshot_result.clone();
             // Hand the screenshot outcome back to the caller.
             std::thread::spawn(move || {

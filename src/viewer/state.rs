@@ -2,6 +2,7 @@
 
 use crate::localize::LocalizeConfig;
 use crate::radar::FilterConfig;
+use crate::viewer::scene::SceneOptions;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -32,6 +33,8 @@ pub struct Settings {
     /// Frames per second while playing.
     pub play_fps: f32,
     pub last_export_dir: Option<PathBuf>,
+    /// What the 3-D scene shows.
+    pub scene: SceneOptions,
 }
 
 impl Default for Settings {
@@ -55,6 +58,7 @@ impl Default for Settings {
             export_height: 600,
             play_fps: 4.0,
             last_export_dir: None,
+            scene: SceneOptions::default(),
         }
     }
 }
@@ -102,10 +106,12 @@ pub enum PanelKind {
     Trajectory,
     Errors,
     Tracking,
+    /// The 3-D scene (PNG only: rendered by the GPU).
+    Scene,
 }
 
 impl PanelKind {
-    pub const ALL: [PanelKind; 7] = [
+    pub const ALL: [PanelKind; 8] = [
         PanelKind::Scans,
         PanelKind::Patch,
         PanelKind::Waveform,
@@ -113,6 +119,7 @@ impl PanelKind {
         PanelKind::Trajectory,
         PanelKind::Errors,
         PanelKind::Tracking,
+        PanelKind::Scene,
     ];
 
     pub fn name(self) -> &'static str {
@@ -124,6 +131,7 @@ impl PanelKind {
             PanelKind::Trajectory => "trajectory",
             PanelKind::Errors => "errors",
             PanelKind::Tracking => "tracking",
+            PanelKind::Scene => "scene",
         }
     }
 }

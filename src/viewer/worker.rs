@@ -12,6 +12,7 @@ use crate::localize::slices::{
 use crate::localize::{FrameRecord, InitialPose, LocalizeConfig, MapContext, Method, Tracker};
 use crate::model::LoadedModel;
 use crate::progress::{CancelFlag, Progress};
+use crate::viewer::scene::SubmapMesh;
 use crate::se3;
 use glam::{DMat4, DVec3};
 use std::path::PathBuf;
@@ -143,6 +144,8 @@ pub enum Reply {
         complete: bool,
     },
     Record(Box<FrameRecord>),
+    /// The submap of the vertex the last prediction was made at, for the 3-D scene (sent once per vertex).
+    Submap(Arc<SubmapMesh>),
     Relocalized(Box<FrameRecord>),
     /// A job failed: shown, and the app keeps running.
     Error(String),
@@ -424,6 +427,7 @@ fn workspace_thread(
             })
             .ok();
     }
+    let mut submap_sent = None;
     'workspace: while let Ok(first) = requests.recv() {
         let mut next = Some(first);
         // The background localization waits while the UI's job runs: that job is what the user is looking at.
@@ -435,8 +439,24 @@ fn workspace_thread(
             }
             frame_job.cancel_reset();
             let (reply, follow_up) = handle(&mut workspace, req, &frame_job);
+            let vertex = match &reply {
+                Reply::Inspection(i) => Some(i.vertex),
+                _ => None,
+            };
             if replies.send(reply).is_err() {
                 break 'workspace; // the window closed
+            }
+            // The 3-D scene's submap, once per vertex, after the prediction it belongs to.
+            if let Some(v) = vertex.filter(|&v| submap_sent != Some(v)) {
+                submap_sent = Some(v);
+                let mesh = workspace.maps.map.load_mesh(&workspace.maps.dir, v);
+                let reply = match mesh {
+                    Ok(m) => Reply::Submap(Arc::new(SubmapMesh::new(v, &m))),
+                    Err(e) => Reply::Error(format!("the 3-D scene's submap {v}: {e}")),
+                };
+                if replies.send(reply).is_err() {
+                    break 'workspace;
+                }
             }
             next = follow_up;
         }

@@ -5,6 +5,7 @@ pub mod params;
 pub mod patch;
 pub mod poses;
 pub mod scans;
+pub mod scene;
 pub mod timeline;
 pub mod waveform;
 

@@ -1,0 +1,398 @@
+//! The 3-D scene: what the radar's forward model sees, in the submap's own frame (the teach vertex, z up).
+//!
+//! Built on the CPU from core data and drawn by [`gpu`] through egui's paint callback:
+//! - the active submap's triangles, flat-shaded, or coloured by their range from the radar on request;
+//! - the shown (estimated), prior and ground-truth radar poses as axes with the scan plane as a translucent disc;
+//! - the selected azimuth's patch: each pixel's hit drawn as its footprint on the surface, in the patch panel's
+//!   range colours, a sparse fan of its rays, and the four edge rays of the 61×61 frustum in red (the patch
+//!   panel's border colour);
+//! - the beam of the selected azimuth in the scan plane.
+//!
+//! Every hit is `o + range·R(a)·Rz(azimuth)·d(r, c)` with the azimuth's own pose (the scan's motion compensation
+//! included), so a footprint sits exactly where the tracer found the patch's pixel.
+
+pub mod gpu;
+
+use crate::figures::{PATCH_COLOUR_MAX_M, colormap};
+use crate::localize::inspect::FrameInspection;
+use crate::mesh::TriangleMesh;
+use crate::se3;
+use glam::{DMat3, DMat4, DVec3, Mat4, Vec2, Vec3, Vec4};
+use serde::{Deserialize, Serialize};
+
+/// One corner of a submap triangle (flat-shaded: each triangle has its own three).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct MeshVertex {
+    pub position: [f32; 3],
+    pub normal: [f32; 3],
+}
+
+/// One vertex of the overlay (lines and triangles), with its own colour (sRGB bytes, alpha).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct OverlayVertex {
+    pub position: [f32; 3],
+    pub colour: [u8; 4],
+}
+
+/// A submap's triangles, ready for the GPU.
+pub struct SubmapMesh {
+    pub vertex: usize,
+    pub vertices: Vec<MeshVertex>,
+    pub triangles: usize,
+    /// Bounding box, vertex frame.
+    pub bounds: (Vec3, Vec3),
+}
+
+impl SubmapMesh {
+    pub fn new(vertex: usize, mesh: &TriangleMesh) -> SubmapMesh {
+        let mut vertices = Vec::with_capacity(3 * mesh.triangles.len());
+        for k in 0..mesh.triangles.len() {
+            let [a, b, c] = mesh.triangle(k);
+            let n = (b - a).cross(c - a).normalize_or_zero().to_array();
+            vertices.extend([a, b, c].map(|p| MeshVertex { position: p.to_array(), normal: n }));
+        }
+        SubmapMesh { vertex, vertices, triangles: mesh.triangles.len(), bounds: mesh.bounds() }
+    }
+}
+
+/// What the scene shows (persisted with the viewer's settings).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SceneOptions {
+    /// Colour the submap by each point's range from the shown radar pose (the patch colormap), else grey.
+    pub colour_by_range: bool,
+    /// The patch's hit footprints and rays.
+    pub show_patch: bool,
+    /// Prior and ground-truth poses beside the shown one.
+    pub show_other_poses: bool,
+    /// Radius of the scan-plane discs, m.
+    pub disc_radius_m: f32,
+    /// Every n-th row and column of the patch drawn as a ray.
+    pub ray_stride: usize,
+}
+
+impl Default for SceneOptions {
+    fn default() -> Self {
+        SceneOptions { colour_by_range: false, show_patch: true, show_other_poses: true, disc_radius_m: 20.0, ray_stride: 10 }
+    }
+}
+
+/// The radar poses to draw, each `T_radar←vertex` in the inspection's vertex frame.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ScenePoses {
+    pub prior: Option<DMat4>,
+    pub truth: Option<DMat4>,
+}
+
+/// A patch pixel's hit, for picking.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PatchHit {
+    pub row: usize,
+    pub col: usize,
+    pub position: Vec3,
+    pub range_m: f32,
+}
+
+/// The overlay of one frame and azimuth: everything but the mesh.
+#[derive(Default)]
+pub struct Overlay {
+    /// Opaque triangles: the patch's hit footprints.
+    pub footprints: Vec<OverlayVertex>,
+    /// Line list: axes, rays, disc rims, the beam.
+    pub lines: Vec<OverlayVertex>,
+    /// Translucent triangles: the scan-plane discs.
+    pub translucent: Vec<OverlayVertex>,
+    pub hits: Vec<PatchHit>,
+    /// The shown radar pose's origin and the selected beam's direction, vertex frame.
+    pub radar: Vec3,
+    pub beam: Vec3,
+    /// Pixels of the patch and how many hit.
+    pub pixels: usize,
+}
+
+/// Colours of the three poses: shown (estimate), prior, ground truth.
+pub const SHOWN_COLOUR: [u8; 3] = [240, 140, 30];
+pub const PRIOR_COLOUR: [u8; 3] = [70, 130, 230];
+pub const TRUTH_COLOUR: [u8; 3] = [40, 190, 80];
+/// The patch's frustum edges and the picked pixel: the patch panel's red border.
+const PATCH_RED: [u8; 3] = [220, 20, 20];
+
+fn rgba(c: [u8; 3], a: u8) -> [u8; 4] {
+    [c[0], c[1], c[2], a]
+}
+
+fn vtx(p: DVec3, colour: [u8; 4]) -> OverlayVertex {
+    OverlayVertex { position: p.as_vec3().to_array(), colour }
+}
+
+/// The overlay of `fi` with azimuth `azimuth` selected and `picked` (row, column) of its patch marked.
+pub fn overlay(
+    fi: &FrameInspection,
+    azimuth: usize,
+    picked: Option<(usize, usize)>,
+    poses: &ScenePoses,
+    opts: &SceneOptions,
+) -> Overlay {
+    let mut o = Overlay::default();
+    let t_vr = se3::inverse(&fi.pose);
+    o.radar = se3::translation(&t_vr).as_vec3();
+    let a = azimuth.min(fi.azimuths().saturating_sub(1));
+    let az = fi.azimuths_rad.get(a).copied().unwrap_or(0.0);
+    o.beam = (se3::rotation(&t_vr) * DMat3::from_rotation_z(az) * DVec3::X).as_vec3();
+    pose_marks(&mut o, &fi.pose, SHOWN_COLOUR, opts.disc_radius_m as f64, true);
+    if opts.show_other_poses {
+        for (t, c) in [(poses.prior, PRIOR_COLOUR), (poses.truth, TRUTH_COLOUR)] {
+            if let Some(t) = t {
+                pose_marks(&mut o, &t, c, opts.disc_radius_m as f64, false);
+            }
+        }
+    }
+    // The selected beam in the scan plane, to the patch's far limit.
+    let far = fi.patch.max_range_m as f64;
+    let origin = o.radar.as_dvec3();
+    o.lines.extend([vtx(origin, rgba(PATCH_RED, 255)), vtx(origin + far * o.beam.as_dvec3(), rgba(PATCH_RED, 255))]);
+    if fi.azimuths() == 0 || fi.patches.is_empty() {
+        return o;
+    }
+    let p = &fi.patch;
+    let s = fi.patches.size;
+    o.pixels = s * s;
+    let t_beam = se3::inverse(fi.beam_poses.get(a).unwrap_or(&fi.pose));
+    let (beam_origin, r_beam) = (se3::translation(&t_beam), se3::rotation(&t_beam) * DMat3::from_rotation_z(az));
+    let ranges = fi.patches.patch(a);
+    let half = 0.5 * p.resolution_deg.to_radians();
+    for r in 0..s {
+        for c in 0..s {
+            let v = ranges[r * s + c];
+            if v <= 0.0 {
+                continue;
+            }
+            let d = r_beam * p.pixel_direction(r, c);
+            let hit = beam_origin + v as f64 * d;
+            o.hits.push(PatchHit { row: r, col: c, position: hit.as_vec3(), range_m: v });
+            if !opts.show_patch {
+                continue;
+            }
+            // The pixel's footprint: its four angular corners at the hit's range, a hair towards the radar.
+            let (th, ph) = (p.column_angle(c), p.row_angle(r));
+            let at = |dt: f64, dp: f64| beam_origin + (v as f64 - 0.03) * (r_beam * p.direction(th + dt, ph + dp));
+            let col = rgba(colormap::range(v / PATCH_COLOUR_MAX_M), 255);
+            let q = [at(-half, half), at(half, half), at(half, -half), at(-half, -half)];
+            o.footprints.extend([q[0], q[1], q[2], q[0], q[2], q[3]].map(|x| vtx(x, col)));
+        }
+    }
+    if opts.show_patch {
+        // A sparse fan of rays, each from the radar to its hit (misses to the far limit, faint).
+        let step = opts.ray_stride.max(1);
+        let mut rays: Vec<(usize, usize)> = Vec::new();
+        for r in (0..s).step_by(step) {
+            for c in (0..s).step_by(step) {
+                rays.push((r, c));
+            }
+        }
+        for (r, c) in rays {
+            let v = ranges[r * s + c];
+            let d = r_beam * p.pixel_direction(r, c);
+            let (end, col) = if v > 0.0 {
+                (beam_origin + v as f64 * d, rgba(colormap::range(v / PATCH_COLOUR_MAX_M), 200))
+            } else {
+                (beam_origin + far * d, [200, 200, 200, 60])
+            };
+            o.lines.extend([vtx(beam_origin, [255, 255, 255, 90]), vtx(end, col)]);
+        }
+        // The frustum's four edges: the corner pixels' rays, to their hit or the far limit.
+        for (r, c) in [(0, 0), (0, s - 1), (s - 1, s - 1), (s - 1, 0)] {
+            let v = ranges[r * s + c];
+            let len = if v > 0.0 { v as f64 } else { far };
+            let end = beam_origin + len * (r_beam * p.pixel_direction(r, c));
+            o.lines.extend([vtx(beam_origin, rgba(PATCH_RED, 255)), vtx(end, rgba(PATCH_RED, 255))]);
+        }
+    }
+    if let Some((r, c)) = picked.filter(|&(r, c)| r < s && c < s) {
+        let v = ranges[r * s + c];
+        let len = if v > 0.0 { v as f64 } else { far };
+        let d = r_beam * p.pixel_direction(r, c);
+        let white = [255, 255, 255, 255];
+        o.lines.extend([vtx(beam_origin, white), vtx(beam_origin + len * d, white)]);
+        // A cross around the picked pixel, three pixels wide each way.
+        let (th, ph) = (p.column_angle(c), p.row_angle(r));
+        let w = 3.0 * p.resolution_deg.to_radians();
+        let at = |dt: f64, dp: f64| beam_origin + (len - 0.05) * (r_beam * p.direction(th + dt, ph + dp));
+        o.lines.extend([vtx(at(-w, 0.0), white), vtx(at(w, 0.0), white), vtx(at(0.0, -w), white), vtx(at(0.0, w), white)]);
+    }
+    o
+}
+
+/// Axes (x red, y green, z blue, 3 m) of the radar pose `t_rv`, and its scan plane as a disc in `colour`.
+fn pose_marks(o: &mut Overlay, t_rv: &DMat4, colour: [u8; 3], radius: f64, filled: bool) {
+    let t_vr = se3::inverse(t_rv);
+    let origin = se3::translation(&t_vr);
+    let rot = se3::rotation(&t_vr);
+    for (axis, c) in [(DVec3::X, [230, 40, 40]), (DVec3::Y, [40, 200, 40]), (DVec3::Z, [60, 90, 240])] {
+        o.lines.extend([vtx(origin, rgba(c, 255)), vtx(origin + 3.0 * (rot * axis), rgba(c, 255))]);
+    }
+    const SEGMENTS: usize = 72;
+    let rim = |k: usize| {
+        let t = std::f64::consts::TAU * k as f64 / SEGMENTS as f64;
+        origin + radius * (rot * DVec3::new(t.cos(), t.sin(), 0.0))
+    };
+    for k in 0..SEGMENTS {
+        o.lines.extend([vtx(rim(k), rgba(colour, 230)), vtx(rim(k + 1), rgba(colour, 230))]);
+        if filled {
+            o.translucent.extend([vtx(origin, rgba(colour, 50)), vtx(rim(k), rgba(colour, 50)), vtx(rim(k + 1), rgba(colour, 50))]);
+        }
+    }
+}
+
+/// An orbit camera around a target, or the radar's own view along the selected beam.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Camera {
+    /// The point orbited, vertex frame; None: the shown radar pose.
+    pub target: Option<[f32; 3]>,
+    /// Azimuth of the eye around the target and its elevation above the target's horizontal plane, radians.
+    pub yaw: f32,
+    pub pitch: f32,
+    pub distance: f32,
+    /// Look from the radar along the selected beam (the other fields are kept for going back).
+    pub from_radar: bool,
+    /// Vertical field of view, degrees.
+    pub fov_deg: f32,
+}
+
+impl Default for Camera {
+    fn default() -> Self {
+        Camera { target: None, yaw: -2.2, pitch: 0.55, distance: 70.0, from_radar: false, fov_deg: 50.0 }
+    }
+}
+
+impl Camera {
+    /// The eye and the point it looks at, given the radar position and beam direction.
+    pub fn eye_and_centre(&self, radar: Vec3, beam: Vec3) -> (Vec3, Vec3) {
+        if self.from_radar {
+            let ahead = Vec3::new(beam.x, beam.y, 0.0).normalize_or(Vec3::X);
+            return (radar, radar + ahead);
+        }
+        let target = self.target.map_or(radar, Vec3::from_array);
+        let (sy, cy) = self.yaw.sin_cos();
+        let (sp, cp) = self.pitch.sin_cos();
+        (target + self.distance * Vec3::new(cp * cy, cp * sy, sp), target)
+    }
+
+    /// World (vertex frame) → clip space, wgpu's depth range [0, 1].
+    pub fn view_proj(&self, aspect: f32, radar: Vec3, beam: Vec3) -> Mat4 {
+        let (eye, centre) = self.eye_and_centre(radar, beam);
+        let fov = if self.from_radar { self.fov_deg.min(30.0) } else { self.fov_deg };
+        let near = if self.from_radar { 0.5 } else { (0.01 * self.distance).clamp(0.1, 5.0) };
+        perspective(fov.to_radians(), aspect.max(1e-3), near, 3000.0) * look_at(eye, centre, Vec3::Z)
+    }
+
+    /// Drag by (dx, dy) points: orbit.
+    pub fn orbit(&mut self, dx: f32, dy: f32) {
+        self.from_radar = false;
+        self.yaw -= 0.008 * dx;
+        self.pitch = (self.pitch + 0.008 * dy).clamp(-1.5, 1.5);
+    }
+
+    /// Drag by (dx, dy) points over a view `height` points high: move the target in the view plane.
+    pub fn pan(&mut self, dx: f32, dy: f32, height: f32, radar: Vec3, beam: Vec3) {
+        let (eye, centre) = self.eye_and_centre(radar, beam);
+        let fwd = (centre - eye).normalize_or(Vec3::X);
+        let right = fwd.cross(Vec3::Z).normalize_or(Vec3::Y);
+        let up = right.cross(fwd);
+        let scale = 2.0 * self.distance * (0.5 * self.fov_deg.to_radians()).tan() / height.max(1.0);
+        let target = self.target.map_or(radar, Vec3::from_array);
+        self.target = Some((target - scale * (dx * right - dy * up)).to_array());
+        self.from_radar = false;
+    }
+
+    /// Scroll: zoom by `factor` (> 1 moves away).
+    pub fn zoom(&mut self, factor: f32) {
+        self.distance = (self.distance * factor).clamp(1.0, 2000.0);
+    }
+}
+
+/// Right-handed perspective projection onto wgpu's clip space (depth 0 at `near`, 1 at `far`).
+fn perspective(fov_y: f32, aspect: f32, near: f32, far: f32) -> Mat4 {
+    let f = 1.0 / (0.5 * fov_y).tan();
+    let d = far / (near - far);
+    Mat4::from_cols(
+        Vec4::new(f / aspect, 0.0, 0.0, 0.0),
+        Vec4::new(0.0, f, 0.0, 0.0),
+        Vec4::new(0.0, 0.0, d, -1.0),
+        Vec4::new(0.0, 0.0, near * d, 0.0),
+    )
+}
+
+/// Right-handed view matrix: the eye at `eye` looking at `centre`, `up` upwards.
+fn look_at(eye: Vec3, centre: Vec3, up: Vec3) -> Mat4 {
+    let f = (centre - eye).normalize_or(Vec3::X);
+    let s = f.cross(up).normalize_or(Vec3::Y);
+    let u = s.cross(f);
+    Mat4::from_cols(
+        Vec4::new(s.x, u.x, -f.x, 0.0),
+        Vec4::new(s.y, u.y, -f.y, 0.0),
+        Vec4::new(s.z, u.z, -f.z, 0.0),
+        Vec4::new(-s.dot(eye), -u.dot(eye), f.dot(eye), 1.0),
+    )
+}
+
+/// Where `p` lands in a view of `size` points (top-left origin), or None behind the eye.
+pub fn project(view_proj: &Mat4, size: Vec2, p: Vec3) -> Option<Vec2> {
+    let c = *view_proj * Vec4::new(p.x, p.y, p.z, 1.0);
+    if c.w <= 1e-6 {
+        return None;
+    }
+    let ndc = c.truncate() / c.w;
+    Some(Vec2::new((ndc.x + 1.0) * 0.5 * size.x, (1.0 - ndc.y) * 0.5 * size.y))
+}
+
+/// The hit nearest to `at` (points, top-left origin of a view of `size`) within `radius` points.
+pub fn pick(view_proj: &Mat4, size: Vec2, at: Vec2, hits: &[PatchHit], radius: f32) -> Option<(usize, usize)> {
+    hits.iter()
+        .filter_map(|h| Some((project(view_proj, size, h.position)?.distance(at), h)))
+        .filter(|(d, _)| *d <= radius)
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, h)| (h.row, h.col))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn camera_projects_its_target_to_the_centre_and_picks_the_nearest_hit() {
+        let cam = Camera::default();
+        let radar = Vec3::new(5.0, -3.0, 1.0);
+        let vp = cam.view_proj(1.5, radar, Vec3::X);
+        let size = Vec2::new(600.0, 400.0);
+        let c = project(&vp, size, radar).unwrap();
+        assert!((c - Vec2::new(300.0, 200.0)).length() < 1e-3, "{c}");
+        let hits = [
+            PatchHit { row: 1, col: 2, position: radar, range_m: 10.0 },
+            PatchHit { row: 3, col: 4, position: radar + Vec3::new(0.0, 0.0, 20.0), range_m: 10.0 },
+        ];
+        assert_eq!(pick(&vp, size, Vec2::new(303.0, 198.0), &hits, 8.0), Some((1, 2)));
+        assert_eq!(pick(&vp, size, Vec2::new(10.0, 10.0), &hits, 8.0), None);
+        // Looking from the radar along the beam: a point ahead on the beam is at the centre.
+        let from = Camera { from_radar: true, ..cam };
+        let beam = Vec3::new(0.0, 1.0, 0.0);
+        let vp = from.view_proj(1.5, radar, beam);
+        let c = project(&vp, size, radar + 30.0 * beam).unwrap();
+        assert!((c - Vec2::new(300.0, 200.0)).length() < 1e-2, "{c}");
+        assert!(project(&vp, size, radar - 30.0 * beam).is_none(), "behind the eye");
+    }
+
+    #[test]
+    fn orbit_pan_zoom_stay_bounded() {
+        let mut cam = Camera::default();
+        cam.orbit(100.0, 1e6);
+        assert!(cam.pitch <= 1.5);
+        cam.zoom(1e9);
+        assert_eq!(cam.distance, 2000.0);
+        cam.pan(10.0, 0.0, 400.0, Vec3::ZERO, Vec3::X);
+        assert!(cam.target.is_some_and(|t| t.iter().all(|v| v.is_finite())));
+    }
+}
