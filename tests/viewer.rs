@@ -44,10 +44,16 @@ fn harness(dialogs: QueuedDialogs) -> Harness<'static, ViewerApp> {
         localize_all: false,
         settings: Some(test_settings()),
     };
-    let app = ViewerApp::new(options, Box::new(dialogs));
+    let mut app = ViewerApp::new(options, Box::new(dialogs));
+    // The window's GPU, shared with the 3-D scene as eframe shares it (`ViewerApp::attach_gpu`).
+    let gpu = egui_kittest::wgpu::create_render_state(
+        egui_kittest::wgpu::default_wgpu_setup(),
+        eframe::egui_wgpu::RendererOptions::PREDICTABLE,
+    );
+    app.attach_gpu(Some(&gpu));
     Harness::builder()
         .with_size(egui::Vec2::new(1400.0, 1000.0))
-        .wgpu()
+        .renderer(egui_kittest::wgpu::WgpuTestRenderer::from_render_state(gpu))
         .build_ui_state(|ui, app: &mut ViewerApp| app.draw(ui), app)
 }
 
@@ -234,6 +240,134 @@ fn step_frames_select_an_azimuth_change_a_parameter_and_export() {
     assert_eq!(image::open(&tracking).unwrap().width(), 640);
 }
 
+/// The pixels of `img` (the harness's render, physical pixels) inside `rect` (points) whose colour is in `colours`.
+fn count_colours(
+    img: &image::RgbaImage,
+    rect: egui::Rect,
+    ppp: f32,
+    colours: &std::collections::HashSet<[u8; 3]>,
+) -> usize {
+    let (x0, y0) = ((rect.left() * ppp) as u32, (rect.top() * ppp) as u32);
+    let (x1, y1) = (((rect.right() * ppp) as u32).min(img.width()), ((rect.bottom() * ppp) as u32).min(img.height()));
+    (y0..y1)
+        .flat_map(|y| (x0..x1).map(move |x| (x, y)))
+        .filter(|&(x, y)| {
+            let p = img.get_pixel(x, y).0;
+            colours.contains(&[p[0], p[1], p[2]])
+        })
+        .count()
+}
+
+#[test]
+fn the_3d_scene_shows_the_submap_and_the_patch_hits_and_picks_a_pixel() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = harness(QueuedDialogs::default());
+    step_until(&mut h, 240, "the prediction and its submap", |a| {
+        inspected(2)(a) && a.state.submap.as_ref().is_some_and(|m| m.triangles > 0)
+    });
+    let a = h.state().state.azimuth;
+    let hits: Vec<_> = h.state().scene().overlay.as_ref().unwrap().1.hits.clone();
+    let fi = h.state().state.inspection.as_ref().unwrap();
+    assert_eq!(hits.len(), fi.patches.patch(a).iter().filter(|v| **v > 0.0).count(), "one hit per patch pixel hit");
+    // Each hit lies on the submap: tracing its pixel's ray from the azimuth's own pose finds the same range.
+    let mesh = drlisa::map::SubmapMap::read(&common::small_world().map_dir)
+        .unwrap()
+        .load_mesh(&common::small_world().map_dir, fi.vertex)
+        .unwrap();
+    let tracer = drlisa::mesh::Tracer::new(&mesh);
+    let t_vr = drlisa::se3::inverse(&fi.beam_poses[a]);
+    let origin = drlisa::se3::translation(&t_vr).as_vec3();
+    for hit in hits.iter().step_by(97) {
+        let d = (hit.position - origin).normalize();
+        let t = tracer.closest_hit(origin.into(), d.into(), fi.patch.min_range_m, fi.patch.max_range_m).unwrap().t;
+        assert!((t - hit.range_m).abs() < 0.02, "pixel {},{}: traced {t} m, patch {} m", hit.row, hit.col, hit.range_m);
+    }
+
+    // Rendered through egui's paint callback: the footprints show in the patch panel's exact colours.
+    let colours: std::collections::HashSet<[u8; 3]> = hits
+        .iter()
+        .map(|h| drlisa::figures::colormap::range(h.range_m / drlisa::figures::PATCH_COLOUR_MAX_M))
+        .collect();
+    h.state_mut()
+        .send(Command::SetSceneCamera(drlisa::viewer::scene::Camera { from_radar: true, ..Default::default() }));
+    h.run_steps(2);
+    let rect = h.state().scene().rect.expect("the scene was drawn");
+    let ppp = h.ctx.pixels_per_point();
+    let img = h.render().unwrap();
+    let seen = count_colours(&img, rect, ppp, &colours);
+    assert!(seen > 500, "{seen} pixels of the patch's colours in the scene looking from the radar");
+
+    // Click where the hit nearest the patch's centre is drawn: that pixel is marked, in the patch panel too.
+    let s = fi_size(&h);
+    let target = *hits.iter().min_by_key(|p| p.row.abs_diff(s / 2) + p.col.abs_diff(s / 2)).unwrap();
+    let overlay = h.state().scene().overlay.as_ref().unwrap().1.clone();
+    let vp = h.state().state.camera.view_proj(rect.width() / rect.height(), overlay.radar, overlay.beam);
+    let at = drlisa::viewer::scene::project(&vp, glam::Vec2::new(rect.width(), rect.height()), target.position)
+        .expect("the hit is in front of the radar");
+    let pos = rect.left_top() + egui::vec2(at.x, at.y);
+    assert!(rect.contains(pos), "the centre hit is in view");
+    h.input_mut().events.push(egui::Event::PointerMoved(pos));
+    h.step();
+    for pressed in [true, false] {
+        h.input_mut().events.push(egui::Event::PointerButton {
+            pos,
+            button: egui::PointerButton::Primary,
+            pressed,
+            modifiers: egui::Modifiers::NONE,
+        });
+        h.step();
+    }
+    let (r, c) = h.state().state.patch_pixel.expect("a hit was picked");
+    assert!(r.abs_diff(target.row) <= 1 && c.abs_diff(target.col) <= 1, "picked {r},{c}, clicked {target:?}");
+    let centre = drlisa::viewer::scene::project(
+        &vp,
+        glam::Vec2::new(rect.width(), rect.height()),
+        overlay.radar + 30.0 * overlay.beam,
+    );
+    assert!(
+        centre
+            .is_some_and(|c| (c - glam::Vec2::new(rect.width(), rect.height()) / 2.0).length() < 0.05 * rect.height()),
+        "looking along the beam"
+    );
+
+    // Orbit by dragging: the camera turns and the scene is drawn again.
+    let renders_before = h.state().scene_renders();
+    let yaw = h.state().state.camera.yaw;
+    h.input_mut().events.push(egui::Event::PointerButton {
+        pos,
+        button: egui::PointerButton::Primary,
+        pressed: true,
+        modifiers: egui::Modifiers::NONE,
+    });
+    for k in 1..=5 {
+        h.input_mut().events.push(egui::Event::PointerMoved(pos + egui::vec2(12.0 * k as f32, 0.0)));
+        h.step();
+    }
+    h.input_mut().events.push(egui::Event::PointerButton {
+        pos: pos + egui::vec2(60.0, 0.0),
+        button: egui::PointerButton::Primary,
+        pressed: false,
+        modifiers: egui::Modifiers::NONE,
+    });
+    h.step();
+    assert!(!h.state().state.camera.from_radar && h.state().state.camera.yaw != yaw, "the drag orbits");
+    let _ = h.render().unwrap();
+    assert!(h.state().scene_renders() > renders_before);
+
+    // Export: the same scene rendered at the export size.
+    let png = dir.path().join("scene.png");
+    h.state_mut().send(Command::Export(PanelKind::Scene, Some(png.clone())));
+    h.step();
+    let img = image::open(&png).unwrap_or_else(|e| panic!("{e}; errors {:?}", h.state().state.errors)).to_rgba8();
+    assert_eq!(img.dimensions(), (640, 240));
+    let distinct: std::collections::HashSet<_> = img.pixels().map(|p| p.0).collect();
+    assert!(distinct.len() > 50, "a rendered scene, not a blank image ({} colours)", distinct.len());
+}
+
+fn fi_size(h: &Harness<'static, ViewerApp>) -> usize {
+    h.state().state.inspection.as_ref().map_or(0, |f| f.patches.size)
+}
+
 /// A window on the small world's repeat with `map` and `out_of_plane_model`, stepped until it shows an error.
 fn failed_workspace(
     map: &Path,
@@ -268,6 +402,11 @@ fn a_failed_job_shows_its_error_and_the_app_keeps_running() {
     // A map folder without map.json: the workspace cannot open, the window says why.
     let mut h = failed_workspace(dir.path(), None, QueuedDialogs::default());
     h.get_by_label_contains("map.json");
+    // Without the wgpu renderer the 3-D scene says why; the other panels are drawn as usual.
+    h.get_by_label_contains("the 3-D scene needs the wgpu renderer");
+    h.state_mut().send(Command::Export(PanelKind::Scene, Some(dir.path().join("scene.png"))));
+    h.run_steps(2);
+    assert!(h.state().state.errors.iter().any(|e| e.contains("scene.png") && e.contains("not computed")));
     // Still running: commands on an empty workspace do nothing harmful, and a cancelled dialog changes nothing.
     h.state_mut().send(Command::Step(1));
     h.state_mut().send(Command::Export(PanelKind::Waveform, None));

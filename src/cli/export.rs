@@ -163,7 +163,12 @@ fn export_model_figure(args: &ExportArgs, seq: &drlisa::Sequence, w: u32, h: u32
     match args.figure {
         Figure::Patch => {
             let scale = (w.min(h) / fi.patches.size as u32).max(1);
-            let img = drlisa::figures::range_patch(fi.patches.patch(a), fi.patches.size, drlisa::figures::PATCH_COLOUR_MAX_M, scale);
+            let img = drlisa::figures::range_patch(
+                fi.patches.patch(a),
+                fi.patches.size,
+                drlisa::figures::PATCH_COLOUR_MAX_M,
+                scale,
+            );
             drlisa::figures::save_raster(&img, &args.out).map_err(io)?;
         }
         Figure::Waveform => {

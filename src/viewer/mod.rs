@@ -17,6 +17,7 @@ pub use dialogs::{Dialogs, NativeDialogs, QueuedDialogs};
 pub use state::{PanelKind, Settings};
 pub use worker::{Reply, Request, Sources, Worker, WorkspaceInfo};
 
+use crate::figures::colormap;
 use crate::localize::FrameRecord;
 use crate::localize::inspect::FrameInspection;
 use crate::localize::slices::{Slice1d, Slice2d};
@@ -190,13 +191,18 @@ pub struct Textures {
     slices_key: Option<u64>,
 }
 
+/// What the overlay shows: inspection, azimuth, marked pixel, options, whether the frame has its record.
+type OverlayKey = (u64, usize, Option<(usize, usize)>, scene::SceneOptions, bool);
+
 /// The 3-D scene's GPU-side inputs, rebuilt when what they show changes.
 pub struct SceneCache {
     /// Whether the window's wgpu renderer carries the scene's (else why not).
     pub gpu: Result<(), String>,
     pub mesh: Option<(u64, Arc<scene::SubmapMesh>)>,
     pub overlay: Option<(u64, Arc<scene::Overlay>)>,
-    key: Option<(u64, usize, Option<(usize, usize)>, scene::SceneOptions, bool)>,
+    /// Where the scene was last drawn (for pointer tests).
+    pub rect: Option<egui::Rect>,
+    key: Option<OverlayKey>,
     next_id: u64,
 }
 
@@ -206,6 +212,7 @@ impl Default for SceneCache {
             gpu: Err("the 3-D scene needs the wgpu renderer, and this window has none".into()),
             mesh: None,
             overlay: None,
+            rect: None,
             key: None,
             next_id: 0,
         }
@@ -216,6 +223,9 @@ struct Screenshot {
     path: PathBuf,
     requested: bool,
     ready_frames: u32,
+    /// The 3-D scene spun for its frame-rate measurement: since when, and whether that is over.
+    spin_since: Option<Instant>,
+    spun: bool,
     done: Arc<Mutex<Option<Result<(), String>>>>,
 }
 
@@ -302,6 +312,8 @@ impl ViewerApp {
                 path,
                 requested: false,
                 ready_frames: 0,
+                spin_since: None,
+                spun: false,
                 done: result.clone(),
             }),
             screenshot_result: result,
@@ -329,6 +341,12 @@ impl ViewerApp {
 
     pub fn scene(&self) -> &SceneCache {
         &self.scene
+    }
+
+    /// Images of the 3-D scene the window's GPU has rendered (an unchanged scene is not rendered again).
+    pub fn scene_renders(&self) -> u64 {
+        let Some(gpu) = &self.gpu else { return 0 };
+        gpu.renderer.read().callback_resources.get::<scene::gpu::SceneRenderer>().map_or(0, |r| r.renders)
     }
 
     /// Queues a command as if a menu, key or button had sent it (tests drive the app this way too).
@@ -640,8 +658,11 @@ impl ViewerApp {
                 let fi = need()?;
                 let a = s.azimuth.min(fi.azimuths().saturating_sub(1));
                 let scale = (w.min(h) / fi.patches.size as u32).max(1);
-                figures::save_raster(&figures::range_patch(fi.patches.patch(a), fi.patches.size, figures::PATCH_COLOUR_MAX_M, scale), path)
-                    .map_err(io)?
+                figures::save_raster(
+                    &figures::range_patch(fi.patches.patch(a), fi.patches.size, figures::PATCH_COLOUR_MAX_M, scale),
+                    path,
+                )
+                .map_err(io)?
             }
             PanelKind::Waveform => {
                 figures::save_plot(&fp::waveform_plot(need()?, s.azimuth), path, w, h).map_err(io)?
@@ -767,7 +788,11 @@ impl ViewerApp {
                 self.state.settings.colour_max,
                 self.state.settings.cartesian.then_some(600),
             );
+            let max_side = ctx.input(|i| i.max_texture_side);
             let tex = |name: &str, img: &image::RgbImage| {
+                // Zero's colour: black-ish for the scans, white for the difference.
+                let zero = if name == "difference" { colormap::diverging(0.0) } else { colormap::intensity(0.0) };
+                let img = fit_texture(img, max_side, zero);
                 let c = egui::ColorImage::from_rgb([img.width() as usize, img.height() as usize], img.as_raw());
                 ctx.load_texture(name, c, egui::TextureOptions::LINEAR)
             };
@@ -778,7 +803,12 @@ impl ViewerApp {
         }
         let a = self.state.azimuth.min(fi.azimuths().saturating_sub(1));
         if self.textures.patch_key != Some((self.inspection_id, a)) {
-            let img = crate::figures::range_patch(fi.patches.patch(a), fi.patches.size, crate::figures::PATCH_COLOUR_MAX_M, 4);
+            let img = crate::figures::range_patch(
+                fi.patches.patch(a),
+                fi.patches.size,
+                crate::figures::PATCH_COLOUR_MAX_M,
+                4,
+            );
             let c = egui::ColorImage::from_rgb([img.width() as usize, img.height() as usize], img.as_raw());
             self.textures.patch = Some(ctx.load_texture("patch", c, egui::TextureOptions::NEAREST));
             self.textures.patch_key = Some((self.inspection_id, a));
@@ -1003,6 +1033,34 @@ impl ViewerApp {
         if shot.ready_frames < 3 || shot.requested {
             return;
         }
+        // Before the shot, the 3-D scene spins for two seconds: the window's frame rate while it re-renders the
+        // scene every frame is printed (the measurement of docs/viewer.md), then the view goes back.
+        if self.scene.gpu.is_ok() && !shot.spun {
+            match shot.spin_since {
+                None => {
+                    shot.spin_since = Some(Instant::now());
+                    self.state.scene_spin = true;
+                    self.last_spin_frame = None;
+                    self.state.scene_fps = None;
+                }
+                Some(t) if t.elapsed() >= Duration::from_secs(2) => {
+                    shot.spun = true;
+                    shot.ready_frames = 0;
+                    self.state.scene_spin = false;
+                    self.state.camera = scene::Camera::default();
+                    let tris = self.state.submap.as_ref().map_or(0, |m| m.triangles);
+                    let adapter = self.gpu.as_ref().map(|g| g.adapter.get_info());
+                    eprintln!(
+                        "3-D scene: {:.1} fps while spinning ({tris} triangles, {} px wide panel; {})",
+                        self.state.scene_fps.unwrap_or(0.0),
+                        self.scene.rect.map_or(0.0, |r| r.width()),
+                        adapter.map_or("no adapter".into(), |a| format!("{} {:?}", a.name, a.backend)),
+                    );
+                }
+                Some(_) => {}
+            }
+            return;
+        }
         shot.requested = true;
         let (path, done) = (shot.path.clone(), shot.done.clone());
         let ctx2 = ctx.clone();
@@ -1091,7 +1149,8 @@ impl ViewerApp {
                         ui.set_width(0.42 * rest);
                         panels::waveform::ui(&self.state, ui);
                     });
-                    ui.vertical(|ui| panels::scene::ui(&self.state, &self.scene, ui, &mut cmds));
+                    let rect = ui.vertical(|ui| panels::scene::ui(&self.state, &self.scene, ui, &mut cmds)).inner;
+                    self.scene.rect = rect;
                 });
                 ui.separator();
                 // Cost slices beside the poses, so one window shows every panel.
@@ -1196,8 +1255,49 @@ pub fn run(options: ViewerOptions) -> Result<(), String> {
     Ok(())
 }
 
+/// `img` within the GPU's largest texture side (a scan of 2736 range bins on a device that takes 2048): where it
+/// is larger, each block of whole factors per axis keeps its pixel farthest from `zero`, the colour of no
+/// signal, so that no peak of the scan disappears.
+fn fit_texture(img: &image::RgbImage, max_side: usize, zero: [u8; 3]) -> std::borrow::Cow<'_, image::RgbImage> {
+    let max_side = max_side.max(1) as u32;
+    let (fx, fy) = (img.width().div_ceil(max_side), img.height().div_ceil(max_side));
+    if fx <= 1 && fy <= 1 {
+        return std::borrow::Cow::Borrowed(img);
+    }
+    let (w, h) = (img.width().div_ceil(fx), img.height().div_ceil(fy));
+    std::borrow::Cow::Owned(image::RgbImage::from_fn(w, h, |x, y| {
+        let away = |p: [u8; 3]| (0..3).map(|c| (p[c] as i32 - zero[c] as i32).abs()).sum::<i32>();
+        let mut best = zero;
+        for yy in y * fy..((y + 1) * fy).min(img.height()) {
+            for xx in x * fx..((x + 1) * fx).min(img.width()) {
+                let p = img.get_pixel(xx, yy).0;
+                if away(p) > away(best) {
+                    best = p;
+                }
+            }
+        }
+        image::Rgb(best)
+    }))
+}
+
 /// Writes `cfg` as the JSON `drlisa localize --config` reads.
 fn save_config(cfg: &crate::localize::LocalizeConfig, path: &Path) -> Result<(), String> {
     let text = serde_json::to_string_pretty(cfg).map_err(|e| e.to_string())?;
     std::fs::write(path, text + "\n").map_err(|e| format!("saving the configuration to {}: {e}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_texture_wider_than_the_gpu_takes_keeps_its_peaks() {
+        let zero = colormap::intensity(0.0);
+        let mut img = image::RgbImage::from_pixel(2736, 4, image::Rgb(zero));
+        img.put_pixel(2001, 2, image::Rgb(colormap::intensity(1.0)));
+        let fit = fit_texture(&img, 2048, zero);
+        assert_eq!(fit.dimensions(), (1368, 4));
+        assert_eq!(fit.get_pixel(1000, 2).0, colormap::intensity(1.0));
+        assert!(matches!(fit_texture(&img, 4096, zero), std::borrow::Cow::Borrowed(_)));
+    }
 }

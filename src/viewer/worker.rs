@@ -12,8 +12,8 @@ use crate::localize::slices::{
 use crate::localize::{FrameRecord, InitialPose, LocalizeConfig, MapContext, Method, Tracker};
 use crate::model::LoadedModel;
 use crate::progress::{CancelFlag, Progress};
-use crate::viewer::scene::SubmapMesh;
 use crate::se3;
+use crate::viewer::scene::SubmapMesh;
 use glam::{DMat4, DVec3};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};

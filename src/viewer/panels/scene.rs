@@ -7,7 +7,8 @@ use crate::viewer::scene::{self, Camera, PRIOR_COLOUR, SHOWN_COLOUR, TRUTH_COLOU
 use crate::viewer::{AppState, Command, SceneCache};
 use egui::{Color32, Sense, Vec2};
 
-pub fn ui(state: &AppState, cache: &SceneCache, ui: &mut egui::Ui, cmds: &mut Vec<Command>) {
+/// Draws the panel; returns where the scene was drawn.
+pub fn ui(state: &AppState, cache: &SceneCache, ui: &mut egui::Ui, cmds: &mut Vec<Command>) -> Option<egui::Rect> {
     let mut opts = state.settings.scene;
     let cam = state.camera;
     ui.horizontal_wrapped(|ui| {
@@ -31,7 +32,10 @@ pub fn ui(state: &AppState, cache: &SceneCache, ui: &mut egui::Ui, cmds: &mut Ve
         ui.checkbox(&mut opts.colour_by_range, "range colours");
         ui.checkbox(&mut opts.show_patch, "patch rays");
         ui.checkbox(&mut opts.show_other_poses, "prior, truth");
-        if ui.selectable_label(state.scene_spin, "spin").on_hover_text("turn the view and measure the frame rate").clicked()
+        if ui
+            .selectable_label(state.scene_spin, "spin")
+            .on_hover_text("turn the view and measure the frame rate")
+            .clicked()
         {
             cmds.push(Command::ToggleSceneSpin);
         }
@@ -42,18 +46,14 @@ pub fn ui(state: &AppState, cache: &SceneCache, ui: &mut egui::Ui, cmds: &mut Ve
     if opts != state.settings.scene {
         cmds.push(Command::SetSceneOptions(opts));
     }
+    if let Err(why) = &cache.gpu {
+        ui.colored_label(Color32::LIGHT_RED, why);
+        return None;
+    }
     let width = ui.available_width().max(120.0);
     let (rect, resp) = ui.allocate_exact_size(Vec2::new(width, 250.0), Sense::click_and_drag());
-    let Some(fi) = &state.inspection else {
-        ui.painter().rect_filled(rect, 0.0, Color32::from_gray(28));
-        return;
-    };
-    let Some((overlay_id, overlay)) = &cache.overlay else { return };
-    if let Err(why) = &cache.gpu {
-        ui.painter().rect_filled(rect, 0.0, Color32::from_gray(28));
-        ui.painter().text(rect.center(), egui::Align2::CENTER_CENTER, why, egui::FontId::proportional(13.0), Color32::LIGHT_RED);
-        return;
-    }
+    ui.painter().rect_filled(rect, 0.0, Color32::from_gray(28));
+    let (Some(fi), Some((overlay_id, overlay))) = (&state.inspection, &cache.overlay) else { return Some(rect) };
     let aspect = rect.width() / rect.height().max(1.0);
     let view_proj = cam.view_proj(aspect, overlay.radar, overlay.beam);
     // Input: orbit, pan, zoom, pick.
@@ -108,15 +108,8 @@ pub fn ui(state: &AppState, cache: &SceneCache, ui: &mut egui::Ui, cmds: &mut Ve
     if overlay.pixels > 0 && overlay.hits.is_empty() {
         notes.push(format!("every ray of azimuth {} misses the submap", state.azimuth));
     }
-    let painter = ui.painter_at(rect);
-    for (k, n) in notes.iter().enumerate() {
-        painter.text(
-            rect.left_top() + Vec2::new(8.0, 8.0 + 16.0 * k as f32),
-            egui::Align2::LEFT_TOP,
-            n,
-            egui::FontId::proportional(13.0),
-            Color32::from_rgb(255, 190, 90),
-        );
+    for n in notes {
+        ui.colored_label(Color32::from_rgb(255, 190, 90), n);
     }
     ui.horizontal_wrapped(|ui| {
         let key = |ui: &mut egui::Ui, c: [u8; 3], t: &str| {
@@ -128,4 +121,5 @@ pub fn ui(state: &AppState, cache: &SceneCache, ui: &mut egui::Ui, cmds: &mut Ve
         key(ui, [220, 20, 20], "beam and patch frustum");
         ui.small(format!("{} hits in the patch colours", overlay.hits.len()));
     });
+    Some(rect)
 }

@@ -112,6 +112,8 @@ pub struct View {
     pub size: [u32; 2],
 }
 
+type VertexBuffer = (wgpu::Buffer, u32);
+
 struct Target {
     size: [u32; 2],
     colour: wgpu::Texture,
@@ -136,7 +138,8 @@ pub struct SceneRenderer {
     uniforms: wgpu::Buffer,
     bind_group: wgpu::BindGroup,
     mesh: Option<(u64, wgpu::Buffer, u32)>,
-    overlay: Option<(u64, [Option<(wgpu::Buffer, u32)>; 3])>,
+    /// The overlay's id and its footprints, lines and discs (buffer, vertex count; None where empty).
+    overlay: Option<(u64, [Option<VertexBuffer>; 3])>,
     target: Option<Target>,
     /// What the target holds: the view, the mesh's id and the overlay's id.
     drawn: Option<(View, Option<u64>, u64)>,
@@ -191,10 +194,12 @@ impl SceneRenderer {
             mapped_at_creation: false,
         });
         // The range colormap as a 256×1 texture: the mesh's "colour by range" matches the patch panel's colours.
-        let lut: Vec<u8> = (0..256).flat_map(|i| {
-            let [r, g, b] = colormap::range(i as f32 / 255.0);
-            [r, g, b, 255]
-        }).collect();
+        let lut: Vec<u8> = (0..256)
+            .flat_map(|i| {
+                let [r, g, b] = colormap::range(i as f32 / 255.0);
+                [r, g, b, 255]
+            })
+            .collect();
         let lut = device.create_texture_with_data(
             queue,
             &wgpu::TextureDescriptor {
@@ -234,52 +239,77 @@ impl SceneRenderer {
         });
         let mesh_attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3];
         let overlay_attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Unorm8x4];
-        let pipeline = |vs: &str, fs: &str, attributes: &[wgpu::VertexAttribute], stride: usize, topology, blend, depth_write| {
-            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-                label: Some(vs),
-                layout: Some(&pipeline_layout),
-                vertex: wgpu::VertexState {
-                    module: &module,
-                    entry_point: Some(vs),
-                    compilation_options: Default::default(),
-                    buffers: &[Some(wgpu::VertexBufferLayout {
-                        array_stride: stride as u64,
-                        step_mode: wgpu::VertexStepMode::Vertex,
-                        attributes,
-                    })],
-                },
-                primitive: wgpu::PrimitiveState { topology, cull_mode: None, ..Default::default() },
-                depth_stencil: Some(wgpu::DepthStencilState {
-                    format: DEPTH_FORMAT,
-                    depth_write_enabled: Some(depth_write),
-                    depth_compare: Some(wgpu::CompareFunction::LessEqual),
-                    stencil: Default::default(),
-                    bias: Default::default(),
-                }),
-                multisample: Default::default(),
-                fragment: Some(wgpu::FragmentState {
-                    module: &module,
-                    entry_point: Some(fs),
-                    compilation_options: Default::default(),
-                    targets: &[Some(wgpu::ColorTargetState {
-                        format: COLOUR_FORMAT,
-                        blend,
-                        write_mask: wgpu::ColorWrites::ALL,
-                    })],
-                }),
-                multiview_mask: None,
-                cache: None,
-            })
-        };
+        let pipeline =
+            |vs: &str, fs: &str, attributes: &[wgpu::VertexAttribute], stride: usize, topology, blend, depth_write| {
+                device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                    label: Some(vs),
+                    layout: Some(&pipeline_layout),
+                    vertex: wgpu::VertexState {
+                        module: &module,
+                        entry_point: Some(vs),
+                        compilation_options: Default::default(),
+                        buffers: &[Some(wgpu::VertexBufferLayout {
+                            array_stride: stride as u64,
+                            step_mode: wgpu::VertexStepMode::Vertex,
+                            attributes,
+                        })],
+                    },
+                    primitive: wgpu::PrimitiveState { topology, cull_mode: None, ..Default::default() },
+                    depth_stencil: Some(wgpu::DepthStencilState {
+                        format: DEPTH_FORMAT,
+                        depth_write_enabled: Some(depth_write),
+                        depth_compare: Some(wgpu::CompareFunction::LessEqual),
+                        stencil: Default::default(),
+                        bias: Default::default(),
+                    }),
+                    multisample: Default::default(),
+                    fragment: Some(wgpu::FragmentState {
+                        module: &module,
+                        entry_point: Some(fs),
+                        compilation_options: Default::default(),
+                        targets: &[Some(wgpu::ColorTargetState {
+                            format: COLOUR_FORMAT,
+                            blend,
+                            write_mask: wgpu::ColorWrites::ALL,
+                        })],
+                    }),
+                    multiview_mask: None,
+                    cache: None,
+                })
+            };
         use wgpu::PrimitiveTopology::{LineList, TriangleList};
         let mesh_stride = std::mem::size_of::<MeshVertex>();
         let overlay_stride = std::mem::size_of::<OverlayVertex>();
         let alpha = Some(wgpu::BlendState::ALPHA_BLENDING);
         SceneRenderer {
             mesh_pipeline: pipeline("vs_mesh", "fs_mesh", &mesh_attributes, mesh_stride, TriangleList, None, true),
-            footprint_pipeline: pipeline("vs_overlay", "fs_overlay", &overlay_attributes, overlay_stride, TriangleList, None, true),
-            line_pipeline: pipeline("vs_overlay", "fs_overlay", &overlay_attributes, overlay_stride, LineList, alpha, false),
-            translucent_pipeline: pipeline("vs_overlay", "fs_overlay", &overlay_attributes, overlay_stride, TriangleList, alpha, false),
+            footprint_pipeline: pipeline(
+                "vs_overlay",
+                "fs_overlay",
+                &overlay_attributes,
+                overlay_stride,
+                TriangleList,
+                None,
+                true,
+            ),
+            line_pipeline: pipeline(
+                "vs_overlay",
+                "fs_overlay",
+                &overlay_attributes,
+                overlay_stride,
+                LineList,
+                alpha,
+                false,
+            ),
+            translucent_pipeline: pipeline(
+                "vs_overlay",
+                "fs_overlay",
+                &overlay_attributes,
+                overlay_stride,
+                TriangleList,
+                alpha,
+                false,
+            ),
             uniforms,
             bind_group,
             mesh: None,
@@ -306,12 +336,16 @@ impl SceneRenderer {
         });
         // An empty mesh is recorded as no mesh: the id keeps it from being uploaded again.
         if self.mesh.is_none() {
-            self.mesh = Some((id, device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("drlisa empty submap"),
-                size: std::mem::size_of::<MeshVertex>() as u64,
-                usage: wgpu::BufferUsages::VERTEX,
-                mapped_at_creation: false,
-            }), 0));
+            self.mesh = Some((
+                id,
+                device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("drlisa empty submap"),
+                    size: std::mem::size_of::<MeshVertex>() as u64,
+                    usage: wgpu::BufferUsages::VERTEX,
+                    mapped_at_creation: false,
+                }),
+                0,
+            ));
         }
     }
 
@@ -330,11 +364,14 @@ impl SceneRenderer {
                 (buf, v.len() as u32)
             })
         };
-        self.overlay = Some((id, [
-            upload(&o.footprints, "drlisa footprints"),
-            upload(&o.lines, "drlisa lines"),
-            upload(&o.translucent, "drlisa discs"),
-        ]));
+        self.overlay = Some((
+            id,
+            [
+                upload(&o.footprints, "drlisa footprints"),
+                upload(&o.lines, "drlisa lines"),
+                upload(&o.translucent, "drlisa discs"),
+            ],
+        ));
     }
 
     fn target(&mut self, device: &wgpu::Device, size: [u32; 2]) -> &Target {
@@ -353,13 +390,15 @@ impl SceneRenderer {
                 })
             };
             use wgpu::TextureUsages as U;
-            let colour = texture(COLOUR_FORMAT, U::RENDER_ATTACHMENT | U::TEXTURE_BINDING | U::COPY_SRC, "drlisa scene");
+            let colour =
+                texture(COLOUR_FORMAT, U::RENDER_ATTACHMENT | U::TEXTURE_BINDING | U::COPY_SRC, "drlisa scene");
             let depth = texture(DEPTH_FORMAT, U::RENDER_ATTACHMENT, "drlisa scene depth");
             let colour_view = colour.create_view(&Default::default());
             if let Some(b) = &mut self.blit {
                 b.bind(device, &colour_view);
             }
-            self.target = Some(Target { size, colour_view, depth_view: depth.create_view(&Default::default()), colour });
+            self.target =
+                Some(Target { size, colour_view, depth_view: depth.create_view(&Default::default()), colour });
             self.drawn = None;
         }
         self.target.as_ref().expect("set above")
@@ -433,7 +472,12 @@ impl SceneRenderer {
     }
 
     /// Renders `view` and reads the image back (PNG export, benchmark).
-    pub fn render_image(&mut self, device: &wgpu::Device, queue: &wgpu::Queue, view: &View) -> Result<image::RgbaImage, String> {
+    pub fn render_image(
+        &mut self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        view: &View,
+    ) -> Result<image::RgbaImage, String> {
         let mut encoder = device.create_command_encoder(&Default::default());
         self.drawn = None;
         self.render(device, queue, &mut encoder, view);

@@ -75,7 +75,13 @@ pub struct SceneOptions {
 
 impl Default for SceneOptions {
     fn default() -> Self {
-        SceneOptions { colour_by_range: false, show_patch: true, show_other_poses: true, disc_radius_m: 20.0, ray_stride: 10 }
+        SceneOptions {
+            colour_by_range: false,
+            show_patch: true,
+            show_other_poses: true,
+            disc_radius_m: 20.0,
+            ray_stride: 10,
+        }
     }
 }
 
@@ -105,7 +111,7 @@ pub struct Overlay {
     /// Translucent triangles: the scan-plane discs.
     pub translucent: Vec<OverlayVertex>,
     pub hits: Vec<PatchHit>,
-    /// The shown radar pose's origin and the selected beam's direction, vertex frame.
+    /// The radar's position and the selected beam's direction when that azimuth was measured, vertex frame.
     pub radar: Vec3,
     pub beam: Vec3,
     /// Pixels of the patch and how many hit.
@@ -136,11 +142,13 @@ pub fn overlay(
     opts: &SceneOptions,
 ) -> Overlay {
     let mut o = Overlay::default();
-    let t_vr = se3::inverse(&fi.pose);
-    o.radar = se3::translation(&t_vr).as_vec3();
     let a = azimuth.min(fi.azimuths().saturating_sub(1));
     let az = fi.azimuths_rad.get(a).copied().unwrap_or(0.0);
-    o.beam = (se3::rotation(&t_vr) * DMat3::from_rotation_z(az) * DVec3::X).as_vec3();
+    // The selected beam leaves the radar where it was when that azimuth was measured.
+    let t_beam = se3::inverse(fi.beam_poses.get(a).unwrap_or(&fi.pose));
+    let (beam_origin, r_beam) = (se3::translation(&t_beam), se3::rotation(&t_beam) * DMat3::from_rotation_z(az));
+    o.radar = beam_origin.as_vec3();
+    o.beam = (r_beam * DVec3::X).as_vec3();
     pose_marks(&mut o, &fi.pose, SHOWN_COLOUR, opts.disc_radius_m as f64, true);
     if opts.show_other_poses {
         for (t, c) in [(poses.prior, PRIOR_COLOUR), (poses.truth, TRUTH_COLOUR)] {
@@ -159,8 +167,6 @@ pub fn overlay(
     let p = &fi.patch;
     let s = fi.patches.size;
     o.pixels = s * s;
-    let t_beam = se3::inverse(fi.beam_poses.get(a).unwrap_or(&fi.pose));
-    let (beam_origin, r_beam) = (se3::translation(&t_beam), se3::rotation(&t_beam) * DMat3::from_rotation_z(az));
     let ranges = fi.patches.patch(a);
     let half = 0.5 * p.resolution_deg.to_radians();
     for r in 0..s {
@@ -220,7 +226,12 @@ pub fn overlay(
         let (th, ph) = (p.column_angle(c), p.row_angle(r));
         let w = 3.0 * p.resolution_deg.to_radians();
         let at = |dt: f64, dp: f64| beam_origin + (len - 0.05) * (r_beam * p.direction(th + dt, ph + dp));
-        o.lines.extend([vtx(at(-w, 0.0), white), vtx(at(w, 0.0), white), vtx(at(0.0, -w), white), vtx(at(0.0, w), white)]);
+        o.lines.extend([
+            vtx(at(-w, 0.0), white),
+            vtx(at(w, 0.0), white),
+            vtx(at(0.0, -w), white),
+            vtx(at(0.0, w), white),
+        ]);
     }
     o
 }
@@ -241,7 +252,11 @@ fn pose_marks(o: &mut Overlay, t_rv: &DMat4, colour: [u8; 3], radius: f64, fille
     for k in 0..SEGMENTS {
         o.lines.extend([vtx(rim(k), rgba(colour, 230)), vtx(rim(k + 1), rgba(colour, 230))]);
         if filled {
-            o.translucent.extend([vtx(origin, rgba(colour, 50)), vtx(rim(k), rgba(colour, 50)), vtx(rim(k + 1), rgba(colour, 50))]);
+            o.translucent.extend([
+                vtx(origin, rgba(colour, 50)),
+                vtx(rim(k), rgba(colour, 50)),
+                vtx(rim(k + 1), rgba(colour, 50)),
+            ]);
         }
     }
 }
