@@ -569,7 +569,7 @@ pub fn save_plot(plot: &LinePlot, path: &std::path::Path, w: u32, h: u32) -> std
 pub mod panels {
     use super::{Heatmap, LinePlot, Series, colorize, colorize_signed, colormap, polar_to_cartesian};
     use crate::localize::inspect::FrameInspection;
-    use crate::localize::slices::{AXIS_NAMES, Slice1d, Slice2d};
+    use crate::localize::slices::{AXIS_NAMES, Slice1d, Slice2d, how_computed};
 
     /// One localized frame's height and attitude in the world (z-up lidar frame): `[z (m), roll, pitch (rad)]`.
     #[derive(Clone, Debug, PartialEq)]
@@ -667,6 +667,14 @@ pub mod panels {
     }
 
     /// One 1-D cost slice with markers at the centre (0), the prior and the ground truth offsets when known.
+    /// A frame's pose error: frame, `[x, y, z (m), roll, pitch, yaw (°)]`.
+    pub type FrameError = (usize, [f64; 6]);
+
+    /// " (warped)" and the like, or nothing.
+    fn paren(how: &str) -> String {
+        if how.is_empty() { String::new() } else { format!(" ({how})") }
+    }
+
     pub fn cost_plot(s: &Slice1d, prior: Option<f64>, truth: Option<f64>) -> LinePlot {
         let angular = s.axis >= 3;
         let unit = |v: f64| if angular { v.to_degrees() } else { v };
@@ -679,7 +687,7 @@ pub mod panels {
         }
         let pts = |f: &dyn Fn(usize) -> f64| s.offsets.iter().enumerate().map(|(k, &o)| (unit(o), f(k))).collect();
         LinePlot {
-            title: format!("cost along {}{}", AXIS_NAMES[s.axis], if s.warped { " (warped)" } else { "" }),
+            title: format!("cost along {}{}", AXIS_NAMES[s.axis], paren(&how_computed(s.warped, s.azimuth_stride))),
             x_label: if angular { "offset (°)".into() } else { "offset (m)".into() },
             y_label: "J".into(),
             series: vec![
@@ -728,7 +736,7 @@ pub mod panels {
                 "J radar over {}–{}{}",
                 AXIS_NAMES[a],
                 AXIS_NAMES[b],
-                if s.warped { " (warped)" } else { "" }
+                paren(&how_computed(s.warped, s.azimuth_stride))
             ),
             x_label: label(a),
             y_label: label(b),
@@ -789,22 +797,34 @@ pub mod panels {
         }
     }
 
-    /// Per-frame errors of one DoF group (translation m or rotation °) for estimate and prior.
-    pub fn error_plot(frames: &[(usize, [f64; 6])], rotation: bool) -> LinePlot {
+    /// Per-frame errors of one DoF group (translation m or rotation °), and dashed those of a compared run
+    /// (its name, its errors).
+    pub fn error_plot(
+        frames: &[(usize, [f64; 6])],
+        compared: Option<(&str, &[FrameError])>,
+        rotation: bool,
+    ) -> LinePlot {
         let base = if rotation { 3 } else { 0 };
         let colours = [[200, 40, 40], [40, 140, 40], [40, 80, 200]];
+        let series = |frames: &[(usize, [f64; 6])], suffix: &str, dashed: bool| {
+            (0..3)
+                .map(|j| Series {
+                    name: format!("{}{suffix}", AXIS_NAMES[base + j]),
+                    rgb: colours[j],
+                    points: frames.iter().map(|(k, e)| (*k as f64, e[base + j])).collect(),
+                    dashed,
+                })
+                .collect::<Vec<_>>()
+        };
+        let mut all = series(frames, "", false);
+        if let Some((name, other)) = compared {
+            all.extend(series(other, &format!(" ({name})"), true));
+        }
         LinePlot {
             title: if rotation { "rotation error".into() } else { "translation error".into() },
             x_label: "frame".into(),
             y_label: if rotation { "°".into() } else { "m".into() },
-            series: (0..3)
-                .map(|j| Series {
-                    name: AXIS_NAMES[base + j].into(),
-                    rgb: colours[j],
-                    points: frames.iter().map(|(k, e)| (*k as f64, e[base + j])).collect(),
-                    dashed: false,
-                })
-                .collect(),
+            series: all,
             ..Default::default()
         }
     }

@@ -24,6 +24,128 @@ pub struct BenchArgs {
     /// and with --jobs 2; ≈ 1.5 min here).
     #[arg(long)]
     no_data_root: bool,
+    /// Skip the 3-D scene section (the viewer's wgpu scene of a demo submap, rendered offscreen; ≈ 20 s here
+    /// once the demo exists).
+    #[arg(long)]
+    no_scene: bool,
+}
+
+/// The viewer's 3-D scene of a demo submap rendered offscreen on the first wgpu adapter (here Mesa's software
+/// one), against an empty scene of the same size in the same run.
+#[derive(Debug, serde::Serialize)]
+pub struct SceneTiming {
+    pub adapter: String,
+    pub vertex: usize,
+    /// Triangles of the submap and of the viewer's display mesh of it.
+    pub triangles: usize,
+    pub drawn_triangles: usize,
+    pub sizes: Vec<SceneSize>,
+}
+
+/// Frames per second at one image size: the viewer's scene, the same with every triangle, an empty scene.
+#[derive(Debug, serde::Serialize)]
+pub struct SceneSize {
+    pub size: [u32; 2],
+    pub fps: f64,
+    pub full_detail_fps: f64,
+    pub empty_fps: f64,
+}
+
+impl std::fmt::Display for SceneTiming {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "3-D scene, demo submap {} ({} triangles drawn as {}, a patch and three poses), {}:",
+            self.vertex, self.triangles, self.drawn_triangles, self.adapter
+        )?;
+        for s in &self.sizes {
+            let [w, h] = s.size;
+            write!(
+                f,
+                "\n  {w}×{h}: {:.1} fps ({:.1} ms a frame; ≥ 30 fps: {}); every triangle {:.1} fps = {:.2}× the time; \
+                 the empty scene {:.0} fps",
+                s.fps,
+                1e3 / s.fps,
+                if s.fps >= 30.0 { "yes" } else { "NO" },
+                s.full_detail_fps,
+                s.fps / s.full_detail_fps,
+                s.empty_fps,
+            )?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(feature = "viewer")]
+fn scene(bar: &Bar) -> Result<SceneTiming> {
+    use drlisa::progress::Progress;
+    use drlisa::viewer::scene::{self, BeamPatch, Camera, Overlay, SceneOptions, ScenePoses, SubmapMesh, gpu};
+    let (_, map_dir, _) = drlisa::viewer::worker::demo_sources(bar).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let map = drlisa::map::SubmapMap::read(&map_dir)?;
+    let vertex = map.vertices.len() / 2;
+    let mesh = map.load_mesh(&map_dir, vertex)?;
+    // The radar on the vertex's lidar frame, 0.2 m up (its mount), looking at azimuth 100 like the viewer.
+    let t_rv = drlisa::se3::inverse(&glam::DMat4::from_translation(glam::DVec3::new(0.0, 0.0, 0.2)));
+    let config = drlisa::patch::PatchConfig { radar_z_down: false, ..Default::default() };
+    let tracer = drlisa::mesh::Tracer::new(&mesh);
+    let azimuth_rad = 100.0 * std::f64::consts::TAU / 400.0;
+    let ranges = drlisa::patch::PatchRenderer::new(&tracer, config).render(&t_rv, azimuth_rad);
+    let bp = BeamPatch { pose: t_rv, beam_pose: t_rv, azimuth_rad, config: &config, ranges: &ranges, azimuth: 100 };
+    let shifted = |dz: f64| t_rv * glam::DMat4::from_translation(glam::DVec3::new(0.3, -0.2, dz));
+    let poses = ScenePoses { prior: Some(shifted(0.1)), truth: Some(shifted(-0.05)) };
+    let overlay = scene::overlay_of(&bp, None, &poses, &SceneOptions::default());
+    let submap = SubmapMesh::new(vertex, &mesh, false);
+    let full = SubmapMesh::new(vertex, &mesh, true);
+    let (device, queue, adapter) = gpu::headless_device().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let frames = 60;
+    let mut sizes = Vec::new();
+    for size in [[620u32, 250u32], [1280, 720]] {
+        let mut fps = [0.0; 3];
+        for (k, (what, mesh)) in
+            [("", Some(&submap)), (", every triangle", Some(&full)), (", empty", None)].into_iter().enumerate()
+        {
+            bar.update(&format!("3-D scene {}×{}{what}", size[0], size[1]), k as u64, 3);
+            let mut r = gpu::SceneRenderer::new(&device, &queue, None);
+            match mesh {
+                Some(m) => {
+                    r.set_mesh(&device, 1, m);
+                    r.set_overlay(&device, 1, &overlay);
+                }
+                None => r.set_overlay(&device, 1, &Overlay::default()),
+            }
+            let mut cam = Camera::default();
+            let mut frame = |cam: &Camera| {
+                let view = gpu::View {
+                    view_proj: cam.view_proj(size[0] as f32 / size[1] as f32, overlay.radar, overlay.beam),
+                    radar: overlay.radar,
+                    colour_by_range: false,
+                    size,
+                };
+                let mut encoder = device.create_command_encoder(&Default::default());
+                r.render(&device, &queue, &mut encoder, &view);
+                queue.submit([encoder.finish()]);
+                device.poll(wgpu::PollType::wait_indefinitely()).map(|_| ())
+            };
+            // Two frames to warm up (shader compilation, the first upload), then the timed ones, orbiting.
+            for _ in 0..2 {
+                cam.orbit(6.0, 0.0);
+                frame(&cam).map_err(|e| anyhow::anyhow!("the GPU did not finish: {e}"))?;
+            }
+            let t0 = std::time::Instant::now();
+            for _ in 0..frames {
+                cam.orbit(6.0, 0.0);
+                frame(&cam).map_err(|e| anyhow::anyhow!("the GPU did not finish: {e}"))?;
+            }
+            fps[k] = frames as f64 / t0.elapsed().as_secs_f64();
+        }
+        sizes.push(SceneSize { size, fps: fps[0], full_detail_fps: fps[1], empty_fps: fps[2] });
+    }
+    Ok(SceneTiming { adapter, vertex, triangles: submap.triangles, drawn_triangles: submap.drawn_triangles, sizes })
+}
+
+#[cfg(not(feature = "viewer"))]
+fn scene(_: &Bar) -> Result<SceneTiming> {
+    anyhow::bail!("the 3-D scene section needs the viewer feature (or pass --no-scene)")
 }
 
 /// `localize --data` over a teach and four repeats: one after the other, then two at a time.
@@ -148,14 +270,19 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         drlisa::bench::run(&bar, if args.no_localization { 0 } else { args.worlds as usize }, args.model.as_deref())
             .map_err(|e| anyhow::anyhow!("{e}"))?;
     let data = if args.no_data_root { None } else { Some(data_root(&bar)?) };
+    let scene = if args.no_scene { None } else { Some(scene(&bar)?) };
     bar.finish();
     println!("{report}");
     if let Some(d) = &data {
         println!("{d}");
     }
+    if let Some(s) = &scene {
+        println!("{s}");
+    }
     if let Some(path) = &args.json {
         let mut value = serde_json::to_value(&report)?;
         value["data_root"] = serde_json::to_value(&data)?;
+        value["scene"] = serde_json::to_value(&scene)?;
         std::fs::write(path, serde_json::to_string_pretty(&value)?)
             .with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());

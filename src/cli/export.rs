@@ -290,7 +290,7 @@ fn export_estimates(args: &ExportArgs, seq: &drlisa::Sequence, w: u32, h: u32) -
         });
     }
     let plots: Vec<_> = match args.figure {
-        Figure::Errors => vec![panels::error_plot(&errors, false), panels::error_plot(&errors, true)],
+        Figure::Errors => vec![panels::error_plot(&errors, None, false), panels::error_plot(&errors, None, true)],
         _ => (0..3).map(|j| panels::tracking_plot(&rows, j)).collect(),
     };
     drlisa::figures::save_plot_grid(&plots, 1, &args.out, w, h)

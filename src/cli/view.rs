@@ -17,6 +17,10 @@ pub struct ViewArgs {
     /// computed.
     #[arg(long, value_name = "DIR")]
     results: Option<PathBuf>,
+    /// A second `drlisa localize` output folder (another configuration, or rltr) whose errors and trajectory of
+    /// the sequence are drawn beside the shown ones.
+    #[arg(long, value_name = "DIR")]
+    compare: Option<PathBuf>,
     /// Submap folder (with map.json) [default: the demo map].
     #[arg(long)]
     map: Option<PathBuf>,
@@ -41,6 +45,7 @@ pub fn run(args: &ViewArgs) -> Result<()> {
             data: args.data.clone(),
             sequence: args.seq.clone(),
             results: args.results.clone(),
+            compare: args.compare.clone(),
             map: args.map.clone(),
             model: args.model.clone(),
             out_of_plane_model: args.out_of_plane_model.clone(),

@@ -18,6 +18,8 @@ pub struct Slice1d {
     pub prior: Vec<f64>,
     /// From one prediction at the centre resampled by the planar warp ([`slices_warped`]), not the model.
     pub warped: bool,
+    /// The model predicted every n-th azimuth (1: all of them; J is scaled up to the whole scan).
+    pub azimuth_stride: usize,
 }
 
 impl Slice1d {
@@ -39,6 +41,18 @@ pub struct Slice2d {
     pub radar: Vec<Vec<f64>>,
     /// From the planar warp, as [`Slice1d::warped`].
     pub warped: bool,
+    /// As [`Slice1d::azimuth_stride`].
+    pub azimuth_stride: usize,
+}
+
+/// How a slice was computed, for titles: "warped", "every 8th azimuth" (on the model from every n-th azimuth),
+/// or "" (on the model, every azimuth).
+pub fn how_computed(warped: bool, azimuth_stride: usize) -> String {
+    match (warped, azimuth_stride) {
+        (true, _) => "warped".into(),
+        (false, 0 | 1) => String::new(),
+        (false, n) => format!("every {n}th azimuth"),
+    }
 }
 
 /// Symmetric offsets `−half … +half` in `steps` (odd: the centre is included).
@@ -61,6 +75,11 @@ pub fn default_half_widths() -> Vec6 {
     [1.0, 1.0, 1.0, r, r, r]
 }
 
+/// Every how many azimuths `cost` predicts.
+fn stride(cost: &ScanCost) -> usize {
+    cost.scan.azimuths().div_ceil(cost.azimuths.len().max(1))
+}
+
 /// The slice along `axis` through `centre`, `eval` giving J radar and the prior at a pose.
 fn along<E>(
     axis: usize,
@@ -79,7 +98,7 @@ fn along<E>(
         radar.push(r);
         prior.push(p);
     }
-    Ok(Slice1d { axis, offsets: offs, radar, prior, warped })
+    Ok(Slice1d { axis, offsets: offs, radar, prior, warped, azimuth_stride: 1 })
 }
 
 /// The slice over `axes` through `centre`, `eval` giving J radar at a pose.
@@ -103,7 +122,7 @@ fn over<E>(
         }
         radar.push(row);
     }
-    Ok(Slice2d { axes, offsets_a: oa, offsets_b: ob, radar, warped })
+    Ok(Slice2d { axes, offsets_a: oa, offsets_b: ob, radar, warped, azimuth_stride: 1 })
 }
 
 /// 1-D slices through `centre` for the given axes.
@@ -117,6 +136,8 @@ pub fn slices_1d(
 ) -> Result<Vec<Slice1d>, Cancelled> {
     let total = (axes.len() * (steps.max(2) | 1)) as u64;
     let mut done = 0;
+    let n = stride(cost);
+    let how = if n > 1 { format!(" (every {n}th azimuth)") } else { String::new() };
     axes.iter()
         .map(|&axis| {
             along(axis, centre, half, steps, false, |eps| {
@@ -125,9 +146,10 @@ pub fn slices_1d(
                 }
                 let e = cost.evaluate(eps);
                 done += 1;
-                progress.update(&format!("cost slice {}", AXIS_NAMES[axis]), done, total);
+                progress.update(&format!("cost slice {}{how}", AXIS_NAMES[axis]), done, total);
                 Ok((e.radar, e.prior))
             })
+            .map(|s| Slice1d { azimuth_stride: n, ..s })
         })
         .collect()
 }
@@ -144,14 +166,17 @@ pub fn slice_2d(
     let n = steps.max(2) | 1;
     let total = (n * n) as u64;
     let mut done = 0;
+    let stride = stride(cost);
+    let name = format!("cost slice {}–{}", AXIS_NAMES[axes.0], AXIS_NAMES[axes.1]);
     over(axes, centre, half, steps, false, |eps| {
         if progress.cancelled() {
             return Err(Cancelled);
         }
         done += 1;
-        progress.update("cost slice 2-D", done, total);
+        progress.update(&name, done, total);
         Ok(cost.evaluate(eps).radar)
     })
+    .map(|s| Slice2d { azimuth_stride: stride, ..s })
 }
 
 /// Why [`slices_warped`] gave nothing.
@@ -203,5 +228,8 @@ pub fn slices_warped(
         }
         out_2d.push(over(p, centre, half, steps_2d, true, |eps| Ok::<_, WarpedSlicesError>(warp.residual(eps)))?);
     }
+    let n = stride(cost);
+    out.iter_mut().for_each(|s| s.azimuth_stride = n);
+    out_2d.iter_mut().for_each(|s| s.azimuth_stride = n);
     Ok((out, out_2d))
 }

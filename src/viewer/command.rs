@@ -53,6 +53,9 @@ pub enum Command {
     /// Show a `drlisa localize` output folder's records instead of localizing: from this folder, or through a
     /// dialog when None.
     OpenResults(Option<PathBuf>),
+    /// Draw a second output folder's errors and trajectory of the sequence beside the shown ones: this folder, or
+    /// one from a dialog when None.
+    OpenComparison(Option<PathBuf>),
     OpenMap,
     OpenModel,
     /// Pick the model of the planar warp's z, roll, pitch stage (`view --out-of-plane-model`).

@@ -81,12 +81,17 @@ pub struct AppState {
     pub patch_pixel: Option<(usize, usize)>,
     pub scene_spin: bool,
     pub scene_fps: Option<f64>,
+    /// A second output folder's records of the sequence, drawn beside the shown ones: its name and records.
+    pub comparison: Option<(String, BTreeMap<usize, FrameRecord>)>,
     /// Logged timings: the last UI frame's CPU time (drawing + applying commands), its running mean, and the time
     /// from the last parameter change to its prediction on screen (the preview, then every azimuth), s.
     pub ui_frame_s: f64,
     pub ui_frame_mean_s: f64,
     pub repredict_s: Option<f64>,
     pub repredict_full_s: Option<f64>,
+    /// Seconds from opening the frame on screen (or the workspace, for the first) to each of its panels'
+    /// arrivals: preview, prediction, submap, warped / coarse / complete slices, estimate.
+    pub frame_timeline: Vec<(&'static str, f64)>,
 }
 
 impl AppState {
@@ -120,8 +125,13 @@ impl AppState {
 
     /// World xy of each localized frame's estimate.
     pub fn estimate_xy(&self) -> Vec<(f64, f64)> {
+        self.xy_of(&self.records)
+    }
+
+    /// World xy of each of `records`' estimates.
+    pub fn xy_of(&self, records: &BTreeMap<usize, FrameRecord>) -> Vec<(f64, f64)> {
         let Some(info) = &self.info else { return Vec::new() };
-        self.records
+        records
             .values()
             .filter_map(|r| {
                 let t_wv = info.vertex_poses.get(r.vertex)?;
@@ -171,8 +181,17 @@ impl AppState {
     }
 
     pub fn errors_by_frame(&self) -> Vec<(usize, [f64; 6])> {
-        self.records.values().filter_map(|r| r.error.map(|e| (r.frame, e))).collect()
+        errors_of(&self.records)
     }
+
+    /// The compared folder's name and its per-frame errors.
+    pub fn compared_errors(&self) -> Option<(&str, Vec<crate::figures::panels::FrameError>)> {
+        self.comparison.as_ref().map(|(label, r)| (label.as_str(), errors_of(r)))
+    }
+}
+
+fn errors_of(records: &BTreeMap<usize, FrameRecord>) -> Vec<(usize, [f64; 6])> {
+    records.values().filter_map(|r| r.error.map(|e| (r.frame, e))).collect()
 }
 
 /// GPU textures of the current frame, rebuilt when what they show changes.
@@ -254,6 +273,7 @@ pub struct ViewerApp {
     /// The first prediction after a parameter change has not arrived yet.
     repredict_pending: bool,
     slices_id: u64,
+    frame_opened_at: Instant,
 }
 
 impl ViewerApp {
@@ -290,10 +310,12 @@ impl ViewerApp {
                 patch_pixel: None,
                 scene_spin: false,
                 scene_fps: None,
+                comparison: None,
                 ui_frame_s: 0.0,
                 ui_frame_mean_s: 0.0,
                 repredict_s: None,
                 repredict_full_s: None,
+                frame_timeline: Vec::new(),
             },
             worker,
             textures: Textures::default(),
@@ -321,6 +343,7 @@ impl ViewerApp {
             params_changed_at: None,
             repredict_pending: false,
             slices_id: 0,
+            frame_opened_at: Instant::now(),
         };
         app.state.azimuth = 100;
         app
@@ -377,6 +400,12 @@ impl ViewerApp {
         self.waiting = true;
     }
 
+    /// Notes when a panel of the frame on screen arrived (see [`AppState::frame_timeline`]).
+    fn arrived(&mut self, what: &'static str) {
+        let t = self.frame_opened_at.elapsed().as_secs_f64();
+        self.state.frame_timeline.push((what, t));
+    }
+
     /// Drains the worker's replies into the state.
     fn poll(&mut self) {
         while let Ok(reply) = self.worker.replies.try_recv() {
@@ -384,6 +413,8 @@ impl ViewerApp {
                 Reply::Ready(info) => {
                     self.state.frame = self.state.frame.min(info.frames.saturating_sub(1));
                     self.state.info = Some(*info);
+                    self.frame_opened_at = Instant::now();
+                    self.state.frame_timeline.clear();
                     self.request_inspection();
                 }
                 Reply::Inspection(fi) => {
@@ -393,6 +424,12 @@ impl ViewerApp {
                         }
                         self.state.azimuth = self.state.azimuth.min(fi.azimuths().saturating_sub(1));
                         let full = fi.preview_stride == 1;
+                        let first_full = full && !self.state.frame_timeline.iter().any(|(w, _)| *w == "prediction");
+                        if first_full {
+                            self.arrived("prediction");
+                        } else if !full && self.state.frame_timeline.is_empty() {
+                            self.arrived("preview");
+                        }
                         self.state.inspection = Some(*fi);
                         self.inspection_id += 1;
                         // A preview is followed by the full prediction: the job is still running.
@@ -411,20 +448,35 @@ impl ViewerApp {
                     }
                 }
                 Reply::Slices { frame, slices, slices_2d, centre, complete } => {
+                    if frame == self.state.frame {
+                        let model_pass = slices.iter().filter(|s| !s.warped).map(|s| s.azimuth_stride).min();
+                        self.arrived(match (complete, model_pass) {
+                            (true, _) => "slices",
+                            (false, Some(_)) => "slices, coarse",
+                            (false, None) => "slices, warped",
+                        });
+                    }
                     self.state.slices = Some(SliceResult { frame, slices, slices_2d, centre });
                     self.slices_id += 1;
-                    // The warped slices come first; the model's follow in the same job.
+                    // The warped slices come first; the model's, coarse then refined, follow in the same job.
                     self.waiting = !complete;
                 }
                 Reply::Record(r) => {
                     let current = r.frame == self.state.frame;
+                    if current && !self.state.records.contains_key(&r.frame) {
+                        self.arrived("estimate");
+                    }
                     self.state.records.insert(r.frame, *r);
                     // The frame on screen was shown at ground truth: show it at its estimate now.
                     if current {
                         self.request_inspection();
                     }
                 }
+                Reply::Comparison { label, records } => {
+                    self.state.comparison = Some((label, records.into_iter().map(|r| (r.frame, r)).collect()));
+                }
                 Reply::Submap(m) => {
+                    self.arrived("submap");
                     self.scene.next_id += 1;
                     self.scene.mesh = Some((self.scene.next_id, m.clone()));
                     self.state.submap = Some(m);
@@ -447,6 +499,8 @@ impl ViewerApp {
         let k = k.min(n.saturating_sub(1));
         if k != self.state.frame {
             self.state.frame = k;
+            self.frame_opened_at = Instant::now();
+            self.state.frame_timeline.clear();
             self.state.previous_cost = None;
             self.state.relocalized = None;
             self.request_inspection();
@@ -495,7 +549,7 @@ impl ViewerApp {
                     pairs: self.state.settings.slice_pairs.clone(),
                     steps_2d: self.state.settings.slice_steps_2d,
                     on_model: self.state.settings.slices_on_model,
-                    warped: None,
+                    pass: worker::SlicePass::Warped,
                 });
                 self.waiting = true;
             }
@@ -532,6 +586,7 @@ impl ViewerApp {
             Command::OpenData
             | Command::OpenSequence(_)
             | Command::OpenResults(_)
+            | Command::OpenComparison(_)
             | Command::OpenMap
             | Command::OpenModel
             | Command::OpenOutOfPlaneModel
@@ -602,6 +657,12 @@ impl ViewerApp {
                     None => return,
                 }
             }
+            Command::OpenComparison(dir) => {
+                match dir.or_else(|| self.dialogs.pick_folder("Compare with a `drlisa localize` output folder")) {
+                    Some(p) => s.compare = Some(p),
+                    None => return,
+                }
+            }
             Command::OpenMap => match self.dialogs.pick_folder("Open a submap folder (map.json)") {
                 Some(p) => s.map = Some(p),
                 None => return,
@@ -633,6 +694,7 @@ impl ViewerApp {
         self.worker = Worker::start(s, self.state.settings.config(), 0, self.localize_all);
         self.state.info = None;
         self.state.records.clear();
+        self.state.comparison = None;
         self.state.inspection = None;
         self.state.slices = None;
         self.state.tracker_done = false;
@@ -700,8 +762,10 @@ impl ViewerApp {
             }
             PanelKind::Errors => {
                 let e = s.errors_by_frame();
-                figures::save_plot_grid(&[fp::error_plot(&e, false), fp::error_plot(&e, true)], 1, path, w, h)
-                    .map_err(io)?
+                let other = s.compared_errors();
+                let other = other.as_ref().map(|(l, e)| (*l, e.as_slice()));
+                let plots = [fp::error_plot(&e, other, false), fp::error_plot(&e, other, true)];
+                figures::save_plot_grid(&plots, 1, path, w, h).map_err(io)?
             }
         }
         let sidecar = serde_json::json!({
@@ -870,6 +934,13 @@ impl ViewerApp {
                 {
                     self.pending.push(Command::OpenResults(None));
                 }
+                if ui
+                    .button("Compare with results…")
+                    .on_hover_text("a second `drlisa localize --out` folder: its errors and track beside these")
+                    .clicked()
+                {
+                    self.pending.push(Command::OpenComparison(None));
+                }
                 if ui.button("Open model…").clicked() {
                     self.pending.push(Command::OpenModel);
                 }
@@ -991,6 +1062,9 @@ impl ViewerApp {
                 let full = self.state.repredict_full_s.map_or(String::new(), |f| format!(", every azimuth {f:.2} s"));
                 ui.small(format!("· last parameter change to prediction: first view {t:.2} s{full}"));
             }
+            if !self.state.frame_timeline.is_empty() {
+                ui.small(format!("· this frame's panels after {}", timeline(&self.state.frame_timeline)));
+            }
             if let Some(p) = self.state.exported.last() {
                 ui.small(format!("· exported {}", p.display()));
             }
@@ -1062,6 +1136,11 @@ impl ViewerApp {
             return;
         }
         shot.requested = true;
+        eprintln!(
+            "frame {} panels, s after the frame was opened: {}",
+            self.state.frame,
+            timeline(&self.state.frame_timeline)
+        );
         let (path, done) = (shot.path.clone(), shot.done.clone());
         let ctx2 = ctx.clone();
         ctx.request_screenshot(move |img: Arc<egui::ColorImage>| {
@@ -1278,6 +1357,11 @@ fn fit_texture(img: &image::RgbImage, max_side: usize, zero: [u8; 3]) -> std::bo
         }
         image::Rgb(best)
     }))
+}
+
+/// "prediction 2.1 s, submap 2.4 s, …".
+fn timeline(events: &[(&str, f64)]) -> String {
+    events.iter().map(|(w, t)| format!("{w} {t:.1} s")).collect::<Vec<_>>().join(", ")
 }
 
 /// Writes `cfg` as the JSON `drlisa localize --config` reads.

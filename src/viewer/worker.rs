@@ -29,6 +29,8 @@ pub struct Sources {
     pub sequence: Option<String>,
     /// A `drlisa localize` output folder: its records of the sequence are shown instead of localizing it.
     pub results: Option<PathBuf>,
+    /// A second output folder whose records of the sequence are drawn beside the shown ones.
+    pub compare: Option<PathBuf>,
     pub map: Option<PathBuf>,
     pub model: Option<PathBuf>,
     /// The planar warp's z, roll, pitch model (`localize --out-of-plane-model`): used by re-localization and the
@@ -124,11 +126,47 @@ pub enum Request {
         steps_2d: usize,
         /// Every slice on the model, x, y and yaw too (for comparison with the warped ones).
         on_model: bool,
-        /// The second pass: the warped slices already sent, to which the model's (z, roll, pitch) are added.
-        warped: Option<Box<(Vec<Slice1d>, Vec<Slice2d>)>>,
+        pass: SlicePass,
     },
     /// Re-localize frame k from the previous frame's estimate (or ground truth) with new parameters.
     Relocalize { frame: usize, previous: Option<Box<FrameRecord>>, config: LocalizeConfig },
+}
+
+/// The passes of one cost-slice job, each sent as it finishes: x, y, yaw (and the pairs among them) from one
+/// prediction moved by the planar warp; the rest on the model from every [`COARSE_SLICE_STRIDE`]-th azimuth;
+/// the rest again at the configuration's stride. The later passes carry the warped slices along.
+#[derive(Clone, Debug)]
+pub enum SlicePass {
+    Warped,
+    Coarse(Box<(Vec<Slice1d>, Vec<Slice2d>)>),
+    Refined(Box<(Vec<Slice1d>, Vec<Slice2d>)>),
+}
+
+/// The coarse pass's azimuth stride: 50 of 400 azimuths, ≈ 8× sooner than all of them.
+pub const COARSE_SLICE_STRIDE: usize = 8;
+
+/// The slices of every axis and of `pairs` not in `have`, on `cost`'s model, added to `have` in axis order.
+fn model_slices(
+    cost: &crate::localize::ScanCost,
+    have: (Vec<Slice1d>, Vec<Slice2d>),
+    steps: usize,
+    pairs: &[(usize, usize)],
+    steps_2d: usize,
+    half: &crate::se3::Vec6,
+    job: &JobProgress,
+) -> Result<(Vec<Slice1d>, Vec<Slice2d>), String> {
+    let cancelled = |_| "cost slices cancelled".to_string();
+    let (mut slices, mut slices_2d) = have;
+    let axes: Vec<usize> = (0..6).filter(|&a| !slices.iter().any(|s| s.axis == a)).collect();
+    slices.extend(slices_1d(cost, &[0.0; 6], &axes, half, steps, job).map_err(cancelled)?);
+    slices.sort_by_key(|s| s.axis);
+    for &p in pairs {
+        if !slices_2d.iter().any(|s| s.axes == p) {
+            slices_2d.push(slice_2d(cost, &[0.0; 6], p, half, steps_2d, job).map_err(cancelled)?);
+        }
+    }
+    slices_2d.sort_by_key(|s| pairs.iter().position(|p| *p == s.axes));
+    Ok((slices, slices_2d))
 }
 
 /// Replies to the UI.
@@ -140,10 +178,15 @@ pub enum Reply {
         slices: Vec<Slice1d>,
         slices_2d: Vec<Slice2d>,
         centre: (usize, DMat4),
-        /// False for the warped slices sent first: the model's follow.
+        /// False for the passes before the last (see [`SlicePass`]).
         complete: bool,
     },
     Record(Box<FrameRecord>),
+    /// The compared output folder's records of the sequence.
+    Comparison {
+        label: String,
+        records: Vec<FrameRecord>,
+    },
     /// The submap of the vertex the last prediction was made at, for the 3-D scene (sent once per vertex).
     Submap(Arc<SubmapMesh>),
     Relocalized(Box<FrameRecord>),
@@ -207,8 +250,8 @@ pub fn uses_out_of_plane_model(config: &LocalizeConfig) -> bool {
     config.method == Method::Drlisa && config.planar_warp.is_some_and(|w| w.out_of_plane_budget > 0)
 }
 
-/// The demo's sequences, map and shipped model, generated or built on first use.
-fn demo_sources(progress: &JobProgress) -> Result<(PathBuf, PathBuf, PathBuf), String> {
+/// The demo's repeat sequence, map and shipped model, generated or built on first use.
+pub fn demo_sources(progress: &dyn Progress) -> Result<(PathBuf, PathBuf, PathBuf), String> {
     let out = crate::sim::demo::ensure(progress).map_err(|e| format!("demo data: {e}"))?;
     let repeat = out.repeats.first().cloned().ok_or("the demo has no repeat sequence")?;
     let map_dir = crate::sim::demo::demo_dir().join("map");
@@ -407,6 +450,17 @@ fn workspace_thread(
         Some(dir) => load_results(dir, &workspace.seq.name, &replies),
         None => false,
     };
+    if let Some(dir) = &sources.compare {
+        let path = crate::localize::run::RunFiles::new(dir, &workspace.seq.name).records;
+        let reply = match crate::localize::run::read_records(&path) {
+            Ok(records) => Reply::Comparison {
+                label: dir.file_name().map_or(dir.display().to_string(), |n| n.to_string_lossy().into_owned()),
+                records,
+            },
+            Err(e) => Reply::Error(format!("nothing to compare with: {e}")),
+        };
+        let _ = replies.send(reply);
+    }
     if localize_all && !loaded {
         let paths = TrackerPaths {
             seq: workspace.seq.root.clone(),
@@ -451,7 +505,7 @@ fn workspace_thread(
                 submap_sent = Some(v);
                 let mesh = workspace.maps.map.load_mesh(&workspace.maps.dir, v);
                 let reply = match mesh {
-                    Ok(m) => Reply::Submap(Arc::new(SubmapMesh::new(v, &m))),
+                    Ok(m) => Reply::Submap(Arc::new(SubmapMesh::new(v, &m, false))),
                     Err(e) => Reply::Error(format!("the 3-D scene's submap {v}: {e}")),
                 };
                 if replies.send(reply).is_err() {
@@ -538,7 +592,9 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
                 Err(e) => (Reply::Error(e), None),
             }
         }
-        Request::Slices { frame, pose, config, steps, pairs, steps_2d, on_model, warped } => {
+        Request::Slices { frame, pose, config, steps, pairs, steps_2d, on_model, pass } => {
+            let next =
+                |pass| Request::Slices { frame, pose, config, steps, pairs: pairs.clone(), steps_2d, on_model, pass };
             let r = (|| {
                 let tracker = Tracker::with_odometry(&s.seq, Some(&s.model), config, s.odometry.clone())
                     .map_err(|e| e.to_string())?;
@@ -547,47 +603,55 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
                     .ok_or_else(|| format!("frame {frame}: no pose for the cost slices"))?;
                 let (_, scan) = tracker.measured_scan(frame).map_err(|e| e.to_string())?;
                 let tracer = s.maps.tracer(v).map_err(|e| e.to_string())?;
-                let cost = crate::localize::ScanCost::new(tracer, &s.model, &scan, t, &config);
                 let half = default_half_widths();
-                let cancelled = |_| "cost slices cancelled".to_string();
                 let centre = (v, t);
-                // First x, y, yaw from one prediction warped (seconds), sent at once; then z, roll, pitch on the
-                // model, added to them. Where the warp cannot be built, or asked to, everything on the model.
-                let first = match (&warped, on_model) {
-                    (None, false) => match slices_warped(&cost, &[0.0; 6], &half, steps, &pairs, steps_2d, job) {
-                        Ok(w) => Some(w),
-                        Err(WarpedSlicesError::Cancelled) => return Err("cost slices cancelled".to_string()),
-                        Err(WarpedSlicesError::Warp(_)) => None,
-                    },
-                    _ => None,
+                let slices = |have: (Vec<Slice1d>, Vec<Slice2d>), stride: usize| {
+                    let cfg = LocalizeConfig { azimuth_stride: stride, ..config };
+                    let cost = crate::localize::ScanCost::new(tracer, &s.model, &scan, t, &cfg);
+                    model_slices(&cost, have, steps, &pairs, steps_2d, &half, job)
                 };
-                if let Some((slices, slices_2d)) = first {
-                    let follow_up = Request::Slices {
-                        frame,
-                        pose,
-                        config,
-                        steps,
-                        pairs,
-                        steps_2d,
-                        on_model,
-                        warped: Some(Box::new((slices.clone(), slices_2d.clone()))),
-                    };
-                    return Ok((Reply::Slices { frame, slices, slices_2d, centre, complete: false }, Some(follow_up)));
-                }
-                let (mut slices, mut slices_2d) = warped.map(|w| *w).unwrap_or_default();
-                let done = |a: usize| slices.iter().any(|s| s.axis == a);
-                let axes: Vec<usize> = (0..6).filter(|&a| !done(a)).collect();
-                slices.extend(slices_1d(&cost, &[0.0; 6], &axes, &half, steps, job).map_err(cancelled)?);
-                slices.sort_by_key(|s| s.axis);
-                for &p in &pairs {
-                    if !slices_2d.iter().any(|s| s.axes == p) {
-                        slices_2d.push(slice_2d(&cost, &[0.0; 6], p, &half, steps_2d, job).map_err(cancelled)?);
+                match pass {
+                    // x, y, yaw from one prediction warped (seconds), sent at once; where the warp cannot be
+                    // built, or is not wanted, everything on the model.
+                    SlicePass::Warped => {
+                        let cost = crate::localize::ScanCost::new(tracer, &s.model, &scan, t, &config);
+                        let warped = match on_model {
+                            true => None,
+                            false => match slices_warped(&cost, &[0.0; 6], &half, steps, &pairs, steps_2d, job) {
+                                Ok(w) => Some(w),
+                                Err(WarpedSlicesError::Cancelled) => return Err("cost slices cancelled".to_string()),
+                                Err(WarpedSlicesError::Warp(_)) => None,
+                            },
+                        };
+                        let follow_up = next(SlicePass::Coarse(Box::new(warped.clone().unwrap_or_default())));
+                        match warped {
+                            Some((slices, slices_2d)) => Ok((
+                                Reply::Slices { frame, slices, slices_2d, centre, complete: false },
+                                Some(follow_up),
+                            )),
+                            None => Err(String::new()), // straight on to the model's passes
+                        }
+                    }
+                    // z, roll, pitch on the model from every COARSE_SLICE_STRIDE-th azimuth first.
+                    SlicePass::Coarse(have) if config.azimuth_stride < COARSE_SLICE_STRIDE => {
+                        let (slices, slices_2d) = slices((*have).clone(), COARSE_SLICE_STRIDE)?;
+                        Ok((
+                            Reply::Slices { frame, slices, slices_2d, centre, complete: false },
+                            Some(next(SlicePass::Refined(have))),
+                        ))
+                    }
+                    SlicePass::Coarse(have) | SlicePass::Refined(have) => {
+                        let (slices, slices_2d) = slices(*have, config.azimuth_stride)?;
+                        Ok((Reply::Slices { frame, slices, slices_2d, centre, complete: true }, None))
                     }
                 }
-                slices_2d.sort_by_key(|s| pairs.iter().position(|p| *p == s.axes));
-                Ok::<_, String>((Reply::Slices { frame, slices, slices_2d, centre, complete: true }, None))
             })();
-            r.unwrap_or_else(|e| (Reply::Error(e), None))
+            match r {
+                Ok(x) => x,
+                // No warped slices: the model's passes follow at once.
+                Err(e) if e.is_empty() => handle(s, next(SlicePass::Coarse(Box::default())), job),
+                Err(e) => (Reply::Error(e), None),
+            }
         }
         Request::Relocalize { frame, previous, config } => {
             job.update(&format!("re-localizing frame {frame}"), 0, 1);

@@ -15,6 +15,12 @@ fn unit(axis: usize, v: f64) -> f64 {
     if axis >= 3 { v.to_degrees() } else { v }
 }
 
+/// " · warped", " · every 8th azimuth" (a coarse pass, refined after) or nothing, for a slice's title.
+fn how(warped: bool, stride: usize) -> String {
+    let h = crate::localize::slices::how_computed(warped, stride);
+    if h.is_empty() { h } else { format!(" · {h}") }
+}
+
 fn unit_name(axis: usize) -> &'static str {
     if axis >= 3 { "°" } else { "m" }
 }
@@ -60,8 +66,7 @@ pub fn ui(state: &AppState, textures: &Textures, ui: &mut egui::Ui, cmds: &mut V
             let total: Vec<[f64; 2]> =
                 sl.offsets.iter().enumerate().map(|(i, o)| [unit(a, *o), sl.radar[i] + sl.prior[i]]).collect();
             ui.vertical(|ui| {
-                let how = if sl.warped { " · warped" } else { "" };
-                ui.small(format!("{} ({}){how}", AXIS_NAMES[a], unit_name(a)));
+                ui.small(format!("{} ({}){}", AXIS_NAMES[a], unit_name(a), how(sl.warped, sl.azimuth_stride)));
                 egui_plot::Plot::new(("slice", k)).width(w1).height(72.0).show_axes([true, false]).show(ui, |p| {
                     p.line(line("J radar", [220, 60, 40], radar));
                     p.line(line("J + prior", [30, 110, 200], total));
@@ -97,7 +102,7 @@ pub fn ui(state: &AppState, textures: &Textures, ui: &mut egui::Ui, cmds: &mut V
                     unit_name(a),
                     AXIS_NAMES[b],
                     unit_name(b),
-                    if s2.warped { " · warped" } else { "" }
+                    how(s2.warped, s2.azimuth_stride)
                 ))
                 .on_hover_text(format!("J radar from {lo:.3} (dark) to {hi:.3} (bright)"));
                 egui_plot::Plot::new(("slice2d", k)).width(w1).height(120.0).show(ui, |p| {

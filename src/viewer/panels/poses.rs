@@ -1,8 +1,12 @@
 //! Trajectory (estimate, odometry, ground truth), the 6-DoF errors over time, and height / roll / pitch tracking
-//! like the paper's Fig. 7.
+//! like the paper's Fig. 7; a compared output folder's track and errors beside them (dashed). Captions name the
+//! lines, so no legend covers them.
 
 use super::line;
 use crate::viewer::AppState;
+
+/// The compared run's track.
+const COMPARED_RGB: [u8; 3] = [150, 60, 200];
 
 pub fn ui(state: &AppState, ui: &mut egui::Ui) {
     let Some(info) = &state.info else { return };
@@ -10,24 +14,70 @@ pub fn ui(state: &AppState, ui: &mut egui::Ui) {
     let odo: Vec<[f64; 2]> = info.odometry_xy.iter().map(|(x, y)| [*x, *y]).collect();
     let est: Vec<[f64; 2]> = state.estimate_xy().iter().map(|(x, y)| [*x, *y]).collect();
     let here = info.gt_xy.get(state.frame).copied().flatten();
+    let compared = state.comparison.as_ref().map(|(label, records)| {
+        let xy: Vec<[f64; 2]> = state.xy_of(records).iter().map(|(x, y)| [*x, *y]).collect();
+        (label.clone(), xy)
+    });
+    let other_errs = state.compared_errors();
     ui.horizontal(|ui| {
-        egui_plot::Plot::new("trajectory")
-            .data_aspect(1.0)
-            .width((ui.available_width() * 0.45).max(160.0))
-            .height(150.0)
-            .legend(egui_plot::Legend::default())
-            .show(ui, |p| {
-                p.line(line("ground truth", [200, 150, 0], gt));
-                p.line(line("odometry", [40, 160, 40], odo).style(egui_plot::LineStyle::dashed_loose()));
-                p.line(line("estimate", [220, 60, 40], est));
-                let v: Vec<[f64; 2]> = info.vertices_xy.iter().map(|(x, y)| [*x, *y]).collect();
-                p.points(egui_plot::Points::new("submap vertices", v).radius(2.0));
-                if let Some((x, y)) = here {
-                    p.points(egui_plot::Points::new("this frame", vec![[x, y]]).radius(5.0).color(egui::Color32::RED));
+        ui.vertical(|ui| {
+            ui.horizontal_wrapped(|ui| {
+                ui.set_width((ui.available_width() * 0.45).max(160.0));
+                ui.small("trajectory:");
+                let mut keys = vec![
+                    ("ground truth", [200, 150, 0]),
+                    ("odometry (dashed)", [40, 160, 40]),
+                    ("estimate", [220, 60, 40]),
+                    ("vertices", [120, 120, 200]),
+                ];
+                if let Some((label, _)) = &compared {
+                    keys.push((label.as_str(), COMPARED_RGB));
+                }
+                for (n, c) in keys {
+                    ui.colored_label(super::rgb(c), egui::RichText::new(n).small());
                 }
             });
+            egui_plot::Plot::new("trajectory")
+                .data_aspect(1.0)
+                .width((ui.available_width() * 0.45).max(160.0))
+                .height(170.0)
+                .show(ui, |p| {
+                    p.line(line("ground truth", [200, 150, 0], gt));
+                    p.line(line("odometry", [40, 160, 40], odo).style(egui_plot::LineStyle::dashed_loose()));
+                    if let Some((label, xy)) = &compared {
+                        p.line(line(label, COMPARED_RGB, xy.clone()));
+                    }
+                    p.line(line("estimate", [220, 60, 40], est));
+                    let v: Vec<[f64; 2]> = info.vertices_xy.iter().map(|(x, y)| [*x, *y]).collect();
+                    p.points(
+                        egui_plot::Points::new("submap vertices", v).radius(2.0).color(super::rgb([120, 120, 200])),
+                    );
+                    if let Some((x, y)) = here {
+                        p.points(
+                            egui_plot::Points::new("this frame", vec![[x, y]]).radius(5.0).color(egui::Color32::RED),
+                        );
+                    }
+                });
+        });
         let errs = state.errors_by_frame();
         ui.vertical(|ui| {
+            if let Some((label, other)) = &other_errs {
+                let mean = |e: &[(usize, [f64; 6])], rot: bool| {
+                    let b = if rot { 3 } else { 0 };
+                    let n = e.len().max(1) as f64;
+                    e.iter().map(|(_, v)| (v[b] * v[b] + v[b + 1] * v[b + 1] + v[b + 2] * v[b + 2]).sqrt()).sum::<f64>()
+                        / n
+                };
+                ui.small(format!(
+                    "mean error: shown {:.3} m, {:.3}° ({} frames) · dashed {label} {:.3} m, {:.3}° ({} frames)",
+                    mean(&errs, false),
+                    mean(&errs, true),
+                    errs.len(),
+                    mean(other, false),
+                    mean(other, true),
+                    other.len()
+                ));
+            }
             for (rot, title, names) in [
                 (false, "translation error (m):", ["x", "y", "z"]),
                 (true, "rotation error (°):", ["roll", "pitch", "yaw"]),
@@ -47,6 +97,13 @@ pub fn ui(state: &AppState, ui: &mut egui::Ui) {
                         let names = if rot { ["roll", "pitch", "yaw"][j] } else { name };
                         let pts = errs.iter().map(|(k, e)| [*k as f64, e[base + j]]).collect();
                         p.line(line(names, *c, pts));
+                        if let Some((label, other)) = &other_errs {
+                            let pts = other.iter().map(|(k, e)| [*k as f64, e[base + j]]).collect();
+                            p.line(
+                                line(&format!("{names} ({label})"), *c, pts)
+                                    .style(egui_plot::LineStyle::dashed_loose()),
+                            );
+                        }
                     }
                     p.vline(egui_plot::VLine::new("frame", state.frame as f64).color(egui::Color32::GRAY));
                 });

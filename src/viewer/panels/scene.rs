@@ -14,7 +14,7 @@ pub fn ui(state: &AppState, cache: &SceneCache, ui: &mut egui::Ui, cmds: &mut Ve
     ui.horizontal_wrapped(|ui| {
         let what = match (&state.submap, state.inspection.as_ref()) {
             (Some(m), Some(fi)) if m.vertex == fi.vertex => {
-                format!("3-D scene, submap {} ({} triangles)", m.vertex, m.triangles)
+                format!("3-D scene, submap {} ({} triangles, {} drawn)", m.vertex, m.triangles, m.drawn_triangles)
             }
             (_, Some(_)) => "3-D scene (loading the submap)".into(),
             _ => "3-D scene".into(),
@@ -106,7 +106,10 @@ pub fn ui(state: &AppState, cache: &SceneCache, ui: &mut egui::Ui, cmds: &mut Ve
         }
     }
     if overlay.pixels > 0 && overlay.hits.is_empty() {
-        notes.push(format!("every ray of azimuth {} misses the submap", state.azimuth));
+        notes.push(format!(
+            "every ray of azimuth {} misses the submap",
+            state.azimuth.min(fi.azimuths().saturating_sub(1))
+        ));
     }
     for n in notes {
         ui.colored_label(Color32::from_rgb(255, 190, 90), n);

@@ -5,7 +5,7 @@
 //! the panel with one full-screen triangle. The same renderer writes PNG exports and runs the benchmark on a
 //! device of its own ([`headless_device`]).
 
-use super::{MeshVertex, Overlay, OverlayVertex, SubmapMesh};
+use super::{Overlay, OverlayVertex, SubmapMesh};
 use crate::figures::colormap;
 use eframe::egui_wgpu;
 use glam::{Mat4, Vec3};
@@ -24,18 +24,18 @@ struct Uniforms { view_proj: mat4x4<f32>, radar: vec4<f32>, light: vec4<f32> };
 @group(0) @binding(1) var lut: texture_2d<f32>;
 @group(0) @binding(2) var lut_sampler: sampler;
 
-struct MeshOut { @builtin(position) clip: vec4<f32>, @location(0) world: vec3<f32>, @location(1) normal: vec3<f32> };
+struct MeshOut { @builtin(position) clip: vec4<f32>, @location(0) world: vec3<f32> };
 
-@vertex fn vs_mesh(@location(0) position: vec3<f32>, @location(1) normal: vec3<f32>) -> MeshOut {
+@vertex fn vs_mesh(@location(0) position: vec3<f32>) -> MeshOut {
     var o: MeshOut;
     o.clip = u.view_proj * vec4<f32>(position, 1.0);
     o.world = position;
-    o.normal = normal;
     return o;
 }
 
 @fragment fn fs_mesh(i: MeshOut) -> @location(0) vec4<f32> {
-    let n = normalize(i.normal + vec3<f32>(0.0, 0.0, 1e-6));
+    // Flat shading: the triangle's normal from how its position changes across the screen.
+    let n = normalize(cross(dpdx(i.world), dpdy(i.world)) + vec3<f32>(0.0, 0.0, 1e-9));
     let shade = 0.35 + 0.65 * abs(dot(n, u.light.xyz));
     var base = vec3<f32>(0.74, 0.74, 0.72);
     if (u.radar.w > 0.5) {
@@ -137,7 +137,8 @@ pub struct SceneRenderer {
     translucent_pipeline: wgpu::RenderPipeline,
     uniforms: wgpu::Buffer,
     bind_group: wgpu::BindGroup,
-    mesh: Option<(u64, wgpu::Buffer, u32)>,
+    /// The mesh's id, its positions and indices, and the index count.
+    mesh: Option<(u64, wgpu::Buffer, wgpu::Buffer, u32)>,
     /// The overlay's id and its footprints, lines and discs (buffer, vertex count; None where empty).
     overlay: Option<(u64, [Option<VertexBuffer>; 3])>,
     target: Option<Target>,
@@ -237,7 +238,7 @@ impl SceneRenderer {
             bind_group_layouts: &[Some(&layout)],
             immediate_size: 0,
         });
-        let mesh_attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3];
+        let mesh_attributes = wgpu::vertex_attr_array![0 => Float32x3];
         let overlay_attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Unorm8x4];
         let pipeline =
             |vs: &str, fs: &str, attributes: &[wgpu::VertexAttribute], stride: usize, topology, blend, depth_write| {
@@ -278,7 +279,7 @@ impl SceneRenderer {
                 })
             };
         use wgpu::PrimitiveTopology::{LineList, TriangleList};
-        let mesh_stride = std::mem::size_of::<MeshVertex>();
+        let mesh_stride = std::mem::size_of::<[f32; 3]>();
         let overlay_stride = std::mem::size_of::<OverlayVertex>();
         let alpha = Some(wgpu::BlendState::ALPHA_BLENDING);
         SceneRenderer {
@@ -326,27 +327,15 @@ impl SceneRenderer {
         if self.mesh.as_ref().is_some_and(|m| m.0 == id) {
             return;
         }
-        self.mesh = (!mesh.vertices.is_empty()).then(|| {
-            let buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("drlisa submap"),
-                contents: bytemuck::cast_slice(&mesh.vertices),
-                usage: wgpu::BufferUsages::VERTEX,
-            });
-            (id, buf, mesh.vertices.len() as u32)
-        });
-        // An empty mesh is recorded as no mesh: the id keeps it from being uploaded again.
-        if self.mesh.is_none() {
-            self.mesh = Some((
-                id,
-                device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("drlisa empty submap"),
-                    size: std::mem::size_of::<MeshVertex>() as u64,
-                    usage: wgpu::BufferUsages::VERTEX,
-                    mapped_at_creation: false,
-                }),
-                0,
-            ));
-        }
+        // An empty mesh gets one-element buffers (wgpu refuses empty ones) and draws nothing.
+        let (positions, indices): (&[[f32; 3]], &[u32]) =
+            if mesh.indices.is_empty() { (&[[0.0; 3]], &[0]) } else { (&mesh.positions, &mesh.indices) };
+        let buffer = |contents: &[u8], usage, label| {
+            device.create_buffer_init(&wgpu::util::BufferInitDescriptor { label: Some(label), contents, usage })
+        };
+        let vertices = buffer(bytemuck::cast_slice(positions), wgpu::BufferUsages::VERTEX, "drlisa submap");
+        let index = buffer(bytemuck::cast_slice(indices), wgpu::BufferUsages::INDEX, "drlisa submap indices");
+        self.mesh = Some((id, vertices, index, mesh.indices.len() as u32));
     }
 
     /// Uploads the overlay unless `id` is already on the GPU.
@@ -448,12 +437,13 @@ impl SceneRenderer {
             multiview_mask: None,
         });
         pass.set_bind_group(0, bind_group, &[]);
-        if let Some((_, buf, n)) = &self.mesh
+        if let Some((_, vertices, indices, n)) = &self.mesh
             && *n > 0
         {
             pass.set_pipeline(&self.mesh_pipeline);
-            pass.set_vertex_buffer(0, buf.slice(..));
-            pass.draw(0..*n, 0..1);
+            pass.set_vertex_buffer(0, vertices.slice(..));
+            pass.set_index_buffer(indices.slice(..), wgpu::IndexFormat::Uint32);
+            pass.draw_indexed(0..*n, 0, 0..1);
         }
         if let Some((_, parts)) = &self.overlay {
             let pipelines = [&self.footprint_pipeline, &self.line_pipeline, &self.translucent_pipeline];
@@ -696,7 +686,7 @@ mod tests {
             ],
             triangles: vec![[0, 1, 2], [0, 2, 3]],
         };
-        let mesh = SubmapMesh::new(0, &plane);
+        let mesh = SubmapMesh::new(0, &plane, true);
         let colour = crate::figures::colormap::range(0.3);
         let c4 = [colour[0], colour[1], colour[2], 255];
         let q = |x: f32, y: f32| OverlayVertex { position: [x, y, 0.05], colour: c4 };

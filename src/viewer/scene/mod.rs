@@ -20,14 +20,6 @@ use crate::se3;
 use glam::{DMat3, DMat4, DVec3, Mat4, Vec2, Vec3, Vec4};
 use serde::{Deserialize, Serialize};
 
-/// One corner of a submap triangle (flat-shaded: each triangle has its own three).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
-pub struct MeshVertex {
-    pub position: [f32; 3],
-    pub normal: [f32; 3],
-}
-
 /// One vertex of the overlay (lines and triangles), with its own colour (sRGB bytes, alpha).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
@@ -36,25 +28,84 @@ pub struct OverlayVertex {
     pub colour: [u8; 4],
 }
 
-/// A submap's triangles, ready for the GPU.
+/// A submap's triangles, ready for the GPU: merged for display where they are far from the submap's origin
+/// (see [`display_cell`]); indexed (the shader shades each triangle flat from its screen-space derivatives).
 pub struct SubmapMesh {
     pub vertex: usize,
-    pub vertices: Vec<MeshVertex>,
+    pub positions: Vec<[f32; 3]>,
+    pub indices: Vec<u32>,
+    /// Triangles of the submap, and of what is drawn.
     pub triangles: usize,
+    pub drawn_triangles: usize,
     /// Bounding box, vertex frame.
     pub bounds: (Vec3, Vec3),
 }
 
+/// Vertices within this distance of the submap's origin merge in cells of [`DISPLAY_CELL_M`] for display …
+const DISPLAY_NEAR_M: f32 = 10.0;
+/// … and the cell doubles with every doubling of the distance beyond, m. A software renderer draws ≈ 1 µs a
+/// triangle here (docs/viewer.md#3-d-scene): a whole submap of ≈ 230 000 would take 5–6 frames a second.
+pub const DISPLAY_CELL_M: f32 = 0.2;
+
+/// The merging cell of display vertices `d` metres from the submap's origin.
+pub fn display_cell(d: f32) -> f32 {
+    let level = (d / DISPLAY_NEAR_M).max(1.0).log2().floor();
+    DISPLAY_CELL_M * level.exp2()
+}
+
 impl SubmapMesh {
-    pub fn new(vertex: usize, mesh: &TriangleMesh) -> SubmapMesh {
-        let mut vertices = Vec::with_capacity(3 * mesh.triangles.len());
-        for k in 0..mesh.triangles.len() {
-            let [a, b, c] = mesh.triangle(k);
-            let n = (b - a).cross(c - a).normalize_or_zero().to_array();
-            vertices.extend([a, b, c].map(|p| MeshVertex { position: p.to_array(), normal: n }));
+    /// The display mesh of vertex `vertex`'s submap: vertex clustering in cells that grow with the distance from
+    /// the origin (the teach lidar, near which the radar is), each cell's vertices merged into their mean and
+    /// triangles that collapse dropped; `full_detail` keeps every triangle.
+    pub fn new(vertex: usize, mesh: &TriangleMesh, full_detail: bool) -> SubmapMesh {
+        let (points, triangles) =
+            if full_detail { (mesh.vertices.clone(), mesh.triangles.clone()) } else { cluster(mesh) };
+        SubmapMesh {
+            vertex,
+            positions: points.iter().map(|p| p.to_array()).collect(),
+            indices: triangles.iter().flatten().copied().collect(),
+            triangles: mesh.triangles.len(),
+            drawn_triangles: triangles.len(),
+            bounds: mesh.bounds(),
         }
-        SubmapMesh { vertex, vertices, triangles: mesh.triangles.len(), bounds: mesh.bounds() }
     }
+}
+
+/// Vertex clustering with [`display_cell`]-sized cells: merged points and the triangles that keep three cells.
+fn cluster(mesh: &TriangleMesh) -> (Vec<Vec3>, Vec<[u32; 3]>) {
+    use std::collections::{HashMap, HashSet};
+    let mut cells: HashMap<(i32, i32, i32, i32), u32> = HashMap::new();
+    let mut sums: Vec<(Vec3, f32)> = Vec::new();
+    let index: Vec<u32> = mesh
+        .vertices
+        .iter()
+        .map(|p| {
+            let cell = display_cell(p.length());
+            let q = (*p / cell).floor();
+            let key = (q.x as i32, q.y as i32, q.z as i32, cell.to_bits() as i32);
+            let k = *cells.entry(key).or_insert_with(|| {
+                sums.push((Vec3::ZERO, 0.0));
+                (sums.len() - 1) as u32
+            });
+            sums[k as usize].0 += *p;
+            sums[k as usize].1 += 1.0;
+            k
+        })
+        .collect();
+    let points = sums.iter().map(|(s, n)| *s / *n).collect();
+    let mut seen = HashSet::new();
+    let triangles = mesh
+        .triangles
+        .iter()
+        .map(|t| t.map(|i| index[i as usize]))
+        .filter(|[a, b, c]| a != b && b != c && a != c)
+        .filter(|t| {
+            let mut key = *t;
+            key.sort_unstable();
+            seen.insert(key)
+        })
+        .collect();
+    (points, triangles)
 }
 
 /// What the scene shows (persisted with the viewer's settings).
@@ -133,6 +184,33 @@ fn vtx(p: DVec3, colour: [u8; 4]) -> OverlayVertex {
     OverlayVertex { position: p.as_vec3().to_array(), colour }
 }
 
+/// One azimuth's patch and where it was seen from.
+pub struct BeamPatch<'a> {
+    /// `T_radar←vertex` of the scan (the shown pose) and of this azimuth's moment.
+    pub pose: DMat4,
+    pub beam_pose: DMat4,
+    pub azimuth_rad: f64,
+    pub config: &'a crate::patch::PatchConfig,
+    /// `size × size` ranges, row-major; 0 is a miss. Empty: no patch.
+    pub ranges: &'a [f32],
+    pub azimuth: usize,
+}
+
+impl<'a> BeamPatch<'a> {
+    /// Azimuth `azimuth` of an inspected frame.
+    pub fn of(fi: &'a FrameInspection, azimuth: usize) -> BeamPatch<'a> {
+        let a = azimuth.min(fi.azimuths().saturating_sub(1));
+        BeamPatch {
+            pose: fi.pose,
+            beam_pose: fi.beam_poses.get(a).copied().unwrap_or(fi.pose),
+            azimuth_rad: fi.azimuths_rad.get(a).copied().unwrap_or(0.0),
+            config: &fi.patch,
+            ranges: if fi.patches.is_empty() { &[] } else { fi.patches.patch(a) },
+            azimuth: a,
+        }
+    }
+}
+
 /// The overlay of `fi` with azimuth `azimuth` selected and `picked` (row, column) of its patch marked.
 pub fn overlay(
     fi: &FrameInspection,
@@ -141,15 +219,19 @@ pub fn overlay(
     poses: &ScenePoses,
     opts: &SceneOptions,
 ) -> Overlay {
+    overlay_of(&BeamPatch::of(fi, azimuth), picked, poses, opts)
+}
+
+/// The overlay of one beam's patch.
+pub fn overlay_of(bp: &BeamPatch, picked: Option<(usize, usize)>, poses: &ScenePoses, opts: &SceneOptions) -> Overlay {
     let mut o = Overlay::default();
-    let a = azimuth.min(fi.azimuths().saturating_sub(1));
-    let az = fi.azimuths_rad.get(a).copied().unwrap_or(0.0);
+    let az = bp.azimuth_rad;
     // The selected beam leaves the radar where it was when that azimuth was measured.
-    let t_beam = se3::inverse(fi.beam_poses.get(a).unwrap_or(&fi.pose));
+    let t_beam = se3::inverse(&bp.beam_pose);
     let (beam_origin, r_beam) = (se3::translation(&t_beam), se3::rotation(&t_beam) * DMat3::from_rotation_z(az));
     o.radar = beam_origin.as_vec3();
     o.beam = (r_beam * DVec3::X).as_vec3();
-    pose_marks(&mut o, &fi.pose, SHOWN_COLOUR, opts.disc_radius_m as f64, true);
+    pose_marks(&mut o, &bp.pose, SHOWN_COLOUR, opts.disc_radius_m as f64, true);
     if opts.show_other_poses {
         for (t, c) in [(poses.prior, PRIOR_COLOUR), (poses.truth, TRUTH_COLOUR)] {
             if let Some(t) = t {
@@ -158,16 +240,16 @@ pub fn overlay(
         }
     }
     // The selected beam in the scan plane, to the patch's far limit.
-    let far = fi.patch.max_range_m as f64;
+    let p = bp.config;
+    let far = p.max_range_m as f64;
     let origin = o.radar.as_dvec3();
     o.lines.extend([vtx(origin, rgba(PATCH_RED, 255)), vtx(origin + far * o.beam.as_dvec3(), rgba(PATCH_RED, 255))]);
-    if fi.azimuths() == 0 || fi.patches.is_empty() {
+    let s = p.size;
+    if bp.ranges.len() != s * s || s == 0 {
         return o;
     }
-    let p = &fi.patch;
-    let s = fi.patches.size;
     o.pixels = s * s;
-    let ranges = fi.patches.patch(a);
+    let ranges = bp.ranges;
     let half = 0.5 * p.resolution_deg.to_radians();
     for r in 0..s {
         for c in 0..s {
@@ -181,9 +263,11 @@ pub fn overlay(
             if !opts.show_patch {
                 continue;
             }
-            // The pixel's footprint: its four angular corners at the hit's range, a hair towards the radar.
+            // The pixel's footprint: its four angular corners at the hit's range, brought towards the radar by
+            // half the display mesh's cell there (so that the merged surface does not cover it).
             let (th, ph) = (p.column_angle(c), p.row_angle(r));
-            let at = |dt: f64, dp: f64| beam_origin + (v as f64 - 0.03) * (r_beam * p.direction(th + dt, ph + dp));
+            let lift = 0.03 + 0.5 * display_cell(hit.as_vec3().length()) as f64;
+            let at = |dt: f64, dp: f64| beam_origin + (v as f64 - lift) * (r_beam * p.direction(th + dt, ph + dp));
             let col = rgba(colormap::range(v / PATCH_COLOUR_MAX_M), 255);
             let q = [at(-half, half), at(half, half), at(half, -half), at(-half, -half)];
             o.footprints.extend([q[0], q[1], q[2], q[0], q[2], q[3]].map(|x| vtx(x, col)));
@@ -398,6 +482,40 @@ mod tests {
         let c = project(&vp, size, radar + 30.0 * beam).unwrap();
         assert!((c - Vec2::new(300.0, 200.0)).length() < 1e-2, "{c}");
         assert!(project(&vp, size, radar - 30.0 * beam).is_none(), "behind the eye");
+    }
+
+    #[test]
+    fn display_mesh_merges_far_vertices_and_keeps_near_ones() {
+        // A 200 m × 200 m grid of 0.25 m squares around the origin.
+        let n = 801;
+        let mut mesh = TriangleMesh { vertices: Vec::new(), triangles: Vec::new() };
+        for j in 0..n {
+            for i in 0..n {
+                mesh.vertices.push(Vec3::new(-100.0 + 0.25 * i as f32, -100.0 + 0.25 * j as f32, 0.0));
+            }
+        }
+        for j in 0..n - 1 {
+            for i in 0..n - 1 {
+                let k = (j * n + i) as u32;
+                mesh.triangles.push([k, k + 1, k + n as u32 + 1]);
+                mesh.triangles.push([k, k + n as u32 + 1, k + n as u32]);
+            }
+        }
+        let full = SubmapMesh::new(0, &mesh, true);
+        let shown = SubmapMesh::new(0, &mesh, false);
+        assert_eq!(full.drawn_triangles, mesh.triangles.len());
+        assert!(
+            shown.drawn_triangles * 5 < full.drawn_triangles,
+            "{} of {}",
+            shown.drawn_triangles,
+            full.drawn_triangles
+        );
+        assert_eq!(display_cell(5.0), DISPLAY_CELL_M);
+        assert_eq!(display_cell(45.0), 4.0 * DISPLAY_CELL_M);
+        // Still the plane z = 0, every index in range.
+        assert!(shown.positions.iter().all(|p| p[2] == 0.0));
+        assert!(shown.indices.iter().all(|&i| (i as usize) < shown.positions.len()));
+        assert_eq!(shown.indices.len(), 3 * shown.drawn_triangles);
     }
 
     #[test]
