@@ -43,6 +43,7 @@ fn harness(dialogs: QueuedDialogs) -> Harness<'static, ViewerApp> {
         screenshot: None,
         localize_all: false,
         settings: Some(test_settings()),
+        ..ViewerOptions::default()
     };
     let mut app = ViewerApp::new(options, Box::new(dialogs));
     // The window's GPU, shared with the 3-D scene as eframe shares it (`ViewerApp::attach_gpu`).
@@ -386,6 +387,7 @@ fn failed_workspace(
         screenshot: None,
         localize_all: false,
         settings: Some(test_settings()),
+        ..ViewerOptions::default()
     };
     let app = ViewerApp::new(options, Box::new(dialogs));
     let mut h = Harness::builder()
@@ -494,7 +496,9 @@ fn view_screenshot_opens_the_real_window_under_xvfb() {
     // Beside the other viewer tests the window has once in a while made no screenshot at all (300 s in `make
     // test`, the same run alone 9 s): a second try, and both outputs if both fail.
     let first = run();
-    if !first.status.success() {
+    let ok = if first.status.success() {
+        first
+    } else {
         let second = run();
         assert!(
             second.status.success(),
@@ -503,6 +507,15 @@ fn view_screenshot_opens_the_real_window_under_xvfb() {
             String::from_utf8_lossy(&second.stdout),
             String::from_utf8_lossy(&second.stderr)
         );
+        second
+    };
+    // The window's own measurements: the 3-D scene's frame rate while spinning, and when each panel arrived.
+    let stderr = String::from_utf8_lossy(&ok.stderr);
+    let measured: Vec<&str> =
+        stderr.lines().filter(|l| l.starts_with("3-D scene:") || l.contains("panels, s after")).collect();
+    assert_eq!(measured.len(), 2, "{stderr}");
+    for l in measured {
+        println!("view --screenshot (debug build, under Xvfb): {l}");
     }
     let img = image::open(&shot).unwrap().to_rgb8();
     assert_eq!((img.width(), img.height()), (1440, 960), "the window's size");
@@ -596,6 +609,7 @@ fn the_sequence_picker_and_a_results_folder() {
         screenshot: None,
         localize_all: true,
         settings: Some(test_settings()),
+        ..ViewerOptions::default()
     };
     let app = ViewerApp::new(options, Box::new(QueuedDialogs::default()));
     let mut h = Harness::builder()

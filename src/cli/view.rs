@@ -54,6 +54,7 @@ pub fn run(args: &ViewArgs) -> Result<()> {
         screenshot: args.screenshot.clone(),
         localize_all: true,
         settings: None,
+        ..Default::default()
     };
     drlisa::viewer::run(options).map_err(|e| anyhow::anyhow!(e))?;
     if let Some(p) = &args.screenshot {

@@ -196,7 +196,9 @@ pub fn planar(axis: usize) -> bool {
 
 /// The slices of x, y and yaw, and of the pairs among `pairs` that lie in the plane, from one prediction at
 /// `centre` resampled by the planar warp ([`super::warp::PlanarWarp`]): one model evaluation, then
-/// milliseconds a sample, where the model takes seconds.
+/// milliseconds a sample, where the model takes seconds. `known`: that prediction (`[used azimuth][n_r]`) when the
+/// caller has it already (the viewer's inspection of the frame), so that not even the one evaluation is needed.
+#[allow(clippy::too_many_arguments)]
 pub fn slices_warped(
     cost: &ScanCost,
     centre: &Vec6,
@@ -204,10 +206,16 @@ pub fn slices_warped(
     steps: usize,
     pairs: &[(usize, usize)],
     steps_2d: usize,
+    known: Option<Vec<f32>>,
     progress: &dyn Progress,
 ) -> Result<(Vec<Slice1d>, Vec<Slice2d>), WarpedSlicesError> {
-    progress.update("cost slices: predicting the centre", 0, 1);
-    let (_, pred, _) = cost.predict(&cost.pose(centre));
+    let pred = match known {
+        Some(p) => p,
+        None => {
+            progress.update("cost slices: predicting the centre", 0, 1);
+            cost.predict(&cost.pose(centre)).1
+        }
+    };
     if progress.cancelled() {
         return Err(WarpedSlicesError::Cancelled);
     }

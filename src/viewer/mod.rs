@@ -40,6 +40,8 @@ pub struct ViewerOptions {
     pub localize_all: bool,
     /// Use these settings instead of the saved ones (and do not save them).
     pub settings: Option<Settings>,
+    /// While a screenshot waits: what it is still waiting for (the watchdog names it when it gives up).
+    pub screenshot_waiting: Arc<Mutex<String>>,
 }
 
 /// Cost slices of one frame around a pose.
@@ -246,6 +248,7 @@ struct Screenshot {
     spin_since: Option<Instant>,
     spun: bool,
     done: Arc<Mutex<Option<Result<(), String>>>>,
+    waiting_for: Arc<Mutex<String>>,
 }
 
 /// The viewer application.
@@ -274,6 +277,12 @@ pub struct ViewerApp {
     repredict_pending: bool,
     slices_id: u64,
     frame_opened_at: Instant,
+    /// Cost slices are being computed; they were cancelled as stale (the error that follows is not shown).
+    slices_in_flight: bool,
+    slices_cancelled: bool,
+    /// When the 3-D scene's camera last moved: the background localization waits while it is being turned.
+    scene_turned_at: Option<Instant>,
+    tracker_held: bool,
 }
 
 impl ViewerApp {
@@ -336,6 +345,7 @@ impl ViewerApp {
                 ready_frames: 0,
                 spin_since: None,
                 spun: false,
+                waiting_for: options.screenshot_waiting.clone(),
                 done: result.clone(),
             }),
             screenshot_result: result,
@@ -344,6 +354,10 @@ impl ViewerApp {
             repredict_pending: false,
             slices_id: 0,
             frame_opened_at: Instant::now(),
+            slices_in_flight: false,
+            slices_cancelled: false,
+            scene_turned_at: None,
+            tracker_held: false,
         };
         app.state.azimuth = 100;
         app
@@ -418,6 +432,8 @@ impl ViewerApp {
                     self.request_inspection();
                 }
                 Reply::Inspection(fi) => {
+                    // Whatever the cancelled slices were doing has ended by now.
+                    self.slices_cancelled = false;
                     if fi.frame == self.state.frame {
                         if self.state.inspection.as_ref().is_some_and(|old| old.frame != fi.frame) {
                             self.state.previous_cost = None;
@@ -460,6 +476,7 @@ impl ViewerApp {
                     self.slices_id += 1;
                     // The warped slices come first; the model's, coarse then refined, follow in the same job.
                     self.waiting = !complete;
+                    self.slices_in_flight = !complete;
                 }
                 Reply::Record(r) => {
                     let current = r.frame == self.state.frame;
@@ -486,7 +503,13 @@ impl ViewerApp {
                     self.waiting = false;
                 }
                 Reply::Error(e) => {
+                    // The slices this app cancelled itself (a new frame or parameter) are no error to show, and
+                    // the job that replaced them is still running.
+                    if std::mem::take(&mut self.slices_cancelled) && e.contains("cancelled") {
+                        continue;
+                    }
                     self.state.errors.push(e);
+                    self.slices_in_flight = false;
                     self.waiting = false;
                 }
                 Reply::TrackerDone => self.state.tracker_done = true,
@@ -494,10 +517,20 @@ impl ViewerApp {
         }
     }
 
+    /// Stops the cost slices being computed: a new frame or parameter makes them stale.
+    fn cancel_stale_slices(&mut self) {
+        if self.slices_in_flight {
+            self.worker.frame_job.cancel.cancel();
+            self.slices_in_flight = false;
+            self.slices_cancelled = true;
+        }
+    }
+
     fn set_frame(&mut self, k: usize) {
         let n = self.state.info.as_ref().map_or(0, |i| i.frames);
         let k = k.min(n.saturating_sub(1));
         if k != self.state.frame {
+            self.cancel_stale_slices();
             self.state.frame = k;
             self.frame_opened_at = Instant::now();
             self.state.frame_timeline.clear();
@@ -515,7 +548,10 @@ impl ViewerApp {
             Command::ToggleHelp => self.state.help = !self.state.help,
             Command::SelectAzimuth(a) => self.state.azimuth = a,
             Command::PickPatchPixel(p) => self.state.patch_pixel = p,
-            Command::SetSceneCamera(c) => self.state.camera = c,
+            Command::SetSceneCamera(c) => {
+                self.state.camera = c;
+                self.scene_turned_at = Some(Instant::now());
+            }
             Command::SetSceneOptions(o) => self.state.settings.scene = o,
             Command::ToggleSceneSpin => {
                 self.state.scene_spin = !self.state.scene_spin;
@@ -528,6 +564,7 @@ impl ViewerApp {
             }
             Command::ToggleCartesian => self.state.settings.cartesian = !self.state.settings.cartesian,
             Command::ParamsChanged => {
+                self.cancel_stale_slices();
                 self.params_changed_at = Some(Instant::now());
                 self.repredict_pending = true;
                 self.state.previous_cost = self.state.inspection.as_ref().map(|i| i.cost.radar);
@@ -541,15 +578,23 @@ impl ViewerApp {
                 self.waiting = true;
             }
             Command::ComputeSlices => {
+                self.slices_in_flight = true;
+                // The prediction on screen, when it is this frame's at the current parameters, is the warped
+                // slices' centre: they start from it instead of predicting it again.
+                let current = self.state.inspection.as_ref().filter(|fi| {
+                    fi.frame == self.state.frame && fi.preview_stride == 1 && self.params_changed_at.is_none()
+                });
+                let pose = current.map(|fi| (fi.vertex, fi.pose)).or(self.state.shown_pose());
+                let known = current.map(|fi| Arc::new(fi.predicted.clone()));
                 let _ = self.worker.requests.send(Request::Slices {
                     frame: self.state.frame,
-                    pose: self.state.shown_pose(),
+                    pose,
                     config: self.state.settings.config(),
                     steps: self.state.settings.slice_steps,
                     pairs: self.state.settings.slice_pairs.clone(),
                     steps_2d: self.state.settings.slice_steps_2d,
                     on_model: self.state.settings.slices_on_model,
-                    pass: worker::SlicePass::Warped,
+                    pass: worker::SlicePass::Warped(known),
                 });
                 self.waiting = true;
             }
@@ -692,6 +737,7 @@ impl ViewerApp {
         self.worker.tracker_job.cancel.cancel();
         self.sources = s.clone();
         self.worker = Worker::start(s, self.state.settings.config(), 0, self.localize_all);
+        self.tracker_held = false;
         self.state.info = None;
         self.state.records.clear();
         self.state.comparison = None;
@@ -1086,15 +1132,27 @@ impl ViewerApp {
         let Some(shot) = &mut self.screenshot else { return };
         let s = &self.state;
         let failed = !s.errors.is_empty() && s.info.is_none();
-        let ready = failed
-            || (s.info.is_some()
-                && s.inspection.as_ref().is_some_and(|i| i.frame == s.frame && i.preview_stride == 1)
-                && s.slices.as_ref().is_some_and(|x| x.frame == s.frame)
-                && (s.tracker_done || s.records.contains_key(&s.frame))
-                && !self.waiting
-                && self.textures.measured.is_some()
-                && (self.scene.gpu.is_err()
-                    || s.submap.as_ref().zip(s.inspection.as_ref()).is_some_and(|(m, i)| m.vertex == i.vertex)));
+        let conditions = [
+            ("the workspace", s.info.is_some()),
+            (
+                "the frame's prediction",
+                s.inspection.as_ref().is_some_and(|i| i.frame == s.frame && i.preview_stride == 1),
+            ),
+            ("the cost slices", s.slices.as_ref().is_some_and(|x| x.frame == s.frame)),
+            ("the frame's estimate", s.tracker_done || s.records.contains_key(&s.frame)),
+            ("the frame job", !self.waiting),
+            ("the scan images", self.textures.measured.is_some()),
+            (
+                "the 3-D scene's submap",
+                self.scene.gpu.is_err()
+                    || s.submap.as_ref().zip(s.inspection.as_ref()).is_some_and(|(m, i)| m.vertex == i.vertex),
+            ),
+        ];
+        let missing: Vec<&str> = conditions.iter().filter(|c| !c.1).map(|c| c.0).collect();
+        if let Ok(mut w) = shot.waiting_for.lock() {
+            *w = missing.join(", ");
+        }
+        let ready = failed || missing.is_empty();
         // Slices are part of "every panel filled": ask once the prediction is in.
         if s.info.is_some() && s.inspection.is_some() && s.slices.is_none() && !self.waiting {
             self.pending.push(Command::ComputeSlices);
@@ -1183,6 +1241,12 @@ impl ViewerApp {
             }
             self.last_spin_frame = Some(now);
             ctx.request_repaint();
+        }
+        // While the 3-D scene spins or was turned in the last half second, its frames get the cores.
+        let turning = self.state.scene_spin || self.scene_turned_at.is_some_and(|t| t.elapsed().as_secs_f32() < 0.5);
+        if turning != self.tracker_held {
+            self.worker.tracker_pause.hold(turning);
+            self.tracker_held = turning;
         }
         let mut cmds = std::mem::take(&mut self.pending);
         egui::Panel::top("menu").show(ui, |ui| self.menu(ui));
@@ -1278,12 +1342,15 @@ pub fn run(options: ViewerOptions) -> Result<(), String> {
         // X11 reply) would otherwise hold a CI job until its own limit.
         let limit_s: u64 =
             std::env::var("DRLISA_SCREENSHOT_TIMEOUT_S").ok().and_then(|v| v.parse().ok()).unwrap_or(600);
-        let (path, watched) = (path.clone(), result.clone());
+        let (path, watched, waiting) = (path.clone(), result.clone(), options.screenshot_waiting.clone());
         std::thread::spawn(move || {
             std::thread::sleep(Duration::from_secs(limit_s));
             if watched.lock().map(|r| r.is_none()).unwrap_or(true) {
+                let what = waiting.lock().map(|w| w.clone()).unwrap_or_default();
+                let what = if what.is_empty() { "the window to draw".to_string() } else { what };
                 eprintln!(
-                    "error: {}: no screenshot after {limit_s} s (DRLISA_SCREENSHOT_TIMEOUT_S); giving up",
+                    "error: {}: no screenshot after {limit_s} s (DRLISA_SCREENSHOT_TIMEOUT_S), still waiting for \
+                     {what}; giving up",
                     path.display()
                 );
                 // SAFETY: `_exit` ends the process at once without running destructors or atexit handlers,

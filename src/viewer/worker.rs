@@ -137,7 +137,9 @@ pub enum Request {
 /// the rest again at the configuration's stride. The later passes carry the warped slices along.
 #[derive(Clone, Debug)]
 pub enum SlicePass {
-    Warped,
+    /// With the frame's prediction at the slices' centre (`[azimuth][n_r]`, every azimuth) when the UI has it:
+    /// the warp then starts at once.
+    Warped(Option<Arc<Vec<f32>>>),
     Coarse(Box<(Vec<Slice1d>, Vec<Slice2d>)>),
     Refined(Box<(Vec<Slice1d>, Vec<Slice2d>)>),
 }
@@ -195,6 +197,39 @@ pub enum Reply {
     TrackerDone,
 }
 
+/// When the background localization waits: while the workspace thread answers the UI, and while the UI holds it
+/// (the 3-D scene being turned, whose frames need the cores more than the next frame's estimate does).
+#[derive(Default)]
+pub struct TrackerPause {
+    flag: Arc<CancelFlag>,
+    busy: std::sync::atomic::AtomicBool,
+    held: std::sync::atomic::AtomicBool,
+}
+
+impl TrackerPause {
+    fn job_started(&self) {
+        self.busy.store(true, Ordering::SeqCst);
+        self.flag.cancel();
+    }
+
+    fn job_done(&self) {
+        self.busy.store(false, Ordering::SeqCst);
+        if !self.held.load(Ordering::SeqCst) {
+            self.flag.reset();
+        }
+    }
+
+    /// Holds the background localization (`true`) or lets it go on once no job of the UI's runs.
+    pub fn hold(&self, on: bool) {
+        self.held.store(on, Ordering::SeqCst);
+        if on {
+            self.flag.cancel();
+        } else if !self.busy.load(Ordering::SeqCst) {
+            self.flag.reset();
+        }
+    }
+}
+
 /// The UI's handle on the background threads.
 pub struct Worker {
     pub requests: Sender<Request>,
@@ -202,6 +237,7 @@ pub struct Worker {
     pub setup: Arc<JobProgress>,
     pub frame_job: Arc<JobProgress>,
     pub tracker_job: Arc<JobProgress>,
+    pub tracker_pause: Arc<TrackerPause>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
@@ -409,13 +445,15 @@ impl Worker {
         let frame_job = Arc::new(JobProgress::default());
         let tracker_job = Arc::new(JobProgress::default());
         let (s2, f2, t2) = (setup.clone(), frame_job.clone(), tracker_job.clone());
+        let tracker_pause = Arc::new(TrackerPause::default());
+        let p2 = tracker_pause.clone();
         let thread = std::thread::Builder::new()
             .name("drlisa-workspace".into())
             .spawn(move || {
-                workspace_thread(sources, tracker_config, first_frame, localize_all, req_rx, rep_tx, s2, f2, t2)
+                workspace_thread(sources, tracker_config, first_frame, localize_all, req_rx, rep_tx, s2, f2, t2, p2)
             })
             .ok();
-        Worker { requests: req_tx, replies: rep_rx, setup, frame_job, tracker_job, thread }
+        Worker { requests: req_tx, replies: rep_rx, setup, frame_job, tracker_job, tracker_pause, thread }
     }
 }
 
@@ -430,6 +468,7 @@ fn workspace_thread(
     setup: Arc<JobProgress>,
     frame_job: Arc<JobProgress>,
     tracker_job: Arc<JobProgress>,
+    tracker_pause: Arc<TrackerPause>,
 ) {
     let mut workspace = match open_workspace(&sources, &setup) {
         Ok(s) => s,
@@ -444,7 +483,7 @@ fn workspace_thread(
     let info = workspace_info(&workspace, &model_name, &sources);
     let _ = replies.send(Reply::Ready(Box::new(info)));
     let mut tracker_handle = None;
-    let pause = Arc::new(CancelFlag::default());
+    let pause = tracker_pause.flag.clone();
     // A results folder with this sequence's records: they are shown, and nothing is localized again.
     let loaded = match &sources.results {
         Some(dir) => load_results(dir, &workspace.seq.name, &replies),
@@ -485,7 +524,7 @@ fn workspace_thread(
     'workspace: while let Ok(first) = requests.recv() {
         let mut next = Some(first);
         // The background localization waits while the UI's job runs: that job is what the user is looking at.
-        pause.cancel();
+        tracker_pause.job_started();
         while let Some(mut req) = next.take() {
             // Only the newest request of a burst matters (the slider moves faster than predictions).
             while let Ok(newer) = requests.try_recv() {
@@ -514,7 +553,7 @@ fn workspace_thread(
             }
             next = follow_up;
         }
-        pause.reset();
+        tracker_pause.job_done();
     }
     tracker_job.cancel.cancel();
     if let Some(t) = tracker_handle {
@@ -613,15 +652,24 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
                 match pass {
                     // x, y, yaw from one prediction warped (seconds), sent at once; where the warp cannot be
                     // built, or is not wanted, everything on the model.
-                    SlicePass::Warped => {
+                    SlicePass::Warped(known) => {
                         let cost = crate::localize::ScanCost::new(tracer, &s.model, &scan, t, &config);
+                        // The UI's prediction of every azimuth, cut to the ones this configuration uses.
+                        let n_r = scan.n_r;
+                        let known = known.filter(|p| p.len() == scan.azimuths() * n_r).map(|p| {
+                            cost.azimuths.iter().flat_map(|&i| p[i * n_r..(i + 1) * n_r].iter().copied()).collect()
+                        });
                         let warped = match on_model {
                             true => None,
-                            false => match slices_warped(&cost, &[0.0; 6], &half, steps, &pairs, steps_2d, job) {
-                                Ok(w) => Some(w),
-                                Err(WarpedSlicesError::Cancelled) => return Err("cost slices cancelled".to_string()),
-                                Err(WarpedSlicesError::Warp(_)) => None,
-                            },
+                            false => {
+                                match slices_warped(&cost, &[0.0; 6], &half, steps, &pairs, steps_2d, known, job) {
+                                    Ok(w) => Some(w),
+                                    Err(WarpedSlicesError::Cancelled) => {
+                                        return Err("cost slices cancelled".to_string());
+                                    }
+                                    Err(WarpedSlicesError::Warp(_)) => None,
+                                }
+                            }
                         };
                         let follow_up = next(SlicePass::Coarse(Box::new(warped.clone().unwrap_or_default())));
                         match warped {
