@@ -1151,6 +1151,9 @@ impl ViewerApp {
         let missing: Vec<&str> = conditions.iter().filter(|c| !c.1).map(|c| c.0).collect();
         if let Ok(mut w) = shot.waiting_for.lock() {
             *w = missing.join(", ");
+            if !s.errors.is_empty() {
+                *w += &format!(" (the window shows: {})", s.errors.join("; "));
+            }
         }
         let ready = failed || missing.is_empty();
         // Slices are part of "every panel filled": ask once the prediction is in.

@@ -513,6 +513,7 @@ fn workspace_thread(
         tracker_handle = std::thread::Builder::new()
             .name("drlisa-tracker".into())
             .spawn(move || {
+                lower_priority();
                 if let Err(e) = tracker_thread(&paths, tracker_config, first_frame, &replies, &job, pause) {
                     let _ = replies.send(Reply::Error(format!("localization stopped: {e}")));
                 }
@@ -558,6 +559,18 @@ fn workspace_thread(
     tracker_job.cancel.cancel();
     if let Some(t) = tracker_handle {
         let _ = t.join();
+    }
+}
+
+/// Gives the calling thread (and the threads it starts, libtorch's among them) a lower scheduling priority: the
+/// background localization then takes the cores the window and its software renderer leave, instead of starving
+/// them (with Mesa's renderer, drawing a frame is CPU work too).
+fn lower_priority() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: plain system calls on this thread's id, with no memory handed over.
+    unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, 10);
     }
 }
 
