@@ -149,7 +149,8 @@ fn step_frames_select_an_azimuth_change_a_parameter_and_export() {
     let full = h.state().state.repredict_full_s.expect("the full re-prediction is timed");
     println!(
         "parameter change → prediction on screen: preview (every 4th azimuth) {repredict:.2} s, all 400 azimuths \
-         {full:.2} s (fast model, software wgpu)"
+         {full:.2} s (fast model, software wgpu; the worker's own time for all 400: {:.2} s)",
+        fi.seconds
     );
     assert!(repredict <= full);
     assert_eq!(fi.preview_stride, 1, "the full prediction replaced the preview");
