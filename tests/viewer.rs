@@ -73,6 +73,21 @@ fn step_until(h: &mut Harness<'static, ViewerApp>, secs: u64, what: &str, done: 
     h.step();
 }
 
+/// Moves the pointer to `pos` and clicks there, a step for each event.
+fn click(h: &mut Harness<'static, ViewerApp>, pos: egui::Pos2) {
+    h.input_mut().events.push(egui::Event::PointerMoved(pos));
+    h.step();
+    for pressed in [true, false] {
+        h.input_mut().events.push(egui::Event::PointerButton {
+            pos,
+            button: egui::PointerButton::Primary,
+            pressed,
+            modifiers: egui::Modifiers::NONE,
+        });
+        h.step();
+    }
+}
+
 fn inspected(frame: usize) -> impl Fn(&ViewerApp) -> bool {
     move |a: &ViewerApp| a.state.inspection.as_ref().is_some_and(|i| i.frame == frame) && !a.busy()
 }
@@ -117,17 +132,7 @@ fn step_frames_select_an_azimuth_change_a_parameter_and_export() {
     // Click the predicted scan a quarter of the way down: that azimuth's patch and waveform are shown.
     let rect = h.state().textures().scan_rects[1].expect("the predicted image was drawn");
     let pos = egui::Pos2::new(rect.center().x, rect.top() + 0.25 * rect.height());
-    h.input_mut().events.push(egui::Event::PointerMoved(pos));
-    h.step();
-    for pressed in [true, false] {
-        h.input_mut().events.push(egui::Event::PointerButton {
-            pos,
-            button: egui::PointerButton::Primary,
-            pressed,
-            modifiers: egui::Modifiers::NONE,
-        });
-        h.step();
-    }
+    click(&mut h, pos);
     h.step();
     let a = h.state().state.azimuth;
     assert!((95..=105).contains(&a), "clicked a quarter down the 400 azimuths, selected {a}");
@@ -308,17 +313,7 @@ fn the_3d_scene_shows_the_submap_and_the_patch_hits_and_picks_a_pixel() {
         .expect("the hit is in front of the radar");
     let pos = rect.left_top() + egui::vec2(at.x, at.y);
     assert!(rect.contains(pos), "the centre hit is in view");
-    h.input_mut().events.push(egui::Event::PointerMoved(pos));
-    h.step();
-    for pressed in [true, false] {
-        h.input_mut().events.push(egui::Event::PointerButton {
-            pos,
-            button: egui::PointerButton::Primary,
-            pressed,
-            modifiers: egui::Modifiers::NONE,
-        });
-        h.step();
-    }
+    click(&mut h, pos);
     let (r, c) = h.state().state.patch_pixel.expect("a hit was picked");
     assert!(r.abs_diff(target.row) <= 1 && c.abs_diff(target.col) <= 1, "picked {r},{c}, clicked {target:?}");
     let centre = drlisa::viewer::scene::project(

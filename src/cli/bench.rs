@@ -90,7 +90,7 @@ fn scene(bar: &Bar) -> Result<SceneTiming> {
     let tracer = drlisa::mesh::Tracer::new(&mesh);
     let azimuth_rad = 100.0 * std::f64::consts::TAU / 400.0;
     let ranges = drlisa::patch::PatchRenderer::new(&tracer, config).render(&t_rv, azimuth_rad);
-    let bp = BeamPatch { pose: t_rv, beam_pose: t_rv, azimuth_rad, config: &config, ranges: &ranges, azimuth: 100 };
+    let bp = BeamPatch { pose: t_rv, beam_pose: t_rv, azimuth_rad, config: &config, ranges: &ranges };
     let shifted = |dz: f64| t_rv * glam::DMat4::from_translation(glam::DVec3::new(0.3, -0.2, dz));
     let poses = ScenePoses { prior: Some(shifted(0.1)), truth: Some(shifted(-0.05)) };
     let overlay = scene::overlay_of(&bp, None, &poses, &SceneOptions::default());

@@ -116,12 +116,7 @@ impl AppState {
         let offset = |t: &DMat4| se3::se3_log(&(*t * centre_inv));
         let rec = self.records.get(&s.frame).filter(|r| r.vertex == s.centre.0);
         let prior = rec.map(|r| offset(&r.prior_pose()));
-        // Ground truth: the estimate corrected by its recorded error (error = log(T̂·T_gt⁻¹)).
-        let truth = rec.and_then(|r| {
-            let e = r.error?;
-            let xi = [e[0], e[1], e[2], e[3].to_radians(), e[4].to_radians(), e[5].to_radians()];
-            Some(offset(&(se3::inverse(&se3::se3_exp(&xi)) * r.estimate_pose())))
-        });
+        let truth = rec.and_then(truth_pose).map(|t| offset(&t));
         SliceMarkers { prior, truth }
     }
 
@@ -175,10 +170,7 @@ impl AppState {
             let (a, b) = (info.vertex_poses.get(r.vertex)?, info.vertex_poses.get(fi.vertex)?);
             Some(t_rv * se3::inverse(a) * *b)
         };
-        let truth = r.error.and_then(|e| {
-            let xi = [e[0], e[1], e[2], e[3].to_radians(), e[4].to_radians(), e[5].to_radians()];
-            to_fi(se3::inverse(&se3::se3_exp(&xi)) * r.estimate_pose())
-        });
+        let truth = truth_pose(r).and_then(to_fi);
         scene::ScenePoses { prior: to_fi(r.prior_pose()), truth }
     }
 
@@ -190,6 +182,13 @@ impl AppState {
     pub fn compared_errors(&self) -> Option<(&str, Vec<crate::figures::panels::FrameError>)> {
         self.comparison.as_ref().map(|(label, r)| (label.as_str(), errors_of(r)))
     }
+}
+
+/// A record's ground-truth `T_rv`: its estimate corrected by its recorded error (error = log(T̂·T_gt⁻¹)).
+fn truth_pose(r: &FrameRecord) -> Option<DMat4> {
+    let e = r.error?;
+    let xi = [e[0], e[1], e[2], e[3].to_radians(), e[4].to_radians(), e[5].to_radians()];
+    Some(se3::inverse(&se3::se3_exp(&xi)) * r.estimate_pose())
 }
 
 fn errors_of(records: &BTreeMap<usize, FrameRecord>) -> Vec<(usize, [f64; 6])> {

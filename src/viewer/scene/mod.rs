@@ -193,7 +193,6 @@ pub struct BeamPatch<'a> {
     pub config: &'a crate::patch::PatchConfig,
     /// `size × size` ranges, row-major; 0 is a miss. Empty: no patch.
     pub ranges: &'a [f32],
-    pub azimuth: usize,
 }
 
 impl<'a> BeamPatch<'a> {
@@ -206,7 +205,6 @@ impl<'a> BeamPatch<'a> {
             azimuth_rad: fi.azimuths_rad.get(a).copied().unwrap_or(0.0),
             config: &fi.patch,
             ranges: if fi.patches.is_empty() { &[] } else { fi.patches.patch(a) },
-            azimuth: a,
         }
     }
 }
