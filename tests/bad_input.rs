@@ -1,10 +1,9 @@
 //! Every kind of bad input gets a typed error that names the file and the problem — never a panic.
 
-mod common;
 #[path = "common/parser_checks.rs"]
 mod parser_checks;
 
-use common::{T0_US, radar_scan, write_sequence};
+use crate::common::{T0_US, radar_scan, write_sequence};
 use drlisa::dataset::{DatasetError, LidarScan, PoseTable, RadarPng, Sequence};
 use std::path::Path;
 

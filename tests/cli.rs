@@ -1,8 +1,6 @@
 //! The `drlisa` binary: `info` on a real Boreas-layout folder, errors and help texts, libtorch found by rpath.
 
-mod common;
-
-use common::{real_boreas, write_sequence};
+use crate::common::{real_boreas, write_sequence};
 use std::process::Command;
 
 fn drlisa() -> Command {

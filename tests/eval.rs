@@ -1,6 +1,6 @@
 //! `drlisa eval` prints the RMSE that pyboreas `eval_local` prints for the same files.
 
-mod common;
+use crate::common;
 
 use drlisa::dataset::{LocalizationResults, PoseTable, ResultRow, Sequence};
 use drlisa::progress::Silent;

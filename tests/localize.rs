@@ -2,7 +2,7 @@
 //! pyboreas file, the per-frame CSV and the summary; pyboreas `eval_local` prints the RMSE `drlisa eval` computes;
 //! bad cases are flagged, not crashes.
 
-mod common;
+use crate::common;
 
 use drlisa::dataset::{LocalizationResults, Sequence};
 use drlisa::localize::{FrameStatus, InitialPose, LocalizeConfig, MapContext, Method, localize_sequence};

@@ -2,7 +2,7 @@
 //! truth with and without the gyro, a stationary start, and bad input (a corrupt scan, a gyro with NaN rows and
 //! a gap) flagged without a NaN pose.
 
-mod common;
+use crate::common;
 
 use drlisa::dataset::{Odometry, Sequence};
 use drlisa::odometry::{self, Gyro, OdometryConfig};

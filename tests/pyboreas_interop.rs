@@ -1,8 +1,6 @@
 //! drlisa's Boreas files judged by the real devkit, pyboreas 2.0.0.
 
-mod common;
-
-use common::{T0_US, radar_scan, real_boreas, run_python};
+use crate::common::{T0_US, radar_scan, real_boreas, run_python};
 use drlisa::dataset::{LocalizationResults, PoseTable, RadarPng, ResultRow};
 use drlisa::se3::{self, Mat6};
 use serde_json::Value;

@@ -1,7 +1,7 @@
 //! Radar preprocessing on simulated scans: the filter against a numpy/scipy reference, target energy kept and
 //! clutter removed, Doppler alignment of up- and down-chirps, CFAR on known targets.
 
-mod common;
+use crate::common;
 
 use drlisa::radar::{CfarConfig, FilterConfig, PolarScan, correct_ranges, extract_points, preprocess};
 use drlisa::sim::radar::{FixedMotion, RadarConfig, SimulatedScan, simulate_scan};

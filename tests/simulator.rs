@@ -1,7 +1,7 @@
 //! The simulator: determinism, Boreas-layout output that pyboreas reads, and the physics the paper relies on
 //! (ground returns that move with pitch, Doppler shifts between chirps, real roll and pitch on `farm`).
 
-mod common;
+use crate::common;
 
 use drlisa::dataset::{PoseTable, RadarPng, Sequence};
 use drlisa::progress::Silent;

@@ -1,8 +1,6 @@
 //! Teach submaps from simulated lidar against the simulator's ground-truth world: agreement of rendered range
 //! patches, radial distance of the reconstructed surface, map.json round trip and submap selection.
 
-mod common;
-
 use drlisa::Sequence;
 use drlisa::map::{MapConfig, PoseSource, SubmapMap, build_map};
 use drlisa::mesh::{Tracer, TriangleMesh};

@@ -3,7 +3,7 @@
 
 #![cfg(feature = "viewer")]
 
-mod common;
+use crate::common;
 
 use drlisa::viewer::{Command, PanelKind, QueuedDialogs, Settings, Sources, ViewerApp, ViewerOptions};
 use egui_kittest::Harness;
