@@ -13,7 +13,7 @@
 //!
 //! Externally made meshes (NKSR or any OBJ or PLY in the vertex frame) drop in by pointing `mesh` in `map.json` at them.
 
-use crate::dataset::{DatasetError, LidarScan, PoseTable, Sequence};
+use crate::dataset::{DatasetError, Frame, LidarScan, PoseTable, Sequence};
 use crate::mesh::{MeshError, TriangleMesh};
 use crate::progress::{Cancelled, Progress};
 use crate::se3;
@@ -171,6 +171,24 @@ impl SubmapMap {
         Ok(TriangleMesh::load(&self.mesh_path(dir, k))?.0)
     }
 
+    /// The teach lidar returns vertex `k`'s mesh was reconstructed from, in its frame, placed with the map's own
+    /// poses; `teach` is the sequence named by `teach_sequence`.
+    pub fn vertex_points(&self, teach: &Sequence, k: usize) -> Result<Vec<DVec3>, MapError> {
+        if teach.name != self.teach_sequence {
+            return Err(MapError::Invalid {
+                path: teach.root.clone(),
+                problem: format!("the map was built from {}, not from this sequence", self.teach_sequence),
+            });
+        }
+        let vertex = self.vertices.get(k).ok_or_else(|| MapError::Invalid {
+            path: teach.root.clone(),
+            problem: format!("the map has {} vertices, no vertex {k}", self.vertices.len()),
+        })?;
+        let poses = lidar_poses(teach, self.poses)?;
+        let frames: Vec<_> = teach.lidar.iter().filter_map(|f| poses.pose_at(f.timestamp_us).map(|p| (f, p))).collect();
+        points_around(&frames, &poses, &vertex.pose(), &self.config)
+    }
+
     /// `T_vertex(i)_vertex(j)`, the transform between two submap frames.
     pub fn relative(&self, i: usize, j: usize) -> DMat4 {
         se3::inverse(&self.vertices[i].pose()) * self.vertices[j].pose()
@@ -287,16 +305,7 @@ pub fn build_map(
                 return Err(Cancelled.into());
             }
             let (frame, t_world_vertex) = &frames[k];
-            let centre = se3::translation(t_world_vertex);
-            let t_vertex_world = se3::inverse(t_world_vertex);
-            let mut points = Vec::new();
-            for (f, p) in &frames {
-                if (se3::translation(p) - centre).length() > cfg.accumulate_radius_m {
-                    continue;
-                }
-                let scan = LidarScan::read(&f.path)?;
-                accumulate(&scan, &poses, &t_vertex_world, cfg.max_range_m, &mut points);
-            }
+            let points = points_around(&frames, &poses, t_world_vertex, cfg)?;
             let mesh = reconstruct(&points, cfg);
             let name = format!("{id:04}.obj");
             if mesh.triangles.is_empty() {
@@ -326,6 +335,26 @@ pub fn build_map(
     };
     map.write(out)?;
     Ok(map)
+}
+
+/// The returns of every scan in `frames` whose origin lies within `accumulate_radius_m` of `t_world_vertex`, in
+/// the vertex frame: what a submap is reconstructed from.
+fn points_around(
+    frames: &[(&Frame, DMat4)],
+    poses: &PoseTable,
+    t_world_vertex: &DMat4,
+    cfg: &MapConfig,
+) -> Result<Vec<DVec3>, MapError> {
+    let centre = se3::translation(t_world_vertex);
+    let t_vertex_world = se3::inverse(t_world_vertex);
+    let mut points = Vec::new();
+    for (f, p) in frames {
+        if (se3::translation(p) - centre).length() <= cfg.accumulate_radius_m {
+            let scan = LidarScan::read(&f.path)?;
+            accumulate(&scan, poses, &t_vertex_world, cfg.max_range_m, &mut points);
+        }
+    }
+    Ok(points)
 }
 
 /// Adds the returns of `scan` to `out` in the vertex frame, each placed with the pose at its own firing time

@@ -48,6 +48,23 @@ fn reconstructed_submaps_match_the_ground_truth_world() {
     std::fs::write(old.path().join("map.json"), json.to_string()).unwrap();
     assert_eq!(SubmapMap::read(old.path()).unwrap().reconstruction, 1);
 
+    // The teach returns a submap was built from (what the viewer's 3-D scene shows) lie on its mesh: a ray from
+    // the vertex towards a return meets the mesh by the return's range (at it, or at a nearer surface).
+    let (mut on_mesh, mut sampled) = (0usize, 0usize);
+    for k in 0..2 {
+        let points = map.vertex_points(&seq, k).unwrap();
+        let tracer = Tracer::new(&map.load_mesh(map_dir.path(), k).unwrap());
+        for p in points.iter().step_by(97).map(|p| p.as_vec3a()).filter(|p| p.length() > 2.0) {
+            sampled += 1;
+            let r = p.length();
+            on_mesh += tracer.closest_hit(glam::Vec3A::ZERO, p / r, 0.5, r + 0.3).is_some() as usize;
+        }
+    }
+    println!("teach returns on their submap's mesh: {on_mesh} of {sampled}");
+    assert!(sampled > 1000 && on_mesh as f64 > 0.9 * sampled as f64, "{on_mesh} of {sampled}");
+    let other = Sequence { name: "another".into(), ..Sequence::open(&out.teach).unwrap() };
+    assert!(map.vertex_points(&other, 0).unwrap_err().to_string().contains("was built from"));
+
     let radar_poses = seq.radar_poses.as_ref().unwrap();
     let pcfg = PatchConfig::default();
     // A lowered, wider patch (rows +2° … −10°, columns ±6°) must rasterize as exactly.

@@ -270,7 +270,7 @@ fn the_3d_scene_shows_the_submap_and_the_patch_hits_and_picks_a_pixel() {
     let dir = tempfile::tempdir().unwrap();
     let mut h = harness(QueuedDialogs::default());
     step_until(&mut h, 240, "the prediction and its submap", |a| {
-        inspected(2)(a) && a.state.submap.as_ref().is_some_and(|m| m.triangles > 0)
+        inspected(2)(a) && a.state.submap.as_ref().is_some_and(|m| m.display.triangles > 0)
     });
     let a = h.state().state.azimuth;
     let hits: Vec<_> = h.state().scene().overlay.as_ref().unwrap().1.hits.clone();
@@ -359,6 +359,23 @@ fn the_3d_scene_shows_the_submap_and_the_patch_hits_and_picks_a_pixel() {
     assert_eq!(img.dimensions(), (640, 240));
     let distinct: std::collections::HashSet<_> = img.pixels().map(|p| p.0).collect();
     assert!(distinct.len() > 50, "a rendered scene, not a blank image ({} colours)", distinct.len());
+
+    // The teach lidar returns the submap was built from, and every triangle of it: both arrive and are drawn.
+    let mut opts = h.state().state.settings.scene;
+    (opts.show_teach_points, opts.full_detail) = (true, true);
+    h.state_mut().send(Command::SetSceneOptions(opts));
+    step_until(&mut h, 240, "the teach points", |a| a.state.teach_points.is_some());
+    let points = h.state().state.scene_teach_points().cloned();
+    let points = points.unwrap_or_else(|| {
+        panic!("no teach points: {:?}", h.state().state.teach_points.as_ref().map(|t| t.1.as_ref().err()))
+    });
+    assert!(points.points.len() > 1000 && points.returns > points.points.len(), "{} points", points.points.len());
+    let mesh = h.state().state.scene_mesh().unwrap().clone();
+    assert_eq!(mesh.drawn_triangles, mesh.triangles, "full detail draws every triangle");
+    let renders_before = h.state().scene_renders();
+    h.run_steps(2);
+    let _ = h.render().unwrap();
+    assert!(h.state().scene_renders() > renders_before);
 }
 
 fn fi_size(h: &Harness<'static, ViewerApp>) -> usize {

@@ -106,11 +106,9 @@ fn scene(bar: &Bar) -> Result<SceneTiming> {
         {
             bar.update(&format!("3-D scene {}×{}{what}", size[0], size[1]), k as u64, 3);
             let mut r = gpu::SceneRenderer::new(&device, &queue, None);
+            r.set_mesh(&device, mesh);
             match mesh {
-                Some(m) => {
-                    r.set_mesh(&device, 1, m);
-                    r.set_overlay(&device, 1, &overlay);
-                }
+                Some(_) => r.set_overlay(&device, 1, &overlay),
                 None => r.set_overlay(&device, 1, &Overlay::default()),
             }
             let mut cam = Camera::default();

@@ -23,7 +23,7 @@ use super::terrain::{MountCalibration, TerrainFusion, TerrainPrior, fuse, vertex
 use crate::dataset::radar_png::resolution_for_stamp;
 use crate::dataset::{DatasetError, Odometry, Sequence};
 use crate::map::{MapError, SubmapMap};
-use crate::mesh::Tracer;
+use crate::mesh::{Tracer, TriangleMesh};
 use crate::model::LoadedModel;
 use crate::progress::{Cancelled, Progress};
 use crate::radar::{CfarConfig, PolarScan, correct_ranges, extract_points};
@@ -32,6 +32,7 @@ use glam::DMat4;
 use std::cell::RefCell;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Instant;
 
 #[derive(Debug, thiserror::Error)]
@@ -63,6 +64,8 @@ pub enum InitialPose {
 pub struct MapContext {
     pub map: SubmapMap,
     pub dir: PathBuf,
+    /// Meshes as loaded, kept with their tracers (the 3-D scene draws the same one).
+    meshes: HashMap<usize, Arc<TriangleMesh>>,
     tracers: HashMap<usize, Tracer>,
     rltr: HashMap<usize, RltrMap>,
     /// Per vertex, the teach radar's pose on its submap's ground (`T_Gr`), for the terrain prior's footprint.
@@ -80,6 +83,7 @@ impl MapContext {
         Ok(MapContext {
             map,
             dir: dir.to_path_buf(),
+            meshes: HashMap::new(),
             tracers: HashMap::new(),
             rltr: HashMap::new(),
             mounts: HashMap::new(),
@@ -87,10 +91,20 @@ impl MapContext {
         })
     }
 
+    /// Vertex `k`'s mesh (read once while its tracer is kept).
+    pub fn mesh(&mut self, k: usize) -> Result<Arc<TriangleMesh>, LocalizeError> {
+        if let Some(m) = self.meshes.get(&k) {
+            return Ok(m.clone());
+        }
+        let mesh = Arc::new(self.map.load_mesh(&self.dir, k)?);
+        self.meshes.insert(k, mesh.clone());
+        Ok(mesh)
+    }
+
     /// The BVH of vertex `k`'s mesh (built once).
     pub fn tracer(&mut self, k: usize) -> Result<&Tracer, LocalizeError> {
         if !self.tracers.contains_key(&k) {
-            let mesh = self.map.load_mesh(&self.dir, k)?;
+            let mesh = self.mesh(k)?;
             self.tracers.insert(k, Tracer::new(&mesh));
         }
         Ok(&self.tracers[&k])
@@ -98,7 +112,7 @@ impl MapContext {
 
     fn rltr_map(&mut self, k: usize) -> Result<&RltrMap, LocalizeError> {
         if !self.rltr.contains_key(&k) {
-            let mesh = self.map.load_mesh(&self.dir, k)?;
+            let mesh = self.mesh(k)?;
             self.rltr.insert(k, RltrMap::new(&mesh));
         }
         Ok(&self.rltr[&k])
@@ -106,6 +120,7 @@ impl MapContext {
 
     /// Keeps at most the `keep` most recent vertices' tracers around `k` (memory: ≈16 MB each).
     fn evict(&mut self, k: usize, keep: usize) {
+        self.meshes.retain(|&v, _| v + keep > k && v <= k + keep);
         self.tracers.retain(|&v, _| v + keep > k && v <= k + keep);
         self.rltr.retain(|&v, _| v + keep > k && v <= k + keep);
     }

@@ -78,7 +78,9 @@ pub struct AppState {
     pub help: bool,
     /// The 3-D scene's submap (the last vertex predicted at), camera, the patch pixel marked, and whether the view
     /// spins, with the window's frame rate measured while it does.
-    pub submap: Option<Arc<scene::SubmapMesh>>,
+    pub submap: Option<Arc<scene::SceneSubmap>>,
+    /// The teach lidar points of a vertex, or why they could not be read (loaded when the scene shows them).
+    pub teach_points: Option<(usize, Result<Arc<scene::TeachPoints>, String>)>,
     pub camera: scene::Camera,
     pub patch_pixel: Option<(usize, usize)>,
     pub scene_spin: bool,
@@ -97,6 +99,21 @@ pub struct AppState {
 }
 
 impl AppState {
+    /// The submap mesh the 3-D scene draws for the frame on screen (display or full detail).
+    pub fn scene_mesh(&self) -> Option<&Arc<scene::SubmapMesh>> {
+        let v = self.inspection.as_ref()?.vertex;
+        Some(self.submap.as_ref().filter(|m| m.vertex == v)?.mesh(self.settings.scene.full_detail))
+    }
+
+    /// The teach points the 3-D scene draws for the frame on screen, when it shows them.
+    pub fn scene_teach_points(&self) -> Option<&Arc<scene::TeachPoints>> {
+        let v = self.inspection.as_ref()?.vertex;
+        match &self.teach_points {
+            Some((k, Ok(p))) if *k == v && self.settings.scene.show_teach_points => Some(p),
+            _ => None,
+        }
+    }
+
     pub fn pose_label(&self) -> &'static str {
         match self.records.get(&self.frame) {
             Some(r) if r.status.aligned() => "its estimate",
@@ -218,7 +235,6 @@ type OverlayKey = (u64, usize, Option<(usize, usize)>, scene::SceneOptions, bool
 pub struct SceneCache {
     /// Whether the window's wgpu renderer carries the scene's (else why not).
     pub gpu: Result<(), String>,
-    pub mesh: Option<(u64, Arc<scene::SubmapMesh>)>,
     pub overlay: Option<(u64, Arc<scene::Overlay>)>,
     /// Where the scene was last drawn (for pointer tests).
     pub rect: Option<egui::Rect>,
@@ -230,7 +246,6 @@ impl Default for SceneCache {
     fn default() -> Self {
         SceneCache {
             gpu: Err("the 3-D scene needs the wgpu renderer, and this window has none".into()),
-            mesh: None,
             overlay: None,
             rect: None,
             key: None,
@@ -256,6 +271,8 @@ pub struct ViewerApp {
     worker: Worker,
     textures: Textures,
     scene: SceneCache,
+    /// The vertex whose teach points are being read, and where they will arrive.
+    teach_points_job: Option<(usize, std::sync::mpsc::Receiver<Result<scene::TeachPoints, String>>)>,
     /// The window's GPU (the 3-D scene's export renders on it).
     gpu: Option<eframe::egui_wgpu::RenderState>,
     last_spin_frame: Option<Instant>,
@@ -314,6 +331,7 @@ impl ViewerApp {
                 tracker_done: !options.localize_all,
                 help: false,
                 submap: None,
+                teach_points: None,
                 camera: scene::Camera::default(),
                 patch_pixel: None,
                 scene_spin: false,
@@ -328,6 +346,7 @@ impl ViewerApp {
             worker,
             textures: Textures::default(),
             scene: SceneCache::default(),
+            teach_points_job: None,
             gpu: None,
             last_spin_frame: None,
             dialogs,
@@ -493,8 +512,6 @@ impl ViewerApp {
                 }
                 Reply::Submap(m) => {
                     self.arrived("submap");
-                    self.scene.next_id += 1;
-                    self.scene.mesh = Some((self.scene.next_id, m.clone()));
                     self.state.submap = Some(m);
                 }
                 Reply::Relocalized(r) => {
@@ -746,6 +763,8 @@ impl ViewerApp {
         self.textures = Textures::default();
         self.scene = SceneCache { gpu: self.scene.gpu.clone(), ..SceneCache::default() };
         self.state.submap = None;
+        self.state.teach_points = None;
+        self.teach_points_job = None;
     }
 
     /// Writes a panel from core data (PNG or SVG by extension) and a JSON sidecar of what it shows.
@@ -829,8 +848,10 @@ impl ViewerApp {
             .map_err(|e| format!("{}: {e}", side.display()))
     }
 
-    /// Rebuilds the 3-D scene's overlay when the frame, azimuth, marked pixel, options or record changed.
+    /// Rebuilds the 3-D scene's overlay when the frame, azimuth, marked pixel, options or record changed; starts
+    /// reading the vertex's teach points when the scene shows them.
     fn update_scene(&mut self) {
+        self.update_teach_points();
         let Some(fi) = &self.state.inspection else {
             self.scene.overlay = None;
             return;
@@ -846,9 +867,36 @@ impl ViewerApp {
         self.scene.key = Some(key);
     }
 
+    /// The teach points of the vertex on screen, read on a thread of their own (tens of lidar scans) when the
+    /// scene shows them.
+    fn update_teach_points(&mut self) {
+        if let Some((v, rx)) = &self.teach_points_job
+            && let Ok(r) = rx.try_recv()
+        {
+            self.state.teach_points = Some((*v, r.map(Arc::new)));
+            self.teach_points_job = None;
+        }
+        let (Some(fi), Some(info)) = (&self.state.inspection, &self.state.info) else { return };
+        let v = fi.vertex;
+        let have = self.state.teach_points.as_ref().is_some_and(|(k, _)| *k == v);
+        let loading = self.teach_points_job.as_ref().is_some_and(|(k, _)| *k == v);
+        if !self.state.settings.scene.show_teach_points || have || loading {
+            return;
+        }
+        let (map, roots) = (info.map.clone(), info.root.iter().cloned().collect::<Vec<_>>());
+        let (tx, rx) = std::sync::mpsc::channel();
+        let spawned = std::thread::Builder::new().name("teach points".into()).spawn(move || {
+            let _ = tx.send(scene::TeachPoints::load(&map, &roots, v));
+        });
+        match spawned {
+            Ok(_) => self.teach_points_job = Some((v, rx)),
+            Err(e) => self.state.teach_points = Some((v, Err(format!("could not start reading them: {e}")))),
+        }
+    }
+
     /// Renders the 3-D scene at the export size, on the window's GPU or a device of its own.
     fn scene_image(&self, w: u32, h: u32) -> Result<image::RgbaImage, String> {
-        let fi = self.state.inspection.as_ref().ok_or("the frame is not computed yet")?;
+        self.state.inspection.as_ref().ok_or("the frame is not computed yet")?;
         let (_, overlay) = self.scene.overlay.as_ref().ok_or("the frame is not computed yet")?;
         let own;
         let (device, queue) = match &self.gpu {
@@ -859,9 +907,8 @@ impl ViewerApp {
             }
         };
         let mut r = scene::gpu::SceneRenderer::new(device, queue, None);
-        if let Some(m) = self.state.submap.as_ref().filter(|m| m.vertex == fi.vertex) {
-            r.set_mesh(device, 1, m);
-        }
+        r.set_mesh(device, self.state.scene_mesh().map(|m| &**m));
+        r.set_points(device, self.state.scene_teach_points().map(|p| &**p));
         r.set_overlay(device, 1, overlay);
         let view_proj = self.state.camera.view_proj(w as f32 / h as f32, overlay.radar, overlay.beam);
         let view = scene::gpu::View {
@@ -1182,7 +1229,7 @@ impl ViewerApp {
                     shot.ready_frames = 0;
                     self.state.scene_spin = false;
                     self.state.camera = scene::Camera::default();
-                    let tris = self.state.submap.as_ref().map_or(0, |m| m.triangles);
+                    let tris = self.state.scene_mesh().map_or(0, |m| m.drawn_triangles);
                     let adapter = self.gpu.as_ref().map(|g| g.adapter.get_info());
                     eprintln!(
                         "3-D scene: {:.1} fps while spinning ({tris} triangles, {} px wide panel; {})",

@@ -13,7 +13,7 @@ use crate::localize::{FrameRecord, InitialPose, LocalizeConfig, MapContext, Meth
 use crate::model::LoadedModel;
 use crate::progress::{CancelFlag, Progress};
 use crate::se3;
-use crate::viewer::scene::SubmapMesh;
+use crate::viewer::scene::SceneSubmap;
 use glam::{DMat4, DVec3};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -190,7 +190,7 @@ pub enum Reply {
         records: Vec<FrameRecord>,
     },
     /// The submap of the vertex the last prediction was made at, for the 3-D scene (sent once per vertex).
-    Submap(Arc<SubmapMesh>),
+    Submap(Arc<SceneSubmap>),
     Relocalized(Box<FrameRecord>),
     /// A job failed: shown, and the app keeps running.
     Error(String),
@@ -543,9 +543,8 @@ fn workspace_thread(
             // The 3-D scene's submap, once per vertex, after the prediction it belongs to.
             if let Some(v) = vertex.filter(|&v| submap_sent != Some(v)) {
                 submap_sent = Some(v);
-                let mesh = workspace.maps.map.load_mesh(&workspace.maps.dir, v);
-                let reply = match mesh {
-                    Ok(m) => Reply::Submap(Arc::new(SubmapMesh::new(v, &m, false))),
+                let reply = match workspace.maps.mesh(v) {
+                    Ok(m) => Reply::Submap(Arc::new(SceneSubmap::new(v, &m))),
                     Err(e) => Reply::Error(format!("the 3-D scene's submap {v}: {e}")),
                 };
                 if replies.send(reply).is_err() {

@@ -12,11 +12,11 @@ pub fn ui(state: &AppState, cache: &SceneCache, ui: &mut egui::Ui, cmds: &mut Ve
     let mut opts = state.settings.scene;
     let cam = state.camera;
     ui.horizontal_wrapped(|ui| {
-        let what = match (&state.submap, state.inspection.as_ref()) {
-            (Some(m), Some(fi)) if m.vertex == fi.vertex => {
+        let what = match (state.scene_mesh(), state.inspection.as_ref()) {
+            (Some(m), _) => {
                 format!("3-D scene, submap {} ({} triangles, {} drawn)", m.vertex, m.triangles, m.drawn_triangles)
             }
-            (_, Some(_)) => "3-D scene (loading the submap)".into(),
+            (None, Some(_)) => "3-D scene (loading the submap)".into(),
             _ => "3-D scene".into(),
         };
         ui.label(what);
@@ -32,6 +32,12 @@ pub fn ui(state: &AppState, cache: &SceneCache, ui: &mut egui::Ui, cmds: &mut Ve
         ui.checkbox(&mut opts.colour_by_range, "range colours");
         ui.checkbox(&mut opts.show_patch, "patch rays");
         ui.checkbox(&mut opts.show_other_poses, "prior, truth");
+        ui.checkbox(&mut opts.show_teach_points, "teach points")
+            .on_hover_text("the teach lidar returns the submap was built from");
+        ui.checkbox(&mut opts.full_detail, "full detail")
+            .on_hover_text("every triangle of the submap, not the display mesh merged with distance");
+        ui.add(egui::DragValue::new(&mut opts.disc_radius_m).range(2.0..=120.0).speed(0.5).suffix(" m disc"));
+        ui.add(egui::DragValue::new(&mut opts.ray_stride).range(1..=61).prefix("a ray every ").suffix(" px"));
         if ui
             .selectable_label(state.scene_spin, "spin")
             .on_hover_text("turn the view and measure the frame rate")
@@ -82,14 +88,16 @@ pub fn ui(state: &AppState, cache: &SceneCache, ui: &mut egui::Ui, cmds: &mut Ve
     {
         let at = glam::Vec2::new(p.x - rect.left(), p.y - rect.top());
         let size = glam::Vec2::new(rect.width(), rect.height());
-        cmds.push(Command::PickPatchPixel(scene::pick(&view_proj, size, at, &overlay.hits, 10.0)));
+        let eye = cam.eye_and_centre(overlay.radar, overlay.beam).0;
+        let occluder = state.scene_mesh().map(|m| &**m);
+        cmds.push(Command::PickPatchPixel(scene::pick(&view_proj, size, at, &overlay.hits, 10.0, eye, occluder)));
     }
     let ppp = ui.ctx().pixels_per_point();
     let size = [(rect.width() * ppp).round() as u32, (rect.height() * ppp).round() as u32];
     let view = View { view_proj, radar: overlay.radar, colour_by_range: state.settings.scene.colour_by_range, size };
-    let mesh = cache.mesh.as_ref().filter(|(_, m)| m.vertex == fi.vertex).cloned();
     let callback = SceneCallback {
-        mesh,
+        mesh: state.scene_mesh().cloned(),
+        points: state.scene_teach_points().cloned(),
         overlay: (*overlay_id, overlay.clone()),
         view,
         origin_px: [(rect.left() * ppp).round(), (rect.top() * ppp).round()],
@@ -98,7 +106,7 @@ pub fn ui(state: &AppState, cache: &SceneCache, ui: &mut egui::Ui, cmds: &mut Ve
     // What the scene cannot show, said over it.
     let far = fi.patch.max_range_m;
     let mut notes = Vec::new();
-    if let Some(m) = state.submap.as_ref().filter(|m| m.vertex == fi.vertex) {
+    if let Some(m) = state.scene_mesh() {
         let (lo, hi) = m.bounds;
         let nearest = overlay.radar.clamp(lo, hi).distance(overlay.radar);
         if m.triangles == 0 || nearest > far {
@@ -110,6 +118,13 @@ pub fn ui(state: &AppState, cache: &SceneCache, ui: &mut egui::Ui, cmds: &mut Ve
             "every ray of azimuth {} misses the submap",
             state.azimuth.min(fi.azimuths().saturating_sub(1))
         ));
+    }
+    if opts.show_teach_points {
+        match &state.teach_points {
+            Some((v, Err(why))) if *v == fi.vertex => notes.push(format!("no teach points: {why}")),
+            Some((v, Ok(_))) if *v == fi.vertex => {}
+            _ => notes.push("reading the teach points…".into()),
+        }
     }
     for n in notes {
         ui.colored_label(Color32::from_rgb(255, 190, 90), n);
@@ -123,6 +138,9 @@ pub fn ui(state: &AppState, cache: &SceneCache, ui: &mut egui::Ui, cmds: &mut Ve
         key(ui, TRUTH_COLOUR, "ground truth");
         key(ui, [220, 20, 20], "beam and patch frustum");
         ui.small(format!("{} hits in the patch colours", overlay.hits.len()));
+        if let Some(p) = state.scene_teach_points() {
+            ui.small(format!("{} teach points shown of {} returns, by height", p.points.len(), p.returns));
+        }
     });
     Some(rect)
 }

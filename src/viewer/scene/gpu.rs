@@ -5,7 +5,7 @@
 //! the panel with one full-screen triangle. The same renderer writes PNG exports and runs the benchmark on a
 //! device of its own ([`headless_device`]).
 
-use super::{Overlay, OverlayVertex, SubmapMesh};
+use super::{Overlay, OverlayVertex, SubmapMesh, TeachPoints};
 use crate::figures::colormap;
 use eframe::egui_wgpu;
 use glam::{Mat4, Vec3};
@@ -135,15 +135,18 @@ pub struct SceneRenderer {
     footprint_pipeline: wgpu::RenderPipeline,
     line_pipeline: wgpu::RenderPipeline,
     translucent_pipeline: wgpu::RenderPipeline,
+    point_pipeline: wgpu::RenderPipeline,
     uniforms: wgpu::Buffer,
     bind_group: wgpu::BindGroup,
     /// The mesh's id, its positions and indices, and the index count.
     mesh: Option<(u64, wgpu::Buffer, wgpu::Buffer, u32)>,
     /// The overlay's id and its footprints, lines and discs (buffer, vertex count; None where empty).
     overlay: Option<(u64, [Option<VertexBuffer>; 3])>,
+    /// The teach points' id and buffer.
+    points: Option<(u64, Option<VertexBuffer>)>,
     target: Option<Target>,
-    /// What the target holds: the view, the mesh's id and the overlay's id.
-    drawn: Option<(View, Option<u64>, u64)>,
+    /// What the target holds: the view and the ids of the mesh, the overlay and the points.
+    drawn: Option<(View, Option<u64>, u64, Option<u64>)>,
     blit: Option<Blit>,
     /// Images rendered so far (not blits of an unchanged one).
     pub renders: u64,
@@ -255,7 +258,7 @@ impl SceneRenderer {
                     cache: None,
                 })
             };
-        use wgpu::PrimitiveTopology::{LineList, TriangleList};
+        use wgpu::PrimitiveTopology::{LineList, PointList, TriangleList};
         let mesh_stride = std::mem::size_of::<[f32; 3]>();
         let overlay_stride = std::mem::size_of::<OverlayVertex>();
         let alpha = Some(wgpu::BlendState::ALPHA_BLENDING);
@@ -288,10 +291,20 @@ impl SceneRenderer {
                 alpha,
                 false,
             ),
+            point_pipeline: pipeline(
+                "vs_overlay",
+                "fs_overlay",
+                &overlay_attributes,
+                overlay_stride,
+                PointList,
+                None,
+                true,
+            ),
             uniforms,
             bind_group,
             mesh: None,
             overlay: None,
+            points: None,
             target: None,
             drawn: None,
             blit: paint_format.map(|f| Blit::new(device, f)),
@@ -299,8 +312,13 @@ impl SceneRenderer {
         }
     }
 
-    /// Uploads the submap's triangles unless `id` is already on the GPU.
-    pub fn set_mesh(&mut self, device: &wgpu::Device, id: u64, mesh: &SubmapMesh) {
+    /// Uploads the submap's triangles unless they are already on the GPU; None draws no mesh.
+    pub fn set_mesh(&mut self, device: &wgpu::Device, mesh: Option<&SubmapMesh>) {
+        let Some(mesh) = mesh else {
+            self.mesh = None;
+            return;
+        };
+        let id = mesh.id;
         if self.mesh.as_ref().is_some_and(|m| m.0 == id) {
             return;
         }
@@ -313,6 +331,26 @@ impl SceneRenderer {
         let vertices = buffer(bytemuck::cast_slice(positions), wgpu::BufferUsages::VERTEX, "drlisa submap");
         let index = buffer(bytemuck::cast_slice(indices), wgpu::BufferUsages::INDEX, "drlisa submap indices");
         self.mesh = Some((id, vertices, index, mesh.indices.len() as u32));
+    }
+
+    /// Uploads the teach points unless they are already on the GPU; None draws none.
+    pub fn set_points(&mut self, device: &wgpu::Device, points: Option<&TeachPoints>) {
+        let Some(p) = points else {
+            self.points = None;
+            return;
+        };
+        if self.points.as_ref().is_some_and(|x| x.0 == p.id) {
+            return;
+        }
+        let buffer = (!p.points.is_empty()).then(|| {
+            let buf = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("drlisa teach points"),
+                contents: bytemuck::cast_slice(&p.points),
+                usage: wgpu::BufferUsages::VERTEX,
+            });
+            (buf, p.points.len() as u32)
+        });
+        self.points = Some((p.id, buffer));
     }
 
     /// Uploads the overlay unless `id` is already on the GPU.
@@ -379,7 +417,12 @@ impl SceneRenderer {
         view: &View,
     ) -> bool {
         let size = [view.size[0].max(1), view.size[1].max(1)];
-        let key = (*view, self.mesh.as_ref().map(|m| m.0), self.overlay.as_ref().map_or(0, |o| o.0));
+        let key = (
+            *view,
+            self.mesh.as_ref().map(|m| m.0),
+            self.overlay.as_ref().map_or(0, |o| o.0),
+            self.points.as_ref().map(|p| p.0),
+        );
         if self.drawn == Some(key) && self.target.as_ref().is_some_and(|t| t.size == size) {
             return false;
         }
@@ -422,6 +465,11 @@ impl SceneRenderer {
             pass.set_index_buffer(indices.slice(..), wgpu::IndexFormat::Uint32);
             pass.draw_indexed(0..*n, 0, 0..1);
         }
+        if let Some((_, Some((buf, n)))) = &self.points {
+            pass.set_pipeline(&self.point_pipeline);
+            pass.set_vertex_buffer(0, buf.slice(..));
+            pass.draw(0..*n, 0..1);
+        }
         if let Some((_, parts)) = &self.overlay {
             let pipelines = [&self.footprint_pipeline, &self.line_pipeline, &self.translucent_pipeline];
             for (part, pipeline) in parts.iter().zip(pipelines) {
@@ -433,7 +481,7 @@ impl SceneRenderer {
             }
         }
         drop(pass);
-        self.drawn = Some((key.0, key.1, key.2));
+        self.drawn = Some(key);
         self.renders += 1;
         true
     }
@@ -585,7 +633,8 @@ pub fn install(render_state: &egui_wgpu::RenderState) {
 
 /// One frame's scene, handed to egui's renderer.
 pub struct SceneCallback {
-    pub mesh: Option<(u64, Arc<SubmapMesh>)>,
+    pub mesh: Option<Arc<SubmapMesh>>,
+    pub points: Option<Arc<TeachPoints>>,
     pub overlay: (u64, Arc<Overlay>),
     pub view: View,
     /// The panel's top-left corner, px.
@@ -602,10 +651,8 @@ impl egui_wgpu::CallbackTrait for SceneCallback {
         resources: &mut egui_wgpu::CallbackResources,
     ) -> Vec<wgpu::CommandBuffer> {
         let Some(r) = resources.get_mut::<SceneRenderer>() else { return Vec::new() };
-        match &self.mesh {
-            Some((id, mesh)) => r.set_mesh(device, *id, mesh),
-            None => r.mesh = None,
-        }
+        r.set_mesh(device, self.mesh.as_deref());
+        r.set_points(device, self.points.as_deref());
         r.set_overlay(device, self.overlay.0, &self.overlay.1);
         r.render(device, queue, encoder, &self.view);
         if let (Some(b), Some(t)) = (&r.blit, &r.target) {
@@ -687,7 +734,7 @@ mod tests {
             ..Default::default()
         };
         let mut r = SceneRenderer::new(&device, &queue, None);
-        r.set_mesh(&device, 1, &mesh);
+        r.set_mesh(&device, Some(&mesh));
         r.set_overlay(&device, 1, &overlay);
         let cam = Camera { pitch: 1.5, distance: 60.0, ..Camera::default() };
         let (w, h) = (96, 64);

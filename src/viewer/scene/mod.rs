@@ -19,6 +19,7 @@ use crate::mesh::TriangleMesh;
 use crate::se3;
 use glam::{DMat3, DMat4, DVec3, Mat4, Vec2, Vec3, Vec4};
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 /// One vertex of the overlay (lines and triangles), with its own colour (sRGB bytes, alpha).
 #[repr(C)]
@@ -28,9 +29,39 @@ pub struct OverlayVertex {
     pub colour: [u8; 4],
 }
 
+/// A fresh id for what the GPU caches (meshes, point sets): equal ids mean equal contents.
+fn next_upload_id() -> u64 {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+    NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+}
+
+/// A submap for the scene: its display mesh and every triangle, for the "full detail" option.
+pub struct SceneSubmap {
+    pub vertex: usize,
+    pub display: Arc<SubmapMesh>,
+    pub full: Arc<SubmapMesh>,
+}
+
+impl SceneSubmap {
+    pub fn new(vertex: usize, mesh: &TriangleMesh) -> SceneSubmap {
+        SceneSubmap {
+            vertex,
+            display: Arc::new(SubmapMesh::new(vertex, mesh, false)),
+            full: Arc::new(SubmapMesh::new(vertex, mesh, true)),
+        }
+    }
+
+    /// The mesh to draw.
+    pub fn mesh(&self, full_detail: bool) -> &Arc<SubmapMesh> {
+        if full_detail { &self.full } else { &self.display }
+    }
+}
+
 /// A submap's triangles, ready for the GPU: merged for display where they are far from the submap's origin
 /// (see [`display_cell`]); indexed (the shader shades each triangle flat from its screen-space derivatives).
 pub struct SubmapMesh {
+    /// Unique per mesh built: what the GPU holds.
+    pub id: u64,
     pub vertex: usize,
     pub positions: Vec<[f32; 3]>,
     pub indices: Vec<u32>,
@@ -61,6 +92,7 @@ impl SubmapMesh {
         let (points, triangles) =
             if full_detail { (mesh.vertices.clone(), mesh.triangles.clone()) } else { cluster(mesh) };
         SubmapMesh {
+            id: next_upload_id(),
             vertex,
             positions: points.iter().map(|p| p.to_array()).collect(),
             indices: triangles.iter().flatten().copied().collect(),
@@ -108,6 +140,64 @@ fn cluster(mesh: &TriangleMesh) -> (Vec<Vec3>, Vec<[u32; 3]>) {
     (points, triangles)
 }
 
+/// The teach lidar returns a submap was reconstructed from ([`crate::map::SubmapMap::vertex_points`]), thinned
+/// to one a display cell (half of [`display_cell`]) and coloured by height above the vertex's ground.
+pub struct TeachPoints {
+    pub id: u64,
+    pub vertex: usize,
+    pub points: Vec<OverlayVertex>,
+    /// Returns before thinning.
+    pub returns: usize,
+}
+
+/// Heights of the teach points' colour ramp, m above the vertex frame's origin (the teach lidar, ≈ 2 m above
+/// the ground): ground dark, roofs and canopies light.
+const TEACH_HEIGHTS_M: (f32, f32) = (-2.5, 6.0);
+
+impl TeachPoints {
+    pub fn new(vertex: usize, returns: &[DVec3]) -> TeachPoints {
+        use std::collections::HashSet;
+        let mut seen = HashSet::new();
+        let (lo, hi) = TEACH_HEIGHTS_M;
+        let points = returns
+            .iter()
+            .map(|p| p.as_vec3())
+            .filter(|p| {
+                let cell = 0.5 * display_cell(p.length());
+                let q = (*p / cell).floor();
+                seen.insert((q.x as i32, q.y as i32, q.z as i32, cell.to_bits()))
+            })
+            .map(|p| {
+                let t = ((p.z - lo) / (hi - lo)).clamp(0.0, 1.0);
+                let [r, g, b] = colormap::intensity(0.25 + 0.75 * t);
+                OverlayVertex { position: p.to_array(), colour: [r, g, b, 255] }
+            })
+            .collect();
+        TeachPoints { id: next_upload_id(), vertex, points, returns: returns.len() }
+    }
+
+    /// Vertex `vertex`'s teach points: the map at `map_dir` names its teach sequence, looked for in `roots`
+    /// (the data root) and beside the map folder.
+    pub fn load(map_dir: &std::path::Path, roots: &[std::path::PathBuf], vertex: usize) -> Result<TeachPoints, String> {
+        let map = crate::map::SubmapMap::read(map_dir).map_err(|e| e.to_string())?;
+        let mut places: Vec<std::path::PathBuf> = roots.iter().map(|r| r.join(&map.teach_sequence)).collect();
+        if let Some(parent) = map_dir.parent() {
+            places.push(parent.join(&map.teach_sequence));
+        }
+        let Some(root) = places.iter().find(|p| p.join("lidar").is_dir()) else {
+            let looked: Vec<String> = places.iter().map(|p| p.display().to_string()).collect();
+            return Err(format!(
+                "the map's teach sequence {} was not found (looked in {})",
+                map.teach_sequence,
+                looked.join(", ")
+            ));
+        };
+        let teach = crate::dataset::Sequence::open(root).map_err(|e| e.to_string())?;
+        let returns = map.vertex_points(&teach, vertex).map_err(|e| e.to_string())?;
+        Ok(TeachPoints::new(vertex, &returns))
+    }
+}
+
 /// What the scene shows (persisted with the viewer's settings).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -122,6 +212,10 @@ pub struct SceneOptions {
     pub disc_radius_m: f32,
     /// Every n-th row and column of the patch drawn as a ray.
     pub ray_stride: usize,
+    /// The teach lidar returns the submap was built from.
+    pub show_teach_points: bool,
+    /// Every triangle of the submap instead of the display mesh (slower to draw).
+    pub full_detail: bool,
 }
 
 impl Default for SceneOptions {
@@ -132,6 +226,8 @@ impl Default for SceneOptions {
             show_other_poses: true,
             disc_radius_m: 20.0,
             ray_stride: 10,
+            show_teach_points: false,
+            full_detail: false,
         }
     }
 }
@@ -446,13 +542,61 @@ pub fn project(view_proj: &Mat4, size: Vec2, p: Vec3) -> Option<Vec2> {
     Some(Vec2::new((ndc.x + 1.0) * 0.5 * size.x, (1.0 - ndc.y) * 0.5 * size.y))
 }
 
-/// The hit nearest to `at` (points, top-left origin of a view of `size`) within `radius` points.
-pub fn pick(view_proj: &Mat4, size: Vec2, at: Vec2, hits: &[PatchHit], radius: f32) -> Option<(usize, usize)> {
-    hits.iter()
+/// The hit nearest to `at` (points, top-left origin of a view of `size`) within `radius` points that the camera at
+/// `eye` sees: with `occluder`, a hit behind the drawn mesh is passed over for the next nearest.
+pub fn pick(
+    view_proj: &Mat4,
+    size: Vec2,
+    at: Vec2,
+    hits: &[PatchHit],
+    radius: f32,
+    eye: Vec3,
+    occluder: Option<&SubmapMesh>,
+) -> Option<(usize, usize)> {
+    let mut near: Vec<(f32, &PatchHit)> = hits
+        .iter()
         .filter_map(|h| Some((project(view_proj, size, h.position)?.distance(at), h)))
         .filter(|(d, _)| *d <= radius)
-        .min_by(|a, b| a.0.total_cmp(&b.0))
-        .map(|(_, h)| (h.row, h.col))
+        .collect();
+    near.sort_by(|a, b| a.0.total_cmp(&b.0));
+    near.into_iter().find(|(_, h)| occluder.is_none_or(|m| visible(m, eye, h.position))).map(|(_, h)| (h.row, h.col))
+}
+
+/// Whether no triangle of `mesh` crosses the segment from `eye` to `p`, short of the lift that raises a footprint
+/// off the display mesh there (and a few centimetres).
+fn visible(mesh: &SubmapMesh, eye: Vec3, p: Vec3) -> bool {
+    let span = p - eye;
+    let len = span.length();
+    let slack = 0.08 + 0.5 * display_cell(p.length());
+    if len <= slack {
+        return true;
+    }
+    let (dir, t_max) = (span / len, len - slack);
+    let at = |i: u32| Vec3::from(mesh.positions[i as usize]);
+    !mesh.indices.chunks_exact(3).any(|t| ray_hits_triangle(eye, dir, t_max, at(t[0]), at(t[1]), at(t[2])))
+}
+
+/// Möller–Trumbore: whether the ray `o + t·d`, 0 < t < `t_max`, crosses the triangle `a b c`.
+fn ray_hits_triangle(o: Vec3, d: Vec3, t_max: f32, a: Vec3, b: Vec3, c: Vec3) -> bool {
+    let (e1, e2) = (b - a, c - a);
+    let p = d.cross(e2);
+    let det = e1.dot(p);
+    if det.abs() < 1e-9 {
+        return false;
+    }
+    let inv = 1.0 / det;
+    let s = o - a;
+    let u = s.dot(p) * inv;
+    if !(0.0..=1.0).contains(&u) {
+        return false;
+    }
+    let q = s.cross(e1);
+    let v = d.dot(q) * inv;
+    if v < 0.0 || u + v > 1.0 {
+        return false;
+    }
+    let t = e2.dot(q) * inv;
+    t > 1e-4 && t < t_max
 }
 
 #[cfg(test)]
@@ -471,8 +615,25 @@ mod tests {
             PatchHit { row: 1, col: 2, position: radar, range_m: 10.0 },
             PatchHit { row: 3, col: 4, position: radar + Vec3::new(0.0, 0.0, 20.0), range_m: 10.0 },
         ];
-        assert_eq!(pick(&vp, size, Vec2::new(303.0, 198.0), &hits, 8.0), Some((1, 2)));
-        assert_eq!(pick(&vp, size, Vec2::new(10.0, 10.0), &hits, 8.0), None);
+        let eye = cam.eye_and_centre(radar, Vec3::X).0;
+        assert_eq!(pick(&vp, size, Vec2::new(303.0, 198.0), &hits, 8.0, eye, None), Some((1, 2)));
+        assert_eq!(pick(&vp, size, Vec2::new(10.0, 10.0), &hits, 8.0, eye, None), None);
+        // A wall across the line of sight hides the hit at the radar: a hit in front of the wall, a little
+        // farther from the click, is picked instead.
+        let mid = 0.5 * (eye + radar);
+        let n = (radar - eye).normalize();
+        let u = n.any_orthonormal_vector();
+        let v = n.cross(u);
+        let corner = |deg: f32| mid + 60.0 * (deg.to_radians().cos() * u + deg.to_radians().sin() * v);
+        let wall =
+            TriangleMesh { vertices: vec![corner(0.0), corner(120.0), corner(240.0)], triangles: vec![[0, 1, 2]] };
+        let wall = SubmapMesh::new(0, &wall, true);
+        let depth = 0.25 * (radar - eye).length();
+        let front = PatchHit { row: 7, col: 8, position: eye + depth * n + 0.005 * depth * u, range_m: 10.0 };
+        let centre = Vec2::new(300.0, 200.0);
+        assert_eq!(pick(&vp, size, centre, &[hits[0], front], 8.0, eye, None), Some((1, 2)));
+        assert_eq!(pick(&vp, size, centre, &[hits[0], front], 8.0, eye, Some(&wall)), Some((7, 8)));
+        assert_eq!(pick(&vp, size, centre, &hits[..1], 8.0, eye, Some(&wall)), None);
         // Looking from the radar along the beam: a point ahead on the beam is at the centre.
         let from = Camera { from_radar: true, ..cam };
         let beam = Vec3::new(0.0, 1.0, 0.0);
@@ -514,6 +675,19 @@ mod tests {
         assert!(shown.positions.iter().all(|p| p[2] == 0.0));
         assert!(shown.indices.iter().all(|&i| (i as usize) < shown.positions.len()));
         assert_eq!(shown.indices.len(), 3 * shown.drawn_triangles);
+    }
+
+    #[test]
+    fn teach_points_keep_one_return_a_cell_and_colour_by_height() {
+        // 1 000 returns in one 2 cm cube near the origin, and two far apart at 50 m, high and low.
+        let mut returns: Vec<DVec3> = (0..1000).map(|i| DVec3::new(3.0 + 1e-5 * i as f64, 1.0, -1.5)).collect();
+        returns.extend([DVec3::new(50.0, 0.0, -2.5), DVec3::new(50.0, 0.0, 6.0)]);
+        let p = TeachPoints::new(4, &returns);
+        assert_eq!((p.vertex, p.returns, p.points.len()), (4, 1002, 3));
+        let (low, high) = (p.points[1].colour, p.points[2].colour);
+        let brightness = |c: [u8; 4]| c[0] as u32 + c[1] as u32 + c[2] as u32;
+        assert!(brightness(high) > brightness(low) + 200, "{low:?} {high:?}");
+        assert_ne!(p.id, TeachPoints::new(4, &returns).id);
     }
 
     #[test]
