@@ -528,7 +528,7 @@ fn view_screenshot_opens_the_real_window_under_xvfb() {
         stderr.lines().filter(|l| l.starts_with("3-D scene:") || l.contains("panels, s after")).collect();
     assert_eq!(measured.len(), 2, "{stderr}");
     for l in measured {
-        println!("view --screenshot (debug build, under Xvfb): {l}");
+        println!("view --screenshot (under Xvfb): {l}");
     }
     let img = image::open(&shot).unwrap().to_rgb8();
     assert_eq!((img.width(), img.height()), (1440, 960), "the window's size");

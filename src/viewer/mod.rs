@@ -91,6 +91,8 @@ pub struct AppState {
     /// from the last parameter change to its prediction on screen (the preview, then every azimuth), s.
     pub ui_frame_s: f64,
     pub ui_frame_mean_s: f64,
+    /// Window frames drawn since the start.
+    pub ui_frames: u64,
     pub repredict_s: Option<f64>,
     pub repredict_full_s: Option<f64>,
     /// Seconds from opening the frame on screen (or the workspace, for the first) to each of its panels'
@@ -273,8 +275,9 @@ pub struct ViewerApp {
     scene: SceneCache,
     /// The vertex whose teach points are being read, and where they will arrive.
     teach_points_job: Option<(usize, std::sync::mpsc::Receiver<Result<scene::TeachPoints, String>>)>,
-    /// The window's GPU (the 3-D scene's export renders on it).
+    /// The window's GPU (the 3-D scene's export renders on it), and whether it is a software renderer.
     gpu: Option<eframe::egui_wgpu::RenderState>,
+    software_renderer: bool,
     last_spin_frame: Option<Instant>,
     dialogs: Box<dyn Dialogs>,
     sources: Sources,
@@ -339,6 +342,7 @@ impl ViewerApp {
                 comparison: None,
                 ui_frame_s: 0.0,
                 ui_frame_mean_s: 0.0,
+                ui_frames: 0,
                 repredict_s: None,
                 repredict_full_s: None,
                 frame_timeline: Vec::new(),
@@ -348,6 +352,7 @@ impl ViewerApp {
             scene: SceneCache::default(),
             teach_points_job: None,
             gpu: None,
+            software_renderer: false,
             last_spin_frame: None,
             dialogs,
             sources: options.sources.clone(),
@@ -386,6 +391,7 @@ impl ViewerApp {
     pub fn attach_gpu(&mut self, render_state: Option<&eframe::egui_wgpu::RenderState>) {
         match render_state {
             Some(rs) => {
+                self.software_renderer = rs.adapter.get_info().device_type == wgpu::DeviceType::Cpu;
                 scene::gpu::install(rs);
                 self.gpu = Some(rs.clone());
                 self.scene.gpu = Ok(());
@@ -1118,7 +1124,7 @@ impl ViewerApp {
         if self.waiting {
             ui.horizontal(|ui| {
                 ui.label(w.frame_job.stage());
-                ui.add(egui::ProgressBar::new(w.frame_job.fraction()).desired_width(200.0).animate(true));
+                ui.add(egui::ProgressBar::new(w.frame_job.fraction()).desired_width(200.0).show_percentage());
                 if ui.button("cancel").clicked() {
                     self.pending.push(Command::CancelFrameJob);
                 }
@@ -1244,9 +1250,10 @@ impl ViewerApp {
         }
         shot.requested = true;
         eprintln!(
-            "frame {} panels, s after the frame was opened: {}",
+            "frame {} panels, s after the frame was opened: {}; {} window frames drawn since the start",
             self.state.frame,
-            timeline(&self.state.frame_timeline)
+            timeline(&self.state.frame_timeline),
+            self.state.ui_frames
         );
         let (path, done) = (shot.path.clone(), shot.done.clone());
         let ctx2 = ctx.clone();
@@ -1364,10 +1371,21 @@ impl ViewerApp {
             self.saved = self.state.settings.clone();
         }
         self.screenshot_step(&ctx);
+        self.state.ui_frames += 1;
         self.state.ui_frame_s = started.elapsed().as_secs_f64();
         self.state.ui_frame_mean_s = 0.9 * self.state.ui_frame_mean_s + 0.1 * self.state.ui_frame_s;
-        // Keep polling the workers while anything is in flight.
-        ctx.request_repaint_after(Duration::from_millis(if self.state.playing { 16 } else { 100 }));
+        // Repaint on input and on every reply (the workers wake the UI); while a job runs, often enough for its
+        // progress bar: once a second on a software renderer, whose window frames take CPU the jobs need.
+        self.worker.waker.set(&ctx);
+        let busy = self.waiting
+            || self.state.info.is_none()
+            || self.teach_points_job.is_some()
+            || self.screenshot.as_ref().is_some_and(|s| !s.requested);
+        if self.state.playing {
+            ctx.request_repaint_after(Duration::from_millis(16));
+        } else if busy {
+            ctx.request_repaint_after(Duration::from_millis(if self.software_renderer { 1000 } else { 100 }));
+        }
     }
 }
 

@@ -230,10 +230,48 @@ impl TrackerPause {
     }
 }
 
+/// Wakes the UI's event loop from the background threads, once the UI has handed over its context: the window
+/// repaints when something changed, not on a timer (with Mesa's software renderer one window frame costs about a
+/// tenth of a CPU-second, docs/viewer.md#how-long-a-frame-takes).
+#[derive(Default)]
+pub struct UiWaker(std::sync::OnceLock<egui::Context>);
+
+impl UiWaker {
+    pub fn set(&self, ctx: &egui::Context) {
+        let _ = self.0.set(ctx.clone());
+    }
+
+    pub fn wake(&self) {
+        if let Some(ctx) = self.0.get() {
+            ctx.request_repaint();
+        }
+    }
+}
+
+/// The background threads' end of the reply channel: every reply wakes the UI.
+#[derive(Clone)]
+pub struct ReplySender {
+    tx: Sender<Reply>,
+    ui: Arc<UiWaker>,
+}
+
+/// The UI has gone (its window closed): replies have nowhere to go.
+#[derive(Debug)]
+pub struct UiClosed;
+
+impl ReplySender {
+    pub fn send(&self, reply: Reply) -> Result<(), UiClosed> {
+        let sent = self.tx.send(reply).map_err(|_| UiClosed);
+        self.ui.wake();
+        sent
+    }
+}
+
 /// The UI's handle on the background threads.
 pub struct Worker {
     pub requests: Sender<Request>,
     pub replies: Receiver<Reply>,
+    pub waker: Arc<UiWaker>,
     pub setup: Arc<JobProgress>,
     pub frame_job: Arc<JobProgress>,
     pub tracker_job: Arc<JobProgress>,
@@ -441,6 +479,8 @@ impl Worker {
     pub fn start(sources: Sources, tracker_config: LocalizeConfig, first_frame: usize, localize_all: bool) -> Worker {
         let (req_tx, req_rx) = channel::<Request>();
         let (rep_tx, rep_rx) = channel::<Reply>();
+        let waker = Arc::new(UiWaker::default());
+        let rep_tx = ReplySender { tx: rep_tx, ui: waker.clone() };
         let setup = Arc::new(JobProgress::default());
         let frame_job = Arc::new(JobProgress::default());
         let tracker_job = Arc::new(JobProgress::default());
@@ -453,7 +493,7 @@ impl Worker {
                 workspace_thread(sources, tracker_config, first_frame, localize_all, req_rx, rep_tx, s2, f2, t2, p2)
             })
             .ok();
-        Worker { requests: req_tx, replies: rep_rx, setup, frame_job, tracker_job, tracker_pause, thread }
+        Worker { requests: req_tx, replies: rep_rx, waker, setup, frame_job, tracker_job, tracker_pause, thread }
     }
 }
 
@@ -464,7 +504,7 @@ fn workspace_thread(
     first_frame: usize,
     localize_all: bool,
     requests: Receiver<Request>,
-    replies: Sender<Reply>,
+    replies: ReplySender,
     setup: Arc<JobProgress>,
     frame_job: Arc<JobProgress>,
     tracker_job: Arc<JobProgress>,
@@ -575,7 +615,7 @@ fn lower_priority() {
 
 /// Sends the records `drlisa localize` wrote for `sequence` in `dir`, then the tracker's end; false (and an
 /// error shown) when there are none or they cannot be read.
-fn load_results(dir: &std::path::Path, sequence: &str, replies: &Sender<Reply>) -> bool {
+fn load_results(dir: &std::path::Path, sequence: &str, replies: &ReplySender) -> bool {
     let path = crate::localize::run::RunFiles::new(dir, sequence).records;
     if !path.exists() {
         let _ = replies.send(Reply::Error(format!(
@@ -761,7 +801,7 @@ fn tracker_thread(
     paths: &TrackerPaths,
     config: LocalizeConfig,
     first_frame: usize,
-    replies: &Sender<Reply>,
+    replies: &ReplySender,
     job: &JobProgress,
     pause: Arc<CancelFlag>,
 ) -> Result<(), String> {
