@@ -281,6 +281,30 @@ pub fn target_check(l: &LocalizationTiming, faithful: &LocalizationTiming) -> St
 }
 
 /// Median wall time of `runs` calls.
+/// A scratch folder `<temp>/<prefix>-<pid>` for one bench run, empty; first the folders of earlier runs whose
+/// process has ended are removed (a bench killed mid-run cannot clean up after itself).
+pub fn scratch_dir(prefix: &str) -> std::path::PathBuf {
+    let tmp = std::env::temp_dir();
+    let me = std::process::id();
+    #[cfg(target_os = "linux")]
+    if let Ok(entries) = std::fs::read_dir(&tmp) {
+        let start = format!("{prefix}-");
+        for e in entries.flatten() {
+            let name = e.file_name();
+            let pid = name.to_str().and_then(|n| n.strip_prefix(&start)).and_then(|p| p.parse::<u32>().ok());
+            if let Some(pid) = pid
+                && pid != me
+                && !std::path::Path::new(&format!("/proc/{pid}")).exists()
+            {
+                let _ = std::fs::remove_dir_all(e.path());
+            }
+        }
+    }
+    let dir = tmp.join(format!("{prefix}-{me}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
 fn time_median(runs: usize, mut f: impl FnMut()) -> f64 {
     let mut t: Vec<f64> = (0..runs.max(1))
         .map(|_| {
@@ -323,8 +347,7 @@ pub fn run(
         (_, None) => Some(crate::model::shipped_model()?),
     };
     let loaded = localization_model.as_ref().map(|w| crate::model::load(w, crate::runtime::device())).transpose()?;
-    let dir = std::env::temp_dir().join(format!("drlisa-bench-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = scratch_dir("drlisa-bench");
     let mut cfg = SimConfig { route: Route::Suburbs, seed: 7, frames: 12, repeats: 1, ..SimConfig::default() };
     cfg.lidar.columns = 512;
     cfg.lidar.rate_hz = 5.0;
@@ -333,14 +356,13 @@ pub fn run(
     // Simulation throughput, all threads against one.
     progress.update("simulation", 0, 5);
     let one = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
-    let t_par = time_median(1, || {
-        simulate(&cfg, &dir.join("par"), &Silent).expect("simulation");
-    });
-    let t_one = one.install(|| {
-        time_median(1, || {
-            simulate(&cfg, &dir.join("one"), &Silent).expect("simulation");
-        })
-    });
+    let mut failed = None;
+    let t_par = time_median(1, || failed = simulate(&cfg, &dir.join("par"), &Silent).err().or(failed.take()));
+    let t_one =
+        one.install(|| time_median(1, || failed = simulate(&cfg, &dir.join("one"), &Silent).err().or(failed.take())));
+    if let Some(e) = failed {
+        return Err(format!("the bench's simulated drive: {e}").into());
+    }
     let frames = cfg.frames as f64 + (cfg.frames as f64 * 0.25 * cfg.lidar.rate_hz).floor();
     comparisons.push(Comparison {
         what: "simulation: radar + lidar scans per second".into(),

@@ -200,8 +200,7 @@ fn data_root(bar: &Bar) -> Result<DataRootTiming> {
     use drlisa::progress::{Progress, Silent};
     const REPEATS: usize = 4;
     const FRAMES: usize = 3;
-    let dir = std::env::temp_dir().join(format!("drlisa-bench-data-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = drlisa::bench::scratch_dir("drlisa-bench-data");
     bar.update("data root: simulating", 0, 3);
     let mut sim = drlisa::sim::SimConfig {
         route: drlisa::sim::Route::Suburbs,
