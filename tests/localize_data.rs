@@ -138,6 +138,43 @@ fn two_jobs_and_two_shards_write_what_one_run_writes() {
     assert_same_results(data, &sharded, &data.repeats);
 }
 
+/// A run asked for more frames from the same first frame continues where it finished; a shorter range is refused.
+#[test]
+fn a_longer_frame_range_continues_a_finished_or_partial_run() {
+    let data = data();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let r = &data.repeats[0];
+    let run = |frames: &str| {
+        localize_cmd(data, ("--data", &data.root), &out)
+            .args(["--ref", TEACH, "--seqs", r, "--frames", frames])
+            .output()
+            .unwrap()
+    };
+    ok(&run("0..2"));
+    let longer = ok(&run(FRAMES));
+    assert!(longer.contains("resuming after frame 1 (2 frames done)"), "{longer}");
+    assert_same_results(data, &out, std::slice::from_ref(r));
+    let shorter = run("0..2");
+    let text = format!("{}{}", String::from_utf8_lossy(&shorter.stdout), String::from_utf8_lossy(&shorter.stderr));
+    assert!(!shorter.status.success() && text.contains("frame range"), "{text}");
+    assert_same_results(data, &out, std::slice::from_ref(r));
+
+    // A partial run (stopped after its last frame, before its pyboreas file and summary): the longer range
+    // rewrites its key line and continues it.
+    for done in ["txt", "summary.json"] {
+        std::fs::remove_file(out.join(format!("{r}.{done}"))).unwrap();
+    }
+    let records = out.join(format!("{r}.records.jsonl"));
+    let text = std::fs::read_to_string(&records).unwrap();
+    let cut: Vec<&str> = text.split_inclusive('\n').take(3).collect();
+    std::fs::write(&records, cut.concat().replace("\"frames\":[0,3]", "\"frames\":[0,2]")).unwrap();
+    assert!(std::fs::read_to_string(&records).unwrap().contains("\"frames\":[0,2]"), "the key records the range");
+    let longer = ok(&run(FRAMES));
+    assert!(longer.contains("resuming after frame 1 (2 frames done)"), "{longer}");
+    assert_same_results(data, &out, std::slice::from_ref(r));
+}
+
 /// Kill -9 at five moments: before the first frame is written and after one or two, each time a pseudo-random
 /// 0–800 ms later (inside a frame, or in the middle of writing one); each restart continues the last. Then a
 /// torn last line, as a kill in the middle of a write leaves it. The end is the uninterrupted run's.

@@ -13,7 +13,8 @@
 //!
 //! A run restarted with the same key continues after the last complete line (a torn last line is cut off) and
 //! writes what an uninterrupted run writes: the tracker is deterministic and the records restore bit for bit.
-//! A folder holding a run of another key is refused, never mixed.
+//! A folder holding a run of another key is refused, never mixed, but for one difference: a longer frame range
+//! from the same first frame continues the run (its frames are the shorter run's: the tracker never looks ahead).
 
 use super::record::{FrameRecord, Summary, frames_csv, frames_csv_row, result_rows};
 use super::tracker::{LocalizeError, TrackerState};
@@ -145,8 +146,8 @@ fn refused(path: &Path, what: &str) -> LocalizeError {
     LocalizeError::Input {
         path: path.to_path_buf(),
         problem: format!(
-            "holds {what} of another configuration, model, odometry or frame range; \
-             pass --force to replace it, or choose another --out"
+            "holds {what} of another configuration, model, odometry or frame range (a longer range from the same \
+             first frame would continue it); pass --force to replace it, or choose another --out"
         ),
     }
 }
@@ -164,22 +165,53 @@ pub fn open(files: &RunFiles, key: &RunKey, force: bool) -> Result<Start, Locali
     if files.summary.exists() {
         let text = std::fs::read_to_string(&files.summary).map_err(|e| DatasetError::io(&files.summary, e))?;
         let run = serde_json::from_str::<serde_json::Value>(&text).ok().and_then(|v| v.get("run").cloned());
-        let same = run.and_then(|r| serde_json::from_value::<RunKey>(r).ok()).is_some_and(|k| &k == key);
+        let earlier = run.and_then(|r| serde_json::from_value::<RunKey>(r).ok());
+        let same = earlier.as_ref().is_some_and(|k| k == key);
         if same && files.txt.exists() {
             return Ok(Start::Finished);
         }
-        if !same {
+        if earlier.as_ref().is_some_and(|k| extends(key, k)) && files.records.exists() {
+            // Finished with fewer frames: it goes on from its records, and writes these two again at the end.
+            for p in [&files.summary, &files.txt] {
+                if p.exists() {
+                    std::fs::remove_file(p).map_err(|e| DatasetError::io(p, e))?;
+                }
+            }
+        } else if !same {
             return Err(refused(&files.summary, "a finished run"));
         }
     }
     if !files.records.exists() {
         return Ok(Start::From(Resume { records: Vec::new(), tracker: None, complete_bytes: 0 }));
     }
-    let (header, resume) = read(&files.records)?;
-    if header.key != *key {
+    let (header, mut resume) = read(&files.records)?;
+    if header.key == *key {
+        return Ok(Start::From(resume));
+    }
+    if !extends(key, &header.key) {
         return Err(refused(&files.records, "a partial run"));
     }
+    // The same run asked for more frames: its key line is replaced, its complete lines kept.
+    let text = std::fs::read(&files.records).map_err(|e| DatasetError::io(&files.records, e))?;
+    let first = text.iter().position(|&b| b == b'\n').map_or(0, |i| i + 1);
+    let mut new = header_line(&files.records, key)?.into_bytes();
+    new.extend_from_slice(&text[first..resume.complete_bytes as usize]);
+    write_atomic(&files.records, &new)?;
+    resume.complete_bytes = new.len() as u64;
     Ok(Start::From(resume))
+}
+
+/// Whether `key` asks for more frames of the run `earlier` keyed, from the same first frame, all else equal.
+fn extends(key: &RunKey, earlier: &RunKey) -> bool {
+    let (a, b) = (earlier.frames, key.frames);
+    a.0 == b.0 && a.1 < b.1 && RunKey { frames: b, ..earlier.clone() } == *key
+}
+
+/// The first line of a records file: the run's key.
+fn header_line(path: &Path, key: &RunKey) -> Result<String, LocalizeError> {
+    let mut text = serde_json::to_string(&Header { key: key.clone() }).map_err(|e| json_error(path, e))?;
+    text.push('\n');
+    Ok(text)
 }
 
 /// The frames of a records file (its key aside), up to a torn last line: what the viewer shows of a run.
@@ -232,10 +264,7 @@ impl RunWriter {
     pub fn start(files: &RunFiles, key: RunKey, resume: &Resume) -> Result<RunWriter, LocalizeError> {
         let io = |p: &Path, e| LocalizeError::from(DatasetError::io(p, e));
         if resume.complete_bytes == 0 {
-            let mut text =
-                serde_json::to_string(&Header { key: key.clone() }).map_err(|e| json_error(&files.records, e))?;
-            text.push('\n');
-            write_atomic(&files.records, text.as_bytes())?;
+            write_atomic(&files.records, header_line(&files.records, &key)?.as_bytes())?;
         } else {
             let f = std::fs::OpenOptions::new().write(true).open(&files.records).map_err(|e| io(&files.records, e))?;
             f.set_len(resume.complete_bytes).and_then(|()| f.sync_data()).map_err(|e| io(&files.records, e))?;
