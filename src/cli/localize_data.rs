@@ -37,22 +37,13 @@ pub struct DataArgs {
 /// The message a sequence's process prints when its run was finished before; the parent reads it in the log.
 pub(super) const SKIPPED: &str = "finished earlier with these settings";
 
-/// A folder of a data root that is a sequence: it has one of the folders Boreas sequences have.
-fn is_sequence(dir: &Path) -> bool {
-    ["radar", "lidar", "applanix", "calib"].iter().any(|d| dir.join(d).is_dir())
-}
-
 /// The sequences of `root` to localize, in name order: all but the teach, or those of `--seqs`.
 pub fn sequences(root: &Path, teach: &str, only: Option<&str>) -> Result<Vec<String>> {
-    let entries = std::fs::read_dir(root).with_context(|| format!("reading data root {}", root.display()))?;
-    let mut all: Vec<String> = Vec::new();
-    for e in entries {
-        let e = e.with_context(|| format!("reading data root {}", root.display()))?;
-        if is_sequence(&e.path()) {
-            all.push(e.file_name().to_string_lossy().into_owned());
-        }
-    }
-    all.sort();
+    let all: Vec<String> = drlisa::dataset::sequence_folders(root)
+        .with_context(|| format!("reading data root {}", root.display()))?
+        .iter()
+        .filter_map(|p| Some(p.file_name()?.to_string_lossy().into_owned()))
+        .collect();
     if !all.iter().any(|n| n == teach) {
         bail!("{}: no teach sequence {teach} (--ref); its sequences are: {}", root.display(), listing(&all));
     }

@@ -23,7 +23,7 @@ pub use odometry::{Odometry, OdometryRecord};
 pub use poses::{PoseRecord, PoseTable};
 pub use radar_png::RadarPng;
 pub use results::{LocalizationResults, ResultRow};
-pub use sequence::{Frame, Sensor, Sequence};
+pub use sequence::{Frame, Sensor, Sequence, is_sequence_folder, sequence_folders};
 
 use std::path::{Path, PathBuf};
 

@@ -180,6 +180,26 @@ impl Sequence {
     }
 }
 
+/// Whether `dir` is a sequence folder: it has one of the folders a Boreas sequence has. A repeat with no radar
+/// is still a sequence (whose localization then fails, by name), while a data root's other folders (the
+/// simulator's world, a map, results) are not.
+pub fn is_sequence_folder(dir: &Path) -> bool {
+    ["radar", "lidar", "applanix", "calib"].iter().any(|d| dir.join(d).is_dir())
+}
+
+/// The sequence folders of a data root, in name order.
+pub fn sequence_folders(root: &Path) -> Result<Vec<PathBuf>, DatasetError> {
+    let mut dirs = Vec::new();
+    for entry in std::fs::read_dir(root).map_err(|e| DatasetError::io(root, e))? {
+        let path = entry.map_err(|e| DatasetError::io(root, e))?.path();
+        if is_sequence_folder(&path) {
+            dirs.push(path);
+        }
+    }
+    dirs.sort();
+    Ok(dirs)
+}
+
 /// Lists `root/<sensor>/<µs>.<ext>`, sorted by time. A data file whose name is not a timestamp is an error.
 fn list_frames(root: &Path, sensor: Sensor) -> Result<Vec<Frame>, DatasetError> {
     let dir = root.join(sensor.name());

@@ -359,13 +359,11 @@ fn pick_sequence(data: &std::path::Path, map: &std::path::Path, chosen: Option<&
         };
     }
     let teach = crate::map::SubmapMap::read(map).map(|m| m.teach_sequence).unwrap_or_default();
-    let mut dirs: Vec<PathBuf> = std::fs::read_dir(data)
-        .map_err(|e| format!("{}: {e}", data.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.join("radar").is_dir() && p.file_name().is_some_and(|n| n.to_string_lossy() != teach))
-        .collect();
-    dirs.sort();
-    dirs.into_iter().next().ok_or_else(|| format!("{}: no sequence folder with radar/ in it", data.display()))
+    crate::dataset::sequence_folders(data)
+        .map_err(|e| e.to_string())?
+        .into_iter()
+        .find(|p| p.join("radar").is_dir() && p.file_name().is_some_and(|n| n.to_string_lossy() != teach))
+        .ok_or_else(|| format!("{}: no sequence folder with radar/ in it", data.display()))
 }
 
 fn open_workspace(sources: &Sources, progress: &JobProgress) -> Result<Workspace, String> {
@@ -398,25 +396,22 @@ fn load_model(path: &std::path::Path) -> Result<LoadedModel, String> {
     crate::model::load(path, crate::runtime::device()).map_err(|e| e.to_string())
 }
 
-/// The sequences beside `seq` in its data root (the folders with radar/), with frame counts and whether
-/// `results` holds a localization of each.
+/// The sequences beside `seq` in its data root ([`crate::dataset::sequence_folders`]), with frame counts (0 without
+/// radar) and whether `results` holds a localization of each.
 fn sequence_entries(seq: &Sequence, teach: &str, results: Option<&std::path::Path>) -> Vec<SequenceEntry> {
     let localized = |name: &str| results.is_some_and(|r| crate::localize::run::RunFiles::new(r, name).records.exists());
     let entry =
         |name: String, frames: usize| SequenceEntry { teach: name == teach, localized: localized(&name), name, frames };
     let root = seq.root.parent().filter(|p| !p.as_os_str().is_empty());
     let mut entries: Vec<SequenceEntry> = root
-        .and_then(|r| std::fs::read_dir(r).ok())
-        .map(|dir| {
-            dir.filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.join("radar").is_dir())
-                .filter_map(|p| {
-                    let frames = std::fs::read_dir(p.join("radar")).ok()?.filter(|e| e.is_ok()).count();
-                    Some(entry(p.file_name()?.to_string_lossy().into_owned(), frames))
-                })
-                .collect()
+        .and_then(|r| crate::dataset::sequence_folders(r).ok())
+        .unwrap_or_default()
+        .into_iter()
+        .filter_map(|p| {
+            let frames = std::fs::read_dir(p.join("radar")).map_or(0, |d| d.filter(|e| e.is_ok()).count());
+            Some(entry(p.file_name()?.to_string_lossy().into_owned(), frames))
         })
-        .unwrap_or_default();
+        .collect();
     if !entries.iter().any(|e| e.name == seq.name) {
         entries.push(entry(seq.name.clone(), seq.radar.len()));
     }

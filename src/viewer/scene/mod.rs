@@ -184,7 +184,7 @@ impl TeachPoints {
         if let Some(parent) = map_dir.parent() {
             places.push(parent.join(&map.teach_sequence));
         }
-        let Some(root) = places.iter().find(|p| p.join("lidar").is_dir()) else {
+        let Some(root) = places.iter().find(|p| crate::dataset::is_sequence_folder(p)) else {
             let looked: Vec<String> = places.iter().map(|p| p.display().to_string()).collect();
             return Err(format!(
                 "the map's teach sequence {} was not found (looked in {})",
