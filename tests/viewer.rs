@@ -150,27 +150,43 @@ fn step_frames_select_an_azimuth_change_a_parameter_and_export() {
     });
     let fi = h.state().state.inspection.as_ref().unwrap();
     assert!(fi.measured.iter().sum::<f32>() < measured_before, "z_q 5 keeps less of the scan");
+    assert!(fi.reused_prediction, "a filter change leaves the prediction as it was");
+    assert_eq!(fi.preview_stride, 1, "the full prediction on screen answered at once");
+    let filter_change = h.state().state.repredict_full_s.expect("the re-prediction is timed");
+    assert_eq!(h.state().state.previous_cost, Some(before));
+    h.get_by_label_contains("before the change");
+    h.get_by_label_contains("prediction reused");
+
+    // A nearer far range changes the patches: the prediction is made again, a preview first.
+    let predicted_before: f32 = fi.predicted.iter().sum();
+    h.state_mut().state.settings.localize.patch_range_m = Some([7.0, 40.0]);
+    h.state_mut().send(Command::ParamsChanged);
+    step_until(&mut h, 120, "the re-prediction of new patches", |a| {
+        a.state.inspection.as_ref().is_some_and(|i| !i.reused_prediction && i.preview_stride == 1) && !a.busy()
+    });
+    let fi = h.state().state.inspection.as_ref().unwrap();
+    assert!(fi.predicted.iter().sum::<f32>() != predicted_before, "patches cut at 40 m predict otherwise");
     let repredict = h.state().state.repredict_s.expect("the re-prediction is timed");
     let full = h.state().state.repredict_full_s.expect("the full re-prediction is timed");
     println!(
-        "parameter change → prediction on screen: preview (every 4th azimuth) {repredict:.2} s, all 400 azimuths \
-         {full:.2} s (fast model, software wgpu; the worker's own time for all 400: {:.2} s)",
+        "parameter change → prediction on screen: a filter change (prediction reused) {filter_change:.3} s; a \
+         patch range change: preview (every {}th azimuth) {repredict:.2} s, all 400 azimuths {full:.2} s (fast \
+         model, software wgpu; the worker's own time for all 400: {:.2} s)",
+        h.state().state.settings.preview_stride,
         fi.seconds
     );
     assert!(repredict <= full);
-    assert_eq!(fi.preview_stride, 1, "the full prediction replaced the preview");
-    assert_eq!(h.state().state.previous_cost, Some(before));
-    h.get_by_label_contains("before the change");
 
     // Browsing computed frames: the UI's own time per frame (drawing and commands; the GPU upload is amortized).
-    let mut worst = 0f64;
+    let (mut worst, mut sum) = (0f64, 0f64);
     for _ in 0..30 {
         h.step();
         worst = worst.max(h.state().state.ui_frame_s);
+        sum += h.state().state.ui_frame_s;
     }
     println!(
-        "UI frame time while idle on a computed frame: mean {:.1} ms, worst {:.1} ms",
-        1e3 * h.state().state.ui_frame_mean_s,
+        "UI frame time while idle on a computed frame, 30 frames: mean {:.1} ms, worst {:.1} ms",
+        1e3 * sum / 30.0,
         1e3 * worst
     );
 

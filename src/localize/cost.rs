@@ -180,12 +180,8 @@ impl<'a> ScanCost<'a> {
         t_prior: DMat4,
         config: &super::LocalizeConfig,
     ) -> ScanCost<'a> {
-        let mut patch = loaded.sidecar.patch;
-        if let Some([near, far]) = config.patch_range_m {
-            (patch.min_range_m, patch.max_range_m) = (near, far);
-        }
         ScanCost {
-            renderer: PatchRenderer::new(tracer, patch).with_method(config.patch_method),
+            renderer: PatchRenderer::new(tracer, patch_config(loaded, config)).with_method(config.patch_method),
             model: &loaded.model,
             device: loaded.vs.device(),
             scan,
@@ -237,6 +233,15 @@ impl<'a> ScanCost<'a> {
         times.residual_s = t.elapsed().as_secs_f64();
         Evaluation { radar, prior: self.prior.cost(eps), times }
     }
+}
+
+/// The patch geometry a cost under `config` renders: the model's, with `config`'s near/far range override.
+pub fn patch_config(loaded: &crate::model::LoadedModel, config: &super::LocalizeConfig) -> crate::patch::PatchConfig {
+    let mut patch = loaded.sidecar.patch;
+    if let Some([near, far]) = config.patch_range_m {
+        (patch.min_range_m, patch.max_range_m) = (near, far);
+    }
+    patch
 }
 
 /// `½ Σᵢ ‖m̃ᵢ − mᵢ‖²` over `azimuths` of `scan`; `pred(k, i)` is the prediction of the k-th of them, azimuth i.

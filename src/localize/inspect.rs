@@ -36,6 +36,9 @@ pub struct FrameInspection {
     /// 1: every azimuth was predicted. n > 1: a preview from every n-th azimuth, each of the others showing the
     /// prediction and patch of its nearest predicted azimuth (and `cost` from the predicted ones, scaled).
     pub preview_stride: usize,
+    /// The patches and predictions were those of the last inspection (see [`InspectionCache`]): only the
+    /// measured side and the cost were computed.
+    pub reused_prediction: bool,
 }
 
 impl FrameInspection {
@@ -99,7 +102,78 @@ pub fn inspect_frame(
         cost: Evaluation { radar, prior: 0.0, times: EvalTimes { ..times } },
         seconds: t0.elapsed().as_secs_f64(),
         preview_stride: stride,
+        reused_prediction: false,
     })
+}
+
+/// What a frame's patches and predictions depend on. The measured side's filter, the prior and the optimizer
+/// are not in it: changing them leaves the prediction as it was.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct PredictionKey {
+    frame: usize,
+    vertex: usize,
+    pose: DMat4,
+    patch: crate::patch::PatchConfig,
+    method: crate::patch::PatchMethod,
+}
+
+/// The last inspection, kept so that a request differing from it only in what the prediction does not depend on
+/// (a filter threshold, a prior σ, a budget) costs the measured scan and the residual, not a ray trace and a
+/// model pass. One per model: a cache must not outlive the model it was filled with.
+#[derive(Default)]
+pub struct InspectionCache {
+    last: Option<(PredictionKey, FrameInspection)>,
+}
+
+impl InspectionCache {
+    /// [`inspect_frame`], reusing the last inspection's patches and predictions when the frame, vertex, pose and
+    /// patch geometry are the same and it predicted at least the azimuths asked for (a full prediction answers
+    /// a preview request too, with `preview_stride` 1).
+    #[allow(clippy::too_many_arguments)]
+    pub fn inspect(
+        &mut self,
+        tracker: &Tracker,
+        maps: &mut MapContext,
+        loaded: &LoadedModel,
+        k: usize,
+        vertex: usize,
+        pose: &DMat4,
+        config: &LocalizeConfig,
+        preview_stride: usize,
+    ) -> Result<FrameInspection, LocalizeError> {
+        let key = PredictionKey {
+            frame: k,
+            vertex,
+            pose: *pose,
+            patch: super::cost::patch_config(loaded, config),
+            method: config.patch_method,
+        };
+        let stride = preview_stride.max(1);
+        if let Some((last, fi)) = &self.last
+            && *last == key
+            && (fi.preview_stride == 1 || fi.preview_stride == stride)
+        {
+            let t0 = Instant::now();
+            let (_, scan) = tracker.measured_scan(k)?;
+            if scan.n_r == fi.n_r && scan.azimuths() == fi.azimuths() {
+                let mut fi = fi.clone();
+                let used = super::cost::strided_azimuths(scan.azimuths(), fi.preview_stride);
+                let sum = super::cost::half_squared_error(&scan, &used, |_, i| fi.row(&fi.predicted, i));
+                fi.cost = Evaluation {
+                    radar: sum * scan.azimuths() as f64 / used.len().max(1) as f64,
+                    prior: 0.0,
+                    times: EvalTimes::default(),
+                };
+                fi.measured = scan.waveforms;
+                fi.seconds = t0.elapsed().as_secs_f64();
+                fi.reused_prediction = true;
+                return Ok(fi);
+            }
+        }
+        let fi = inspect_frame(tracker, maps, loaded, k, vertex, pose, config, stride)?;
+        self.last = Some((key, fi.clone()));
+        Ok(fi)
+    }
 }
 
 /// Fills every azimuth's patch and prediction from the nearest of the predicted azimuths `used` (sorted).

@@ -26,6 +26,8 @@ pub struct Settings {
     /// instead of seconds).
     pub slices_on_model: bool,
     /// A new prediction shows every n-th azimuth first (about n× sooner), then all of them; 1: all at once.
+    /// Default 8: the shipped model predicts 50 azimuths within the 0.25 s a parameter change may take to show
+    /// on two cores (docs/viewer.md).
     pub preview_stride: usize,
     /// Size of exported panels, px.
     pub export_width: u32,
@@ -53,7 +55,7 @@ impl Default for Settings {
             slice_pairs: vec![(0, 1), (5, 0), (4, 2)],
             slice_steps_2d: 7,
             slices_on_model: false,
-            preview_stride: 4,
+            preview_stride: 8,
             export_width: 1600,
             export_height: 600,
             play_fps: 4.0,

@@ -5,7 +5,7 @@
 
 use crate::Sequence;
 use crate::dataset::Odometry;
-use crate::localize::inspect::{FrameInspection, inspect_frame};
+use crate::localize::inspect::{FrameInspection, InspectionCache};
 use crate::localize::slices::{
     Slice1d, Slice2d, WarpedSlicesError, default_half_widths, slice_2d, slices_1d, slices_warped,
 };
@@ -300,6 +300,8 @@ struct Workspace {
     maps: MapContext,
     model: LoadedModel,
     out_of_plane: Option<LoadedModel>,
+    /// The last prediction shown, reused while only the measured side, the prior or the optimizer change.
+    inspections: InspectionCache,
 }
 
 /// A tracker with the workspace's models: the out-of-plane model joins only where the configuration can use it
@@ -389,7 +391,7 @@ fn open_workspace(sources: &Sources, progress: &JobProgress) -> Result<Workspace
     let maps = MapContext::open(&map_dir).map_err(|e| e.to_string())?;
     let model = load_model(&model_path)?;
     let out_of_plane = sources.out_of_plane_model.as_deref().map(load_model).transpose()?;
-    Ok(Workspace { seq, odometry, maps, model, out_of_plane })
+    Ok(Workspace { seq, odometry, maps, model, out_of_plane, inspections: InspectionCache::default() })
 }
 
 fn load_model(path: &std::path::Path) -> Result<LoadedModel, String> {
@@ -661,13 +663,14 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
                 let (v, t) = pose
                     .or_else(|| gt_pose(s, &tracker, frame))
                     .ok_or_else(|| format!("frame {frame}: no pose to predict at (no estimate and no ground truth)"))?;
-                inspect_frame(&tracker, &mut s.maps, &s.model, frame, v, &t, &config, preview_stride)
+                s.inspections
+                    .inspect(&tracker, &mut s.maps, &s.model, frame, v, &t, &config, preview_stride)
                     .map_err(|e| format!("frame {frame}: {e}"))
             })();
             job.update("prediction done", 1, 1);
             match r {
                 Ok(i) => {
-                    let follow_up = (preview_stride > 1).then_some(Request::Inspect {
+                    let follow_up = (i.preview_stride > 1).then_some(Request::Inspect {
                         frame,
                         pose: Some((i.vertex, i.pose)),
                         config,

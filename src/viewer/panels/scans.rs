@@ -24,6 +24,10 @@ pub fn ui(state: &AppState, tex: &Textures, ui: &mut egui::Ui, cmds: &mut Vec<Co
                 format!("preview: every {}th azimuth, all of them follow", fi.preview_stride),
             );
         }
+        if fi.reused_prediction {
+            ui.label("prediction reused (frame, pose and patch geometry unchanged)")
+                .on_hover_text("only the measured scan and the cost were computed again");
+        }
         ui.separator();
         if ui.selectable_label(state.settings.cartesian, "Cartesian").clicked() {
             cmds.push(Command::ToggleCartesian);
