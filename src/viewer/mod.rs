@@ -485,6 +485,12 @@ impl ViewerApp {
                                 self.params_changed_at = None;
                             }
                         }
+                        // A screenshot waits for the slices: they are asked for as the prediction they start
+                        // from lands, not a window frame later (one frame with new scan textures costs the
+                        // software renderer about half a second).
+                        if full && self.screenshot.is_some() && self.state.slices.is_none() {
+                            self.apply(Command::ComputeSlices);
+                        }
                     }
                 }
                 Reply::Slices { frame, slices, slices_2d, centre, complete } => {
