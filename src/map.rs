@@ -172,8 +172,8 @@ impl SubmapMap {
     }
 
     /// The teach lidar returns vertex `k`'s mesh was reconstructed from, in its frame, placed with the map's own
-    /// poses; `teach` is the sequence named by `teach_sequence`.
-    pub fn vertex_points(&self, teach: &Sequence, k: usize) -> Result<Vec<DVec3>, MapError> {
+    /// poses; `teach` is the sequence named by `teach_sequence`. `progress` can cancel it between scans.
+    pub fn vertex_points(&self, teach: &Sequence, k: usize, progress: &dyn Progress) -> Result<Vec<DVec3>, MapError> {
         if teach.name != self.teach_sequence {
             return Err(MapError::Invalid {
                 path: teach.root.clone(),
@@ -186,7 +186,7 @@ impl SubmapMap {
         })?;
         let poses = lidar_poses(teach, self.poses)?;
         let frames: Vec<_> = teach.lidar.iter().filter_map(|f| poses.pose_at(f.timestamp_us).map(|p| (f, p))).collect();
-        points_around(&frames, &poses, &vertex.pose(), &self.config)
+        points_around(&frames, &poses, &vertex.pose(), &self.config, progress)
     }
 
     /// `T_vertex(i)_vertex(j)`, the transform between two submap frames.
@@ -305,7 +305,7 @@ pub fn build_map(
                 return Err(Cancelled.into());
             }
             let (frame, t_world_vertex) = &frames[k];
-            let points = points_around(&frames, &poses, t_world_vertex, cfg)?;
+            let points = points_around(&frames, &poses, t_world_vertex, cfg, progress)?;
             let mesh = reconstruct(&points, cfg);
             let name = format!("{id:04}.obj");
             if mesh.triangles.is_empty() {
@@ -344,12 +344,17 @@ fn points_around(
     poses: &PoseTable,
     t_world_vertex: &DMat4,
     cfg: &MapConfig,
+    progress: &dyn Progress,
 ) -> Result<Vec<DVec3>, MapError> {
     let centre = se3::translation(t_world_vertex);
     let t_vertex_world = se3::inverse(t_world_vertex);
     let mut points = Vec::new();
     for (f, p) in frames {
         if (se3::translation(p) - centre).length() <= cfg.accumulate_radius_m {
+            // Checked per scan read: a vertex gathers tens of them.
+            if progress.cancelled() {
+                return Err(Cancelled.into());
+            }
             let scan = LidarScan::read(&f.path)?;
             accumulate(&scan, poses, &t_vertex_world, cfg.max_range_m, &mut points);
         }

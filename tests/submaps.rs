@@ -52,7 +52,7 @@ fn reconstructed_submaps_match_the_ground_truth_world() {
     // the vertex towards a return meets the mesh by the return's range (at it, or at a nearer surface).
     let (mut on_mesh, mut sampled) = (0usize, 0usize);
     for k in 0..2 {
-        let points = map.vertex_points(&seq, k).unwrap();
+        let points = map.vertex_points(&seq, k, &drlisa::progress::Silent).unwrap();
         let tracer = Tracer::new(&map.load_mesh(map_dir.path(), k).unwrap());
         for p in points.iter().step_by(97).map(|p| p.as_vec3a()).filter(|p| p.length() > 2.0) {
             sampled += 1;
@@ -63,7 +63,14 @@ fn reconstructed_submaps_match_the_ground_truth_world() {
     println!("teach returns on their submap's mesh: {on_mesh} of {sampled}");
     assert!(sampled > 1000 && on_mesh as f64 > 0.9 * sampled as f64, "{on_mesh} of {sampled}");
     let other = Sequence { name: "another".into(), ..Sequence::open(&out.teach).unwrap() };
-    assert!(map.vertex_points(&other, 0).unwrap_err().to_string().contains("was built from"));
+    assert!(
+        map.vertex_points(&other, 0, &drlisa::progress::Silent).unwrap_err().to_string().contains("was built from")
+    );
+    // A cancelled read stops at its first scan (the viewer cancels the read of a vertex it no longer shows).
+    let cancelled = drlisa::viewer::worker::JobProgress::default();
+    cancelled.cancel.cancel();
+    let e = map.vertex_points(&seq, 0, &cancelled).unwrap_err();
+    assert!(matches!(e, drlisa::map::MapError::Cancelled(_)), "{e}");
 
     let radar_poses = seq.radar_poses.as_ref().unwrap();
     let pcfg = PatchConfig::default();

@@ -267,14 +267,28 @@ struct Screenshot {
     waiting_for: Arc<Mutex<String>>,
 }
 
+/// A vertex's teach points being read on a thread of their own: where they will arrive, and its cancel flag
+/// (raised when another vertex's are wanted, the scene stops showing them, or the workspace changes).
+struct TeachPointsJob {
+    vertex: usize,
+    rx: std::sync::mpsc::Receiver<Result<scene::TeachPoints, String>>,
+    progress: Arc<worker::JobProgress>,
+}
+
+impl Drop for TeachPointsJob {
+    fn drop(&mut self) {
+        self.progress.cancel.cancel();
+    }
+}
+
 /// The viewer application.
 pub struct ViewerApp {
     pub state: AppState,
     worker: Worker,
     textures: Textures,
     scene: SceneCache,
-    /// The vertex whose teach points are being read, and where they will arrive.
-    teach_points_job: Option<(usize, std::sync::mpsc::Receiver<Result<scene::TeachPoints, String>>)>,
+    /// The reading of a vertex's teach points, while it runs.
+    teach_points_job: Option<TeachPointsJob>,
     /// The window's GPU (the 3-D scene's export renders on it), and whether it is a software renderer.
     gpu: Option<eframe::egui_wgpu::RenderState>,
     software_renderer: bool,
@@ -882,26 +896,37 @@ impl ViewerApp {
     /// The teach points of the vertex on screen, read on a thread of their own (tens of lidar scans) when the
     /// scene shows them.
     fn update_teach_points(&mut self) {
-        if let Some((v, rx)) = &self.teach_points_job
-            && let Ok(r) = rx.try_recv()
+        if let Some(job) = &self.teach_points_job
+            && let Ok(r) = job.rx.try_recv()
         {
-            self.state.teach_points = Some((*v, r.map(Arc::new)));
+            self.state.teach_points = Some((job.vertex, r.map(Arc::new)));
             self.teach_points_job = None;
         }
         let (Some(fi), Some(info)) = (&self.state.inspection, &self.state.info) else { return };
         let v = fi.vertex;
         let have = self.state.teach_points.as_ref().is_some_and(|(k, _)| *k == v);
-        let loading = self.teach_points_job.as_ref().is_some_and(|(k, _)| *k == v);
-        if !self.state.settings.scene.show_teach_points || have || loading {
+        if !self.state.settings.scene.show_teach_points || have {
+            // Dropping a running job cancels it.
+            self.teach_points_job = None;
+            return;
+        }
+        if self.teach_points_job.as_ref().is_some_and(|j| j.vertex == v) {
             return;
         }
         let (map, roots) = (info.map.clone(), info.root.iter().cloned().collect::<Vec<_>>());
         let (tx, rx) = std::sync::mpsc::channel();
+        let progress = Arc::new(worker::JobProgress::default());
+        let flag = progress.clone();
         let spawned = std::thread::Builder::new().name("teach points".into()).spawn(move || {
-            let _ = tx.send(scene::TeachPoints::load(&map, &roots, v));
+            let r = scene::TeachPoints::load(&map, &roots, v, &*flag);
+            // A cancelled read has nobody waiting for it.
+            if !crate::progress::Progress::cancelled(&*flag) {
+                let _ = tx.send(r);
+            }
         });
         match spawned {
-            Ok(_) => self.teach_points_job = Some((v, rx)),
+            // Replacing a running job (another vertex's) cancels it.
+            Ok(_) => self.teach_points_job = Some(TeachPointsJob { vertex: v, rx, progress }),
             Err(e) => self.state.teach_points = Some((v, Err(format!("could not start reading them: {e}")))),
         }
     }

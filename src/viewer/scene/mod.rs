@@ -178,7 +178,12 @@ impl TeachPoints {
 
     /// Vertex `vertex`'s teach points: the map at `map_dir` names its teach sequence, looked for in `roots`
     /// (the data root) and beside the map folder.
-    pub fn load(map_dir: &std::path::Path, roots: &[std::path::PathBuf], vertex: usize) -> Result<TeachPoints, String> {
+    pub fn load(
+        map_dir: &std::path::Path,
+        roots: &[std::path::PathBuf],
+        vertex: usize,
+        progress: &dyn crate::progress::Progress,
+    ) -> Result<TeachPoints, String> {
         let map = crate::map::SubmapMap::read(map_dir).map_err(|e| e.to_string())?;
         let mut places: Vec<std::path::PathBuf> = roots.iter().map(|r| r.join(&map.teach_sequence)).collect();
         if let Some(parent) = map_dir.parent() {
@@ -193,7 +198,7 @@ impl TeachPoints {
             ));
         };
         let teach = crate::dataset::Sequence::open(root).map_err(|e| e.to_string())?;
-        let returns = map.vertex_points(&teach, vertex).map_err(|e| e.to_string())?;
+        let returns = map.vertex_points(&teach, vertex, progress).map_err(|e| e.to_string())?;
         Ok(TeachPoints::new(vertex, &returns))
     }
 }
