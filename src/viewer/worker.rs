@@ -197,6 +197,9 @@ pub enum Reply {
     TrackerDone,
 }
 
+/// How long the workspace thread waits for the UI's next request before the background localization resumes.
+const UI_QUIET: std::time::Duration = std::time::Duration::from_secs(1);
+
 /// When the background localization waits: while the workspace thread answers the UI, and while the UI holds it
 /// (the 3-D scene being turned, whose frames need the cores more than the next frame's estimate does).
 #[derive(Default)]
@@ -563,32 +566,43 @@ fn workspace_thread(
         let mut next = Some(first);
         // The background localization waits while the UI's job runs: that job is what the user is looking at.
         tracker_pause.job_started();
-        while let Some(mut req) = next.take() {
-            // Only the newest request of a burst matters (the slider moves faster than predictions).
-            while let Ok(newer) = requests.try_recv() {
-                req = newer;
-            }
-            frame_job.cancel_reset();
-            let (reply, follow_up) = handle(&mut workspace, req, &frame_job);
-            let vertex = match &reply {
-                Reply::Inspection(i) => Some(i.vertex),
-                _ => None,
-            };
-            if replies.send(reply).is_err() {
-                break 'workspace; // the window closed
-            }
-            // The 3-D scene's submap, once per vertex, after the prediction it belongs to.
-            if let Some(v) = vertex.filter(|&v| submap_sent != Some(v)) {
-                submap_sent = Some(v);
-                let reply = match workspace.maps.mesh(v) {
-                    Ok(m) => Reply::Submap(Arc::new(SceneSubmap::new(v, &m))),
-                    Err(e) => Reply::Error(format!("the 3-D scene's submap {v}: {e}")),
+        loop {
+            while let Some(mut req) = next.take() {
+                // Only the newest request of a burst matters (the slider moves faster than predictions).
+                while let Ok(newer) = requests.try_recv() {
+                    req = newer;
+                }
+                frame_job.cancel_reset();
+                let (reply, follow_up) = handle(&mut workspace, req, &frame_job);
+                let vertex = match &reply {
+                    Reply::Inspection(i) => Some(i.vertex),
+                    _ => None,
                 };
                 if replies.send(reply).is_err() {
-                    break 'workspace;
+                    break 'workspace; // the window closed
                 }
+                // The 3-D scene's submap, once per vertex, after the prediction it belongs to.
+                if let Some(v) = vertex.filter(|&v| submap_sent != Some(v)) {
+                    submap_sent = Some(v);
+                    let reply = match workspace.maps.mesh(v) {
+                        Ok(m) => Reply::Submap(Arc::new(SceneSubmap::new(v, &m))),
+                        Err(e) => Reply::Error(format!("the 3-D scene's submap {v}: {e}")),
+                    };
+                    if replies.send(reply).is_err() {
+                        break 'workspace;
+                    }
+                }
+                next = follow_up;
             }
-            next = follow_up;
+            // The UI often asks again at once (a frame's cost slices once its prediction is drawn, the next frame
+            // while stepping): the background localization resumes only after a quiet moment, since a model
+            // evaluation it starts in between runs to its end beside the next request (it took the warped slices
+            // from 0.3 s to 1 s).
+            match requests.recv_timeout(UI_QUIET) {
+                Ok(req) => next = Some(req),
+                Err(std::sync::mpsc::RecvTimeoutError::Timeout) => break,
+                Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break 'workspace,
+            }
         }
         tracker_pause.job_done();
     }
