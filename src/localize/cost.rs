@@ -221,8 +221,12 @@ impl<'a> ScanCost<'a> {
     /// [`Self::scale_to_scan`] is off.
     pub fn residual(&self, pred: &[f32]) -> f64 {
         let n_r = self.scan.n_r;
-        let sum = half_squared_error(self.scan, &self.azimuths, |k, _| &pred[k * n_r..(k + 1) * n_r]);
-        if self.scale_to_scan { sum * self.scan.azimuths() as f64 / self.azimuths.len().max(1) as f64 } else { sum }
+        let rows = |k: usize, _| &pred[k * n_r..(k + 1) * n_r];
+        if self.scale_to_scan {
+            scan_residual(self.scan, &self.azimuths, rows)
+        } else {
+            half_squared_error(self.scan, &self.azimuths, rows)
+        }
     }
 
     /// J(ε).
@@ -256,6 +260,11 @@ pub fn half_squared_error<'p>(
         .map(|(k, &i)| scan.row(i).iter().zip(pred(k, i)).map(|(a, b)| ((a - b) * (a - b)) as f64).sum::<f64>())
         .sum();
     0.5 * sum
+}
+
+/// [`half_squared_error`] over `azimuths`, scaled up to the whole scan (as [`ScanCost::residual`] by default).
+pub fn scan_residual<'p>(scan: &MeasuredScan, azimuths: &[usize], pred: impl Fn(usize, usize) -> &'p [f32]) -> f64 {
+    half_squared_error(scan, azimuths, pred) * scan.azimuths() as f64 / azimuths.len().max(1) as f64
 }
 
 /// Every `stride`-th azimuth starting at the reference-friendly offset 0.

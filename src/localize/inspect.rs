@@ -158,12 +158,8 @@ impl InspectionCache {
             if scan.n_r == fi.n_r && scan.azimuths() == fi.azimuths() {
                 let mut fi = fi.clone();
                 let used = super::cost::strided_azimuths(scan.azimuths(), fi.preview_stride);
-                let sum = super::cost::half_squared_error(&scan, &used, |_, i| fi.row(&fi.predicted, i));
-                fi.cost = Evaluation {
-                    radar: sum * scan.azimuths() as f64 / used.len().max(1) as f64,
-                    prior: 0.0,
-                    times: EvalTimes::default(),
-                };
+                let radar = super::cost::scan_residual(&scan, &used, |_, i| fi.row(&fi.predicted, i));
+                fi.cost = Evaluation { radar, prior: 0.0, times: EvalTimes::default() };
                 fi.measured = scan.waveforms;
                 fi.seconds = t0.elapsed().as_secs_f64();
                 fi.reused_prediction = true;

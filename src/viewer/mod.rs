@@ -499,12 +499,9 @@ impl ViewerApp {
                                 self.params_changed_at = None;
                             }
                         }
-                        // A screenshot waits for the slices: they are asked for as the prediction they start
-                        // from lands, not a window frame later (one frame with new scan textures costs the
-                        // software renderer about half a second).
-                        if full && self.screenshot.is_some() && self.state.slices.is_none() {
-                            self.apply(Command::ComputeSlices);
-                        }
+                        // Asked for as the prediction they start from lands, not a window frame later (one
+                        // frame with new scan textures costs the software renderer about half a second).
+                        self.screenshot_slices();
                     }
                 }
                 Reply::Slices { frame, slices, slices_2d, centre, complete } => {
@@ -1211,7 +1208,24 @@ impl ViewerApp {
         ui.small(format!("after:  {}", fmt(r.error)));
     }
 
+    /// A screenshot waits for every panel, the cost slices too: they are asked for once the frame's full
+    /// prediction is in and none are on screen or on their way.
+    fn screenshot_slices(&mut self) {
+        let s = &self.state;
+        let predicted = s.inspection.as_ref().is_some_and(|i| i.frame == s.frame && i.preview_stride == 1);
+        if self.screenshot.is_some()
+            && s.info.is_some()
+            && predicted
+            && s.slices.is_none()
+            && !self.waiting
+            && !self.slices_in_flight
+        {
+            self.apply(Command::ComputeSlices);
+        }
+    }
+
     fn screenshot_step(&mut self, ctx: &egui::Context) {
+        self.screenshot_slices();
         let Some(shot) = &mut self.screenshot else { return };
         let s = &self.state;
         let failed = !s.errors.is_empty() && s.info.is_none();
@@ -1239,10 +1253,6 @@ impl ViewerApp {
             }
         }
         let ready = failed || missing.is_empty();
-        // Slices are part of "every panel filled": ask once the prediction is in.
-        if s.info.is_some() && s.inspection.is_some() && s.slices.is_none() && !self.waiting {
-            self.pending.push(Command::ComputeSlices);
-        }
         if !ready {
             shot.ready_frames = 0;
             return;
