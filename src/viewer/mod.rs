@@ -1432,7 +1432,14 @@ impl ViewerApp {
 
 impl eframe::App for ViewerApp {
     fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        // The panels' background is the window's clear colour, not a fill of their own: on a software renderer
+        // every layer drawn over the whole window costs (a full-window fill about 12 ms on two cores).
+        ui.visuals_mut().panel_fill = egui::Color32::TRANSPARENT;
         self.draw(ui);
+    }
+
+    fn clear_color(&self, visuals: &egui::Visuals) -> [f32; 4] {
+        visuals.panel_fill.to_normalized_gamma_f32()
     }
 }
 

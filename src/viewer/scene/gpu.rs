@@ -2,8 +2,8 @@
 //!
 //! [`SceneRenderer`] renders into a colour and depth target of its own (egui's render pass has no depth buffer),
 //! only when what it shows changed; inside egui's render pass [`SceneCallback::paint`] copies that image into
-//! the panel with one full-screen triangle. The same renderer writes PNG exports and runs the benchmark on a
-//! device of its own ([`headless_device`]).
+//! the panel with two triangles over its rectangle. The same renderer writes PNG exports and runs the benchmark
+//! on a device of its own ([`headless_device`]).
 
 use super::{Overlay, OverlayVertex, SubmapMesh, TeachPoints};
 use crate::figures::colormap;
@@ -60,14 +60,19 @@ struct OverlayOut { @builtin(position) clip: vec4<f32>, @location(0) colour: vec
 "#;
 
 const BLIT_SHADER: &str = r#"
-struct Blit { origin: vec2<f32>, size: vec2<f32>, decode: vec4<f32> };
+struct Blit { origin: vec2<f32>, size: vec2<f32>, screen: vec2<f32>, decode: vec2<f32> };
 @group(0) @binding(0) var<uniform> b: Blit;
 @group(0) @binding(1) var image: texture_2d<f32>;
 
+// Two triangles over the image's rectangle of the screen: only its pixels are shaded (a software renderer
+// shades every pixel a primitive covers, and the callback's clip rectangle is the whole scrolling panel).
 @vertex fn vs_blit(@builtin(vertex_index) k: u32) -> @builtin(position) vec4<f32> {
-    let x = f32((k & 1u) << 2u) - 1.0;
-    let y = f32((k & 2u) << 1u) - 1.0;
-    return vec4<f32>(x, y, 0.0, 1.0);
+    let corner = array<vec2<f32>, 6>(
+        vec2<f32>(0.0, 0.0), vec2<f32>(1.0, 0.0), vec2<f32>(0.0, 1.0),
+        vec2<f32>(0.0, 1.0), vec2<f32>(1.0, 0.0), vec2<f32>(1.0, 1.0),
+    )[k];
+    let px = b.origin + corner * b.size;
+    return vec4<f32>(2.0 * px.x / b.screen.x - 1.0, 1.0 - 2.0 * px.y / b.screen.y, 0.0, 1.0);
 }
 
 fn to_linear(c: vec3<f32>) -> vec3<f32> {
@@ -99,7 +104,9 @@ struct Uniforms {
 struct BlitUniforms {
     origin: [f32; 2],
     size: [f32; 2],
-    decode: [f32; 4],
+    /// The render target's size, px.
+    screen: [f32; 2],
+    decode: [f32; 2],
 }
 
 /// What one image of the scene depends on.
@@ -540,7 +547,7 @@ impl Blit {
         let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
             label: Some("drlisa scene blit"),
             entries: &[
-                uniform_entry(0, wgpu::ShaderStages::FRAGMENT),
+                uniform_entry(0, wgpu::ShaderStages::VERTEX | wgpu::ShaderStages::FRAGMENT),
                 texture_entry(1, wgpu::ShaderStages::FRAGMENT, false),
             ],
         });
@@ -646,7 +653,7 @@ impl egui_wgpu::CallbackTrait for SceneCallback {
         &self,
         device: &wgpu::Device,
         queue: &wgpu::Queue,
-        _screen: &egui_wgpu::ScreenDescriptor,
+        screen: &egui_wgpu::ScreenDescriptor,
         encoder: &mut wgpu::CommandEncoder,
         resources: &mut egui_wgpu::CallbackResources,
     ) -> Vec<wgpu::CommandBuffer> {
@@ -659,7 +666,8 @@ impl egui_wgpu::CallbackTrait for SceneCallback {
             let u = BlitUniforms {
                 origin: self.origin_px,
                 size: [t.size[0] as f32, t.size[1] as f32],
-                decode: [if b.decode { 1.0 } else { 0.0 }, 0.0, 0.0, 0.0],
+                screen: screen.size_in_pixels.map(|v| v as f32),
+                decode: [if b.decode { 1.0 } else { 0.0 }, 0.0],
             };
             queue.write_buffer(&b.uniforms, 0, bytemuck::bytes_of(&u));
         }
@@ -675,13 +683,13 @@ impl egui_wgpu::CallbackTrait for SceneCallback {
         let Some(r) = resources.get::<SceneRenderer>() else { return };
         let Some(b) = &r.blit else { return };
         let Some(bind_group) = &b.bind_group else { return };
-        // The whole screen as viewport: the shader places the image at the panel's corner, and the scissor (the
-        // panel's clip rectangle) keeps it inside.
+        // The whole screen as viewport (a viewport must lie inside the target, the panel may not): the shader
+        // places the image at the panel's corner, and the scissor (the panel's clip rectangle) keeps it inside.
         let [w, h] = info.screen_size_px;
         pass.set_viewport(0.0, 0.0, w as f32, h as f32, 0.0, 1.0);
         pass.set_pipeline(&b.pipeline);
         pass.set_bind_group(0, bind_group, &[]);
-        pass.draw(0..3, 0..1);
+        pass.draw(0..6, 0..1);
     }
 }
 
