@@ -260,8 +260,10 @@ struct Screenshot {
     path: PathBuf,
     requested: bool,
     ready_frames: u32,
-    /// The 3-D scene spun for its frame-rate measurement: since when, and whether that is over.
+    /// The 3-D scene spun for its frame-rate measurement: since when, the window frames drawn since, and
+    /// whether that is over.
     spin_since: Option<Instant>,
+    spin_frames: u32,
     spun: bool,
     done: Arc<Mutex<Option<Result<(), String>>>>,
     waiting_for: Arc<Mutex<String>>,
@@ -381,6 +383,7 @@ impl ViewerApp {
                 requested: false,
                 ready_frames: 0,
                 spin_since: None,
+                spin_frames: 0,
                 spun: false,
                 waiting_for: options.screenshot_waiting.clone(),
                 done: result.clone(),
@@ -1258,7 +1261,12 @@ impl ViewerApp {
             return;
         }
         shot.ready_frames += 1;
-        if shot.ready_frames < 3 || shot.requested {
+        if shot.requested {
+            return;
+        }
+        // Everything is in: the frames before the shot follow one another, not the busy once-a-second repaint.
+        ctx.request_repaint();
+        if shot.ready_frames < 3 {
             return;
         }
         // Before the shot, the 3-D scene spins for two seconds: the window's frame rate while it re-renders the
@@ -1279,13 +1287,16 @@ impl ViewerApp {
                     let tris = self.state.scene_mesh().map_or(0, |m| m.drawn_triangles);
                     let adapter = self.gpu.as_ref().map(|g| g.adapter.get_info());
                     eprintln!(
-                        "3-D scene: {:.1} fps while spinning ({tris} triangles, {} px wide panel; {})",
-                        self.state.scene_fps.unwrap_or(0.0),
+                        "3-D scene: {:.1} fps while spinning ({} window frames in {:.2} s; {tris} triangles, {} px \
+                         wide panel; {})",
+                        shot.spin_frames as f64 / t.elapsed().as_secs_f64(),
+                        shot.spin_frames,
+                        t.elapsed().as_secs_f64(),
                         self.scene.rect.map_or(0.0, |r| r.width()),
                         adapter.map_or("no adapter".into(), |a| format!("{} {:?}", a.name, a.backend)),
                     );
                 }
-                Some(_) => {}
+                Some(_) => shot.spin_frames += 1,
             }
             return;
         }
