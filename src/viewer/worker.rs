@@ -234,8 +234,8 @@ impl TrackerPause {
 }
 
 /// Wakes the UI's event loop from the background threads, once the UI has handed over its context: the window
-/// repaints when something changed, not on a timer (with Mesa's software renderer one window frame costs about a
-/// tenth of a CPU-second, docs/viewer.md#how-long-a-frame-takes).
+/// repaints when something changed, not on a timer (with Mesa's software renderer a window frame costs CPU time
+/// the jobs need, docs/viewer.md#what-a-window-frame-costs).
 #[derive(Default)]
 pub struct UiWaker(std::sync::OnceLock<egui::Context>);
 
