@@ -6,7 +6,7 @@
 //! rendered at that azimuth's pose, `ΔTᵢ` the fixed intra-scan motion and ε = [ρ; φ] a left perturbation of the
 //! prior `Ť_rm` (T_radar←map, the map being the active submap's lidar vertex frame).
 
-use crate::model::{ForwardModel, predict};
+use crate::model::{ForwardModel, predict_between};
 use crate::patch::{PatchRenderer, PatchStack};
 use crate::radar::{FilterConfig, PolarScan, correct_ranges, preprocess};
 use crate::se3::{self, Vec6};
@@ -207,13 +207,20 @@ impl<'a> ScanCost<'a> {
 
     /// Predicted waveforms `[used azimuth][n_r]` and the patches they came from.
     pub fn predict(&self, t_rm: &DMat4) -> (PatchStack, Vec<f32>, EvalTimes) {
+        self.predict_between(t_rm, || 0.0)
+    }
+
+    /// [`Self::predict`], calling `between` before every inference batch but the first; the seconds it returns
+    /// (time it waited) are left out of the inference time.
+    pub fn predict_between(&self, t_rm: &DMat4, mut between: impl FnMut() -> f64) -> (PatchStack, Vec<f32>, EvalTimes) {
         let t0 = Instant::now();
         let patches = self.render(t_rm);
         let t1 = Instant::now();
-        let pred = predict(self.model, &patches, self.device, self.batch);
+        let mut waited = 0.0;
+        let pred = predict_between(self.model, &patches, self.device, self.batch, || waited += between());
         let t2 = Instant::now();
-        let times =
-            EvalTimes { render_s: (t1 - t0).as_secs_f64(), inference_s: (t2 - t1).as_secs_f64(), residual_s: 0.0 };
+        let inference_s = ((t2 - t1).as_secs_f64() - waited).max(0.0);
+        let times = EvalTimes { render_s: (t1 - t0).as_secs_f64(), inference_s, residual_s: 0.0 };
         (patches, pred, times)
     }
 

@@ -14,6 +14,10 @@ use crate::se3::Vec6;
 use std::cell::RefCell;
 use std::time::Instant;
 
+fn is_set(flag: &Option<std::sync::Arc<crate::progress::CancelFlag>>) -> bool {
+    flag.as_ref().is_some_and(|c| c.is_set())
+}
+
 /// The same ε up to rounding: IMFIL hands its points back through the unit box.
 pub(super) fn same_point(a: &[f64], b: &[f64]) -> bool {
     a.iter().zip(b).all(|(a, b)| (a - b).abs() < 1e-12)
@@ -41,21 +45,28 @@ impl Objective<'_, '_> {
 
     /// Waits while the tracker is paused (the time goes to `paused`); false once it is cancelled.
     pub(super) fn proceed(&self) -> bool {
-        let is_set = |f: &Option<std::sync::Arc<crate::progress::CancelFlag>>| f.as_ref().is_some_and(|c| c.is_set());
+        self.wait_out_pause();
+        !is_set(&self.cancel)
+    }
+
+    /// Waits while the tracker is paused and not cancelled; the seconds waited, also added to `paused`.
+    fn wait_out_pause(&self) -> f64 {
         let waited = Instant::now();
         while is_set(&self.pause) && !is_set(&self.cancel) {
             std::thread::sleep(std::time::Duration::from_millis(5));
         }
-        self.paused.set(self.paused.get() + waited.elapsed().as_secs_f64());
-        !is_set(&self.cancel)
+        let s = waited.elapsed().as_secs_f64();
+        self.paused.set(self.paused.get() + s);
+        s
     }
 
-    /// The prediction at ε and J(ε), after waiting out a pause; no prediction and ∞ once cancelled.
+    /// The prediction at ε and J(ε), after waiting out a pause (also between its inference batches, so that a
+    /// pause holds an evaluation already under way); no prediction and ∞ once cancelled.
     pub(super) fn predict(&self, eps: &Vec6) -> (Vec<f32>, f64) {
         if !self.proceed() {
             return (Vec::new(), f64::INFINITY);
         }
-        let (_, pred, mut t) = self.cost.predict(&self.cost.pose(eps));
+        let (_, pred, mut t) = self.cost.predict_between(&self.cost.pose(eps), || self.wait_out_pause());
         let tr = Instant::now();
         let radar = self.cost.residual(&pred);
         if self.record_coverage {

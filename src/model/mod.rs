@@ -942,11 +942,26 @@ pub fn predict(
     device: tch::Device,
     batch: usize,
 ) -> Vec<f32> {
+    predict_between(model, patches, device, batch, || {})
+}
+
+/// [`predict`], calling `between` before every batch but the first (where the viewer's background localization
+/// waits while the frame on screen needs the cores).
+pub fn predict_between(
+    model: &ForwardModel,
+    patches: &crate::patch::PatchStack,
+    device: tch::Device,
+    batch: usize,
+    mut between: impl FnMut(),
+) -> Vec<f32> {
     let _guard = tch::no_grad_guard();
     let s = patches.size as i64;
     let n = patches.len();
     let mut out = Vec::with_capacity(n * model.config.n_r as usize);
-    for start in (0..n).step_by(batch.max(1)) {
+    for (k, start) in (0..n).step_by(batch.max(1)).enumerate() {
+        if k > 0 {
+            between();
+        }
         let m = batch.min(n - start);
         let slice = &patches.ranges[start * (s * s) as usize..(start + m) * (s * s) as usize];
         let x = Tensor::from_slice(slice).view([m as i64, 1, s, s]).to_device(device);
