@@ -632,3 +632,73 @@ fn a_propagated_prior_grows_from_the_last_estimates_sigma() {
         localize_sequence(&seq, &mut maps, Some(&loaded), fixed, 2..4, InitialPose::GroundTruth, &Silent).unwrap();
     assert!(records.iter().all(|r| r.prior_sigma == odometry));
 }
+
+/// The odometry of `seq` with every step from frame `from` on shortened to `scale` of its length (the speed
+/// collapse of a registration that a scene does not constrain along the road).
+fn collapsed_odometry(seq: &Sequence, from: usize, scale: f64) -> drlisa::dataset::Odometry {
+    use drlisa::se3;
+    let mut odometry = drlisa::localize::tracker::read_odometry(seq).unwrap();
+    let original = odometry.clone();
+    let mut pose = original.rows[0].pose();
+    for k in 1..original.rows.len() {
+        let mut step = se3::inverse(&original.rows[k - 1].pose()) * original.rows[k].pose();
+        let s = if k >= from { scale } else { 1.0 };
+        step.w_axis.x *= s;
+        step.w_axis.y *= s;
+        pose *= step;
+        let row = &mut odometry.rows[k];
+        (row.x, row.y, row.yaw) = (pose.w_axis.x, pose.w_axis.y, pose.x_axis.y.atan2(pose.x_axis.x));
+        (row.vx, row.vy) = (row.vx * s, row.vy * s);
+    }
+    odometry
+}
+
+#[test]
+fn the_motion_check_carries_the_localizer_through_an_odometry_that_loses_its_speed() {
+    use drlisa::localize::{MotionCheck, PlanarWarpStage, Tracker};
+    let (seq, mut maps, loaded) = repeat_map_model();
+    let warp = PlanarWarpStage { out_of_plane_stride: 20, out_of_plane_budget: 0, ..PlanarWarpStage::default() };
+    let base = LocalizeConfig { azimuth_stride: 4, planar_warp: Some(warp), ..LocalizeConfig::best() };
+    let odometry = collapsed_odometry(&seq, 5, 0.5);
+    let run = |cfg: LocalizeConfig, maps: &mut MapContext| {
+        let mut tracker = Tracker::with_odometry(&seq, Some(&loaded), cfg, odometry.clone()).unwrap();
+        (2..9).map(|k| tracker.step(maps, k, InitialPose::GroundTruth).unwrap()).collect::<Vec<_>>()
+    };
+    let worst = |records: &[drlisa::localize::FrameRecord]| {
+        records.iter().map(|r| r.error.unwrap()[0].abs().max(r.error.unwrap()[1].abs())).fold(0.0, f64::max)
+    };
+    // Without the check the halved steps put the prior ≈ 1 m a frame behind the radar: the gating rejects
+    // what the alignment finds and the estimate follows the odometry away.
+    let off = run(LocalizeConfig { motion_check: None, ..base }, &mut maps);
+    assert!(worst(&off) > 1.0, "{:?}", off.iter().map(|r| r.error.unwrap()).collect::<Vec<_>>());
+    assert!(off.iter().all(|r| r.velocity.is_none()));
+    // With it the frames from the collapse on take the localizer's own step, say so, and stay on the road.
+    let on = run(base, &mut maps);
+    assert!(worst(&on) < 0.2, "{:?}", on.iter().map(|r| r.error.unwrap()).collect::<Vec<_>>());
+    for r in on.iter().filter(|r| r.frame >= 5) {
+        assert!(r.reasons.iter().any(|s| s.starts_with("motion check:")), "frame {}: {:?}", r.frame, r.reasons);
+        let v = r.velocity.expect("the constant-velocity step's velocity");
+        // The localizer's speed, not the odometry's halved one.
+        let odo = odometry.find(r.radar_us).unwrap();
+        assert!(v[0].hypot(v[1]) > 1.5 * odo.vx.hypot(odo.vy), "frame {}: {v:?}", r.frame);
+    }
+    let summary = drlisa::localize::tracker::Summary::new("small", &base, &on, 1.0);
+    let used = on.iter().filter(|r| r.velocity.is_some()).count();
+    assert_eq!(summary.motion_check_frames, Some(used));
+    assert!(summary.to_string().contains(&format!("replaced the odometry's in {used} of")), "{summary}");
+    // A frame re-run after its two predecessors' records (the viewer's re-localization) comes out as in the run,
+    // its scan prepared with the record's velocity.
+    let mut again = Tracker::with_odometry(&seq, Some(&loaded), base, odometry.clone()).unwrap();
+    again.resume_after(&maps, Some(&on[4]), &on[5]);
+    let r = again.step(&mut maps, on[6].frame, InitialPose::GroundTruth).unwrap();
+    assert_eq!((r.estimate, r.velocity), (on[6].estimate, on[6].velocity));
+    let v = on[6].velocity.unwrap();
+    again.set_scan_velocity(Some((on[6].frame, v)));
+    assert_eq!(
+        again.measured_scan(on[6].frame).unwrap().1.delta,
+        again.measured_scan_moving(on[6].frame, &v).unwrap().1.delta
+    );
+    // A threshold must be a positive length.
+    assert!(LocalizeConfig { motion_check: Some(MotionCheck { threshold_m: 0.0 }), ..base }.validate().is_err());
+    assert!("x".parse::<MotionCheck>().is_err());
+}

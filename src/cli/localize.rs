@@ -10,7 +10,9 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use drlisa::localize::run::{self, FileId, RunFiles, RunKey, RunWriter, Start};
 use drlisa::localize::terrain::TerrainPrior;
-use drlisa::localize::{self, CoarseStage, InitialPose, LocalizeConfig, MapContext, PlanarWarpStage, Preset};
+use drlisa::localize::{
+    self, CoarseStage, InitialPose, LocalizeConfig, MapContext, MotionCheck, PlanarWarpStage, Preset,
+};
 use std::path::{Path, PathBuf};
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -162,6 +164,11 @@ struct TuningArgs {
         default_missing_value = "true"
     )]
     propagate_prior: Option<bool>,
+    /// Where the odometry's step to a frame parts from the localizer's constant-velocity step by more than
+    /// THRESHOLD_M, align from both and keep the lower cost; `on` (or the flag alone) takes the default
+    /// threshold. An extension of the paper [default: the configuration's].
+    #[arg(long, value_name = "THRESHOLD_M|on|off", num_args = 0..=1, default_missing_value = "on")]
+    motion_check: Option<Toggle<MotionCheck>>,
     /// Patches by tracing every pixel's ray on its own (the plain reference) instead of rasterizing them.
     #[arg(long)]
     ray_by_ray: bool,
@@ -217,6 +224,9 @@ impl LocalizeArgs {
         }
         if let Some(p) = flags.propagate_prior {
             cfg.propagate_prior = p;
+        }
+        if let Some(t) = flags.motion_check {
+            t.apply(&mut cfg.motion_check);
         }
         if flags.ray_by_ray {
             cfg.patch_method = drlisa::patch::PatchMethod::RayByRay;

@@ -256,6 +256,36 @@ impl std::str::FromStr for PlanarWarpStage {
     }
 }
 
+/// The motion check (an extension): the odometry's step to a frame against the constant-velocity step of the
+/// last two frames the localizer placed. Where they part by more than `threshold_m`, the frame is aligned from
+/// both priors (each with its own body velocity for the scan's Doppler and motion compensation) and the one with
+/// the lower final cost is kept. The yaw rate is the odometry's in both: a gyro's or the registration's yaw rate
+/// changes faster in a turn than a constant-velocity prediction follows, while its speed is what degenerates
+/// where the scene does not constrain the motion along the road (docs/localization.md, "Motion check").
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct MotionCheck {
+    /// The steps part by more than this at the frame, m. Default 0.1 (half the gating's jump limit: the
+    /// alignment still absorbs what is left).
+    pub threshold_m: f64,
+}
+
+impl Default for MotionCheck {
+    fn default() -> Self {
+        MotionCheck { threshold_m: 0.1 }
+    }
+}
+
+impl std::str::FromStr for MotionCheck {
+    type Err = String;
+
+    /// `THRESHOLD_M`, e.g. `0.1`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let threshold_m = s.trim().parse().map_err(|_| format!("`{s}`: expected a threshold in m, e.g. 0.1"))?;
+        Ok(MotionCheck { threshold_m })
+    }
+}
+
 /// Everything `drlisa localize` can tune. [`Default`] is the `best` preset; [`LocalizeConfig::paper`] the paper's.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -300,6 +330,9 @@ pub struct LocalizeConfig {
     /// inverse covariance (the prior's own where the radar gave no curvature), capped at half the box; an
     /// extension (the paper's σ describes the odometry alone, as if each estimate were exact). Default false.
     pub propagate_prior: bool,
+    /// Check the odometry's step against the localizer's own constant-velocity motion ([`MotionCheck`]; an
+    /// extension). Default None.
+    pub motion_check: Option<MotionCheck>,
 }
 
 impl Default for LocalizeConfig {
@@ -342,19 +375,21 @@ impl LocalizeConfig {
             planar_warp: None,
             terrain: None,
             propagate_prior: false,
+            motion_check: None,
         }
     }
 
     /// The best configuration measured (docs/results.md, "Localization"): x, y, yaw on one warped prediction of
     /// all 400 azimuths, z, roll, pitch from the teach map's ground, each prior's σ grown from the last
-    /// estimate's with σ_yaw 0.2° instead of the paper's 0.05°. Three departures from [`LocalizeConfig::paper`]:
-    /// the same as `drlisa localize --preset paper --planar-warp 8:0 --terrain-prior --propagate-prior
-    /// --sigma-deg 1,1,0.2`.
+    /// estimate's with σ_yaw 0.2° instead of the paper's 0.05°, the odometry checked against the localizer's own
+    /// motion. Four departures from [`LocalizeConfig::paper`]: the same as `drlisa localize --preset paper
+    /// --planar-warp 8:0 --terrain-prior --propagate-prior --sigma-deg 1,1,0.2 --motion-check`.
     pub fn best() -> Self {
         let mut cfg = LocalizeConfig {
             planar_warp: Some(PlanarWarpStage { out_of_plane_budget: 0, ..PlanarWarpStage::default() }),
             terrain: Some(TerrainPrior::default()),
             propagate_prior: true,
+            motion_check: Some(MotionCheck::default()),
             ..LocalizeConfig::paper()
         };
         cfg.prior.sigma_deg[2] = 0.2;
@@ -382,6 +417,11 @@ impl LocalizeConfig {
                     c.last_scale, self.imfil.scale_start, self.imfil.scale_depth
                 ));
             }
+        }
+        if let Some(m) = self.motion_check
+            && !(m.threshold_m.is_finite() && m.threshold_m > 0.0)
+        {
+            return Err(format!("the motion check's threshold must be positive, got {} m", m.threshold_m));
         }
         if let Some(w) = self.planar_warp {
             if self.coarse.is_some() {

@@ -113,6 +113,8 @@ struct PredictionKey {
     frame: usize,
     vertex: usize,
     pose: DMat4,
+    /// The body velocity of the scan's motion compensation, which places each azimuth's patch.
+    velocity: crate::se3::Vec6,
     patch: crate::patch::PatchConfig,
     method: crate::patch::PatchMethod,
 }
@@ -145,6 +147,7 @@ impl InspectionCache {
             frame: k,
             vertex,
             pose: *pose,
+            velocity: tracker.scan_velocity(k)?,
             patch: super::cost::patch_config(loaded, config),
             method: config.patch_method,
         };

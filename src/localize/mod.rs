@@ -23,6 +23,6 @@ pub use config::Preset;
 pub use cost::{EvalTimes, Evaluation, MeasuredScan, Prior, ScanCost};
 pub use imfil::{ImfilOptions, ImfilResult, minimize};
 pub use tracker::{
-    CoarseStage, FrameRecord, FrameStatus, InitialPose, LocalizeConfig, LocalizeError, MapContext, Method,
+    CoarseStage, FrameRecord, FrameStatus, InitialPose, LocalizeConfig, LocalizeError, MapContext, Method, MotionCheck,
     PlanarWarpStage, TrackState, Tracker, TrackerState, localize_sequence,
 };

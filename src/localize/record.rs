@@ -115,6 +115,10 @@ pub struct FrameRecord {
     /// (`propagate_prior`), or shrunk by the terrain on z, roll, pitch.
     pub prior_sigma: Vec6,
     pub error: Option<[f64; 6]>,
+    /// The body velocity `[v; ω]` the scan was corrected with where it is not the odometry's: the motion check
+    /// kept the localizer's constant-velocity step (`Tracker::measured_scan_moving` prepares the scan the same).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity: Option<Vec6>,
 }
 
 /// JSON has no NaN: a NaN is written as `null` and read back as NaN.
@@ -227,6 +231,9 @@ pub fn frames_csv_row(r: &FrameRecord) -> String {
 /// How a frame's reasons start when the terrain prior moved its prior.
 pub const TERRAIN_REASON: &str = "terrain: z";
 
+/// How a frame's reasons start when the motion check aligned it from two priors.
+pub const MOTION_CHECK_REASON: &str = "motion check:";
+
 /// Totals of a localized sequence, for the terminal and `<sequence>.summary.json`.
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
@@ -250,6 +257,8 @@ pub struct Summary {
     pub rms_prior_error: Option<[f64; 6]>,
     /// With the terrain prior: frames whose prior it moved (ground found under them), of those not initialized.
     pub terrain_frames: Option<usize>,
+    /// With the motion check: frames whose prior took the constant-velocity step instead of the odometry's.
+    pub motion_check_frames: Option<usize>,
     /// The forward-model files, where the caller names them (`drlisa localize` does).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub model: Option<String>,
@@ -298,6 +307,7 @@ impl Summary {
             terrain_frames: config
                 .terrain
                 .map(|_| aligned.iter().filter(|r| r.reasons.iter().any(|s| s.starts_with(TERRAIN_REASON))).count()),
+            motion_check_frames: config.motion_check.map(|_| records.iter().filter(|r| r.velocity.is_some()).count()),
             model: None,
             out_of_plane_model: None,
         }
@@ -341,6 +351,10 @@ impl std::fmt::Display for Summary {
         if let Some(n) = self.terrain_frames {
             let priors = self.accepted + self.rejected + self.flagged;
             writeln!(f, "terrain prior: ground found under {n} of {priors} priors (the first frame is placed)")?;
+        }
+        if let Some(n) = self.motion_check_frames {
+            let priors = self.accepted + self.rejected + self.flagged;
+            writeln!(f, "motion check: the constant-velocity step replaced the odometry's in {n} of {priors} priors")?;
         }
         line(f, "estimate", &self.rms_error)?;
         line(f, "prior   ", &self.rms_prior_error)

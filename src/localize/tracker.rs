@@ -8,13 +8,13 @@
 //!    and the prior kept; three rejections in a row switch to recovery (λ lowered, jumps allowed), two clean
 //!    accepts switch back.
 
-pub use super::config::{CoarseStage, GatingConfig, LocalizeConfig, Method, PlanarWarpStage, Preset};
+pub use super::config::{CoarseStage, GatingConfig, LocalizeConfig, Method, MotionCheck, PlanarWarpStage, Preset};
 use super::cost::{EvalTimes, MeasuredScan, Prior, ScanCost};
 use super::covariance::{axis_curvature, from_curvature};
 use super::imfil::{ImfilOptions, minimize};
 pub use super::record::{
-    Coverage, FRAMES_CSV_HEADER, FrameRecord, FrameStatus, FrameTimes, Summary, TERRAIN_REASON, TrackState, frames_csv,
-    frames_csv_row, result_rows,
+    Coverage, FRAMES_CSV_HEADER, FrameRecord, FrameStatus, FrameTimes, MOTION_CHECK_REASON, Summary, TERRAIN_REASON,
+    TrackState, frames_csv, frames_csv_row, result_rows,
 };
 pub(crate) use super::record::{percentile, rms};
 use super::rltr::{RltrMap, align_se2};
@@ -181,6 +181,14 @@ pub struct Tracker<'a> {
     last: Option<(usize, usize, DMat4)>,
     /// σ of the last estimate per axis (for `propagate_prior`).
     last_sigma: Option<Vec6>,
+    /// The last frame was placed by the localizer (initialized or accepted), not dead-reckoned.
+    last_located: bool,
+    /// The radar's body velocity `[v; ω]` between the last two frames, both placed by the localizer: the motion
+    /// check's constant-velocity step.
+    velocity: Option<Vec6>,
+    /// A frame whose scan [`Tracker::measured_scan`] prepares with this body velocity instead of the odometry's
+    /// ([`Tracker::set_scan_velocity`]).
+    scan_velocity: Option<(usize, Vec6)>,
     /// Asked to stop: the optimizer's remaining evaluations return at once and the frame is flagged.
     cancel: Option<std::sync::Arc<crate::progress::CancelFlag>>,
     /// While set, the optimizer waits before each evaluation (the viewer gives its frame jobs both cores).
@@ -197,6 +205,11 @@ pub struct TrackerState {
     /// The last frame, its vertex and its estimate `T̂_rv` (rows).
     pub last: Option<(usize, usize, [[f64; 4]; 4])>,
     pub last_sigma: Option<Vec6>,
+    #[serde(default)]
+    pub last_located: bool,
+    /// The localizer's body velocity over the last two frames ([`super::MotionCheck`]).
+    #[serde(default)]
+    pub velocity: Option<Vec6>,
 }
 
 /// The sequence's radar odometry, computed from its scans (and gyro) on first use and cached
@@ -245,6 +258,9 @@ impl<'a> Tracker<'a> {
             accepts: 0,
             last: None,
             last_sigma: None,
+            last_located: false,
+            velocity: None,
+            scan_velocity: None,
             cancel: None,
             pause: None,
         })
@@ -293,6 +309,8 @@ impl<'a> Tracker<'a> {
             accepts: self.accepts,
             last: self.last.map(|(k, v, t)| (k, v, se3::to_rows4(&t))),
             last_sigma: self.last_sigma,
+            last_located: self.last_located,
+            velocity: self.velocity,
         }
     }
 
@@ -303,11 +321,22 @@ impl<'a> Tracker<'a> {
         self.accepts = s.accepts;
         self.last = s.last.map(|(k, v, t)| (k, v, se3::rows4(t)));
         self.last_sigma = s.last_sigma;
+        self.last_located = s.last_located;
+        self.velocity = s.velocity;
     }
 
-    /// Continues as if frame `k_prev` had been localized at `t_rv` against `vertex` (to re-run one frame).
-    pub fn resume_from(&mut self, k_prev: usize, vertex: usize, t_rv: DMat4) {
-        self.last = Some((k_prev, vertex, t_rv));
+    /// Continues after the records of the last frame and the one before it, to re-run the next frame as the
+    /// sequence's localization ran it: its estimate, σ, state and the motion check's velocity (the gating's
+    /// counts of rejections and accepts in a row are not in a record).
+    pub fn resume_after(&mut self, maps: &MapContext, before: Option<&FrameRecord>, last: &FrameRecord) {
+        self.state = last.state;
+        self.last = Some((last.frame, last.vertex, last.estimate_pose()));
+        self.last_sigma = Some(estimate_sigma(last));
+        self.last_located = located(&last.status);
+        self.velocity = before.filter(|b| located(&b.status) && self.last_located).and_then(|b| {
+            let dt = (last.radar_us - b.radar_us) as f64 * 1e-6;
+            localized_velocity(maps, (b.vertex, &b.estimate_pose()), (last.vertex, &last.estimate_pose()), dt)
+        });
     }
 
     fn odometry_index(&self, k: usize) -> Result<usize, LocalizeError> {
@@ -364,8 +393,36 @@ impl<'a> Tracker<'a> {
 
     /// Reads and prepares frame k's scan (range offset, Doppler from the odometry velocity, filter, ΔTᵢ).
     pub fn measured_scan(&self, k: usize) -> Result<(PolarScan, MeasuredScan), LocalizeError> {
+        self.measured_scan_moving(k, &self.scan_velocity(k)?)
+    }
+
+    /// The body velocity [`Self::measured_scan`] prepares frame k's scan with: the odometry's, or the record's
+    /// ([`Self::set_scan_velocity`]).
+    pub fn scan_velocity(&self, k: usize) -> Result<Vec6, LocalizeError> {
+        match self.scan_velocity {
+            Some((f, v)) if f == k => Ok(v),
+            _ => self.odometry_velocity(k),
+        }
+    }
+
+    /// Prepares frame k's scan with the body velocity v instead of the odometry's (`Some((k, v))`): as its
+    /// localization did where the motion check replaced the odometry's ([`FrameRecord::velocity`]).
+    pub fn set_scan_velocity(&mut self, frame_velocity: Option<(usize, Vec6)>) {
+        self.scan_velocity = frame_velocity;
+    }
+
+    /// [`Self::measured_scan`] with the body velocity `[v; ω]` given (the one a frame's record names, where the
+    /// motion check aligned it on the localizer's own velocity).
+    pub fn measured_scan_moving(&self, k: usize, velocity: &Vec6) -> Result<(PolarScan, MeasuredScan), LocalizeError> {
         let png = self.seq.radar_scan(k)?;
-        self.prepare_scan(k, &png)
+        let polar = PolarScan::from_png(&png, resolution_for_stamp(self.seq.radar[k].timestamp_us));
+        let scan = self.prepare_polar(&polar, &self.filter(), velocity);
+        Ok((polar, scan))
+    }
+
+    /// The odometry's body velocity `[v; ω]` at frame k.
+    pub fn odometry_velocity(&self, k: usize) -> Result<Vec6, LocalizeError> {
+        Ok(self.odometry.rows[self.odometry_index(k)?].body_velocity())
     }
 
     /// Frame `k`'s scan from `png` instead of its file (an oracle's rendering), prepared as the file's would be.
@@ -375,30 +432,29 @@ impl<'a> Tracker<'a> {
         png: &crate::dataset::RadarPng,
     ) -> Result<(PolarScan, MeasuredScan), LocalizeError> {
         let polar = PolarScan::from_png(png, resolution_for_stamp(self.seq.radar[k].timestamp_us));
+        let scan = self.prepare_polar(&polar, &self.filter(), &self.odometry_velocity(k)?);
+        Ok((polar, scan))
+    }
+
+    /// The measured scans' filter: the configuration's, on the model's normalization and range grid, else the
+    /// model's own.
+    fn filter(&self) -> crate::radar::FilterConfig {
         let base = match self.model {
             Some(m) => m.sidecar.filter,
             None => crate::radar::FilterConfig::default(),
         };
-        let filter = match self.config.filter {
+        match self.config.filter {
             Some(f) => {
                 crate::radar::FilterConfig { normalization: base.normalization, output_bins: base.output_bins, ..f }
             }
             None => base,
-        };
-        let scan = self.prepare_polar(k, &polar, &filter)?;
-        Ok((polar, scan))
+        }
     }
 
-    /// Frame `k`'s polar scan corrected and filtered with `filter` (ΔTᵢ from the odometry's velocity).
-    fn prepare_polar(
-        &self,
-        k: usize,
-        polar: &PolarScan,
-        filter: &crate::radar::FilterConfig,
-    ) -> Result<MeasuredScan, LocalizeError> {
-        let vel = self.odometry.rows[self.odometry_index(k)?].body_velocity();
+    /// A polar scan corrected and filtered with `filter`, Doppler and ΔTᵢ from the body velocity `velocity`.
+    fn prepare_polar(&self, polar: &PolarScan, filter: &crate::radar::FilterConfig, velocity: &Vec6) -> MeasuredScan {
         let misc = &self.seq.calib.misc;
-        Ok(MeasuredScan::prepare(polar, misc.radar_offset, misc.radar_doppler_beta, &vel, filter))
+        MeasuredScan::prepare(polar, misc.radar_offset, misc.radar_doppler_beta, velocity, filter)
     }
 
     /// The prior a frame is aligned with: the odometry's pose and the configured σ, the σ grown from the last
@@ -451,9 +507,84 @@ impl<'a> Tracker<'a> {
         let first = self.last.is_none();
         let (vertex, odometry_prior) = self.prior(maps, k, init)?;
         maps.evict(vertex, 3);
+        let mut velocity = self.odometry_velocity(k)?;
+        let mut prior = odometry_prior;
+        let step = self.constant_velocity_step(maps, k, vertex, &odometry_prior, &velocity);
+        if let Some(s) = &step {
+            (prior, velocity) = (s.prior, s.velocity);
+        }
+        let mut rec = self.localize_from(maps, k, vertex, &prior, &velocity, first)?;
+        if let Some(s) = step {
+            rec.velocity = Some(s.velocity);
+            rec.reasons.push(format!(
+                "{MOTION_CHECK_REASON} the odometry's step is {:.2} m from the constant-velocity one, which is used",
+                s.gap_m
+            ));
+        }
+        let prior = rec.prior_pose();
+        if let Some(gt) = self.ground_truth(maps, k, vertex) {
+            rec.prior_error = Some(pose_error(&prior, &gt));
+            rec.error = Some(pose_error(&rec.estimate_pose(), &gt));
+        }
+        rec.state = self.state;
+        let now_located = located(&rec.status);
+        self.velocity = match self.last {
+            Some((k_prev, v_prev, t_prev)) if now_located && self.last_located => {
+                let dt = (rec.radar_us - self.seq.radar[k_prev].timestamp_us) as f64 * 1e-6;
+                localized_velocity(maps, (v_prev, &t_prev), (vertex, &rec.estimate_pose()), dt)
+            }
+            _ => None,
+        };
+        self.last_located = now_located;
+        self.last = Some((k, vertex, rec.estimate_pose()));
+        self.last_sigma = Some(estimate_sigma(&rec));
+        rec.times.frame_s = (t0.elapsed().as_secs_f64() - rec.times.paused_s).max(0.0);
+        let e = &rec.times.eval;
+        rec.times.optimizer_s =
+            (rec.times.frame_s - rec.times.preprocess_s - e.render_s - e.inference_s - e.residual_s).max(0.0);
+        Ok(rec)
+    }
+
+    /// The motion check's alternative for frame `k` ([`MotionCheck`]): the step of the localizer's own velocity
+    /// (the odometry's yaw rate) from the last frame, where it parts from `odometry_prior` by more than the
+    /// threshold. None where the check is off, the last two frames were not both placed by the localizer, or
+    /// the two steps agree.
+    fn constant_velocity_step(
+        &self,
+        maps: &MapContext,
+        k: usize,
+        vertex: usize,
+        odometry_prior: &DMat4,
+        odometry_velocity: &Vec6,
+    ) -> Option<ConstantVelocityStep> {
+        let check = self.config.motion_check.filter(|_| self.config.method == Method::Drlisa)?;
+        let (Some(v), Some((k_prev, v_prev, t_prev))) = (self.velocity, self.last) else { return None };
+        let dt = (self.seq.radar[k].timestamp_us - self.seq.radar[k_prev].timestamp_us) as f64 * 1e-6;
+        // A constant velocity says little over more than a second.
+        if !(dt > 0.0 && dt <= 1.0) {
+            return None;
+        }
+        let velocity = [v[0], v[1], 0.0, 0.0, 0.0, odometry_velocity[5]];
+        let t_step = se3::inverse(&se3::se3_exp(&velocity.map(|x| x * dt)));
+        let prior = t_step * t_prev * maps.map.relative(v_prev, vertex);
+        let gap_m = se3::translation(&(*odometry_prior * se3::inverse(&prior))).length();
+        (gap_m > check.threshold_m).then_some(ConstantVelocityStep { prior, velocity, gap_m })
+    }
+
+    /// Frame `k` aligned from `odometry_prior` against `vertex`, its scan corrected with the body velocity
+    /// `velocity`; the record without the ground-truth errors.
+    fn localize_from(
+        &mut self,
+        maps: &mut MapContext,
+        k: usize,
+        vertex: usize,
+        odometry_prior: &DMat4,
+        velocity: &Vec6,
+        first: bool,
+    ) -> Result<FrameRecord, LocalizeError> {
         let radar_us = self.seq.radar[k].timestamp_us;
         let t_rl = self.seq.calib.t_radar_lidar;
-        let (prior, frame_prior, terrain_reason) = self.frame_prior(maps, vertex, &odometry_prior, first)?;
+        let (prior, frame_prior, terrain_reason) = self.frame_prior(maps, vertex, odometry_prior, first)?;
         let mut rec = FrameRecord {
             frame: k,
             radar_us,
@@ -477,6 +608,7 @@ impl<'a> Tracker<'a> {
             prior_error: None,
             prior_sigma: [0.0; 6],
             error: None,
+            velocity: None,
         };
         let t_wl = maps.map.vertices[vertex].pose() * se3::inverse(&prior) * t_rl;
         let near = maps.vertex_distance(&t_wl, vertex);
@@ -489,24 +621,10 @@ impl<'a> Tracker<'a> {
             rec.reasons.push(format!("nearest vertex {vertex} is {near:.1} m away"));
         } else {
             match self.config.method {
-                Method::Drlisa => self.align_drlisa(maps, k, &prior, &frame_prior, &mut rec)?,
+                Method::Drlisa => self.align_drlisa(maps, k, &prior, velocity, &frame_prior, &mut rec)?,
                 Method::Rltr => self.align_rltr(maps, k, &prior, &mut rec)?,
             }
         }
-        if let Some(gt) = self.ground_truth(maps, k, vertex) {
-            rec.prior_error = Some(pose_error(&prior, &gt));
-            rec.error = Some(pose_error(&rec.estimate_pose(), &gt));
-        }
-        rec.state = self.state;
-        self.last = Some((k, vertex, rec.estimate_pose()));
-        self.last_sigma = Some(match &rec.inv_cov {
-            Some(m) => std::array::from_fn(|j| 1.0 / m.0[j][j].max(1e-300).sqrt()),
-            None => rec.prior_sigma,
-        });
-        rec.times.frame_s = (t0.elapsed().as_secs_f64() - rec.times.paused_s).max(0.0);
-        let e = &rec.times.eval;
-        rec.times.optimizer_s =
-            (rec.times.frame_s - rec.times.preprocess_s - e.render_s - e.inference_s - e.residual_s).max(0.0);
         Ok(rec)
     }
 
@@ -522,17 +640,15 @@ impl<'a> Tracker<'a> {
         maps: &mut MapContext,
         k: usize,
         prior: &DMat4,
+        velocity: &Vec6,
         frame_prior: &Prior,
         rec: &mut FrameRecord,
     ) -> Result<(), LocalizeError> {
         let loaded = self.model.expect("checked in new");
         let tp = Instant::now();
-        let (polar, scan) = self.measured_scan(k)?;
+        let (polar, scan) = self.measured_scan_moving(k, velocity)?;
         // The out-of-plane model's own view of the same scan (prepared as it was trained).
-        let oop_scan = match self.out_of_plane_model {
-            Some(m) => Some((m, self.prepare_polar(k, &polar, &m.sidecar.filter)?)),
-            None => None,
-        };
+        let oop_scan = self.out_of_plane_model.map(|m| (m, self.prepare_polar(&polar, &m.sidecar.filter, velocity)));
         rec.times.preprocess_s = tp.elapsed().as_secs_f64();
         if scan.evidence_bins == 0 {
             rec.status = FrameStatus::EmptyScan;
@@ -755,6 +871,37 @@ impl<'a> Tracker<'a> {
         }
         rec.inv_cov = None;
     }
+}
+
+/// The motion check's alternative prior of a frame.
+struct ConstantVelocityStep {
+    /// `T_rv` one constant-velocity step from the last estimate.
+    prior: DMat4,
+    /// The body velocity of that step: the localizer's `v`, the odometry's ω.
+    velocity: Vec6,
+    /// How far apart the odometry's and this step put the radar, m.
+    gap_m: f64,
+}
+
+/// The planar body velocity `[vx, vy, 0, 0, 0, ω]` that moves the radar from estimate `a` to estimate `b` (each
+/// a vertex and `T_rv`) in `dt` seconds; None for no time.
+fn localized_velocity(maps: &MapContext, a: (usize, &DMat4), b: (usize, &DMat4), dt: f64) -> Option<Vec6> {
+    let t_ba = *b.1 * maps.map.relative(b.0, a.0) * se3::inverse(a.1);
+    let xi = se3::se3_log(&se3::inverse(&t_ba));
+    (dt > 0.0).then(|| [xi[0] / dt, xi[1] / dt, 0.0, 0.0, 0.0, xi[5] / dt])
+}
+
+/// σ of a frame's estimate per axis: from its inverse covariance, else its prior's.
+fn estimate_sigma(rec: &FrameRecord) -> Vec6 {
+    match &rec.inv_cov {
+        Some(m) => std::array::from_fn(|j| 1.0 / m.0[j][j].max(1e-300).sqrt()),
+        None => rec.prior_sigma,
+    }
+}
+
+/// Placed by the localizer: initialized or accepted.
+fn located(status: &FrameStatus) -> bool {
+    matches!(status, FrameStatus::Initialized | FrameStatus::Accepted)
 }
 
 fn axes(flags: &[bool; 6]) -> Vec<&'static str> {

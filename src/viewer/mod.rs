@@ -129,6 +129,12 @@ impl AppState {
         self.records.get(&self.frame).map(|r| (r.vertex, r.estimate_pose()))
     }
 
+    /// The body velocity the shown frame's localization corrected its scan with, where it was not the
+    /// odometry's (the motion check).
+    pub fn shown_velocity(&self) -> Option<crate::se3::Vec6> {
+        self.records.get(&self.frame).and_then(|r| r.velocity)
+    }
+
     pub fn slice_markers(&self) -> SliceMarkers {
         let Some(s) = &self.slices else { return SliceMarkers { prior: None, truth: None } };
         let centre_inv = se3::inverse(&s.centre.1);
@@ -449,6 +455,7 @@ impl ViewerApp {
         let _ = self.worker.requests.send(Request::Inspect {
             frame: self.state.frame,
             pose: self.state.shown_pose(),
+            velocity: self.state.shown_velocity(),
             config,
             preview_stride: self.state.settings.preview_stride.max(1),
         });
@@ -613,10 +620,13 @@ impl ViewerApp {
                 self.request_inspection();
             }
             Command::Relocalize => {
-                let previous =
-                    self.state.frame.checked_sub(1).and_then(|k| self.state.records.get(&k)).cloned().map(Box::new);
+                let record = |back: usize| {
+                    self.state.frame.checked_sub(back).and_then(|k| self.state.records.get(&k)).cloned().map(Box::new)
+                };
+                let (previous, before_previous) = (record(1), record(2));
                 let config = self.state.settings.config();
-                let _ = self.worker.requests.send(Request::Relocalize { frame: self.state.frame, previous, config });
+                let frame = self.state.frame;
+                let _ = self.worker.requests.send(Request::Relocalize { frame, previous, before_previous, config });
                 self.waiting = true;
             }
             Command::ComputeSlices => {
@@ -631,6 +641,7 @@ impl ViewerApp {
                 let _ = self.worker.requests.send(Request::Slices {
                     frame: self.state.frame,
                     pose,
+                    velocity: self.state.shown_velocity(),
                     config: self.state.settings.config(),
                     steps: self.state.settings.slice_steps,
                     pairs: self.state.settings.slice_pairs.clone(),

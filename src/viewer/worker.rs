@@ -12,7 +12,7 @@ use crate::localize::slices::{
 use crate::localize::{FrameRecord, InitialPose, LocalizeConfig, MapContext, Method, Tracker};
 use crate::model::LoadedModel;
 use crate::progress::{CancelFlag, Progress};
-use crate::se3;
+use crate::se3::{self, Vec6};
 use crate::viewer::scene::SceneSubmap;
 use glam::{DMat4, DVec3};
 use std::path::PathBuf;
@@ -115,11 +115,20 @@ pub struct SequenceEntry {
 pub enum Request {
     /// Predict frame k at the best pose known: the given one, else ground truth.
     /// With `preview_stride` n > 1, a preview from every n-th azimuth first, then the full prediction.
-    Inspect { frame: usize, pose: Option<(usize, DMat4)>, config: LocalizeConfig, preview_stride: usize },
+    Inspect {
+        frame: usize,
+        pose: Option<(usize, DMat4)>,
+        /// The body velocity of the frame's record, where the motion check replaced the odometry's.
+        velocity: Option<Vec6>,
+        config: LocalizeConfig,
+        preview_stride: usize,
+    },
     /// 1-D slices along every DoF (`steps` samples) and 2-D slices over `pairs` (`steps_2d`² samples).
     Slices {
         frame: usize,
         pose: Option<(usize, DMat4)>,
+        /// As in [`Request::Inspect`].
+        velocity: Option<Vec6>,
         config: LocalizeConfig,
         steps: usize,
         pairs: Vec<(usize, usize)>,
@@ -129,7 +138,13 @@ pub enum Request {
         pass: SlicePass,
     },
     /// Re-localize frame k from the previous frame's estimate (or ground truth) with new parameters.
-    Relocalize { frame: usize, previous: Option<Box<FrameRecord>>, config: LocalizeConfig },
+    Relocalize {
+        frame: usize,
+        /// The records of the frame before and of the one before that, where the sequence has them.
+        previous: Option<Box<FrameRecord>>,
+        before_previous: Option<Box<FrameRecord>>,
+        config: LocalizeConfig,
+    },
 }
 
 /// The passes of one cost-slice job, each sent as it finishes: x, y, yaw (and the pairs among them) from one
@@ -465,6 +480,20 @@ fn xy(t: &DMat4) -> (f64, f64) {
     (p.x, p.y)
 }
 
+/// A tracker on the workspace's odometry that prepares frame k's scan with `velocity` where its record has one.
+fn scan_tracker<'a>(
+    seq: &'a Sequence,
+    model: &'a LoadedModel,
+    odometry: &Odometry,
+    config: LocalizeConfig,
+    k: usize,
+    velocity: Option<Vec6>,
+) -> Result<Tracker<'a>, String> {
+    let mut tracker = Tracker::with_odometry(seq, Some(model), config, odometry.clone()).map_err(|e| e.to_string())?;
+    tracker.set_scan_velocity(velocity.map(|v| (k, v)));
+    Ok(tracker)
+}
+
 /// The vertex and ground-truth `T_rv` of frame k.
 fn gt_pose(s: &Workspace, tracker: &Tracker, k: usize) -> Option<(usize, DMat4)> {
     let t_wr = s.seq.gt_pose(crate::dataset::Sensor::Radar, s.seq.radar.get(k)?.timestamp_us)?;
@@ -668,12 +697,11 @@ impl JobProgress {
 /// loop runs next unless a newer request has arrived by then.
 fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<Request>) {
     match req {
-        Request::Inspect { frame, pose, config, preview_stride } => {
+        Request::Inspect { frame, pose, velocity, config, preview_stride } => {
             let what = if preview_stride > 1 { "preview of frame" } else { "predicting frame" };
             job.update(&format!("{what} {frame}"), 0, 1);
             let r = (|| {
-                let tracker = Tracker::with_odometry(&s.seq, Some(&s.model), config, s.odometry.clone())
-                    .map_err(|e| e.to_string())?;
+                let tracker = scan_tracker(&s.seq, &s.model, &s.odometry, config, frame, velocity)?;
                 let (v, t) = pose
                     .or_else(|| gt_pose(s, &tracker, frame))
                     .ok_or_else(|| format!("frame {frame}: no pose to predict at (no estimate and no ground truth)"))?;
@@ -687,6 +715,7 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
                     let follow_up = (i.preview_stride > 1).then_some(Request::Inspect {
                         frame,
                         pose: Some((i.vertex, i.pose)),
+                        velocity,
                         config,
                         preview_stride: 1,
                     });
@@ -695,12 +724,20 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
                 Err(e) => (Reply::Error(e), None),
             }
         }
-        Request::Slices { frame, pose, config, steps, pairs, steps_2d, on_model, pass } => {
-            let next =
-                |pass| Request::Slices { frame, pose, config, steps, pairs: pairs.clone(), steps_2d, on_model, pass };
+        Request::Slices { frame, pose, velocity, config, steps, pairs, steps_2d, on_model, pass } => {
+            let next = |pass| Request::Slices {
+                frame,
+                pose,
+                velocity,
+                config,
+                steps,
+                pairs: pairs.clone(),
+                steps_2d,
+                on_model,
+                pass,
+            };
             let r = (|| {
-                let tracker = Tracker::with_odometry(&s.seq, Some(&s.model), config, s.odometry.clone())
-                    .map_err(|e| e.to_string())?;
+                let tracker = scan_tracker(&s.seq, &s.model, &s.odometry, config, frame, velocity)?;
                 let (v, t) = pose
                     .or_else(|| gt_pose(s, &tracker, frame))
                     .ok_or_else(|| format!("frame {frame}: no pose for the cost slices"))?;
@@ -765,7 +802,7 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
                 Err(e) => (Reply::Error(e), None),
             }
         }
-        Request::Relocalize { frame, previous, config } => {
+        Request::Relocalize { frame, previous, before_previous, config } => {
             job.update(&format!("re-localizing frame {frame}"), 0, 1);
             let mut tracker = match tracker(&s.seq, &s.odometry, Some(&s.model), s.out_of_plane.as_ref(), config) {
                 Ok(t) => t,
@@ -774,7 +811,7 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
             tracker.set_cancel(job.cancel_flag());
             let init = match &previous {
                 Some(p) => {
-                    tracker.resume_from(p.frame, p.vertex, p.estimate_pose());
+                    tracker.resume_after(&s.maps, before_previous.as_deref(), p);
                     InitialPose::GroundTruth
                 }
                 None => {
