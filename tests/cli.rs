@@ -309,10 +309,21 @@ fn presets_config_files_and_flags_compose_into_the_printed_configuration() {
     assert_eq!(print(&[]), LocalizeConfig::best());
     assert_eq!(print(&["--preset", "best"]), LocalizeConfig::default());
     assert_eq!(print(&["--preset", "paper"]), LocalizeConfig::paper());
-    let flags = ["--planar-warp", "8:0", "--terrain-prior", "--propagate-prior", "--sigma-deg", "1,1,0.2"];
+    let flags =
+        ["--planar-warp", "8:0", "--terrain-prior", "--propagate-prior", "--sigma-deg", "1,1,0.2", "--motion-check"];
     assert_eq!(print(&[&["--preset", "paper"], &flags[..]].concat()), LocalizeConfig::best());
+    assert_eq!(print(&["--motion-check", "0.3"]).motion_check.unwrap().threshold_m, 0.3);
     // Stages switched off on the best preset give the paper's solve back, σ aside.
-    let off = print(&["--planar-warp", "off", "--terrain-prior", "off", "--propagate-prior", "false"]);
+    let off = print(&[
+        "--planar-warp",
+        "off",
+        "--terrain-prior",
+        "off",
+        "--propagate-prior",
+        "false",
+        "--motion-check",
+        "off",
+    ]);
     assert_eq!(LocalizeConfig { prior: LocalizeConfig::paper().prior, ..off }, LocalizeConfig::paper());
     // A coarse stage replaces the preset's planar warp.
     let coarse = print(&["--coarse", "16"]);

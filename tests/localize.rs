@@ -659,10 +659,12 @@ fn the_motion_check_carries_the_localizer_through_an_odometry_that_loses_its_spe
     let (seq, mut maps, loaded) = repeat_map_model();
     let warp = PlanarWarpStage { out_of_plane_stride: 20, out_of_plane_budget: 0, ..PlanarWarpStage::default() };
     let base = LocalizeConfig { azimuth_stride: 4, planar_warp: Some(warp), ..LocalizeConfig::best() };
-    let odometry = collapsed_odometry(&seq, 5, 0.5);
+    // Frames 1–7 on the odometry as computed (the check trusts the localizer's velocity after 5 placed frames),
+    // then its speed halves.
+    let odometry = collapsed_odometry(&seq, 8, 0.5);
     let run = |cfg: LocalizeConfig, maps: &mut MapContext| {
         let mut tracker = Tracker::with_odometry(&seq, Some(&loaded), cfg, odometry.clone()).unwrap();
-        (2..9).map(|k| tracker.step(maps, k, InitialPose::GroundTruth).unwrap()).collect::<Vec<_>>()
+        (1..10).map(|k| tracker.step(maps, k, InitialPose::GroundTruth).unwrap()).collect::<Vec<_>>()
     };
     let worst = |records: &[drlisa::localize::FrameRecord]| {
         records.iter().map(|r| r.error.unwrap()[0].abs().max(r.error.unwrap()[1].abs())).fold(0.0, f64::max)
@@ -675,7 +677,7 @@ fn the_motion_check_carries_the_localizer_through_an_odometry_that_loses_its_spe
     // With it the frames from the collapse on take the localizer's own step, say so, and stay on the road.
     let on = run(base, &mut maps);
     assert!(worst(&on) < 0.2, "{:?}", on.iter().map(|r| r.error.unwrap()).collect::<Vec<_>>());
-    for r in on.iter().filter(|r| r.frame >= 5) {
+    for r in on.iter().filter(|r| r.frame >= 8) {
         assert!(r.reasons.iter().any(|s| s.starts_with("motion check:")), "frame {}: {:?}", r.frame, r.reasons);
         let v = r.velocity.expect("the constant-velocity step's velocity");
         // The localizer's speed, not the odometry's halved one.
@@ -689,16 +691,19 @@ fn the_motion_check_carries_the_localizer_through_an_odometry_that_loses_its_spe
     // A frame re-run after its two predecessors' records (the viewer's re-localization) comes out as in the run,
     // its scan prepared with the record's velocity.
     let mut again = Tracker::with_odometry(&seq, Some(&loaded), base, odometry.clone()).unwrap();
-    again.resume_after(&maps, Some(&on[4]), &on[5]);
-    let r = again.step(&mut maps, on[6].frame, InitialPose::GroundTruth).unwrap();
-    assert_eq!((r.estimate, r.velocity), (on[6].estimate, on[6].velocity));
-    let v = on[6].velocity.unwrap();
-    again.set_scan_velocity(Some((on[6].frame, v)));
+    let last = on.last().unwrap();
+    let history = &on[on.len() - 1 - Tracker::history_needed(&base)..on.len() - 1];
+    again.resume_after(&maps, history);
+    let r = again.step(&mut maps, last.frame, InitialPose::GroundTruth).unwrap();
+    assert_eq!((r.estimate, r.velocity), (last.estimate, last.velocity));
+    let v = last.velocity.unwrap();
+    again.set_scan_velocity(Some((last.frame, v)));
     assert_eq!(
-        again.measured_scan(on[6].frame).unwrap().1.delta,
-        again.measured_scan_moving(on[6].frame, &v).unwrap().1.delta
+        again.measured_scan(last.frame).unwrap().1.delta,
+        again.measured_scan_moving(last.frame, &v).unwrap().1.delta
     );
     // A threshold must be a positive length.
-    assert!(LocalizeConfig { motion_check: Some(MotionCheck { threshold_m: 0.0 }), ..base }.validate().is_err());
+    let bad = MotionCheck { threshold_m: 0.0, ..MotionCheck::default() };
+    assert!(LocalizeConfig { motion_check: Some(bad), ..base }.validate().is_err());
     assert!("x".parse::<MotionCheck>().is_err());
 }

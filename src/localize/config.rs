@@ -265,24 +265,28 @@ impl std::str::FromStr for PlanarWarpStage {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct MotionCheck {
-    /// The steps part by more than this at the frame, m. Default 0.1 (half the gating's jump limit: the
-    /// alignment still absorbs what is left).
+    /// The steps part by more than this at the frame, m. Default 0.2 (the gating's jump limit: an odometry step
+    /// off by less is one the alignment may still correct).
     pub threshold_m: f64,
+    /// The localizer's velocity counts only once it has placed this many frames in a row: its first estimates
+    /// after the initial pose or a recovery still carry part of the prior's error, and a step extrapolated from
+    /// two of them doubles it. Default 5.
+    pub after_frames: usize,
 }
 
 impl Default for MotionCheck {
     fn default() -> Self {
-        MotionCheck { threshold_m: 0.1 }
+        MotionCheck { threshold_m: 0.2, after_frames: 5 }
     }
 }
 
 impl std::str::FromStr for MotionCheck {
     type Err = String;
 
-    /// `THRESHOLD_M`, e.g. `0.1`.
+    /// `THRESHOLD_M`, e.g. `0.2`.
     fn from_str(s: &str) -> Result<Self, String> {
-        let threshold_m = s.trim().parse().map_err(|_| format!("`{s}`: expected a threshold in m, e.g. 0.1"))?;
-        Ok(MotionCheck { threshold_m })
+        let threshold_m = s.trim().parse().map_err(|_| format!("`{s}`: expected a threshold in m, e.g. 0.2"))?;
+        Ok(MotionCheck { threshold_m, ..MotionCheck::default() })
     }
 }
 

@@ -181,8 +181,8 @@ pub struct Tracker<'a> {
     last: Option<(usize, usize, DMat4)>,
     /// σ of the last estimate per axis (for `propagate_prior`).
     last_sigma: Option<Vec6>,
-    /// The last frame was placed by the localizer (initialized or accepted), not dead-reckoned.
-    last_located: bool,
+    /// Frames in a row up to the last one that the localizer placed (initialized or accepted), not dead-reckoned.
+    located_run: usize,
     /// The radar's body velocity `[v; ω]` between the last two frames, both placed by the localizer: the motion
     /// check's constant-velocity step.
     velocity: Option<Vec6>,
@@ -206,7 +206,7 @@ pub struct TrackerState {
     pub last: Option<(usize, usize, [[f64; 4]; 4])>,
     pub last_sigma: Option<Vec6>,
     #[serde(default)]
-    pub last_located: bool,
+    pub located_run: usize,
     /// The localizer's body velocity over the last two frames ([`super::MotionCheck`]).
     #[serde(default)]
     pub velocity: Option<Vec6>,
@@ -258,7 +258,7 @@ impl<'a> Tracker<'a> {
             accepts: 0,
             last: None,
             last_sigma: None,
-            last_located: false,
+            located_run: 0,
             velocity: None,
             scan_velocity: None,
             cancel: None,
@@ -309,7 +309,7 @@ impl<'a> Tracker<'a> {
             accepts: self.accepts,
             last: self.last.map(|(k, v, t)| (k, v, se3::to_rows4(&t))),
             last_sigma: self.last_sigma,
-            last_located: self.last_located,
+            located_run: self.located_run,
             velocity: self.velocity,
         }
     }
@@ -321,22 +321,33 @@ impl<'a> Tracker<'a> {
         self.accepts = s.accepts;
         self.last = s.last.map(|(k, v, t)| (k, v, se3::rows4(t)));
         self.last_sigma = s.last_sigma;
-        self.last_located = s.last_located;
+        self.located_run = s.located_run;
         self.velocity = s.velocity;
     }
 
-    /// Continues after the records of the last frame and the one before it, to re-run the next frame as the
-    /// sequence's localization ran it: its estimate, σ, state and the motion check's velocity (the gating's
-    /// counts of rejections and accepts in a row are not in a record).
-    pub fn resume_after(&mut self, maps: &MapContext, before: Option<&FrameRecord>, last: &FrameRecord) {
+    /// Continues after `history`, the records of the frames just before the next one (consecutive, oldest
+    /// first), to re-run the next frame as the sequence's localization ran it: from the last estimate with its σ
+    /// and state, and with the motion check's velocity and run of placed frames, which a history of
+    /// [`Self::history_needed`] frames gives exactly (the gating's counts of rejections and accepts in a row are
+    /// not in a record). An empty history changes nothing.
+    pub fn resume_after(&mut self, maps: &MapContext, history: &[FrameRecord]) {
+        let Some(last) = history.last() else { return };
         self.state = last.state;
         self.last = Some((last.frame, last.vertex, last.estimate_pose()));
         self.last_sigma = Some(estimate_sigma(last));
-        self.last_located = located(&last.status);
-        self.velocity = before.filter(|b| located(&b.status) && self.last_located).and_then(|b| {
-            let dt = (last.radar_us - b.radar_us) as f64 * 1e-6;
-            localized_velocity(maps, (b.vertex, &b.estimate_pose()), (last.vertex, &last.estimate_pose()), dt)
-        });
+        self.located_run = history.iter().rev().take_while(|r| located(&r.status)).count();
+        self.velocity = match history {
+            [.., b, a] if self.located_run >= 2 => {
+                let dt = (a.radar_us - b.radar_us) as f64 * 1e-6;
+                localized_velocity(maps, (b.vertex, &b.estimate_pose()), (a.vertex, &a.estimate_pose()), dt)
+            }
+            _ => None,
+        };
+    }
+
+    /// How many frames of history [`Self::resume_after`] needs to resume exactly.
+    pub fn history_needed(config: &LocalizeConfig) -> usize {
+        config.motion_check.map_or(1, |m| m.after_frames.max(2))
     }
 
     fn odometry_index(&self, k: usize) -> Result<usize, LocalizeError> {
@@ -529,13 +540,13 @@ impl<'a> Tracker<'a> {
         rec.state = self.state;
         let now_located = located(&rec.status);
         self.velocity = match self.last {
-            Some((k_prev, v_prev, t_prev)) if now_located && self.last_located => {
+            Some((k_prev, v_prev, t_prev)) if now_located && self.located_run > 0 => {
                 let dt = (rec.radar_us - self.seq.radar[k_prev].timestamp_us) as f64 * 1e-6;
                 localized_velocity(maps, (v_prev, &t_prev), (vertex, &rec.estimate_pose()), dt)
             }
             _ => None,
         };
-        self.last_located = now_located;
+        self.located_run = if now_located { self.located_run + 1 } else { 0 };
         self.last = Some((k, vertex, rec.estimate_pose()));
         self.last_sigma = Some(estimate_sigma(&rec));
         rec.times.frame_s = (t0.elapsed().as_secs_f64() - rec.times.paused_s).max(0.0);
@@ -546,7 +557,7 @@ impl<'a> Tracker<'a> {
     }
 
     /// The motion check's alternative for frame `k` ([`MotionCheck`]): the step of the localizer's own velocity
-    /// (the odometry's yaw rate) from the last frame, where it parts from `odometry_prior` by more than the
+    /// from the last frame, turning as the odometry's step turns, where it parts from `odometry_prior` by more than the
     /// threshold. None where the check is off, the last two frames were not both placed by the localizer, or
     /// the two steps agree.
     fn constant_velocity_step(
@@ -558,15 +569,21 @@ impl<'a> Tracker<'a> {
         odometry_velocity: &Vec6,
     ) -> Option<ConstantVelocityStep> {
         let check = self.config.motion_check.filter(|_| self.config.method == Method::Drlisa)?;
+        if self.located_run < check.after_frames {
+            return None;
+        }
         let (Some(v), Some((k_prev, v_prev, t_prev))) = (self.velocity, self.last) else { return None };
         let dt = (self.seq.radar[k].timestamp_us - self.seq.radar[k_prev].timestamp_us) as f64 * 1e-6;
         // A constant velocity says little over more than a second.
         if !(dt > 0.0 && dt <= 1.0) {
             return None;
         }
-        let velocity = [v[0], v[1], 0.0, 0.0, 0.0, odometry_velocity[5]];
-        let t_step = se3::inverse(&se3::se3_exp(&velocity.map(|x| x * dt)));
+        // The odometry's turn over the step, with the localizer's velocity along it.
+        let (a, b) = (self.odometry_index(k).ok()?, self.odometry_index(k_prev).ok()?);
+        let turn = se3::se3_log(&se3::inverse(&self.odometry.delta(a, b)))[5];
+        let t_step = se3::inverse(&se3::se3_exp(&[v[0] * dt, v[1] * dt, 0.0, 0.0, 0.0, turn]));
         let prior = t_step * t_prev * maps.map.relative(v_prev, vertex);
+        let velocity = [v[0], v[1], 0.0, 0.0, 0.0, odometry_velocity[5]];
         let gap_m = se3::translation(&(*odometry_prior * se3::inverse(&prior))).length();
         (gap_m > check.threshold_m).then_some(ConstantVelocityStep { prior, velocity, gap_m })
     }

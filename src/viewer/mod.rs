@@ -620,13 +620,14 @@ impl ViewerApp {
                 self.request_inspection();
             }
             Command::Relocalize => {
-                let record = |back: usize| {
-                    self.state.frame.checked_sub(back).and_then(|k| self.state.records.get(&k)).cloned().map(Box::new)
-                };
-                let (previous, before_previous) = (record(1), record(2));
                 let config = self.state.settings.config();
                 let frame = self.state.frame;
-                let _ = self.worker.requests.send(Request::Relocalize { frame, previous, before_previous, config });
+                // The records just before the frame, consecutive, oldest first.
+                let mut previous: Vec<_> = (1..=crate::localize::Tracker::history_needed(&config))
+                    .map_while(|back| frame.checked_sub(back).and_then(|k| self.state.records.get(&k)).cloned())
+                    .collect();
+                previous.reverse();
+                let _ = self.worker.requests.send(Request::Relocalize { frame, previous, config });
                 self.waiting = true;
             }
             Command::ComputeSlices => {

@@ -140,9 +140,9 @@ pub enum Request {
     /// Re-localize frame k from the previous frame's estimate (or ground truth) with new parameters.
     Relocalize {
         frame: usize,
-        /// The records of the frame before and of the one before that, where the sequence has them.
-        previous: Option<Box<FrameRecord>>,
-        before_previous: Option<Box<FrameRecord>>,
+        /// The records of the frames just before it, oldest first ([`Tracker::history_needed`] of them where
+        /// the sequence has them): it is re-run as the sequence's localization ran it.
+        previous: Vec<FrameRecord>,
         config: LocalizeConfig,
     },
 }
@@ -802,19 +802,19 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
                 Err(e) => (Reply::Error(e), None),
             }
         }
-        Request::Relocalize { frame, previous, before_previous, config } => {
+        Request::Relocalize { frame, previous, config } => {
             job.update(&format!("re-localizing frame {frame}"), 0, 1);
             let mut tracker = match tracker(&s.seq, &s.odometry, Some(&s.model), s.out_of_plane.as_ref(), config) {
                 Ok(t) => t,
                 Err(e) => return (Reply::Error(e), None),
             };
             tracker.set_cancel(job.cancel_flag());
-            let init = match &previous {
-                Some(p) => {
-                    tracker.resume_after(&s.maps, before_previous.as_deref(), p);
+            let init = match previous.last() {
+                Some(p) if p.frame + 1 == frame => {
+                    tracker.resume_after(&s.maps, &previous);
                     InitialPose::GroundTruth
                 }
-                None => {
+                _ => {
                     // No previous estimate: start one frame earlier at ground truth.
                     if frame == 0 {
                         return (Reply::Error("frame 0 is the initial frame: it is placed, not aligned".into()), None);

@@ -4,7 +4,7 @@
 //! Any change re-predicts the current frame; "re-localize" re-runs its alignment.
 
 use crate::localize::terrain::TerrainPrior;
-use crate::localize::{CoarseStage, PlanarWarpStage};
+use crate::localize::{CoarseStage, MotionCheck, PlanarWarpStage};
 use crate::patch::PatchMethod;
 use crate::viewer::{Command, Settings};
 
@@ -68,6 +68,21 @@ fn pose_prior(settings: &mut Settings, ui: &mut egui::Ui) {
         ui.add(
             egui::Slider::new(&mut t.sigma_tilt_deg, 0.02..=3.0).logarithmic(true).text("terrain σ roll, pitch (°)"),
         );
+    }
+    let mut check = settings.localize.motion_check.is_some();
+    if ui
+        .checkbox(&mut check, "motion check (the odometry against the localizer's own motion)")
+        .on_hover_text(
+            "where the odometry's step to a frame parts from the constant-velocity step of the last two localized \
+             frames by more than the threshold, the prior and the scan's velocity take the localizer's step (an \
+             extension; it applies to the background localization and re-localization)",
+        )
+        .changed()
+    {
+        settings.localize.motion_check = check.then(MotionCheck::default);
+    }
+    if let Some(m) = &mut settings.localize.motion_check {
+        ui.add(egui::Slider::new(&mut m.threshold_m, 0.02..=1.0).logarithmic(true).text("motion check threshold (m)"));
     }
 }
 
