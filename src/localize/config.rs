@@ -510,13 +510,14 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_best_preset_is_the_paper_with_three_departures() {
+    fn the_best_preset_is_the_paper_with_four_departures() {
         let (best, paper) = (LocalizeConfig::best(), LocalizeConfig::paper());
         assert_eq!(LocalizeConfig::default(), best);
         let back = LocalizeConfig {
             planar_warp: None,
             terrain: None,
             propagate_prior: false,
+            motion_check: None,
             prior: Prior { sigma_deg: paper.prior.sigma_deg, ..best.prior },
             ..best
         };
