@@ -169,6 +169,10 @@ struct TuningArgs {
     /// threshold. An extension of the paper [default: the configuration's].
     #[arg(long, value_name = "THRESHOLD_M|on|off", num_args = 0..=1, default_missing_value = "on")]
     motion_check: Option<Toggle<MotionCheck>>,
+    /// Motion-compensate each scan with its yaw rate changing through the sweep as the odometry's neighbouring
+    /// frames say, instead of a constant velocity. An extension of the paper [default: the configuration's].
+    #[arg(long, value_name = "BOOL", num_args = 0..=1, default_missing_value = "true")]
+    yaw_acceleration: Option<bool>,
     /// Patches by tracing every pixel's ray on its own (the plain reference) instead of rasterizing them.
     #[arg(long)]
     ray_by_ray: bool,
@@ -227,6 +231,9 @@ impl LocalizeArgs {
         }
         if let Some(t) = flags.motion_check {
             t.apply(&mut cfg.motion_check);
+        }
+        if let Some(y) = flags.yaw_acceleration {
+            cfg.yaw_acceleration = y;
         }
         if flags.ray_by_ray {
             cfg.patch_method = drlisa::patch::PatchMethod::RayByRay;

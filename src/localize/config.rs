@@ -337,6 +337,10 @@ pub struct LocalizeConfig {
     /// Check the odometry's step against the localizer's own constant-velocity motion ([`MotionCheck`]; an
     /// extension). Default None.
     pub motion_check: Option<MotionCheck>,
+    /// Motion-compensate each scan with its yaw rate changing through the sweep at the rate the odometry's
+    /// neighbouring frames give (their yaw rates' central difference), instead of the paper's constant velocity;
+    /// an extension, for fast changes of the turn rate (docs/results.md, the real drive's turn). Default false.
+    pub yaw_acceleration: bool,
 }
 
 impl Default for LocalizeConfig {
@@ -380,6 +384,7 @@ impl LocalizeConfig {
             terrain: None,
             propagate_prior: false,
             motion_check: None,
+            yaw_acceleration: false,
         }
     }
 

@@ -78,12 +78,14 @@ pub struct MeasuredScan {
 
 impl MeasuredScan {
     /// Corrects the range offset and Doppler (from the body velocity `[v; ω]` of the radar, radar frame),
-    /// filters, normalizes, and derives `ΔTᵢ = exp(−(tᵢ − t_ref)·ϖ^)` under constant body velocity.
+    /// filters, normalizes, and derives `ΔTᵢ = exp(−(tᵢ − t_ref)·ϖ^)` under constant body velocity, or, with a
+    /// `yaw_acceleration` α ≠ 0 (rad/s²), with the yaw rate changing through the scan as `ω + α·(t − t_ref)`.
     pub fn prepare(
         scan: &PolarScan,
         range_offset_m: f64,
         doppler_beta: f64,
         body_velocity: &Vec6,
+        yaw_acceleration: f64,
         filter: &FilterConfig,
     ) -> MeasuredScan {
         let v = DVec3::new(body_velocity[0], body_velocity[1], body_velocity[2]);
@@ -94,7 +96,11 @@ impl MeasuredScan {
         waveforms.iter_mut().for_each(|w| *w = w.min(1.0));
         let evidence_bins = waveforms.iter().filter(|&&w| w > 0.0).count();
         let t_ref = scan.reference_time_us();
-        let delta = scan.timestamps_us.iter().map(|&t| intra_scan_motion(body_velocity, t - t_ref)).collect();
+        let delta = scan
+            .timestamps_us
+            .iter()
+            .map(|&t| intra_scan_motion_turning(body_velocity, yaw_acceleration, t - t_ref))
+            .collect();
         MeasuredScan {
             time_us: t_ref,
             azimuths_rad: scan.azimuths_rad.clone(),
@@ -118,6 +124,14 @@ impl MeasuredScan {
 pub fn intra_scan_motion(body_velocity: &Vec6, dt_us: i64) -> DMat4 {
     let dt = dt_us as f64 * 1e-6;
     se3::se3_exp(&body_velocity.map(|v| -v * dt))
+}
+
+/// [`intra_scan_motion`] with the yaw rate changing at `yaw_acceleration` (rad/s²) from its value ω at the
+/// reference: the yaw turned by `ω·dt + ½α·dt²`, the velocity taken as constant at the step's mean yaw rate.
+pub fn intra_scan_motion_turning(body_velocity: &Vec6, yaw_acceleration: f64, dt_us: i64) -> DMat4 {
+    let mut v = *body_velocity;
+    v[5] += 0.5 * yaw_acceleration * dt_us as f64 * 1e-6;
+    intra_scan_motion(&v, dt_us)
 }
 
 /// Wall-clock split of one evaluation, s.
@@ -313,5 +327,13 @@ mod tests {
         // Going forward then back is the identity.
         let back = intra_scan_motion(&v, -100_000);
         assert!(se3::max_abs_diff4(&(d * back), &DMat4::IDENTITY) < 1e-12);
+        // A yaw rate rising at 2 rad/s² turns the radar by ω·dt + ½α·dt² either side of the reference.
+        for dt_us in [100_000i64, -100_000] {
+            let dt = dt_us as f64 * 1e-6;
+            let t = intra_scan_motion_turning(&v, 2.0, dt_us);
+            let yaw = -se3::se3_log(&t)[5];
+            assert!((yaw - (0.3 * dt + dt * dt)).abs() < 1e-12, "{dt}: {yaw}");
+        }
+        assert_eq!(intra_scan_motion_turning(&v, 0.0, 100_000), d);
     }
 }

@@ -307,7 +307,10 @@ impl Summary {
             terrain_frames: config
                 .terrain
                 .map(|_| aligned.iter().filter(|r| r.reasons.iter().any(|s| s.starts_with(TERRAIN_REASON))).count()),
-            motion_check_frames: config.motion_check.map(|_| records.iter().filter(|r| r.velocity.is_some()).count()),
+            motion_check_frames: config
+                .motion_check
+                .filter(|_| config.method == super::config::Method::Drlisa)
+                .map(|_| records.iter().filter(|r| r.velocity.is_some()).count()),
             model: None,
             out_of_plane_model: None,
         }

@@ -462,10 +462,25 @@ impl<'a> Tracker<'a> {
         }
     }
 
-    /// A polar scan corrected and filtered with `filter`, Doppler and ΔTᵢ from the body velocity `velocity`.
+    /// A polar scan corrected and filtered with `filter`, Doppler and ΔTᵢ from the body velocity `velocity` (and
+    /// the odometry's yaw acceleration, with [`LocalizeConfig::yaw_acceleration`]).
     fn prepare_polar(&self, polar: &PolarScan, filter: &crate::radar::FilterConfig, velocity: &Vec6) -> MeasuredScan {
         let misc = &self.seq.calib.misc;
-        MeasuredScan::prepare(polar, misc.radar_offset, misc.radar_doppler_beta, velocity, filter)
+        let yaw_acceleration = if self.config.yaw_acceleration { self.yaw_acceleration(polar) } else { 0.0 };
+        MeasuredScan::prepare(polar, misc.radar_offset, misc.radar_doppler_beta, velocity, yaw_acceleration, filter)
+    }
+
+    /// The yaw rate's change through a scan, rad/s²: the central difference of the odometry's yaw rates at the
+    /// frames before and after it (0 at the sequence's ends, or for a scan the odometry has no row for).
+    fn yaw_acceleration(&self, polar: &PolarScan) -> f64 {
+        let rows = &self.odometry.rows;
+        match rows.binary_search_by_key(&polar.reference_time_us(), |r| r.time_us) {
+            Ok(i) if i > 0 && i + 1 < rows.len() => {
+                let dt = (rows[i + 1].time_us - rows[i - 1].time_us) as f64 * 1e-6;
+                if dt > 0.0 { (rows[i + 1].omega - rows[i - 1].omega) / dt } else { 0.0 }
+            }
+            _ => 0.0,
+        }
     }
 
     /// The prior a frame is aligned with: the odometry's pose and the configured σ, the σ grown from the last
