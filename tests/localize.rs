@@ -702,6 +702,22 @@ fn the_motion_check_carries_the_localizer_through_an_odometry_that_loses_its_spe
         again.measured_scan(last.frame).unwrap().1.delta,
         again.measured_scan_moving(last.frame, &v).unwrap().1.delta
     );
+    // With the yaw acceleration the scans are compensated with the yaw rate changing through the sweep: the
+    // azimuths away from the reference turn by more or less than under the constant rate.
+    let turning = Tracker::with_odometry(
+        &seq,
+        Some(&loaded),
+        LocalizeConfig { yaw_acceleration: true, ..base },
+        odometry.clone(),
+    )
+    .unwrap();
+    let plain = Tracker::with_odometry(&seq, Some(&loaded), base, odometry.clone()).unwrap();
+    let differs = (2..8).any(|k| {
+        let (a, b) = (turning.measured_scan(k).unwrap().1, plain.measured_scan(k).unwrap().1);
+        assert_eq!(a.waveforms, b.waveforms, "frame {k}: only the intra-scan motion changes");
+        a.delta.iter().zip(&b.delta).any(|(x, y)| drlisa::se3::max_abs_diff4(x, y) > 1e-9)
+    });
+    assert!(differs);
     // A threshold must be a positive length.
     let bad = MotionCheck { threshold_m: 0.0, ..MotionCheck::default() };
     assert!(LocalizeConfig { motion_check: Some(bad), ..base }.validate().is_err());
