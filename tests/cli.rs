@@ -309,8 +309,16 @@ fn presets_config_files_and_flags_compose_into_the_printed_configuration() {
     assert_eq!(print(&[]), LocalizeConfig::best());
     assert_eq!(print(&["--preset", "best"]), LocalizeConfig::default());
     assert_eq!(print(&["--preset", "paper"]), LocalizeConfig::paper());
-    let flags =
-        ["--planar-warp", "8:0", "--terrain-prior", "--propagate-prior", "--sigma-deg", "1,1,0.2", "--motion-check"];
+    let flags = [
+        "--planar-warp",
+        "8:0",
+        "--terrain-prior",
+        "--propagate-prior",
+        "--sigma-deg",
+        "1,1,0.2",
+        "--motion-check",
+        "--yaw-acceleration",
+    ];
     assert_eq!(print(&[&["--preset", "paper"], &flags[..]].concat()), LocalizeConfig::best());
     assert_eq!(print(&["--motion-check", "0.3"]).motion_check.unwrap().threshold_m, 0.3);
     // Stages switched off on the best preset give the paper's solve back, σ aside.
@@ -323,6 +331,8 @@ fn presets_config_files_and_flags_compose_into_the_printed_configuration() {
         "false",
         "--motion-check",
         "off",
+        "--yaw-acceleration",
+        "false",
     ]);
     assert_eq!(LocalizeConfig { prior: LocalizeConfig::paper().prior, ..off }, LocalizeConfig::paper());
     // A coarse stage replaces the preset's planar warp.

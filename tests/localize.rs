@@ -711,7 +711,13 @@ fn the_motion_check_carries_the_localizer_through_an_odometry_that_loses_its_spe
         odometry.clone(),
     )
     .unwrap();
-    let plain = Tracker::with_odometry(&seq, Some(&loaded), base, odometry.clone()).unwrap();
+    let plain = Tracker::with_odometry(
+        &seq,
+        Some(&loaded),
+        LocalizeConfig { yaw_acceleration: false, ..base },
+        odometry.clone(),
+    )
+    .unwrap();
     let differs = (2..8).any(|k| {
         let (a, b) = (turning.measured_scan(k).unwrap().1, plain.measured_scan(k).unwrap().1);
         assert_eq!(a.waveforms, b.waveforms, "frame {k}: only the intra-scan motion changes");

@@ -339,7 +339,8 @@ pub struct LocalizeConfig {
     pub motion_check: Option<MotionCheck>,
     /// Motion-compensate each scan with its yaw rate changing through the sweep at the rate the odometry's
     /// neighbouring frames give (their yaw rates' central difference), instead of the paper's constant velocity;
-    /// an extension, for fast changes of the turn rate (docs/results.md, the real drive's turn). Default false.
+    /// an extension, for fast changes of the turn rate (docs/results.md, the real drive's turn). Default false (the
+    /// `best` preset: true).
     pub yaw_acceleration: bool,
 }
 
@@ -391,14 +392,16 @@ impl LocalizeConfig {
     /// The best configuration measured (docs/results.md, "Localization"): x, y, yaw on one warped prediction of
     /// all 400 azimuths, z, roll, pitch from the teach map's ground, each prior's σ grown from the last
     /// estimate's with σ_yaw 0.2° instead of the paper's 0.05°, the odometry checked against the localizer's own
-    /// motion. Four departures from [`LocalizeConfig::paper`]: the same as `drlisa localize --preset paper
-    /// --planar-warp 8:0 --terrain-prior --propagate-prior --sigma-deg 1,1,0.2 --motion-check`.
+    /// motion, the scans compensated with their yaw rate changing. Five departures from [`LocalizeConfig::paper`]:
+    /// the same as `drlisa localize --preset paper --planar-warp 8:0 --terrain-prior --propagate-prior --sigma-deg
+    /// 1,1,0.2 --motion-check --yaw-acceleration`.
     pub fn best() -> Self {
         let mut cfg = LocalizeConfig {
             planar_warp: Some(PlanarWarpStage { out_of_plane_budget: 0, ..PlanarWarpStage::default() }),
             terrain: Some(TerrainPrior::default()),
             propagate_prior: true,
             motion_check: Some(MotionCheck::default()),
+            yaw_acceleration: true,
             ..LocalizeConfig::paper()
         };
         cfg.prior.sigma_deg[2] = 0.2;
@@ -515,7 +518,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_best_preset_is_the_paper_with_four_departures() {
+    fn the_best_preset_is_the_paper_with_five_departures() {
         let (best, paper) = (LocalizeConfig::best(), LocalizeConfig::paper());
         assert_eq!(LocalizeConfig::default(), best);
         let back = LocalizeConfig {
@@ -523,6 +526,7 @@ mod tests {
             terrain: None,
             propagate_prior: false,
             motion_check: None,
+            yaw_acceleration: false,
             prior: Prior { sigma_deg: paper.prior.sigma_deg, ..best.prior },
             ..best
         };
