@@ -257,11 +257,11 @@ impl std::str::FromStr for PlanarWarpStage {
 }
 
 /// The motion check (an extension): the odometry's step to a frame against the constant-velocity step of the
-/// last two frames the localizer placed. Where they part by more than `threshold_m`, the frame is aligned from
-/// both priors (each with its own body velocity for the scan's Doppler and motion compensation) and the one with
-/// the lower final cost is kept. The yaw rate is the odometry's in both: a gyro's or the registration's yaw rate
-/// changes faster in a turn than a constant-velocity prediction follows, while its speed is what degenerates
-/// where the scene does not constrain the motion along the road (docs/localization.md, "Motion check").
+/// last two frames the localizer placed. Where they part by more than `threshold_m`, the frame's prior and the
+/// body velocity its scan is corrected with (Doppler, motion compensation) are the constant-velocity step's.
+/// That step turns as the odometry's does: a gyro, or the registration's yaw rate, follows a turn's changing
+/// rate, while the odometry's speed is what degenerates where the scene does not constrain the motion along
+/// the road (docs/localization.md, "The motion check").
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct MotionCheck {
