@@ -704,20 +704,9 @@ fn the_motion_check_carries_the_localizer_through_an_odometry_that_loses_its_spe
     );
     // With the yaw acceleration the scans are compensated with the yaw rate changing through the sweep: the
     // azimuths away from the reference turn by more or less than under the constant rate.
-    let turning = Tracker::with_odometry(
-        &seq,
-        Some(&loaded),
-        LocalizeConfig { yaw_acceleration: true, ..base },
-        odometry.clone(),
-    )
-    .unwrap();
-    let plain = Tracker::with_odometry(
-        &seq,
-        Some(&loaded),
-        LocalizeConfig { yaw_acceleration: false, ..base },
-        odometry.clone(),
-    )
-    .unwrap();
+    let tracker = |cfg| Tracker::with_odometry(&seq, Some(&loaded), cfg, odometry.clone()).unwrap();
+    let turning = tracker(LocalizeConfig { yaw_acceleration: true, ..base });
+    let plain = tracker(LocalizeConfig { yaw_acceleration: false, ..base });
     let differs = (2..8).any(|k| {
         let (a, b) = (turning.measured_scan(k).unwrap().1, plain.measured_scan(k).unwrap().1);
         assert_eq!(a.waveforms, b.waveforms, "frame {k}: only the intra-scan motion changes");

@@ -426,9 +426,7 @@ impl<'a> Tracker<'a> {
     /// motion check aligned it on the localizer's own velocity).
     pub fn measured_scan_moving(&self, k: usize, velocity: &Vec6) -> Result<(PolarScan, MeasuredScan), LocalizeError> {
         let png = self.seq.radar_scan(k)?;
-        let polar = PolarScan::from_png(&png, resolution_for_stamp(self.seq.radar[k].timestamp_us));
-        let scan = self.prepare_polar(&polar, &self.filter(), velocity);
-        Ok((polar, scan))
+        Ok(self.prepare_scan_moving(k, &png, velocity))
     }
 
     /// The odometry's body velocity `[v; ω]` at frame k.
@@ -442,9 +440,19 @@ impl<'a> Tracker<'a> {
         k: usize,
         png: &crate::dataset::RadarPng,
     ) -> Result<(PolarScan, MeasuredScan), LocalizeError> {
+        Ok(self.prepare_scan_moving(k, png, &self.scan_velocity(k)?))
+    }
+
+    /// [`Self::prepare_scan`] with the body velocity given.
+    fn prepare_scan_moving(
+        &self,
+        k: usize,
+        png: &crate::dataset::RadarPng,
+        velocity: &Vec6,
+    ) -> (PolarScan, MeasuredScan) {
         let polar = PolarScan::from_png(png, resolution_for_stamp(self.seq.radar[k].timestamp_us));
-        let scan = self.prepare_polar(&polar, &self.filter(), &self.odometry_velocity(k)?);
-        Ok((polar, scan))
+        let scan = self.prepare_polar(&polar, &self.filter(), velocity);
+        (polar, scan)
     }
 
     /// The measured scans' filter: the configuration's, on the model's normalization and range grid, else the
