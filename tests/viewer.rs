@@ -366,6 +366,23 @@ fn the_3d_scene_shows_the_submap_and_the_patch_hits_and_picks_a_pixel() {
     assert!(!h.state().state.camera.from_radar && h.state().state.camera.yaw != yaw, "the drag orbits");
     let _ = h.render().unwrap();
     assert!(h.state().scene_renders() > renders_before);
+    // While it turns, the scene draws its coarser moving mesh; once the camera rests, the display mesh again.
+    let at_rest = h.state().state.scene_mesh().unwrap().clone();
+    let drawn = h.state().state.scene_drawn_mesh().unwrap().clone();
+    assert!(h.state().state.scene_moving, "the camera turned a moment ago");
+    assert!(
+        drawn.drawn_triangles < at_rest.drawn_triangles,
+        "moving: {} triangles, at rest {}",
+        drawn.drawn_triangles,
+        at_rest.drawn_triangles
+    );
+    std::thread::sleep(std::time::Duration::from_millis(600));
+    let renders_before = h.state().scene_renders();
+    h.run_steps(2);
+    let _ = h.render().unwrap();
+    assert!(!h.state().state.scene_moving, "at rest half a second after the drag");
+    assert!(std::sync::Arc::ptr_eq(h.state().state.scene_drawn_mesh().unwrap(), &at_rest));
+    assert!(h.state().scene_renders() > renders_before, "drawn again at rest");
 
     // Export: the same scene rendered at the export size.
     let png = dir.path().join("scene.png");

@@ -36,17 +36,20 @@ pub struct BenchArgs {
 pub struct SceneTiming {
     pub adapter: String,
     pub vertex: usize,
-    /// Triangles of the submap and of the viewer's display mesh of it.
+    /// Triangles of the submap and of the viewer's display mesh of it, at rest and while the camera moves.
     pub triangles: usize,
     pub drawn_triangles: usize,
+    pub moving_triangles: usize,
     pub sizes: Vec<SceneSize>,
 }
 
-/// Frames per second at one image size: the viewer's scene, the same with every triangle, an empty scene.
+/// Frames per second at one image size: the viewer's scene at rest and moving, the same with every triangle, an
+/// empty scene.
 #[derive(Debug, serde::Serialize)]
 pub struct SceneSize {
     pub size: [u32; 2],
     pub fps: f64,
+    pub moving_fps: f64,
     pub full_detail_fps: f64,
     pub empty_fps: f64,
 }
@@ -55,18 +58,22 @@ impl std::fmt::Display for SceneTiming {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "3-D scene, demo submap {} ({} triangles drawn as {}, a patch and three poses), {}:",
-            self.vertex, self.triangles, self.drawn_triangles, self.adapter
+            "3-D scene, demo submap {} ({} triangles drawn as {} at rest and {} while the camera moves, a patch and \
+             three poses), {}:",
+            self.vertex, self.triangles, self.drawn_triangles, self.moving_triangles, self.adapter
         )?;
         for s in &self.sizes {
             let [w, h] = s.size;
             write!(
                 f,
-                "\n  {w}×{h}: {:.1} fps ({:.1} ms a frame; ≥ 30 fps: {}); every triangle {:.1} fps = {:.2}× the time; \
-                 the empty scene {:.0} fps",
+                "\n  {w}×{h}: {:.1} fps at rest ({:.1} ms a frame; ≥ 30 fps: {}), {:.1} fps moving ({:.1} ms, {:.2}× the \
+                 time at rest); every triangle {:.1} fps = {:.2}× the time; the empty scene {:.0} fps",
                 s.fps,
                 1e3 / s.fps,
                 if s.fps >= 30.0 { "yes" } else { "NO" },
+                s.moving_fps,
+                1e3 / s.moving_fps,
+                s.fps / s.moving_fps,
                 s.full_detail_fps,
                 s.fps / s.full_detail_fps,
                 s.empty_fps,
@@ -79,7 +86,7 @@ impl std::fmt::Display for SceneTiming {
 #[cfg(feature = "viewer")]
 fn scene(bar: &Bar) -> Result<SceneTiming> {
     use drlisa::progress::Progress;
-    use drlisa::viewer::scene::{self, BeamPatch, Camera, Overlay, SceneOptions, ScenePoses, SubmapMesh, gpu};
+    use drlisa::viewer::scene::{self, BeamPatch, Camera, Detail, Overlay, SceneOptions, ScenePoses, SubmapMesh, gpu};
     let (_, map_dir, _) = drlisa::viewer::worker::demo_sources(bar).map_err(|e| anyhow::anyhow!("{e}"))?;
     let map = drlisa::map::SubmapMap::read(&map_dir)?;
     let vertex = map.vertices.len() / 2;
@@ -94,17 +101,18 @@ fn scene(bar: &Bar) -> Result<SceneTiming> {
     let shifted = |dz: f64| t_rv * glam::DMat4::from_translation(glam::DVec3::new(0.3, -0.2, dz));
     let poses = ScenePoses { prior: Some(shifted(0.1)), truth: Some(shifted(-0.05)) };
     let overlay = scene::overlay_of(&bp, None, &poses, &SceneOptions::default());
-    let submap = SubmapMesh::new(vertex, &mesh, false);
-    let full = SubmapMesh::new(vertex, &mesh, true);
+    let submap = SubmapMesh::new(vertex, &mesh, Detail::Display);
+    let moving = SubmapMesh::new(vertex, &mesh, Detail::Moving);
+    let full = SubmapMesh::new(vertex, &mesh, Detail::Full);
     let (device, queue, adapter) = gpu::headless_device().map_err(|e| anyhow::anyhow!("{e}"))?;
     let frames = 60;
     let mut sizes = Vec::new();
     for size in [[620u32, 250u32], [1280, 720]] {
-        let mut fps = [0.0; 3];
-        for (k, (what, mesh)) in
-            [("", Some(&submap)), (", every triangle", Some(&full)), (", empty", None)].into_iter().enumerate()
-        {
-            bar.update(&format!("3-D scene {}×{}{what}", size[0], size[1]), k as u64, 3);
+        let mut fps = [0.0; 4];
+        let meshes =
+            [("", Some(&submap)), (", moving", Some(&moving)), (", every triangle", Some(&full)), (", empty", None)];
+        for (k, (what, mesh)) in meshes.into_iter().enumerate() {
+            bar.update(&format!("3-D scene {}×{}{what}", size[0], size[1]), k as u64, 4);
             let mut r = gpu::SceneRenderer::new(&device, &queue, None);
             r.set_mesh(&device, mesh);
             match mesh {
@@ -136,9 +144,16 @@ fn scene(bar: &Bar) -> Result<SceneTiming> {
             }
             fps[k] = frames as f64 / t0.elapsed().as_secs_f64();
         }
-        sizes.push(SceneSize { size, fps: fps[0], full_detail_fps: fps[1], empty_fps: fps[2] });
+        sizes.push(SceneSize { size, fps: fps[0], moving_fps: fps[1], full_detail_fps: fps[2], empty_fps: fps[3] });
     }
-    Ok(SceneTiming { adapter, vertex, triangles: submap.triangles, drawn_triangles: submap.drawn_triangles, sizes })
+    Ok(SceneTiming {
+        adapter,
+        vertex,
+        triangles: submap.triangles,
+        drawn_triangles: submap.drawn_triangles,
+        moving_triangles: moving.drawn_triangles,
+        sizes,
+    })
 }
 
 #[cfg(not(feature = "viewer"))]

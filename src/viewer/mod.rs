@@ -58,6 +58,9 @@ pub struct SliceMarkers {
     pub truth: Option<[f64; 6]>,
 }
 
+/// How long after the last turn, pan or zoom the 3-D scene counts as moving, s.
+const SCENE_AT_REST_S: f32 = 0.5;
+
 /// Everything the panels draw.
 pub struct AppState {
     pub settings: Settings,
@@ -84,6 +87,9 @@ pub struct AppState {
     pub camera: scene::Camera,
     pub patch_pixel: Option<(usize, usize)>,
     pub scene_spin: bool,
+    /// The camera is moving (spinning, or turned in the last [`SCENE_AT_REST_S`]): the scene draws its moving
+    /// mesh.
+    pub scene_moving: bool,
     pub scene_fps: Option<f64>,
     /// A second output folder's records of the sequence, drawn beside the shown ones: its name and records.
     pub comparison: Option<(String, BTreeMap<usize, FrameRecord>)>,
@@ -101,10 +107,18 @@ pub struct AppState {
 }
 
 impl AppState {
-    /// The submap mesh the 3-D scene draws for the frame on screen (display or full detail).
+    /// The submap mesh of the 3-D scene at rest for the frame on screen (display or full detail): what picking
+    /// and the panel's notes see.
     pub fn scene_mesh(&self) -> Option<&Arc<scene::SubmapMesh>> {
         let v = self.inspection.as_ref()?.vertex;
-        Some(self.submap.as_ref().filter(|m| m.vertex == v)?.mesh(self.settings.scene.full_detail))
+        Some(self.submap.as_ref().filter(|m| m.vertex == v)?.mesh(self.settings.scene.full_detail, false))
+    }
+
+    /// The submap mesh the 3-D scene draws now: a coarser one while the camera moves.
+    pub fn scene_drawn_mesh(&self) -> Option<&Arc<scene::SubmapMesh>> {
+        let v = self.inspection.as_ref()?.vertex;
+        let submap = self.submap.as_ref().filter(|m| m.vertex == v)?;
+        Some(submap.mesh(self.settings.scene.full_detail, self.scene_moving))
     }
 
     /// The teach points the 3-D scene draws for the frame on screen, when it shows them.
@@ -360,6 +374,7 @@ impl ViewerApp {
                 camera: scene::Camera::default(),
                 patch_pixel: None,
                 scene_spin: false,
+                scene_moving: false,
                 scene_fps: None,
                 comparison: None,
                 ui_frame_s: 0.0,
@@ -1296,10 +1311,11 @@ impl ViewerApp {
                     shot.ready_frames = 0;
                     self.state.scene_spin = false;
                     self.state.camera = scene::Camera::default();
-                    let tris = self.state.scene_mesh().map_or(0, |m| m.drawn_triangles);
+                    let full_detail = self.state.settings.scene.full_detail;
+                    let tris = self.state.submap.as_ref().map_or(0, |m| m.mesh(full_detail, true).drawn_triangles);
                     let adapter = self.gpu.as_ref().map(|g| g.adapter.get_info());
                     eprintln!(
-                        "3-D scene: {:.1} fps while spinning ({} window frames in {:.2} s; {tris} triangles, {} px \
+                        "3-D scene: {:.1} fps while spinning ({} window frames in {:.2} s; {tris} triangles drawn while moving, {} px \
                          wide panel; {})",
                         shot.spin_frames as f64 / t.elapsed().as_secs_f64(),
                         shot.spin_frames,
@@ -1362,8 +1378,14 @@ impl ViewerApp {
             self.last_spin_frame = Some(now);
             ctx.request_repaint();
         }
-        // While the 3-D scene spins or was turned in the last half second, its frames get the cores.
-        let turning = self.state.scene_spin || self.scene_turned_at.is_some_and(|t| t.elapsed().as_secs_f32() < 0.5);
+        // While the 3-D scene spins or was turned in the last half second, it draws its moving mesh and its frames
+        // get the cores; a frame once it rests draws the mesh at rest again.
+        let since_turned = self.scene_turned_at.map(|t| t.elapsed().as_secs_f32());
+        let turning = self.state.scene_spin || since_turned.is_some_and(|t| t < SCENE_AT_REST_S);
+        if let Some(t) = since_turned.filter(|&t| t < SCENE_AT_REST_S) {
+            ctx.request_repaint_after(Duration::from_secs_f32(SCENE_AT_REST_S - t + 0.01));
+        }
+        self.state.scene_moving = turning;
         if turning != self.tracker_held {
             self.worker.tracker_pause.hold(turning);
             self.tracker_held = turning;

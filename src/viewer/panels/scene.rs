@@ -12,7 +12,7 @@ pub fn ui(state: &AppState, cache: &SceneCache, ui: &mut egui::Ui, cmds: &mut Ve
     let mut opts = state.settings.scene;
     let cam = state.camera;
     ui.horizontal_wrapped(|ui| {
-        let what = match (state.scene_mesh(), state.inspection.as_ref()) {
+        let what = match (state.scene_drawn_mesh(), state.inspection.as_ref()) {
             (Some(m), _) => {
                 format!("3-D scene, submap {} ({} triangles, {} drawn)", m.vertex, m.triangles, m.drawn_triangles)
             }
@@ -96,7 +96,7 @@ pub fn ui(state: &AppState, cache: &SceneCache, ui: &mut egui::Ui, cmds: &mut Ve
     let size = [(rect.width() * ppp).round() as u32, (rect.height() * ppp).round() as u32];
     let view = View { view_proj, radar: overlay.radar, colour_by_range: state.settings.scene.colour_by_range, size };
     let callback = SceneCallback {
-        mesh: state.scene_mesh().cloned(),
+        mesh: state.scene_drawn_mesh().cloned(),
         points: state.scene_teach_points().cloned(),
         overlay: (*overlay_id, overlay.clone()),
         view,

@@ -136,6 +136,8 @@ struct Blit {
     decode: bool,
 }
 
+type MeshBuffers = (u64, wgpu::Buffer, wgpu::Buffer, u32);
+
 /// The scene's pipelines, buffers and offscreen target on one device.
 pub struct SceneRenderer {
     mesh_pipeline: wgpu::RenderPipeline,
@@ -146,7 +148,10 @@ pub struct SceneRenderer {
     uniforms: wgpu::Buffer,
     bind_group: wgpu::BindGroup,
     /// The mesh's id, its positions and indices, and the index count.
-    mesh: Option<(u64, wgpu::Buffer, wgpu::Buffer, u32)>,
+    mesh: Option<MeshBuffers>,
+    /// The mesh drawn before it, kept on the GPU: the scene goes back and forth between its meshes at rest and
+    /// while moving.
+    previous_mesh: Option<MeshBuffers>,
     /// The overlay's id and its footprints, lines and discs (buffer, vertex count; None where empty).
     overlay: Option<(u64, [Option<VertexBuffer>; 3])>,
     /// The teach points' id and buffer.
@@ -310,6 +315,7 @@ impl SceneRenderer {
             uniforms,
             bind_group,
             mesh: None,
+            previous_mesh: None,
             overlay: None,
             points: None,
             target: None,
@@ -329,6 +335,10 @@ impl SceneRenderer {
         if self.mesh.as_ref().is_some_and(|m| m.0 == id) {
             return;
         }
+        if self.previous_mesh.as_ref().is_some_and(|m| m.0 == id) {
+            std::mem::swap(&mut self.mesh, &mut self.previous_mesh);
+            return;
+        }
         // An empty mesh gets one-element buffers (wgpu refuses empty ones) and draws nothing.
         let (positions, indices): (&[[f32; 3]], &[u32]) =
             if mesh.indices.is_empty() { (&[[0.0; 3]], &[0]) } else { (&mesh.positions, &mesh.indices) };
@@ -337,7 +347,7 @@ impl SceneRenderer {
         };
         let vertices = buffer(bytemuck::cast_slice(positions), wgpu::BufferUsages::VERTEX, "drlisa submap");
         let index = buffer(bytemuck::cast_slice(indices), wgpu::BufferUsages::INDEX, "drlisa submap indices");
-        self.mesh = Some((id, vertices, index, mesh.indices.len() as u32));
+        self.previous_mesh = self.mesh.replace((id, vertices, index, mesh.indices.len() as u32));
     }
 
     /// Uploads the teach points unless they are already on the GPU; None draws none.
@@ -733,7 +743,7 @@ mod tests {
             ],
             triangles: vec![[0, 1, 2], [0, 2, 3]],
         };
-        let mesh = SubmapMesh::new(0, &plane, true);
+        let mesh = SubmapMesh::new(0, &plane, crate::viewer::scene::Detail::Full);
         let colour = crate::figures::colormap::range(0.3);
         let c4 = [colour[0], colour[1], colour[2], 255];
         let q = |x: f32, y: f32| OverlayVertex { position: [x, y, 0.05], colour: c4 };

@@ -35,10 +35,12 @@ fn next_upload_id() -> u64 {
     NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
 }
 
-/// A submap for the scene: its display mesh and every triangle, for the "full detail" option.
+/// A submap for the scene: its display mesh, a coarser one drawn while the camera moves, and every triangle, for
+/// the "full detail" option.
 pub struct SceneSubmap {
     pub vertex: usize,
     pub display: Arc<SubmapMesh>,
+    pub moving: Arc<SubmapMesh>,
     pub full: Arc<SubmapMesh>,
 }
 
@@ -46,15 +48,33 @@ impl SceneSubmap {
     pub fn new(vertex: usize, mesh: &TriangleMesh) -> SceneSubmap {
         SceneSubmap {
             vertex,
-            display: Arc::new(SubmapMesh::new(vertex, mesh, false)),
-            full: Arc::new(SubmapMesh::new(vertex, mesh, true)),
+            display: Arc::new(SubmapMesh::new(vertex, mesh, Detail::Display)),
+            moving: Arc::new(SubmapMesh::new(vertex, mesh, Detail::Moving)),
+            full: Arc::new(SubmapMesh::new(vertex, mesh, Detail::Full)),
         }
     }
 
-    /// The mesh to draw.
-    pub fn mesh(&self, full_detail: bool) -> &Arc<SubmapMesh> {
-        if full_detail { &self.full } else { &self.display }
+    /// The mesh to draw: while the camera moves, one step coarser than at rest (the display mesh for full detail,
+    /// the moving mesh for the display mesh).
+    pub fn mesh(&self, full_detail: bool, moving: bool) -> &Arc<SubmapMesh> {
+        match (full_detail, moving) {
+            (true, false) => &self.full,
+            (true, true) | (false, false) => &self.display,
+            (false, true) => &self.moving,
+        }
     }
+}
+
+/// How finely a [`SubmapMesh`] keeps the submap's triangles.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Detail {
+    /// Every triangle.
+    Full,
+    /// Vertices merged in [`display_cell`]s.
+    Display,
+    /// As `Display` within [`DISPLAY_NEAR_M`], cells [`MOVING_FAR_SCALE`] times larger beyond: drawn while the
+    /// camera moves, so that orbiting keeps the window's frame rate on a software renderer.
+    Moving,
 }
 
 /// A submap's triangles, ready for the GPU: merged for display where they are far from the submap's origin
@@ -78,6 +98,10 @@ const DISPLAY_NEAR_M: f32 = 10.0;
 /// triangle here (docs/viewer.md#3-d-scene): a whole submap of ≈ 230 000 would take 5–6 frames a second.
 pub const DISPLAY_CELL_M: f32 = 0.2;
 
+/// How much larger the moving mesh's cells are than the display mesh's beyond [`DISPLAY_NEAR_M`]: most of a
+/// submap's triangles are far from its origin (docs/viewer.md#3-d-scene), so this keeps a fifth of them.
+pub const MOVING_FAR_SCALE: f32 = 4.0;
+
 /// The merging cell of display vertices `d` metres from the submap's origin.
 pub fn display_cell(d: f32) -> f32 {
     let level = (d / DISPLAY_NEAR_M).max(1.0).log2().floor();
@@ -87,10 +111,16 @@ pub fn display_cell(d: f32) -> f32 {
 impl SubmapMesh {
     /// The display mesh of vertex `vertex`'s submap: vertex clustering in cells that grow with the distance from
     /// the origin (the teach lidar, near which the radar is), each cell's vertices merged into their mean and
-    /// triangles that collapse dropped; `full_detail` keeps every triangle.
-    pub fn new(vertex: usize, mesh: &TriangleMesh, full_detail: bool) -> SubmapMesh {
-        let (points, triangles) =
-            if full_detail { (mesh.vertices.clone(), mesh.triangles.clone()) } else { cluster(mesh) };
+    /// triangles that collapse dropped; or every triangle ([`Detail`]).
+    pub fn new(vertex: usize, mesh: &TriangleMesh, detail: Detail) -> SubmapMesh {
+        let (points, triangles) = match detail {
+            Detail::Full => (mesh.vertices.clone(), mesh.triangles.clone()),
+            Detail::Display => cluster(mesh, display_cell),
+            Detail::Moving => cluster(mesh, |d| {
+                let cell = display_cell(d);
+                if d > DISPLAY_NEAR_M { MOVING_FAR_SCALE * cell } else { cell }
+            }),
+        };
         SubmapMesh {
             id: next_upload_id(),
             vertex,
@@ -103,8 +133,9 @@ impl SubmapMesh {
     }
 }
 
-/// Vertex clustering with [`display_cell`]-sized cells: merged points and the triangles that keep three cells.
-fn cluster(mesh: &TriangleMesh) -> (Vec<Vec3>, Vec<[u32; 3]>) {
+/// Vertex clustering with cells of `cell(distance from the origin)`: merged points and the triangles that keep
+/// three cells.
+fn cluster(mesh: &TriangleMesh, cell: impl Fn(f32) -> f32) -> (Vec<Vec3>, Vec<[u32; 3]>) {
     use std::collections::{HashMap, HashSet};
     let mut cells: HashMap<(i32, i32, i32, i32), u32> = HashMap::new();
     let mut sums: Vec<(Vec3, f32)> = Vec::new();
@@ -112,7 +143,7 @@ fn cluster(mesh: &TriangleMesh) -> (Vec<Vec3>, Vec<[u32; 3]>) {
         .vertices
         .iter()
         .map(|p| {
-            let cell = display_cell(p.length());
+            let cell = cell(p.length());
             let q = (*p / cell).floor();
             let key = (q.x as i32, q.y as i32, q.z as i32, cell.to_bits() as i32);
             let k = *cells.entry(key).or_insert_with(|| {
@@ -632,7 +663,7 @@ mod tests {
         let corner = |deg: f32| mid + 60.0 * (deg.to_radians().cos() * u + deg.to_radians().sin() * v);
         let wall =
             TriangleMesh { vertices: vec![corner(0.0), corner(120.0), corner(240.0)], triangles: vec![[0, 1, 2]] };
-        let wall = SubmapMesh::new(0, &wall, true);
+        let wall = SubmapMesh::new(0, &wall, Detail::Full);
         let depth = 0.25 * (radar - eye).length();
         let front = PatchHit { row: 7, col: 8, position: eye + depth * n + 0.005 * depth * u, range_m: 10.0 };
         let centre = Vec2::new(300.0, 200.0);
@@ -665,8 +696,8 @@ mod tests {
                 mesh.triangles.push([k, k + n as u32 + 1, k + n as u32]);
             }
         }
-        let full = SubmapMesh::new(0, &mesh, true);
-        let shown = SubmapMesh::new(0, &mesh, false);
+        let full = SubmapMesh::new(0, &mesh, Detail::Full);
+        let shown = SubmapMesh::new(0, &mesh, Detail::Display);
         assert_eq!(full.drawn_triangles, mesh.triangles.len());
         assert!(
             shown.drawn_triangles * 5 < full.drawn_triangles,
@@ -680,6 +711,25 @@ mod tests {
         assert!(shown.positions.iter().all(|p| p[2] == 0.0));
         assert!(shown.indices.iter().all(|&i| (i as usize) < shown.positions.len()));
         assert_eq!(shown.indices.len(), 3 * shown.drawn_triangles);
+        // The moving mesh: the display mesh's vertices within 10 m, far fewer triangles beyond.
+        let moving = SubmapMesh::new(0, &mesh, Detail::Moving);
+        let near = |m: &SubmapMesh| {
+            let mut v: Vec<[i32; 2]> = m
+                .positions
+                .iter()
+                .filter(|p| p[0].hypot(p[1]) < 9.5)
+                .map(|p| [(p[0] * 1e3).round() as i32, (p[1] * 1e3).round() as i32])
+                .collect();
+            v.sort_unstable();
+            v
+        };
+        assert_eq!(near(&moving), near(&shown));
+        assert!(
+            moving.drawn_triangles * 3 < shown.drawn_triangles,
+            "{} of {}",
+            moving.drawn_triangles,
+            shown.drawn_triangles
+        );
     }
 
     #[test]
