@@ -433,6 +433,58 @@ fn copy_dir(from: &Path, to: &Path) {
 }
 
 #[test]
+fn model_slices_predict_each_sample_and_azimuth_once_across_slices_and_passes() {
+    use drlisa::localize::ScanCost;
+    use drlisa::localize::slices::{SampleErrors, default_half_widths, slice_2d, slices_1d};
+    use drlisa::progress::Silent;
+    let (seq, mut maps, loaded) = repeat_map_model();
+    let tracker = drlisa::localize::Tracker::new(&seq, Some(&loaded), LocalizeConfig::paper()).unwrap();
+    let k = 5;
+    let (vertex, t_gt) = tracker.prior(&maps, k, InitialPose::GroundTruth).unwrap();
+    let (_, scan) = tracker.measured_scan(k).unwrap();
+    let tracer = maps.tracer(vertex).unwrap();
+    let at = |stride| {
+        ScanCost::new(
+            tracer,
+            &loaded,
+            &scan,
+            t_gt,
+            &LocalizeConfig { azimuth_stride: stride, ..LocalizeConfig::paper() },
+        )
+    };
+    let (coarse, fine) = (at(8), at(4));
+    let half = default_half_widths();
+    // The z slice (5 samples) and the pitch–z plane (3 × 3) share the centre and z = ±1 m: 11 distinct samples.
+    let pass = |cost: &ScanCost, errors: &mut SampleErrors| {
+        let z = slices_1d(cost, &[0.0; 6], &[2], &half, 5, errors, &Silent).unwrap().remove(0);
+        let plane = slice_2d(cost, &[0.0; 6], (4, 2), &half, 3, errors, &Silent).unwrap();
+        (z, plane)
+    };
+    let mut errors = SampleErrors::default();
+    let (z8, plane8) = pass(&coarse, &mut errors);
+    assert_eq!(errors.predicted(), 11 * coarse.azimuths.len());
+    // The finer pass predicts only the azimuths between the coarse pass's.
+    let (z4, plane4) = pass(&fine, &mut errors);
+    assert_eq!(errors.predicted(), 11 * fine.azimuths.len());
+    // Each pass's values are the objective at its stride, as the localizer evaluates it.
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-5 * b.abs().max(1e-9);
+    for (z, plane, cost) in [(&z8, &plane8, &coarse), (&z4, &plane4, &fine)] {
+        for (o, r) in z.offsets.iter().zip(&z.radar) {
+            let j = cost.evaluate(&[0.0, 0.0, *o, 0.0, 0.0, 0.0]).radar;
+            assert!(close(*r, j), "stride {}: z {o:+}: slice {r}, objective {j}", cost.azimuths.len());
+        }
+        assert!(close(plane.radar[1][2], z.radar[4]), "the plane's (pitch 0, z +1 m) is the z slice's end");
+    }
+    assert!(z8.radar.iter().zip(&z4.radar).any(|(a, b)| a != b), "the strides see different azimuths");
+    // A prediction the caller has (the viewer's, at the centre) is not predicted again.
+    let (_, centre, _) = fine.predict(&fine.pose(&[0.0; 6]));
+    let mut seeded = SampleErrors::default();
+    seeded.insert(&fine, &[0.0; 6], &centre);
+    assert_eq!(seeded.radar(&fine, &[0.0; 6]), fine.residual(&centre));
+    assert_eq!(seeded.predicted(), fine.azimuths.len());
+}
+
+#[test]
 fn the_planar_warp_predicts_what_the_model_predicts_after_a_planar_move() {
     use drlisa::localize::ScanCost;
     use drlisa::localize::warp::PlanarWarp;

@@ -194,10 +194,13 @@ fn export_model_figure(args: &ExportArgs, seq: &drlisa::Sequence, w: u32, h: u32
             let tracer = maps.tracer(vertex)?;
             let cost = drlisa::localize::ScanCost::new(tracer, &loaded, &scan, gt, &cfg);
             let bar = Bar::new();
-            let s = slices::slices_1d(&cost, &[0.0; 6], &[0, 1, 2, 3, 4, 5], &slices::default_half_widths(), 11, &bar)?;
+            // The samples the slices share (the centre, the ends) are predicted once.
+            let mut errors = slices::SampleErrors::default();
+            let half = slices::default_half_widths();
+            let s = slices::slices_1d(&cost, &[0.0; 6], &[0, 1, 2, 3, 4, 5], &half, 11, &mut errors, &bar)?;
             let mut plots: Vec<_> = s.iter().map(|x| drlisa::figures::panels::cost_plot(x, None, Some(0.0))).collect();
             for &(a, b) in &pairs {
-                let s2 = slices::slice_2d(&cost, &[0.0; 6], (a, b), &slices::default_half_widths(), 9, &bar)?;
+                let s2 = slices::slice_2d(&cost, &[0.0; 6], (a, b), &half, 9, &mut errors, &bar)?;
                 plots.push(drlisa::figures::panels::slice_2d_plot(&s2, None, Some((0.0, 0.0))));
             }
             bar.finish();

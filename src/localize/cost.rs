@@ -214,14 +214,25 @@ impl<'a> ScanCost<'a> {
 
     /// Renders the used azimuths' patches at `t_rm` (per-azimuth poses `ΔTᵢ·T_rm`).
     pub fn render(&self, t_rm: &DMat4) -> PatchStack {
-        let poses: Vec<DMat4> = self.azimuths.iter().map(|&i| self.scan.delta[i] * *t_rm).collect();
-        let az: Vec<f64> = self.azimuths.iter().map(|&i| self.scan.azimuths_rad[i]).collect();
+        self.render_azimuths(t_rm, &self.azimuths)
+    }
+
+    /// Renders the patches of `azimuths` (any of the scan's) at `t_rm`.
+    pub fn render_azimuths(&self, t_rm: &DMat4, azimuths: &[usize]) -> PatchStack {
+        let poses: Vec<DMat4> = azimuths.iter().map(|&i| self.scan.delta[i] * *t_rm).collect();
+        let az: Vec<f64> = azimuths.iter().map(|&i| self.scan.azimuths_rad[i]).collect();
         self.renderer.render_scan(&poses, &az)
     }
 
     /// Predicted waveforms `[used azimuth][n_r]` and the patches they came from.
     pub fn predict(&self, t_rm: &DMat4) -> (PatchStack, Vec<f32>, EvalTimes) {
         self.predict_between(t_rm, || 0.0)
+    }
+
+    /// Predicted waveforms `[k][n_r]` of `azimuths[k]` (any of the scan's) at `t_rm`.
+    pub fn predict_azimuths(&self, t_rm: &DMat4, azimuths: &[usize]) -> Vec<f32> {
+        let patches = self.render_azimuths(t_rm, azimuths);
+        predict_between(self.model, &patches, self.device, self.batch, || {})
     }
 
     /// [`Self::predict`], calling `between` before every inference batch but the first; the seconds it returns

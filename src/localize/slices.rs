@@ -1,10 +1,11 @@
 //! Cost-surface slices: the objective along each DoF (1-D) or over a pair of DoFs (2-D) around a pose, for the
 //! viewer's cost panel, `drlisa export --figure cost` and basin checks.
 
-use super::cost::ScanCost;
+use super::cost::{ScanCost, half_squared_error};
 use crate::progress::{Cancelled, Progress};
 use crate::se3::Vec6;
 use serde::Serialize;
+use std::collections::{BTreeMap, HashMap};
 
 pub const AXIS_NAMES: [&str; 6] = ["x", "y", "z", "roll", "pitch", "yaw"];
 
@@ -51,14 +52,77 @@ pub fn how_computed(warped: bool, azimuth_stride: usize) -> String {
     match (warped, azimuth_stride) {
         (true, _) => "warped".into(),
         (false, 0 | 1) => String::new(),
-        (false, n) => format!("every {n}th azimuth"),
+        (false, n) => format!("every {} azimuth", ordinal(n)),
     }
 }
 
-/// Symmetric offsets `−half … +half` in `steps` (odd: the centre is included).
+/// "2nd", "3rd", "8th", "21st", …
+pub fn ordinal(n: usize) -> String {
+    let suffix = match (n % 10, n % 100) {
+        (_, 11..=13) => "th",
+        (1, _) => "st",
+        (2, _) => "nd",
+        (3, _) => "rd",
+        _ => "th",
+    };
+    format!("{n}{suffix}")
+}
+
+/// Symmetric offsets `−half … +half` in `steps` (odd: the centre is included). The centre is exactly 0 and the
+/// ends exactly ±half, so that slices of different step counts share those samples ([`SampleErrors`]).
 pub fn offsets(half: f64, steps: usize) -> Vec<f64> {
     let steps = steps.max(2) | 1;
-    (0..steps).map(|k| -half + 2.0 * half * k as f64 / (steps - 1) as f64).collect()
+    let m = (steps - 1) as i64;
+    (0..steps as i64).map(|k| half * ((2 * k - m) as f64 / m as f64)).collect()
+}
+
+/// Each slice sample's error per azimuth on the model, `½‖m̃ᵢ − mᵢ‖²`, kept from one slice pass to the next: a
+/// pass from every 2nd azimuth after one from every 8th predicts only the azimuths the first did not, and a
+/// sample two slices share (the centre, the ends of the z and pitch slices on the pitch–z plane) is predicted once.
+/// Valid for one scan, centre pose and patch geometry: the caller starts a new one when any of them changes.
+#[derive(Clone, Debug, Default)]
+pub struct SampleErrors {
+    samples: HashMap<[i64; 6], BTreeMap<usize, f64>>,
+}
+
+impl SampleErrors {
+    /// Samples are the same where their offsets agree to a nanometre / nanoradian.
+    fn key(eps: &Vec6) -> [i64; 6] {
+        eps.map(|v| (v * 1e9).round() as i64)
+    }
+
+    /// Adds a prediction `[k][n_r]` of `cost.azimuths[k]` at `eps` (the viewer's prediction of the frame at the
+    /// slices' centre).
+    pub fn insert(&mut self, cost: &ScanCost, eps: &Vec6, pred: &[f32]) {
+        let n_r = cost.scan.n_r;
+        let known = self.samples.entry(Self::key(eps)).or_default();
+        for (k, &i) in cost.azimuths.iter().enumerate() {
+            if let Some(row) = pred.get(k * n_r..(k + 1) * n_r) {
+                known.insert(i, half_squared_error(cost.scan, &[i], |_, _| row));
+            }
+        }
+    }
+
+    /// J_radar at `eps` over `cost`'s azimuths (scaled as [`ScanCost::residual`]), predicting only the azimuths
+    /// not known yet; the same value as `cost.evaluate(eps).radar`.
+    pub fn radar(&mut self, cost: &ScanCost, eps: &Vec6) -> f64 {
+        let known = self.samples.entry(Self::key(eps)).or_default();
+        let missing: Vec<usize> = cost.azimuths.iter().copied().filter(|i| !known.contains_key(i)).collect();
+        if !missing.is_empty() {
+            let pred = cost.predict_azimuths(&cost.pose(eps), &missing);
+            let n_r = cost.scan.n_r;
+            for (k, &i) in missing.iter().enumerate() {
+                known.insert(i, half_squared_error(cost.scan, &[i], |_, _| &pred[k * n_r..(k + 1) * n_r]));
+            }
+        }
+        let sum: f64 = cost.azimuths.iter().map(|i| known[i]).sum();
+        if cost.scale_to_scan { sum * cost.scan.azimuths() as f64 / cost.azimuths.len().max(1) as f64 } else { sum }
+    }
+
+    /// Patches predicted so far, over every sample.
+    pub fn predicted(&self) -> usize {
+        self.samples.values().map(BTreeMap::len).sum()
+    }
 }
 
 /// The outer edges of the cells centred on evenly spaced `offsets` (half a spacing beyond the first and last), for
@@ -125,42 +189,44 @@ fn over<E>(
     Ok(Slice2d { axes, offsets_a: oa, offsets_b: ob, radar, warped, azimuth_stride: 1 })
 }
 
-/// 1-D slices through `centre` for the given axes.
+/// 1-D slices through `centre` for the given axes, the model's errors at each sample kept in `errors`.
 pub fn slices_1d(
     cost: &ScanCost,
     centre: &Vec6,
     axes: &[usize],
     half: &Vec6,
     steps: usize,
+    errors: &mut SampleErrors,
     progress: &dyn Progress,
 ) -> Result<Vec<Slice1d>, Cancelled> {
     let total = (axes.len() * (steps.max(2) | 1)) as u64;
     let mut done = 0;
     let n = stride(cost);
-    let how = if n > 1 { format!(" (every {n}th azimuth)") } else { String::new() };
+    let how = if n > 1 { format!(" ({})", how_computed(false, n)) } else { String::new() };
     axes.iter()
         .map(|&axis| {
             along(axis, centre, half, steps, false, |eps| {
                 if progress.cancelled() {
                     return Err(Cancelled);
                 }
-                let e = cost.evaluate(eps);
+                let radar = errors.radar(cost, eps);
                 done += 1;
                 progress.update(&format!("cost slice {}{how}", AXIS_NAMES[axis]), done, total);
-                Ok((e.radar, e.prior))
+                Ok((radar, cost.prior.cost(eps)))
             })
             .map(|s| Slice1d { azimuth_stride: n, ..s })
         })
         .collect()
 }
 
-/// A 2-D slice of the radar term through `centre` over axes `(a, b)`.
+/// A 2-D slice of the radar term through `centre` over axes `(a, b)`, the model's errors kept in `errors`.
 pub fn slice_2d(
     cost: &ScanCost,
     centre: &Vec6,
     axes: (usize, usize),
     half: &Vec6,
     steps: usize,
+    errors: &mut SampleErrors,
     progress: &dyn Progress,
 ) -> Result<Slice2d, Cancelled> {
     let n = steps.max(2) | 1;
@@ -174,7 +240,7 @@ pub fn slice_2d(
         }
         done += 1;
         progress.update(&name, done, total);
-        Ok(cost.evaluate(eps).radar)
+        Ok(errors.radar(cost, eps))
     })
     .map(|s| Slice2d { azimuth_stride: stride, ..s })
 }

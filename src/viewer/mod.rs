@@ -103,7 +103,7 @@ pub struct AppState {
     pub repredict_full_s: Option<f64>,
     /// Seconds from opening the frame on screen (or the workspace, for the first) to each of its panels'
     /// arrivals: preview, prediction, submap, warped / coarse / complete slices, estimate.
-    pub frame_timeline: Vec<(&'static str, f64)>,
+    pub frame_timeline: Vec<(String, f64)>,
 }
 
 impl AppState {
@@ -478,9 +478,9 @@ impl ViewerApp {
     }
 
     /// Notes when a panel of the frame on screen arrived (see [`AppState::frame_timeline`]).
-    fn arrived(&mut self, what: &'static str) {
+    fn arrived(&mut self, what: impl Into<String>) {
         let t = self.frame_opened_at.elapsed().as_secs_f64();
-        self.state.frame_timeline.push((what, t));
+        self.state.frame_timeline.push((what.into(), t));
     }
 
     /// Drains the worker's replies into the state.
@@ -533,14 +533,14 @@ impl ViewerApp {
                     if frame == self.state.frame {
                         let model_pass = slices.iter().filter(|s| !s.warped).map(|s| s.azimuth_stride).min();
                         self.arrived(match (complete, model_pass) {
-                            (true, _) => "slices",
-                            (false, Some(_)) => "slices, coarse",
-                            (false, None) => "slices, warped",
+                            (true, _) => "slices".into(),
+                            (false, Some(n)) => format!("slices, {}", crate::localize::slices::how_computed(false, n)),
+                            (false, None) => "slices, warped".into(),
                         });
                     }
                     self.state.slices = Some(SliceResult { frame, slices, slices_2d, centre });
                     self.slices_id += 1;
-                    // The warped slices come first; the model's, coarse then refined, follow in the same job.
+                    // The warped slices come first; the model's passes, from fewer azimuths to all, follow in the same job.
                     self.waiting = !complete;
                     self.slices_in_flight = !complete;
                 }
@@ -1587,7 +1587,7 @@ fn fit_texture(img: &image::RgbImage, max_side: usize, zero: [u8; 3]) -> std::bo
 }
 
 /// "prediction 2.1 s, submap 2.4 s, …".
-fn timeline(events: &[(&str, f64)]) -> String {
+fn timeline(events: &[(String, f64)]) -> String {
     events.iter().map(|(w, t)| format!("{w} {t:.1} s")).collect::<Vec<_>>().join(", ")
 }
 

@@ -7,7 +7,7 @@ use crate::Sequence;
 use crate::dataset::Odometry;
 use crate::localize::inspect::{FrameInspection, InspectionCache};
 use crate::localize::slices::{
-    Slice1d, Slice2d, WarpedSlicesError, default_half_widths, slice_2d, slices_1d, slices_warped,
+    SampleErrors, Slice1d, Slice2d, WarpedSlicesError, default_half_widths, slice_2d, slices_1d, slices_warped,
 };
 use crate::localize::{FrameRecord, InitialPose, LocalizeConfig, MapContext, Method, Tracker};
 use crate::model::LoadedModel;
@@ -148,21 +148,30 @@ pub enum Request {
 }
 
 /// The passes of one cost-slice job, each sent as it finishes: x, y, yaw (and the pairs among them) from one
-/// prediction moved by the planar warp; the rest on the model from every [`COARSE_SLICE_STRIDE`]-th azimuth;
-/// the rest again at the configuration's stride. The later passes carry the warped slices along.
+/// prediction moved by the planar warp; then the rest on the model from every [`MODEL_SLICE_STRIDES`]-th azimuth
+/// in turn, and last at the configuration's stride. Each model pass predicts only the azimuths that the passes
+/// before it did not ([`SampleErrors`]), so the early passes add nothing to when the last one lands. The later
+/// passes carry the warped slices along.
 #[derive(Clone, Debug)]
 pub enum SlicePass {
     /// With the frame's prediction at the slices' centre (`[azimuth][n_r]`, every azimuth) when the UI has it:
-    /// the warp then starts at once.
+    /// the warp then starts at once, and the model passes start from it.
     Warped(Option<Arc<Vec<f32>>>),
-    Coarse(Box<(Vec<Slice1d>, Vec<Slice2d>)>),
-    Refined(Box<(Vec<Slice1d>, Vec<Slice2d>)>),
+    /// On the model from every `stride`-th azimuth.
+    Model { stride: usize, have: Box<(Vec<Slice1d>, Vec<Slice2d>)>, errors: Box<SampleErrors> },
 }
 
-/// The coarse pass's azimuth stride: 50 of 400 azimuths, ≈ 8× sooner than all of them.
-pub const COARSE_SLICE_STRIDE: usize = 8;
+/// The strides of the model passes before the configuration's own: 50 of 400 azimuths, then 200.
+pub const MODEL_SLICE_STRIDES: [usize; 2] = [8, 2];
+
+/// The model pass after the one from every `after`-th azimuth (None: the first) under a configuration that
+/// predicts every `config_stride`-th.
+fn next_slice_stride(after: Option<usize>, config_stride: usize) -> usize {
+    MODEL_SLICE_STRIDES.into_iter().find(|&s| s > config_stride && after.is_none_or(|a| s < a)).unwrap_or(config_stride)
+}
 
 /// The slices of every axis and of `pairs` not in `have`, on `cost`'s model, added to `have` in axis order.
+#[allow(clippy::too_many_arguments)]
 fn model_slices(
     cost: &crate::localize::ScanCost,
     have: (Vec<Slice1d>, Vec<Slice2d>),
@@ -170,16 +179,17 @@ fn model_slices(
     pairs: &[(usize, usize)],
     steps_2d: usize,
     half: &crate::se3::Vec6,
+    errors: &mut SampleErrors,
     job: &JobProgress,
 ) -> Result<(Vec<Slice1d>, Vec<Slice2d>), String> {
     let cancelled = |_| "cost slices cancelled".to_string();
     let (mut slices, mut slices_2d) = have;
     let axes: Vec<usize> = (0..6).filter(|&a| !slices.iter().any(|s| s.axis == a)).collect();
-    slices.extend(slices_1d(cost, &[0.0; 6], &axes, half, steps, job).map_err(cancelled)?);
+    slices.extend(slices_1d(cost, &[0.0; 6], &axes, half, steps, errors, job).map_err(cancelled)?);
     slices.sort_by_key(|s| s.axis);
     for &p in pairs {
         if !slices_2d.iter().any(|s| s.axes == p) {
-            slices_2d.push(slice_2d(cost, &[0.0; 6], p, half, steps_2d, job).map_err(cancelled)?);
+            slices_2d.push(slice_2d(cost, &[0.0; 6], p, half, steps_2d, errors, job).map_err(cancelled)?);
         }
     }
     slices_2d.sort_by_key(|s| pairs.iter().position(|p| *p == s.axes));
@@ -745,10 +755,20 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
                 let tracer = s.maps.tracer(v).map_err(|e| e.to_string())?;
                 let half = default_half_widths();
                 let centre = (v, t);
-                let slices = |have: (Vec<Slice1d>, Vec<Slice2d>), stride: usize| {
+                let model_pass = |stride: usize,
+                                  have: (Vec<Slice1d>, Vec<Slice2d>),
+                                  mut errors: Box<SampleErrors>|
+                 -> Result<(Reply, Option<Request>), String> {
                     let cfg = LocalizeConfig { azimuth_stride: stride, ..config };
                     let cost = crate::localize::ScanCost::new(tracer, &s.model, &scan, t, &cfg);
-                    model_slices(&cost, have, steps, &pairs, steps_2d, &half, job)
+                    let (slices, slices_2d) =
+                        model_slices(&cost, have.clone(), steps, &pairs, steps_2d, &half, &mut errors, job)?;
+                    let complete = stride <= config.azimuth_stride;
+                    let follow_up = (!complete).then(|| {
+                        let stride = next_slice_stride(Some(stride), config.azimuth_stride);
+                        next(SlicePass::Model { stride, have: Box::new(have), errors })
+                    });
+                    Ok((Reply::Slices { frame, slices, slices_2d, centre, complete }, follow_up))
                 };
                 match pass {
                     // x, y, yaw from one prediction warped (seconds), sent at once; where the warp cannot be
@@ -757,9 +777,14 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
                         let cost = crate::localize::ScanCost::new(tracer, &s.model, &scan, t, &config);
                         // The UI's prediction of every azimuth, cut to the ones this configuration uses.
                         let n_r = scan.n_r;
-                        let known = known.filter(|p| p.len() == scan.azimuths() * n_r).map(|p| {
+                        let known: Option<Vec<f32>> = known.filter(|p| p.len() == scan.azimuths() * n_r).map(|p| {
                             cost.azimuths.iter().flat_map(|&i| p[i * n_r..(i + 1) * n_r].iter().copied()).collect()
                         });
+                        // The model passes start from the centre's prediction too.
+                        let mut errors = Box::<SampleErrors>::default();
+                        if let Some(p) = &known {
+                            errors.insert(&cost, &[0.0; 6], p);
+                        }
                         let warped = match on_model {
                             true => None,
                             false => {
@@ -772,33 +797,24 @@ fn handle(s: &mut Workspace, req: Request, job: &JobProgress) -> (Reply, Option<
                                 }
                             }
                         };
-                        let follow_up = next(SlicePass::Coarse(Box::new(warped.clone().unwrap_or_default())));
+                        let stride = next_slice_stride(None, config.azimuth_stride);
                         match warped {
-                            Some((slices, slices_2d)) => Ok((
-                                Reply::Slices { frame, slices, slices_2d, centre, complete: false },
-                                Some(follow_up),
-                            )),
-                            None => Err(String::new()), // straight on to the model's passes
+                            Some((slices, slices_2d)) => {
+                                let have = Box::new((slices.clone(), slices_2d.clone()));
+                                Ok((
+                                    Reply::Slices { frame, slices, slices_2d, centre, complete: false },
+                                    Some(next(SlicePass::Model { stride, have, errors })),
+                                ))
+                            }
+                            // Straight on to the model's passes.
+                            None => model_pass(stride, Default::default(), errors),
                         }
                     }
-                    // z, roll, pitch on the model from every COARSE_SLICE_STRIDE-th azimuth first.
-                    SlicePass::Coarse(have) if config.azimuth_stride < COARSE_SLICE_STRIDE => {
-                        let (slices, slices_2d) = slices((*have).clone(), COARSE_SLICE_STRIDE)?;
-                        Ok((
-                            Reply::Slices { frame, slices, slices_2d, centre, complete: false },
-                            Some(next(SlicePass::Refined(have))),
-                        ))
-                    }
-                    SlicePass::Coarse(have) | SlicePass::Refined(have) => {
-                        let (slices, slices_2d) = slices(*have, config.azimuth_stride)?;
-                        Ok((Reply::Slices { frame, slices, slices_2d, centre, complete: true }, None))
-                    }
+                    SlicePass::Model { stride, have, errors } => model_pass(stride, *have, errors),
                 }
             })();
             match r {
                 Ok(x) => x,
-                // No warped slices: the model's passes follow at once.
-                Err(e) if e.is_empty() => handle(s, next(SlicePass::Coarse(Box::default())), job),
                 Err(e) => (Reply::Error(e), None),
             }
         }
