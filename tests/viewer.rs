@@ -177,6 +177,16 @@ fn step_frames_select_an_azimuth_change_a_parameter_and_export() {
     );
     assert!(repredict <= full);
 
+    // Motion compensation with the turn rate changing places each azimuth's patch otherwise: predicted again.
+    let seen = h.state().inspections();
+    let flag = h.state().state.settings.localize.yaw_acceleration;
+    h.state_mut().state.settings.localize.yaw_acceleration = !flag;
+    h.state_mut().send(Command::ParamsChanged);
+    step_until(&mut h, 120, "the prediction with the other motion compensation", |a| {
+        a.inspections() > seen && a.state.inspection.as_ref().is_some_and(|i| i.preview_stride == 1) && !a.busy()
+    });
+    assert!(!h.state().state.inspection.as_ref().unwrap().reused_prediction, "the yaw acceleration is not reused");
+
     // Browsing computed frames: the UI's own time per frame (drawing and commands; the GPU upload is amortized).
     let (mut worst, mut sum) = (0f64, 0f64);
     for _ in 0..30 {

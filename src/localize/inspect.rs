@@ -113,8 +113,10 @@ struct PredictionKey {
     frame: usize,
     vertex: usize,
     pose: DMat4,
-    /// The body velocity of the scan's motion compensation, which places each azimuth's patch.
+    /// The body velocity of the scan's motion compensation, which places each azimuth's patch, and whether it
+    /// turns at a changing rate ([`LocalizeConfig::yaw_acceleration`]).
     velocity: crate::se3::Vec6,
+    yaw_acceleration: bool,
     patch: crate::patch::PatchConfig,
     method: crate::patch::PatchMethod,
 }
@@ -148,6 +150,7 @@ impl InspectionCache {
             vertex,
             pose: *pose,
             velocity: tracker.scan_velocity(k)?,
+            yaw_acceleration: config.yaw_acceleration,
             patch: super::cost::patch_config(loaded, config),
             method: config.patch_method,
         };

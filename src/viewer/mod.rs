@@ -442,6 +442,11 @@ impl ViewerApp {
         &self.scene
     }
 
+    /// Inspections of a frame received so far (previews and full predictions).
+    pub fn inspections(&self) -> u64 {
+        self.inspection_id
+    }
+
     /// Images of the 3-D scene the window's GPU has rendered (an unchanged scene is not rendered again).
     pub fn scene_renders(&self) -> u64 {
         let Some(gpu) = &self.gpu else { return 0 };

@@ -84,6 +84,12 @@ fn pose_prior(settings: &mut Settings, ui: &mut egui::Ui) {
     if let Some(m) = &mut settings.localize.motion_check {
         ui.add(egui::Slider::new(&mut m.threshold_m, 0.02..=1.0).logarithmic(true).text("motion check threshold (m)"));
     }
+    ui.checkbox(&mut settings.localize.yaw_acceleration, "yaw acceleration (the turn rate changing in the sweep)")
+        .on_hover_text(
+            "motion-compensate each scan with its yaw rate changing through the sweep, at the rate the odometry's \
+             neighbouring frames give, instead of a constant velocity (an extension; it reads the next frame's \
+             odometry)",
+        );
 }
 
 /// `out_of_plane_model`: the z, roll, pitch model's name, when the workspace has one.
