@@ -9,7 +9,8 @@
 //!   frame is done. A summary whose key matches marks the run finished.
 //!
 //! A run holds `S.lock` (an advisory lock the system drops when the process ends, however it ends), so that two
-//! processes never write one sequence's files at once.
+//! processes never write one sequence's files at once. The empty file stays after the run: removing it would let
+//! a process that opened it just before, and one that creates it anew, each lock a file of that name.
 //!
 //! A run restarted with the same key continues after the last complete line (a torn last line is cut off) and
 //! writes what an uninterrupted run writes: the tracker is deterministic and the records restore bit for bit.
