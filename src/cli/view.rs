@@ -5,6 +5,7 @@ use clap::Args;
 use std::path::PathBuf;
 
 #[derive(Args, Debug, Default)]
+#[cfg_attr(not(feature = "viewer"), allow(dead_code))]
 pub struct ViewArgs {
     /// Boreas dataset root (or one sequence folder) to open [default: the built-in demo data].
     #[arg(long)]
@@ -39,6 +40,14 @@ pub struct ViewArgs {
     screenshot: Option<PathBuf>,
 }
 
+#[cfg(not(feature = "viewer"))]
+pub fn run(_: &ViewArgs) -> Result<()> {
+    anyhow::bail!(
+        "this drlisa was built without the viewer (`--no-default-features`): build it with `--features viewer`"
+    )
+}
+
+#[cfg(feature = "viewer")]
 pub fn run(args: &ViewArgs) -> Result<()> {
     let options = drlisa::viewer::ViewerOptions {
         sources: drlisa::viewer::Sources {
