@@ -253,12 +253,13 @@ impl<'a> ScanCost<'a> {
     /// [`Self::scale_to_scan`] is off.
     pub fn residual(&self, pred: &[f32]) -> f64 {
         let n_r = self.scan.n_r;
-        let rows = |k: usize, _| &pred[k * n_r..(k + 1) * n_r];
-        if self.scale_to_scan {
-            scan_residual(self.scan, &self.azimuths, rows)
-        } else {
-            half_squared_error(self.scan, &self.azimuths, rows)
-        }
+        self.scaled(half_squared_error(self.scan, &self.azimuths, |k: usize, _| &pred[k * n_r..(k + 1) * n_r]))
+    }
+
+    /// A half squared error summed over the used azimuths, scaled up to the whole scan unless
+    /// [`Self::scale_to_scan`] is off.
+    pub fn scaled(&self, sum: f64) -> f64 {
+        if self.scale_to_scan { sum * self.scan.azimuths() as f64 / self.azimuths.len().max(1) as f64 } else { sum }
     }
 
     /// J(ε).

@@ -94,13 +94,8 @@ impl SampleErrors {
     /// Adds a prediction `[k][n_r]` of `cost.azimuths[k]` at `eps` (the viewer's prediction of the frame at the
     /// slices' centre).
     pub fn insert(&mut self, cost: &ScanCost, eps: &Vec6, pred: &[f32]) {
-        let n_r = cost.scan.n_r;
         let known = self.samples.entry(Self::key(eps)).or_default();
-        for (k, &i) in cost.azimuths.iter().enumerate() {
-            if let Some(row) = pred.get(k * n_r..(k + 1) * n_r) {
-                known.insert(i, half_squared_error(cost.scan, &[i], |_, _| row));
-            }
-        }
+        record(known, cost, &cost.azimuths, pred);
     }
 
     /// J_radar at `eps` over `cost`'s azimuths (scaled as [`ScanCost::residual`]), predicting only the azimuths
@@ -109,19 +104,22 @@ impl SampleErrors {
         let known = self.samples.entry(Self::key(eps)).or_default();
         let missing: Vec<usize> = cost.azimuths.iter().copied().filter(|i| !known.contains_key(i)).collect();
         if !missing.is_empty() {
-            let pred = cost.predict_azimuths(&cost.pose(eps), &missing);
-            let n_r = cost.scan.n_r;
-            for (k, &i) in missing.iter().enumerate() {
-                known.insert(i, half_squared_error(cost.scan, &[i], |_, _| &pred[k * n_r..(k + 1) * n_r]));
-            }
+            record(known, cost, &missing, &cost.predict_azimuths(&cost.pose(eps), &missing));
         }
-        let sum: f64 = cost.azimuths.iter().map(|i| known[i]).sum();
-        if cost.scale_to_scan { sum * cost.scan.azimuths() as f64 / cost.azimuths.len().max(1) as f64 } else { sum }
+        cost.scaled(cost.azimuths.iter().map(|i| known[i]).sum())
     }
 
     /// Patches predicted so far, over every sample.
     pub fn predicted(&self) -> usize {
         self.samples.values().map(BTreeMap::len).sum()
+    }
+}
+
+/// Each azimuth's `½‖m̃ᵢ − mᵢ‖²` of a prediction `[k][n_r]` of `azimuths[k]`, into `known`.
+fn record(known: &mut BTreeMap<usize, f64>, cost: &ScanCost, azimuths: &[usize], pred: &[f32]) {
+    let n_r = cost.scan.n_r;
+    for (&i, row) in azimuths.iter().zip(pred.chunks_exact(n_r)) {
+        known.insert(i, half_squared_error(cost.scan, &[i], |_, _| row));
     }
 }
 

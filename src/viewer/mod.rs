@@ -110,15 +110,17 @@ impl AppState {
     /// The submap mesh of the 3-D scene at rest for the frame on screen (display or full detail): what picking
     /// and the panel's notes see.
     pub fn scene_mesh(&self) -> Option<&Arc<scene::SubmapMesh>> {
-        let v = self.inspection.as_ref()?.vertex;
-        Some(self.submap.as_ref().filter(|m| m.vertex == v)?.mesh(self.settings.scene.full_detail, false))
+        self.scene_mesh_when(false)
     }
 
     /// The submap mesh the 3-D scene draws now: a coarser one while the camera moves.
     pub fn scene_drawn_mesh(&self) -> Option<&Arc<scene::SubmapMesh>> {
+        self.scene_mesh_when(self.scene_moving)
+    }
+
+    fn scene_mesh_when(&self, moving: bool) -> Option<&Arc<scene::SubmapMesh>> {
         let v = self.inspection.as_ref()?.vertex;
-        let submap = self.submap.as_ref().filter(|m| m.vertex == v)?;
-        Some(submap.mesh(self.settings.scene.full_detail, self.scene_moving))
+        Some(self.submap.as_ref().filter(|m| m.vertex == v)?.mesh(self.settings.scene.full_detail, moving))
     }
 
     /// The teach points the 3-D scene draws for the frame on screen, when it shows them.
@@ -545,7 +547,8 @@ impl ViewerApp {
                     }
                     self.state.slices = Some(SliceResult { frame, slices, slices_2d, centre });
                     self.slices_id += 1;
-                    // The warped slices come first; the model's passes, from fewer azimuths to all, follow in the same job.
+                    // The warped slices come first; the model's passes, from fewer azimuths to all, follow in the same
+                    // job.
                     self.waiting = !complete;
                     self.slices_in_flight = !complete;
                 }
