@@ -161,8 +161,9 @@ pub enum SlicePass {
     Model { stride: usize, have: Box<(Vec<Slice1d>, Vec<Slice2d>)>, errors: Box<SampleErrors> },
 }
 
-/// The strides of the model passes before the configuration's own: 50 of 400 azimuths, then 200.
-pub const MODEL_SLICE_STRIDES: [usize; 2] = [8, 2];
+/// The strides of the model passes before the configuration's own: 50 of 400 azimuths, then 100 (the stride
+/// `drlisa export --figure cost` slices at), then 200.
+pub const MODEL_SLICE_STRIDES: [usize; 3] = [8, 4, 2];
 
 /// The model pass after the one from every `after`-th azimuth (None: the first) under a configuration that
 /// predicts every `config_stride`-th.
@@ -896,4 +897,27 @@ fn tracker_thread(
     }
     job.update("sequence localized", 1, 1);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::next_slice_stride;
+
+    /// The model passes a configuration's cost slices run through, first to last.
+    fn passes(config_stride: usize) -> Vec<usize> {
+        let mut out = vec![next_slice_stride(None, config_stride)];
+        while *out.last().unwrap() > config_stride {
+            out.push(next_slice_stride(out.last().copied(), config_stride));
+        }
+        out
+    }
+
+    #[test]
+    fn slice_passes_refine_down_to_the_configurations_stride() {
+        assert_eq!(passes(1), [8, 4, 2, 1]);
+        assert_eq!(passes(2), [8, 4, 2]);
+        assert_eq!(passes(3), [8, 4, 3]);
+        assert_eq!(passes(8), [8]);
+        assert_eq!(passes(16), [16]);
+    }
 }
