@@ -50,7 +50,7 @@ pub struct ExportArgs {
     #[arg(long, default_value_t = 100)]
     azimuth: usize,
     /// Use every n-th azimuth in the cost slices.
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = drlisa::localize::slices::FIGURE_AZIMUTH_STRIDE)]
     azimuth_stride: usize,
     /// Localization output folder whose <sequence>.txt adds the estimates to the trajectory figure.
     #[arg(long)]

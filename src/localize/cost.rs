@@ -259,7 +259,7 @@ impl<'a> ScanCost<'a> {
     /// A half squared error summed over the used azimuths, scaled up to the whole scan unless
     /// [`Self::scale_to_scan`] is off.
     pub fn scaled(&self, sum: f64) -> f64 {
-        if self.scale_to_scan { sum * self.scan.azimuths() as f64 / self.azimuths.len().max(1) as f64 } else { sum }
+        if self.scale_to_scan { to_whole_scan(self.scan, self.azimuths.len(), sum) } else { sum }
     }
 
     /// J(ε).
@@ -297,7 +297,12 @@ pub fn half_squared_error<'p>(
 
 /// [`half_squared_error`] over `azimuths`, scaled up to the whole scan (as [`ScanCost::residual`] by default).
 pub fn scan_residual<'p>(scan: &MeasuredScan, azimuths: &[usize], pred: impl Fn(usize, usize) -> &'p [f32]) -> f64 {
-    half_squared_error(scan, azimuths, pred) * scan.azimuths() as f64 / azimuths.len().max(1) as f64
+    to_whole_scan(scan, azimuths.len(), half_squared_error(scan, azimuths, pred))
+}
+
+/// A sum over `used` of `scan`'s azimuths scaled up to all of them.
+pub fn to_whole_scan(scan: &MeasuredScan, used: usize, sum: f64) -> f64 {
+    sum * scan.azimuths() as f64 / used.max(1) as f64
 }
 
 /// Every `stride`-th azimuth starting at the reference-friendly offset 0.

@@ -9,6 +9,10 @@ use std::collections::{BTreeMap, HashMap};
 
 pub const AXIS_NAMES: [&str; 6] = ["x", "y", "z", "roll", "pitch", "yaw"];
 
+/// Every how many azimuths `drlisa export --figure cost` slices on the model by default (100 of 400 azimuths); the
+/// viewer's slices pass through it on their way to every azimuth.
+pub const FIGURE_AZIMUTH_STRIDE: usize = 4;
+
 /// J_radar and the prior along one axis: `eps = centre + offsets[k]·e_axis`.
 #[derive(Clone, Debug, Serialize)]
 pub struct Slice1d {

@@ -264,7 +264,7 @@ impl<'c> PlanarWarp<'c> {
                 m.iter().zip(buf.iter()).map(|(a, b)| (a - b) * (a - b)).sum::<f32>() as f64
             },
         ));
-        0.5 * sum * self.scan.azimuths() as f64 / self.azimuths.len().max(1) as f64
+        super::cost::to_whole_scan(self.scan, self.azimuths.len(), 0.5 * sum)
     }
 
     /// `½ Σ‖m̃ − m‖²` at ε from the warped prediction, scaled like [`ScanCost::residual`].
@@ -308,7 +308,7 @@ impl<'c> PlanarWarp<'c> {
             let far = a0 + w.c_along * a1 + (1.5 * w.c_along * w.c_along - 0.5 * w.c2) * a2;
             self.measured_energy[w.k] - 2.0 * cross as f64 + exact as f64 + far
         }));
-        0.5 * sum * self.scan.azimuths() as f64 / self.azimuths.len().max(1) as f64
+        super::cost::to_whole_scan(self.scan, self.azimuths.len(), 0.5 * sum)
     }
 }
 

@@ -1319,8 +1319,7 @@ impl ViewerApp {
                     shot.ready_frames = 0;
                     self.state.scene_spin = false;
                     self.state.camera = scene::Camera::default();
-                    let full_detail = self.state.settings.scene.full_detail;
-                    let tris = self.state.submap.as_ref().map_or(0, |m| m.mesh(full_detail, true).drawn_triangles);
+                    let tris = self.state.scene_mesh_when(true).map_or(0, |m| m.drawn_triangles);
                     let adapter = self.gpu.as_ref().map(|g| g.adapter.get_info());
                     eprintln!(
                         "3-D scene: {:.1} fps while spinning ({} window frames in {:.2} s; {tris} triangles drawn while moving, {} px \

@@ -161,9 +161,9 @@ pub enum SlicePass {
     Model { stride: usize, have: Box<(Vec<Slice1d>, Vec<Slice2d>)>, errors: Box<SampleErrors> },
 }
 
-/// The strides of the model passes before the configuration's own: 50 of 400 azimuths, then 100 (the stride
-/// `drlisa export --figure cost` slices at), then 200.
-pub const MODEL_SLICE_STRIDES: [usize; 3] = [8, 4, 2];
+/// The strides of the model passes before the configuration's own: 50 of 400 azimuths, then 100 (the exported
+/// cost figure's), then 200.
+pub const MODEL_SLICE_STRIDES: [usize; 3] = [8, crate::localize::slices::FIGURE_AZIMUTH_STRIDE, 2];
 
 /// The model pass after the one from every `after`-th azimuth (None: the first) under a configuration that
 /// predicts every `config_stride`-th.
