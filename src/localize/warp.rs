@@ -22,6 +22,8 @@ use rayon::prelude::*;
 
 /// Rows of padding around the prediction (azimuth offsets beyond ±12 rows only occur within metres of the radar).
 const PAD: usize = 16;
+/// Bins [`RowSampler::each`] computes at a time.
+const LANES: usize = 8;
 /// Rows the azimuth interpolation kernel spans.
 const TAPS: usize = 6;
 /// Fractional row positions the blurred prediction is computed at; in between, linear.
@@ -174,13 +176,12 @@ impl<'c> PlanarWarp<'c> {
             .map(|w| {
                 let s = warp.sampler(w);
                 let mut m = [0.0f64; 3];
-                for j in far_bins.0..=far_bins.1 {
-                    let (v, _) = s.at(j);
+                s.each(far_bins.0..far_bins.1 + 1, |j, v, _| {
                     let (e, r) = ((v * v) as f64, j as f64 * res_m);
                     m[0] += e;
                     m[1] += e / r;
                     m[2] += e / (r * r);
-                }
+                });
                 m
             })
             .collect();
@@ -238,8 +239,7 @@ impl<'c> PlanarWarp<'c> {
 
     /// Writes row `w`'s warped prediction into `out` (`n_r` bins).
     fn warp_row(&self, w: &RowWarp, out: &mut [f32]) {
-        let s = self.sampler(w);
-        out.iter_mut().enumerate().for_each(|(j, o)| *o = s.at(j).0);
+        self.sampler(w).each(0..out.len(), |j, v, _| out[j] = v);
     }
 
     /// The predicted waveforms at ε, `[used azimuth][n_r]`, warped from the base prediction.
@@ -288,20 +288,18 @@ impl<'c> PlanarWarp<'c> {
             // the edges (a whole-bin cut made the residual a saw-tooth over moves of a bin: up to ±0.2 on a
             // cost whose minimum is a few units deep, enough to pull the minimum by a centimetre).
             let mut exact = 0.0f32;
-            for j in 0..(j_split + margin).min(n_r) {
-                let (v, r) = s.at(j);
+            s.each(0..(j_split + margin).min(n_r), |_, v, r| {
                 let share = (near_edge - r + 0.5).clamp(0.0, 1.0);
                 if share > 0.0 {
                     exact += share * v * v;
                 }
-            }
-            for j in j_end.saturating_sub(margin)..n_r {
-                let (v, r) = s.at(j);
+            });
+            s.each(j_end.saturating_sub(margin)..n_r, |_, v, r| {
                 let share = (r + 0.5 - far_edge).clamp(0.0, 1.0);
                 if share > 0.0 {
                     exact += share * v * v;
                 }
-            }
+            });
             let (from, to) = (self.evidence_start[w.k], self.evidence_start[w.k + 1]);
             let cross: f32 = self.evidence[from..to].iter().map(|&(j, m)| m * s.at(j as usize).0).sum();
             let [a0, a1, a2] = self.moments[w.k];
@@ -355,11 +353,24 @@ impl RowSampler<'_> {
         } else {
             perp.atan2(u)
         };
-        // Clamped to the padding: only bins within a few metres of the radar can reach that far.
-        let s = (self.row0 + off * self.per_rad).clamp(self.lo, self.hi);
-        // Quadratic B-splines over the phases and over the bins: linear interpolation would put a kink at every
-        // node, and at the base pose every sample sits on a node at once, which made the base a sticky local
-        // minimum of the warped cost (measured). B-splines of degree 2 have a continuous slope.
+        (self.blend(self.row_at(off), r), r)
+    }
+
+    /// The phase row a bin whose line is `off` rad from its direction at infinity reads, clamped to the
+    /// padding: only bins within a few metres of the radar can reach that far.
+    #[inline(always)]
+    fn row_at(&self, off: f32) -> f32 {
+        (self.row0 + off * self.per_rad).clamp(self.lo, self.hi)
+    }
+
+    /// The blurred base prediction at phase row `s` and range `r` (bins, < `n_r`).
+    ///
+    /// Quadratic B-splines over the phases and over the bins: linear interpolation would put a kink at every
+    /// node, and at the base pose every sample sits on a node at once, which made the base a sticky local
+    /// minimum of the warped cost (measured). B-splines of degree 2 have a continuous slope.
+    #[inline(always)]
+    fn blend(&self, s: f32, r: f32) -> f32 {
+        let n_r = self.n_r;
         let s0 = (s + 0.5) as usize;
         let ws = bspline2(s - s0 as f32);
         let j0 = ((r + 0.5) as usize).min(n_r - 1);
@@ -367,11 +378,50 @@ impl RowSampler<'_> {
         let bins = [j0.saturating_sub(1), j0, (j0 + 1).min(n_r - 1)];
         let mut v = 0.0;
         for (t, w) in ws.iter().enumerate() {
-            let p = s0 + t - 1;
-            let row = &self.blurred[((p / PHASES) * PHASES + p % PHASES) * n_r..][..n_r];
+            let row = &self.blurred[(s0 + t - 1) * n_r..][..n_r];
             v += w * (wr[0] * row[bins[0]] + wr[1] * row[bins[1]] + wr[2] * row[bins[2]]);
         }
-        (v, r)
+        v
+    }
+
+    /// Calls `f(j, v, r)` with [`Self::at`]'s value and range for each bin j of `js`, in order.
+    ///
+    /// The same values as `at`, bin for bin, computed [`LANES`] bins at a time: the geometry of a lane (range,
+    /// angle, phase row) in straight-line arithmetic the compiler turns into vector instructions, and the few
+    /// lanes that `at` treats apart — the radar's own bins, a line that passes next to the radar — through
+    /// `at` itself. The residual's bin-by-bin sums are most of its time.
+    #[inline(always)]
+    fn each(&self, js: std::ops::Range<usize>, mut f: impl FnMut(usize, f32, f32)) {
+        let mut j = js.start;
+        while j < js.end && (j < self.still_bins || j + LANES > js.end) {
+            let (v, r) = self.at(j);
+            f(j, v, r);
+            j += 1;
+        }
+        let (last, perp) = ((self.n_r - 1) as f32, self.perp);
+        while j + LANES <= js.end {
+            let (mut s, mut r, mut plain) = ([0.0f32; LANES], [0.0f32; LANES], [false; LANES]);
+            for l in 0..LANES {
+                let u = (j + l) as f32 * self.step + self.par;
+                let rr = u * u + perp * perp;
+                let rl = rr.sqrt() * self.inv_res;
+                // What `at` computes where the lane is plain (u > 4|perp|, so |perp/u| < ¼).
+                let off = crate::patch::raster::small_atan_within_quarter(perp / u);
+                plain[l] = rr >= 1e-6 && u > 4.0 * perp.abs() && !rl.is_nan();
+                s[l] = self.row_at(off);
+                r[l] = rl.min(last);
+            }
+            for l in 0..LANES {
+                let (v, rl) = if plain[l] { (self.blend(s[l], r[l]), r[l]) } else { self.at(j + l) };
+                f(j + l, v, rl);
+            }
+            j += LANES;
+        }
+        while j < js.end {
+            let (v, r) = self.at(j);
+            f(j, v, r);
+            j += 1;
+        }
     }
 }
 
@@ -413,6 +463,38 @@ pub fn with_out_of_plane(eps: &Vec6, oop: &[f64]) -> Vec6 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `each`'s batched lanes give `at`'s values bit for bit, for lines far from the radar, next to it (where
+    /// `at` takes atan2) and through it, over ranges that start, end and split anywhere.
+    #[test]
+    fn batched_sampling_is_the_bin_by_bin_sampling() {
+        let (n_r, rows) = (300, 40 + 2 * PAD);
+        let blurred: Vec<f32> = (0..rows * PHASES * n_r).map(|i| ((i * 7919) % 1009) as f32 / 1009.0).collect();
+        let lines = [(1.0, 0.0, 0.0), (0.98, -3.0, 0.4), (1.02, 5.0, -2.5), (1.0, -40.0, 12.0), (0.99, -20.0, 0.0)];
+        for (step, par, perp) in lines {
+            let s = RowSampler {
+                blurred: &blurred,
+                n_r,
+                step,
+                par,
+                perp,
+                inv_res: 1.0,
+                row0: ((20 + PAD) * PHASES) as f32 + 3.3,
+                per_rad: 40.0,
+                lo: (TAPS * PHASES) as f32,
+                hi: ((rows - TAPS) * PHASES) as f32,
+                base_row: &blurred[(20 + PAD) * PHASES * n_r..][..n_r],
+                still_bins: 5,
+            };
+            for range in [0..n_r, 3..17, 100..107, 250..n_r, 0..0] {
+                let mut got = Vec::new();
+                s.each(range.clone(), |j, v, r| got.push((j, v.to_bits(), r.to_bits())));
+                let want: Vec<_> =
+                    range.map(|j| (j, s.at(j))).map(|(j, (v, r))| (j, v.to_bits(), r.to_bits())).collect();
+                assert_eq!(got, want, "line {step} {par} {perp}");
+            }
+        }
+    }
 
     #[test]
     fn components_split_and_wrap() {

@@ -334,11 +334,30 @@ impl Intersector {
 pub(crate) fn small_atan(x: f32) -> f32 {
     let x2 = x * x;
     if x2 <= 0.07 * 0.07 {
-        return x * (1.0 + x2 * (-1.0 / 3.0 + x2 * (1.0 / 5.0)));
+        return atan_three_terms(x, x2);
     }
     if x2 > 0.25 * 0.25 {
         return x.atan();
     }
+    atan_six_terms(x, x2)
+}
+
+/// [`small_atan`] for |x| < ¼ without a branch: both series evaluated and one kept, so that a loop of these
+/// over independent lanes turns into vector instructions. The same value as `small_atan` there.
+#[inline(always)]
+pub(crate) fn small_atan_within_quarter(x: f32) -> f32 {
+    let x2 = x * x;
+    let (three, six) = (atan_three_terms(x, x2), atan_six_terms(x, x2));
+    if x2 <= 0.07 * 0.07 { three } else { six }
+}
+
+#[inline(always)]
+fn atan_three_terms(x: f32, x2: f32) -> f32 {
+    x * (1.0 + x2 * (-1.0 / 3.0 + x2 * (1.0 / 5.0)))
+}
+
+#[inline(always)]
+fn atan_six_terms(x: f32, x2: f32) -> f32 {
     x * (1.0 + x2 * (-1.0 / 3.0 + x2 * (1.0 / 5.0 + x2 * (-1.0 / 7.0 + x2 * (1.0 / 9.0 - x2 / 11.0)))))
 }
 
@@ -356,6 +375,9 @@ mod tests {
                 assert!((got as f64 - (x as f64).atan()).abs() < 3e-8, "atan({x}) = {got}");
             }
             assert!(got >= prev, "not monotone at {x}");
+            if x.abs() < 0.25 {
+                assert_eq!(super::small_atan_within_quarter(x).to_bits(), got.to_bits(), "atan({x})");
+            }
             prev = got;
         }
     }
