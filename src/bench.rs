@@ -450,6 +450,8 @@ pub fn run(
     // Forward-model inference on one scan (400 patches) for both presets, against a large matmul's GFLOP/s.
     progress.update("model inference", 4, 5);
     let (matmul_gflops, inference) = model_inference()?;
+    // The planar warp on a frame of the repeat drive, against a model evaluation of the same scan.
+    comparisons.extend(planar_warp(&Sequence::open(&repeat)?, &dir.join("map"), cfg.frames / 2)?);
 
     // Localization: the same frames of each world's repeat drive in every configuration, started at ground truth.
     let localization = match &loaded {
@@ -598,6 +600,60 @@ fn model_inference() -> Result<(f64, Vec<ModelTiming>), Box<dyn std::error::Erro
     }
     drop(_guard);
     Ok((matmul_gflops, inference))
+}
+
+/// One frame of `seq` at ground truth with the shipped model and the best configuration (all 400 azimuths): the
+/// planar warp built from the frame's prediction, and one warped evaluation (what IMFIL's x, y, yaw stage and
+/// the viewer's warped slices run), each against one evaluation on the model (patches and inference).
+fn planar_warp(
+    seq: &Sequence,
+    map_dir: &std::path::Path,
+    k: usize,
+) -> Result<Vec<Comparison>, Box<dyn std::error::Error + Send + Sync>> {
+    use crate::localize::{InitialPose, LocalizeConfig, MapContext, ScanCost, Tracker, warp::PlanarWarp};
+    let _guard = tch::no_grad_guard();
+    let loaded = crate::model::load(&crate::model::shipped_model()?, crate::runtime::device())?;
+    let cfg = LocalizeConfig::best();
+    let tracker = Tracker::new(seq, Some(&loaded), cfg)?;
+    let mut maps = MapContext::open(map_dir)?;
+    let (vertex, t_gt) = tracker.prior(&maps, k, InitialPose::GroundTruth)?;
+    let (_, scan) = tracker.measured_scan(k)?;
+    let cost = ScanCost::new(maps.tracer(vertex)?, &loaded, &scan, t_gt, &cfg);
+    let base = [0.0; 6];
+    let (_, pred, _) = cost.predict(&cost.pose(&base));
+    let t_model = time_median(3, || {
+        let (_, pred, _) = cost.predict(&cost.pose(&base));
+        std::hint::black_box(cost.residual(&pred));
+    });
+    let mut built = None;
+    let t_build = time_median(5, || built = Some(PlanarWarp::new(&cost, base, pred.clone())));
+    let warp = built.ok_or("the bench's planar warp was not built")??;
+    // Moves over the ±1 m / ±3° box IMFIL searches, each axis in turn.
+    let moves: Vec<crate::se3::Vec6> = (0..60)
+        .map(|i| {
+            let t = i as f64 / 59.0 * 2.0 - 1.0;
+            let mut e = base;
+            e[[0, 1, 5][i % 3]] = if i % 3 == 2 { t * 3f64.to_radians() } else { t };
+            e
+        })
+        .collect();
+    let t_warped = time_median(5, || {
+        for e in &moves {
+            std::hint::black_box(warp.residual(e));
+        }
+    }) / moves.len() as f64;
+    let what = |w: &str| format!("planar warp ({} × {}): {w}", cost.azimuths.len(), scan.n_r);
+    Ok([(what("built"), t_build), (what("one evaluation"), t_warped)]
+        .into_iter()
+        .map(|(what, value)| Comparison {
+            what,
+            unit: "ms".into(),
+            value: 1e3 * value,
+            baseline_name: "one evaluation on the model".into(),
+            baseline: 1e3 * t_model,
+            speedup: t_model / value,
+        })
+        .collect())
 }
 
 /// The faithful, fast and terrain configurations' timings over all worlds' frames, and each world's RMSE.
