@@ -99,8 +99,9 @@ const DISPLAY_NEAR_M: f32 = 10.0;
 pub const DISPLAY_CELL_M: f32 = 0.2;
 
 /// How much larger the moving mesh's cells are than the display mesh's beyond [`DISPLAY_NEAR_M`]: most of a
-/// submap's triangles are far from its origin (docs/viewer.md#3-d-scene), so this keeps a fifth of them.
-pub const MOVING_FAR_SCALE: f32 = 4.0;
+/// submap's triangles are far from its origin (docs/viewer.md#3-d-scene), so this keeps about a thirteenth of
+/// the display mesh's; 8 rather than 4 made the window spin 7–13 % faster on the software renderer (measured).
+pub const MOVING_FAR_SCALE: f32 = 8.0;
 
 /// The merging cell of display vertices `d` metres from the submap's origin.
 pub fn display_cell(d: f32) -> f32 {
