@@ -99,8 +99,9 @@ const DISPLAY_NEAR_M: f32 = 10.0;
 pub const DISPLAY_CELL_M: f32 = 0.2;
 
 /// How much larger the moving mesh's cells are than the display mesh's beyond [`DISPLAY_NEAR_M`]: most of a
-/// submap's triangles are far from its origin (docs/viewer.md#3-d-scene), so this keeps about a thirteenth of
-/// the display mesh's; 8 rather than 4 made the window spin 7–13 % faster on the software renderer (measured).
+/// submap's triangles are far from its origin, so this keeps about a thirteenth of the display mesh's, which a
+/// software renderer can redraw every frame while the camera moves (docs/viewer.md#3-d-scene has the
+/// measurements, and what the coarser far surface costs).
 pub const MOVING_FAR_SCALE: f32 = 8.0;
 
 /// The merging cell of display vertices `d` metres from the submap's origin.
