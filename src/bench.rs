@@ -451,7 +451,7 @@ pub fn run(
     progress.update("model inference", 4, 5);
     let (matmul_gflops, inference) = model_inference()?;
     // The planar warp on a frame of the repeat drive, against a model evaluation of the same scan.
-    comparisons.extend(planar_warp(&Sequence::open(&repeat)?, &dir.join("map"), cfg.frames / 2)?);
+    comparisons.extend(planar_warp(&Sequence::open(&repeat)?, &dir.join("map"), cfg.frames / 2, loaded.as_ref())?);
 
     // Localization: the same frames of each world's repeat drive in every configuration, started at ground truth.
     let localization = match &loaded {
@@ -602,23 +602,32 @@ fn model_inference() -> Result<(f64, Vec<ModelTiming>), Box<dyn std::error::Erro
     Ok((matmul_gflops, inference))
 }
 
-/// One frame of `seq` at ground truth with the shipped model and the best configuration (all 400 azimuths): the
-/// planar warp built from the frame's prediction, and one warped evaluation (what IMFIL's x, y, yaw stage and
-/// the viewer's warped slices run), each against one evaluation on the model (patches and inference).
+/// One frame of `seq` at ground truth with the best configuration (all 400 azimuths) and `model` (the
+/// localization section's; the shipped one when that is skipped): the planar warp built from the frame's
+/// prediction, and one warped evaluation (what IMFIL's x, y, yaw stage and the viewer's warped slices run), each
+/// against one evaluation on the model (patches and inference).
 fn planar_warp(
     seq: &Sequence,
     map_dir: &std::path::Path,
     k: usize,
+    model: Option<&crate::model::LoadedModel>,
 ) -> Result<Vec<Comparison>, Box<dyn std::error::Error + Send + Sync>> {
     use crate::localize::{InitialPose, LocalizeConfig, MapContext, ScanCost, Tracker, warp::PlanarWarp};
     let _guard = tch::no_grad_guard();
-    let loaded = crate::model::load(&crate::model::shipped_model()?, crate::runtime::device())?;
+    let shipped;
+    let loaded = match model {
+        Some(m) => m,
+        None => {
+            shipped = crate::model::load(&crate::model::shipped_model()?, crate::runtime::device())?;
+            &shipped
+        }
+    };
     let cfg = LocalizeConfig::best();
-    let tracker = Tracker::new(seq, Some(&loaded), cfg)?;
+    let tracker = Tracker::new(seq, Some(loaded), cfg)?;
     let mut maps = MapContext::open(map_dir)?;
     let (vertex, t_gt) = tracker.prior(&maps, k, InitialPose::GroundTruth)?;
     let (_, scan) = tracker.measured_scan(k)?;
-    let cost = ScanCost::new(maps.tracer(vertex)?, &loaded, &scan, t_gt, &cfg);
+    let cost = ScanCost::new(maps.tracer(vertex)?, loaded, &scan, t_gt, &cfg);
     let base = [0.0; 6];
     let (_, pred, _) = cost.predict(&cost.pose(&base));
     let t_model = time_median(3, || {
