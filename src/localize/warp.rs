@@ -393,7 +393,7 @@ impl RowSampler<'_> {
     #[inline(always)]
     fn each(&self, js: std::ops::Range<usize>, mut f: impl FnMut(usize, f32, f32)) {
         let mut j = js.start;
-        while j < js.end && (j < self.still_bins || j + LANES > js.end) {
+        while j < js.end.min(self.still_bins) {
             let (v, r) = self.at(j);
             f(j, v, r);
             j += 1;
