@@ -570,10 +570,6 @@ fn fold(ws: &Tensor, bs: Option<&Tensor>, bn: &nn::BatchNorm, out_dim: usize) ->
     (w, b)
 }
 
-/// `max_pool2d(conv2d(x, w, b, padding 1), 2)` for a 3×3 convolution: for each of the four offsets of the
-/// pooling window, a stride-2 convolution computes just those outputs, and the four are reduced by an
-/// elementwise maximum. The same values as convolving at full resolution and pooling (odd edges dropped), without
-/// writing the full-resolution activations; on CPU about 5× faster for the first block (one input channel).
 /// 2×2 max-pooling (stride 2, odd edges dropped, as `max_pool2d`) as two strided maxima: the same values, and on
 /// CPU about 10× faster than libtorch's `max_pool2d` for these shapes.
 fn max_pool_2x2(x: &Tensor) -> Tensor {
@@ -583,6 +579,15 @@ fn max_pool_2x2(x: &Tensor) -> Tensor {
     rows.slice(3, 0, w, 2).maximum(&rows.slice(3, 1, w, 2))
 }
 
+/// `x` `[N, C, H, W]` stored channels-last (strides `[HWC, 1, WC, C]`): the same values, no copy if it is already.
+fn channels_last(x: &Tensor) -> Tensor {
+    x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
+}
+
+/// `max_pool2d(conv2d(x, w, b, padding 1), 2)` for a 3×3 convolution: for each of the four offsets of the
+/// pooling window, a stride-2 convolution computes just those outputs, and the four are reduced by an
+/// elementwise maximum. The same values as convolving at full resolution and pooling (odd edges dropped), without
+/// writing the full-resolution activations; on CPU about 5× faster for the first block (one input channel).
 fn conv3x3_max_pool(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
     let side = x.size()[2];
     let n = side / 2;
@@ -604,22 +609,25 @@ fn conv3x3_max_pool(x: &Tensor, w: &Tensor, b: &Tensor) -> Tensor {
 impl ForwardModel {
     /// Logits `[B, N_r]` for inference: the same function as `forward_t(x, false)`, evaluated faster. BatchNorm
     /// is folded into the preceding (transposed) convolutions, pooling is [`max_pool_2x2`] or, in the first
-    /// block, fused with the convolution ([`conv3x3_max_pool`]), and ReLU comes after pooling (they commute, so it touches a quarter of the values). Folding costs well under a
-    /// millisecond, so it is redone per call and always matches the current weights.
+    /// block, fused with the convolution ([`conv3x3_max_pool`]), and ReLU comes after pooling (they commute, so
+    /// it touches a quarter of the values). Folding costs well under a millisecond, so it is redone per call and
+    /// always matches the current weights.
     pub fn forward_inference(&self, patches: &Tensor) -> Tensor {
         let b = patches.size()[0];
         let mut x = patches.shallow_clone();
         for (conv, bn) in &self.convs {
             let (w, bias) = fold(&conv.ws, conv.bs.as_ref(), bn, 0);
             // One input channel: four strided convolutions beat one full-resolution convolution by far; with
-            // more channels the full-resolution convolution is faster, and only the pooling is replaced.
+            // more channels the full-resolution convolution is faster, and only the pooling is replaced. Those
+            // run channels-last: a scan about 5 % sooner on CPU (docs/models.md).
             x = if x.size()[1] == 1 {
                 conv3x3_max_pool(&x, &w, &bias)
             } else {
-                max_pool_2x2(&x.conv2d(&w, Some(&bias), [1, 1], [1, 1], [1, 1], 1))
+                max_pool_2x2(&channels_last(&x).conv2d(&channels_last(&w), Some(&bias), [1, 1], [1, 1], [1, 1], 1))
             }
             .relu();
         }
+        // Channels-last [B, C, 7, 7] flattens to tokens [B, 49, C] without a copy.
         let mut t = x.flatten(2, 3).transpose(1, 2) + &self.pos;
         for layer in &self.layers {
             t = layer.forward(&t);
