@@ -13,8 +13,8 @@ fi
 source scripts/display-env.sh
 mkdir -p target/viewer
 # Every panel of the frame first: its prediction, the 1-D and 2-D cost slices and the tracker's estimates of the
-# frame and the one before (with the demo cached, 5–7 min on 2 cores), after the demo
-# world's first-use generation; the viewer's own limit (600 s) is too short for that on a small machine.
+# frame and the one before (with the demo cached, 1–2 min on 2 cores: docs/viewer.md), after the demo
+# world's first-use generation; the longer limit leaves room for that and for a loaded machine.
 export DRLISA_SCREENSHOT_TIMEOUT_S="${DRLISA_SCREENSHOT_TIMEOUT_S:-1800}"
 echo "no display: running the viewer under Xvfb; it saves target/viewer/demo.png once every panel of frame 5 is" \
     "computed (minutes on a small machine; gives up after $DRLISA_SCREENSHOT_TIMEOUT_S s)" >&2
