@@ -367,6 +367,8 @@ pub(super) fn localize_one(
             super::odometry::compute(&seq, &settings.config()?, settings.gyro, &dir, false)?.csv
         }
     };
+    // Read back from the file the run's key names, computed just now or not: the values the key's hash covers
+    // (the CSV round-trips them exactly).
     tracker.odometry = drlisa::dataset::Odometry::read(&odometry_csv)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let key = RunKey {
