@@ -52,6 +52,7 @@ enum Command {
 
 fn main() {
     use clap::{CommandFactory, FromArgMatches};
+    drlisa::runtime::tune_allocator();
     // The long version says which compute device libtorch sees (and proves the binary finds libtorch).
     let matches = Cli::command().long_version(drlisa::runtime::describe()).get_matches();
     let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());

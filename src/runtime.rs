@@ -1,4 +1,5 @@
-//! What the process runs on: libtorch's compute device and thread count, and drlisa's cache folder.
+//! What the process runs on: libtorch's compute device and thread count, the allocator's settings, and drlisa's
+//! cache folder.
 
 /// The device the forward model runs on: the first CUDA GPU when libtorch sees one, else the CPU.
 pub fn device() -> tch::Device {
@@ -11,12 +12,50 @@ pub fn describe() -> String {
         tch::Device::Cuda(i) => format!("cuda:{i} of {}", tch::Cuda::device_count()),
         _ => "cpu".to_string(),
     };
+    let malloc = if allocator_tuned() { "" } else { ", glibc malloc defaults" };
     format!(
-        "{} (built for libtorch {}, device {device}, {} intra-op threads)",
+        "{} (built for libtorch {}, device {device}, {} intra-op threads{malloc})",
         env!("CARGO_PKG_VERSION"),
         LIBTORCH_VERSION,
         tch::get_num_threads()
     )
+}
+
+/// Set to `1`, [`tune_allocator`] leaves glibc's malloc settings alone (to measure what the tuning gains).
+pub const MALLOC_DEFAULTS_VAR: &str = "DRLISA_MALLOC_DEFAULTS";
+
+static ALLOCATOR_TUNED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Keeps freed memory in the process for reuse instead of handing it back to the kernel at once (glibc only;
+/// the binary calls it first). libtorch allocates every inference batch's activations afresh, up to 23 MB a
+/// tensor; with glibc's defaults they come from `mmap` or from heap that was trimmed back to the kernel after
+/// the batch before, and each of their pages faults in again: 0.9–2.0 million page faults and 2–5 s of kernel
+/// time in 15 scans of the `fast` model. Allocations under 32 MiB served from the heap, and trimming only beyond
+/// 512 MiB of free memory, cut that to ≈ 50 000 faults and a scan to about 0.77 of the time (docs/models.md).
+/// The price: after a peak, up to 512 MiB of freed memory stays mapped. Returns whether the settings took.
+pub fn tune_allocator() -> bool {
+    if std::env::var(MALLOC_DEFAULTS_VAR).is_ok_and(|v| v == "1") {
+        return false;
+    }
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        const MMAP_THRESHOLD: i32 = 32 << 20;
+        const TRIM_THRESHOLD: i32 = 512 << 20;
+        // SAFETY: mallopt only changes glibc's malloc parameters; it is called before any other thread exists.
+        let ok = unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1
+                && libc::mallopt(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1
+        };
+        ALLOCATOR_TUNED.store(ok, std::sync::atomic::Ordering::Relaxed);
+        ok
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    false
+}
+
+/// Whether [`tune_allocator`] changed glibc's settings in this process.
+pub fn allocator_tuned() -> bool {
+    ALLOCATOR_TUNED.load(std::sync::atomic::Ordering::Relaxed)
 }
 
 /// The sum of a parallel iterator's values in their order, whatever the thread count and however rayon split
