@@ -37,19 +37,21 @@ pub fn tune_allocator() -> bool {
     if std::env::var(MALLOC_DEFAULTS_VAR).is_ok_and(|v| v == "1") {
         return false;
     }
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    {
-        const MMAP_THRESHOLD: i32 = 32 << 20;
-        const TRIM_THRESHOLD: i32 = 512 << 20;
-        // SAFETY: mallopt only changes glibc's malloc parameters; it is called before any other thread exists.
-        let ok = unsafe {
-            libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1
-                && libc::mallopt(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1
-        };
-        ALLOCATOR_TUNED.store(ok, std::sync::atomic::Ordering::Relaxed);
-        ok
-    }
-    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    let ok = set_malloc_thresholds(32 << 20, 512 << 20);
+    ALLOCATOR_TUNED.store(ok, std::sync::atomic::Ordering::Relaxed);
+    ok
+}
+
+/// glibc's `M_MMAP_THRESHOLD` and `M_TRIM_THRESHOLD`, in bytes; whether both took.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn set_malloc_thresholds(mmap: i32, trim: i32) -> bool {
+    // SAFETY: mallopt only changes glibc's malloc parameters (under its own lock).
+    unsafe { libc::mallopt(libc::M_MMAP_THRESHOLD, mmap) == 1 && libc::mallopt(libc::M_TRIM_THRESHOLD, trim) == 1 }
+}
+
+/// Other allocators keep their own settings.
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn set_malloc_thresholds(_mmap: i32, _trim: i32) -> bool {
     false
 }
 
