@@ -12,7 +12,7 @@ pub fn describe() -> String {
         tch::Device::Cuda(i) => format!("cuda:{i} of {}", tch::Cuda::device_count()),
         _ => "cpu".to_string(),
     };
-    let malloc = if allocator_tuned() { "" } else { ", glibc malloc defaults" };
+    let malloc = if GLIBC && !allocator_tuned() { ", glibc malloc defaults" } else { "" };
     format!(
         "{} (built for libtorch {}, device {device}, {} intra-op threads{malloc})",
         env!("CARGO_PKG_VERSION"),
@@ -32,15 +32,17 @@ static ALLOCATOR_TUNED: std::sync::atomic::AtomicBool = std::sync::atomic::Atomi
 /// the batch before, and each of their pages faults in again: 0.9–2.0 million page faults and 2–5 s of kernel
 /// time in 15 scans of the `fast` model. Allocations under 32 MiB served from the heap, and trimming only beyond
 /// 512 MiB of free memory, cut that to ≈ 50 000 faults and a scan to about 0.77 of the time (docs/models.md).
-/// The price: after a peak, up to 512 MiB of freed memory stays mapped. Returns whether the settings took.
-pub fn tune_allocator() -> bool {
+/// The price: after a peak, up to 512 MiB of freed memory stays mapped.
+pub fn tune_allocator() {
     if std::env::var(MALLOC_DEFAULTS_VAR).is_ok_and(|v| v == "1") {
-        return false;
+        return;
     }
     let ok = set_malloc_thresholds(32 << 20, 512 << 20);
     ALLOCATOR_TUNED.store(ok, std::sync::atomic::Ordering::Relaxed);
-    ok
 }
+
+/// Whether this build runs on glibc's malloc, the one [`tune_allocator`] tunes.
+const GLIBC: bool = cfg!(all(target_os = "linux", target_env = "gnu"));
 
 /// glibc's `M_MMAP_THRESHOLD` and `M_TRIM_THRESHOLD`, in bytes; whether both took.
 #[cfg(all(target_os = "linux", target_env = "gnu"))]

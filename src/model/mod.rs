@@ -619,7 +619,7 @@ impl ForwardModel {
             let (w, bias) = fold(&conv.ws, conv.bs.as_ref(), bn, 0);
             // One input channel: four strided convolutions beat one full-resolution convolution by far; with
             // more channels the full-resolution convolution is faster, and only the pooling is replaced. Those
-            // run channels-last: a scan about 5 % sooner on CPU (docs/models.md).
+            // run channels-last: a scan 3–5 % sooner on CPU (docs/models.md).
             x = if x.size()[1] == 1 {
                 conv3x3_max_pool(&x, &w, &bias)
             } else {
